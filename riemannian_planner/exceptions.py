@@ -1,0 +1,94 @@
+"""The one exception hierarchy of riemannian_planner.
+
+Every error the library raises derives from :class:`PlannerError`; the subclasses carry the data
+a caller needs (the node maps them to error codes and messages).
+"""
+
+__all__ = [
+    'PlannerError',
+    'ModelError',
+    'UnsupportedJoint',
+    'UnknownJoint',
+    'InvalidRequest',
+    'NotWithinLimits',
+    'SolverFailed',
+    'Cancelled',
+    'TimedOut',
+]
+
+
+class PlannerError(Exception):
+    """Base class of every error raised by riemannian_planner."""
+
+
+class ModelError(PlannerError):
+    """The robot description cannot be turned into a planning model."""
+
+
+class UnsupportedJoint(ModelError):
+    """A joint of a type the symbolic dynamics does not implement."""
+
+    def __init__(self, joint: str, kind: str):
+        self.joint = joint
+        self.kind = kind
+        super().__init__(f'joint {joint!r} has unsupported type {kind}: supported are revolute,'
+                         ' continuous and prismatic joints (fixed joints are merged)')
+
+
+class UnknownJoint(ModelError):
+    """A joint name that the model does not have."""
+
+    def __init__(self, joint: str, known):
+        self.joint = joint
+        self.known = list(known)
+        super().__init__(f'unknown joint {joint!r}; the model has {", ".join(self.known)}')
+
+
+class InvalidRequest(PlannerError):
+    """A planning request that is malformed (shapes, non-finite numbers, durations, names)."""
+
+    def __init__(self, message: str, field: str = ''):
+        self.field = field
+        super().__init__(message)
+
+
+class NotWithinLimits(InvalidRequest):
+    """A boundary state outside the joint position limits."""
+
+    def __init__(self, which: str, joint: str, value: float, lower: float, upper: float):
+        self.which = which
+        self.joint = joint
+        self.value = value
+        self.lower = lower
+        self.upper = upper
+        super().__init__(f'{which} position of {joint!r} is {value:.6g} rad, outside its limits'
+                         f' [{lower:.6g}, {upper:.6g}]', field=which)
+
+
+class SolverFailed(PlannerError):
+    """The boundary-value problem was not solved to tolerance.
+
+    Attributes:
+        reason: what went wrong, in words.
+        residual: the best residual reached (inf when none).
+        iterations: Newton iterations spent in all attempts.
+    """
+
+    def __init__(self, reason: str, residual: float = float('inf'), iterations: int = 0):
+        self.reason = reason
+        self.residual = residual
+        self.iterations = iterations
+        super().__init__(f'{reason} (best residual {residual:.3g}, {iterations} iterations)')
+
+
+class Cancelled(PlannerError):
+    """The caller asked the solver to stop."""
+
+
+class TimedOut(SolverFailed):
+    """The solver's time limit ran out before a certified solution was found."""
+
+    def __init__(self, limit: float, residual: float = float('inf'), iterations: int = 0):
+        self.limit = limit
+        super().__init__(f'no converged solution within the time limit of {limit:.3g} s',
+                         residual, iterations)
