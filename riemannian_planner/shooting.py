@@ -1,0 +1,296 @@
+r"""Multiple shooting for the two-point boundary-value problem of the PMP system.
+
+Unknowns: the costates at :math:`t_0` and the full state-costate :math:`z_k = (q, v, p_q, p_v)` at
+the start of every other segment. Equations: continuity :math:`\Phi_k(z_k) = z_{k+1}` and the goal
+state :math:`(q, v)(\Phi_{N-1}(z_{N-1})) = (q_T, v_T)`. Each flow :math:`\Phi_k` is a fixed number of
+RK4 steps of the canonical Hamiltonian vector field; its Jacobian comes from the variational
+equation integrated by the same RK4 stages, which is exactly the derivative of the discrete flow
+(so Newton converges quadratically). Segments are short: under gravity the flow of a UR5-sized arm
+amplifies errors roughly like :math:`e^{3t}`.
+
+The Newton step is damped by a backtracking line search on :math:`\|r\|_2`; steps that produce
+non-finite values are halved. A solution is called converged only when the largest residual
+(continuity and boundary, in the units of :math:`z`) is below ``tol``.
+
+Kernels: the vector field and its Jacobian are CasADi functions, either interpreted (SX virtual
+machine) or compiled C (:mod:`riemannian_planner.codegen`); the RK4 chain and the map over
+segments are thin MX graphs over them.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable, Optional
+
+import casadi as ca
+import numpy as np
+
+from .pmp import OptimalControlSystem
+
+__all__ = ['ShootingSettings', 'ShootingKernels', 'BVPSolution', 'solve_bvp']
+
+
+@dataclasses.dataclass(frozen=True)
+class ShootingSettings:
+    """Settings of the multiple-shooting Newton solver.
+
+    Attributes:
+        segments: number of shooting segments N.
+        substeps: RK4 steps per segment.
+        tol: convergence threshold on the largest residual.
+        max_iterations: Newton iterations per solve.
+        max_segment_time: upper bound on a segment's length [s]; more segments are used for
+            long durations.
+    """
+
+    segments: int = 20
+    substeps: int = 4
+    tol: float = 1e-10
+    max_iterations: int = 40
+    max_segment_time: float = 0.1
+
+    def segments_for(self, duration: float) -> int:
+        return max(self.segments, int(np.ceil(duration / self.max_segment_time)))
+
+
+class ShootingKernels:
+    """The CasADi building blocks of shooting for one :class:`OptimalControlSystem`.
+
+    ``field(z, s, mu) -> (dz, L)`` and ``field_jac(z, s, mu) -> (dz, A, L)``, with
+    ``A = d(dz)/dz`` shape (4n, 4n). ``compiled`` optionally replaces them by compiled code.
+    """
+
+    def __init__(self, system: OptimalControlSystem, field=None, field_jac=None):
+        self.system = system
+        n = system.n
+        self.n = n
+        z, s, mu = ca.SX.sym('z', 4 * n), ca.SX.sym('s'), ca.SX.sym('mu')
+        dz, L = system.vector_field(z, s, mu)
+        self.field = field or ca.Function('field', [z, s, mu], [dz, L],
+                                          ['z', 's', 'mu'], ['dz', 'L'])
+        self.field_jac = field_jac or ca.Function(
+            'field_jac', [z, s, mu], [dz, ca.jacobian(dz, z), L],
+            ['z', 's', 'mu'], ['dz', 'A', 'L'])
+        self._cache = {}
+
+    def symbolic(self):
+        """The SX functions to compile (name -> Function)."""
+        return {'field': self.field, 'field_jac': self.field_jac}
+
+    def segment(self, substeps: int, jacobian: bool) -> ca.Function:
+        """(z, h, s, mu) -> (z_end, Phi, cost): ``substeps`` RK4 steps of length h/substeps."""
+        key = ('segment', substeps, jacobian)
+        if key in self._cache:
+            return self._cache[key]
+        m = 4 * self.n
+        z0, h = ca.MX.sym('z', m), ca.MX.sym('h')
+        s, mu = ca.MX.sym('s'), ca.MX.sym('mu')
+        dt = h / substeps
+        z, cost = z0, 0
+        Phi = ca.MX.eye(m)
+        for _ in range(substeps):
+            if jacobian:
+                k1, A1, l1 = self.field_jac(z, s, mu)
+                K1 = A1 @ Phi
+                z2 = z + dt / 2 * k1
+                k2, A2, l2 = self.field_jac(z2, s, mu)
+                K2 = A2 @ (Phi + dt / 2 * K1)
+                z3 = z + dt / 2 * k2
+                k3, A3, l3 = self.field_jac(z3, s, mu)
+                K3 = A3 @ (Phi + dt / 2 * K2)
+                z4 = z + dt * k3
+                k4, A4, l4 = self.field_jac(z4, s, mu)
+                K4 = A4 @ (Phi + dt * K3)
+                Phi = Phi + dt / 6 * (K1 + 2 * K2 + 2 * K3 + K4)
+            else:
+                k1, l1 = self.field(z, s, mu)
+                k2, l2 = self.field(z + dt / 2 * k1, s, mu)
+                k3, l3 = self.field(z + dt / 2 * k2, s, mu)
+                k4, l4 = self.field(z + dt * k3, s, mu)
+            z = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            cost = cost + dt / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
+        f = ca.Function('segment', [z0, h, s, mu], [z, Phi, cost],
+                        ['z', 'h', 's', 'mu'], ['z_end', 'Phi', 'cost'])
+        self._cache[key] = f
+        return f
+
+    def segments_map(self, substeps: int, count: int, jacobian: bool) -> ca.Function:
+        key = ('map', substeps, count, jacobian)
+        if key not in self._cache:
+            self._cache[key] = self.segment(substeps, jacobian).map(count)
+        return self._cache[key]
+
+    def flow(self, substeps: int, count: int) -> ca.Function:
+        """Mapped flow without Jacobian over ``count`` (z, dt) pairs: dense sampling."""
+        key = ('flow', substeps, count)
+        if key not in self._cache:
+            self._cache[key] = self.segment(substeps, False).map(count)
+        return self._cache[key]
+
+
+@dataclasses.dataclass
+class BVPSolution:
+    """Outcome of one Newton solve.
+
+    Attributes:
+        converged: residual below tolerance.
+        nodes: z at the N+1 node times, shape (N+1, 4n).
+        times: node times, shape (N+1,).
+        residual: largest residual reached.
+        iterations: Newton iterations.
+        segment_cost: integral of the running cost on each segment, shape (N,).
+        stm: chained state transition matrices d z(t_k) / d z(t_0), shape (N+1, 4n, 4n) (only
+            filled on convergence).
+        message: why it stopped.
+    """
+
+    converged: bool
+    nodes: np.ndarray
+    times: np.ndarray
+    residual: float
+    iterations: int
+    segment_cost: np.ndarray
+    stm: Optional[np.ndarray]
+    message: str
+    s: float = 1.0
+    mu: float = 0.0
+
+
+def _evaluate(kernels, settings, Z, h, s, mu, jacobian):
+    N = Z.shape[0]
+    f = kernels.segments_map(settings.substeps, N, jacobian)
+    z_end, Phi, cost = f(Z.T, h, s, mu)
+    z_end = np.array(z_end).T
+    cost = np.array(cost).ravel()
+    if jacobian:
+        m = Z.shape[1]
+        Phi = np.array(Phi).reshape(m, N, m).transpose(1, 0, 2)
+    else:
+        Phi = None
+    return z_end, Phi, cost
+
+
+def _residual(Z, z_end, goal, n):
+    r = np.empty(Z.shape[0] * 4 * n - 2 * n)
+    m = 4 * n
+    N = Z.shape[0]
+    r[:m * (N - 1)] = (z_end[:-1] - Z[1:]).ravel()
+    r[m * (N - 1):] = z_end[-1, :2 * n] - goal
+    return r
+
+
+def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, duration: float,
+              guess: np.ndarray, s: float = 1.0, mu: float = 0.0,
+              settings: ShootingSettings = ShootingSettings(),
+              should_stop: Optional[Callable[[], bool]] = None,
+              on_iteration: Optional[Callable[[int, float], None]] = None) -> BVPSolution:
+    """Solve the BVP by damped Newton on the multiple-shooting equations.
+
+    Args:
+        kernels: the system's shooting kernels.
+        start: (q0, v0), shape (2n,). goal: (qT, vT), shape (2n,).
+        duration: T [s].
+        guess: initial z at the N node times t_0..t_{N-1}, shape (N, 4n) (its first 2n entries
+            of row 0 are replaced by ``start``).
+        s, mu: homotopy parameter and limit-penalty weight.
+        should_stop: polled between iterations; True stops the solve (not converged).
+        on_iteration: called with (iteration, residual) after each iteration.
+    """
+    n = kernels.n
+    m = 4 * n
+    Z = np.array(guess, dtype=float, copy=True)
+    N = Z.shape[0]
+    Z[0, :2 * n] = start
+    h = duration / N
+    times = np.linspace(0.0, duration, N + 1)
+    nu = m * N - 2 * n
+
+    def unpack(x):
+        Zx = Z.copy()
+        Zx[0, 2 * n:] = x[:2 * n]
+        Zx[1:] = x[2 * n:].reshape(N - 1, m)
+        return Zx
+
+    x = np.concatenate([Z[0, 2 * n:], Z[1:].ravel()])
+    z_end, Phi, cost = _evaluate(kernels, settings, unpack(x), h, s, mu, True)
+    r = _residual(unpack(x), z_end, goal, n)
+    res = np.max(np.abs(r)) if np.all(np.isfinite(r)) else np.inf
+    message = 'maximum iterations reached'
+    it = 0
+    converged = res < settings.tol
+    while not converged and it < settings.max_iterations:
+        if should_stop is not None and should_stop():
+            message = 'stopped'
+            break
+        if not np.isfinite(res):
+            message = 'non-finite residual at the initial guess'
+            break
+        J = np.zeros((nu, nu))
+        for k in range(N):
+            rows = slice(m * k, m * (k + 1)) if k < N - 1 else slice(m * k, m * k + 2 * n)
+            P = Phi[k] if k < N - 1 else Phi[k][:2 * n]
+            if k == 0:
+                J[rows, :2 * n] = P[:, 2 * n:]
+            else:
+                c0 = 2 * n + m * (k - 1)
+                J[rows, c0:c0 + m] = P
+            if k < N - 1:
+                c1 = 2 * n + m * k
+                J[rows, c1:c1 + m] -= np.eye(m)
+        try:
+            dx = np.linalg.solve(J, -r)
+        except np.linalg.LinAlgError:
+            dx = np.linalg.lstsq(J, -r, rcond=None)[0]
+        norm0 = np.linalg.norm(r)
+        alpha = 1.0
+        accepted = False
+        while alpha > 1e-4:
+            x_new = x + alpha * dx
+            z_new, _, _ = _evaluate(kernels, settings, unpack(x_new), h, s, mu, False)
+            r_new = _residual(unpack(x_new), z_new, goal, n)
+            if np.all(np.isfinite(r_new)) and \
+                    np.linalg.norm(r_new) <= (1 - 1e-4 * alpha) * norm0:
+                accepted = True
+                break
+            alpha *= 0.5
+        it += 1
+        if not accepted:
+            message = 'line search failed (no descent along the Newton direction)'
+            break
+        x = x_new
+        z_end, Phi, cost = _evaluate(kernels, settings, unpack(x), h, s, mu, True)
+        r = _residual(unpack(x), z_end, goal, n)
+        res = np.max(np.abs(r)) if np.all(np.isfinite(r)) else np.inf
+        if on_iteration is not None:
+            on_iteration(it, res)
+        converged = res < settings.tol
+    Zs = unpack(x)
+    nodes = np.vstack([Zs, z_end[-1]])
+    stm = None
+    if converged:
+        message = 'converged'
+        stm = np.empty((N + 1, m, m))
+        stm[0] = np.eye(m)
+        for k in range(N):
+            stm[k + 1] = Phi[k] @ stm[k]
+    return BVPSolution(converged=converged, nodes=nodes, times=times, residual=float(res),
+                       iterations=it, segment_cost=cost, stm=stm, message=message, s=s, mu=mu)
+
+
+def dense_samples(kernels: ShootingKernels, sol: BVPSolution, t: np.ndarray,
+                  substeps: int) -> tuple:
+    """z(t) and the cumulative cost at the times ``t``, integrated from the preceding node.
+
+    Returns (Z shape (len(t), 4n), cumulative cost shape (len(t),)).
+    """
+    t = np.asarray(t, dtype=float)
+    N = len(sol.times) - 1
+    h = sol.times[1] - sol.times[0]
+    k = np.clip(np.floor(t / h + 1e-12).astype(int), 0, N - 1)
+    dt = t - sol.times[k]
+    f = kernels.flow(substeps, len(t))
+    z0 = sol.nodes[k]
+    z, _, c = f(z0.T, dt[None, :], sol.s, sol.mu)
+    z = np.array(z).T
+    base = np.concatenate([[0.0], np.cumsum(sol.segment_cost)])
+    return z, base[k] + np.array(c).ravel()
