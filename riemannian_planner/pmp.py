@@ -86,7 +86,8 @@ class OptimalControlSystem:
             limit penalty acts.
 
     Functions (CasADi, SX; ``z = (q, v, p_q, p_v)`` shape (4n,), ``s`` homotopy, ``mu`` penalty):
-        vector_field(z, s, mu) -> (dz, L): canonical Hamiltonian flow and the running cost.
+        vector_field(z, s, mu) -> (dz, L): canonical Hamiltonian flow and the effort rate
+            K(u, u) (the limit penalty's share of the running cost is not in L).
         hamiltonian(z, s, mu) -> H.
         control(z, s) -> (u, tau_act): optimal control and actuator torque M_s u.
         costate(q, v, a, j, s) -> (p_q, p_v): the costates of a motion with jerk j, from
@@ -179,7 +180,7 @@ class OptimalControlSystem:
             tau_act = Ms @ u
         B = self.limit_penalty(q)
         H = ca.dot(pq, v) + ca.dot(pv, a_free) + quad - mu * B
-        L = quad + mu * B  # running cost: K(u, u) = 1/4 p_v K^-1 p_v at the optimum, + penalty
+        L = quad  # the effort rate K(u, u) = 1/4 p_v K^-1 p_v at the optimum (penalty excluded)
         dH = ca.gradient(H, z)
         dz = ca.vertcat(dH[2 * n:3 * n], dH[3 * n:], -dH[:n], -dH[n:2 * n])
         self.hamiltonian = ca.Function('hamiltonian', [z, s, mu], [H], ['z', 's', 'mu'], ['H'])
@@ -199,8 +200,17 @@ class OptimalControlSystem:
         pq_m = -pv_dot - ca.substitute(ca.gradient(ca.dot(pv, a_free), v), pv, pv_m)
         self.costate = ca.Function('costate', [q, v, a, jerk, s], [pq_m, pv_m],
                                    ['q', 'v', 'a', 'j', 's'], ['p_q', 'p_v'])
+        # The running cost of a given motion, K_s(u, u) with u = q'' - a_free (direct methods).
+        tau_m = Ms @ u_m
+        if self.cost == 'torque':
+            L_m = tau_m.T @ self.cometric @ tau_m
+        else:
+            L_m = u_m.T @ Ms @ u_m
+        self.motion_cost = ca.Function('motion_cost', [q, v, a, s], [L_m, u_m, tau_m],
+                                       ['q', 'v', 'a', 's'], ['L', 'u', 'tau'])
+        self.penalty = ca.Function('penalty', [q], [B], ['q'], ['B'])
         for f in (self.hamiltonian, self.vector_field, self.control, self.costate,
-                  self.effort_rate):
+                  self.effort_rate, self.motion_cost, self.penalty):
             assert not f.has_free(), f
 
     # --- Proposition 1: the covariant form -------------------------------------------------

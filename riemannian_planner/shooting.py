@@ -294,3 +294,42 @@ def dense_samples(kernels: ShootingKernels, sol: BVPSolution, t: np.ndarray,
     z = np.array(z).T
     base = np.concatenate([[0.0], np.cumsum(sol.segment_cost)])
     return z, base[k] + np.array(c).ravel()
+
+
+def fit_costates(kernels: ShootingKernels, guess: np.ndarray, goal: np.ndarray,
+                 duration: float, s: float = 1.0, mu: float = 0.0,
+                 settings: ShootingSettings = ShootingSettings(), iterations: int = 8,
+                 ) -> np.ndarray:
+    """Costates consistent with given node states: segment-wise two-point problems.
+
+    With the states x_k = (q, v)(t_k) of every node held fixed (e.g. from a direct solution),
+    each segment's costate p_k is found so that the segment's flow ends at the next node's state:
+    N independent, short (so nearly linear) shooting problems of size 2n, solved together by
+    Newton. The result is a far better starting point for :func:`solve_bvp` than costates
+    estimated by differentiating the direct solution, which needs its jerk.
+
+    Args:
+        guess: (N, 4n) node values; the costates are the initial guess.
+        goal: (q, v) at T, the state the last segment must reach.
+    Returns:
+        The (N, 4n) node values with fitted costates.
+    """
+    n = kernels.n
+    Z = np.array(guess, dtype=float, copy=True)
+    N = Z.shape[0]
+    h = duration / N
+    targets = np.vstack([Z[1:, :2 * n], goal[None, :]])
+    for _ in range(iterations):
+        z_end, Phi, _ = _evaluate(kernels, settings, Z, h, s, mu, True)
+        r = z_end[:, :2 * n] - targets
+        if not np.all(np.isfinite(r)):
+            break
+        if np.max(np.abs(r)) < settings.tol:
+            break
+        for k in range(N):
+            Jk = Phi[k][:2 * n, 2 * n:]
+            try:
+                Z[k, 2 * n:] -= np.linalg.solve(Jk, r[k])
+            except np.linalg.LinAlgError:
+                Z[k, 2 * n:] -= np.linalg.lstsq(Jk, r[k], rcond=None)[0]
+    return Z

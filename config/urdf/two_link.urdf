@@ -27,7 +27,7 @@
     <child link="link2"/>
     <origin xyz="1.0 0 0" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
-    <limit lower="-3.141592653589793" upper="3.141592653589793" effort="100.0" velocity="10.0"/>
+    <limit lower="-6.283185307179586" upper="6.283185307179586" effort="100.0" velocity="10.0"/>
     <dynamics damping="0.5" friction="0.0"/>
   </joint>
   <link name="link2">

@@ -1,0 +1,254 @@
+r"""A direct method for the same optimal control problem: warm starts and an independent check.
+
+The trajectory is a clamped B-spline of degree 5, :math:`q(t) = \sum_i c_i B_i(t)`; the cost
+:math:`\int_0^T K(u, u)\,dt` with :math:`u = \ddot q - a_{free}(q, \dot q)` (for the torque cost,
+:math:`\tau^T C \tau` with :math:`\tau` the inverse-dynamics torque) is integrated by Gauss-Legendre
+quadrature on every knot interval; the boundary states are linear equality constraints; the joint
+position limits bound the control points, so by the convex-hull property of B-splines the whole
+trajectory stays inside them. IPOPT solves the NLP with exact second derivatives (CasADi SX).
+
+Its solutions seed the indirect solver's costates (:meth:`OptimalControlSystem.costate`), explore
+the homotopy classes of the global search, and, in the tests, give the independent cost the
+indirect optimum must not exceed.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Optional
+
+import casadi as ca
+import numpy as np
+
+from .pmp import OptimalControlSystem
+
+__all__ = ['BSpline', 'DirectSolution', 'DirectSolver', 'solve_direct', 'cubic_interpolation']
+
+
+class BSpline:
+    """Clamped uniform B-spline basis of degree ``degree`` with ``count`` control points on [0, T].
+
+    ``basis(t, d)`` is the matrix of the d-th time derivatives of the basis functions at the times
+    ``t``, shape (len(t), count), so that ``q^(d)(t) = basis(t, d) @ C`` for control points C
+    shape (count, n).
+    """
+
+    def __init__(self, count: int, duration: float, degree: int = 5):
+        if count < degree + 1:
+            raise ValueError('a B-spline needs at least degree + 1 control points')
+        self.count, self.degree, self.duration = count, degree, float(duration)
+        inner = np.linspace(0.0, self.duration, count - degree + 1)
+        self.knots = np.concatenate([[0.0] * degree, inner, [self.duration] * degree])
+
+    def _basis(self, t: np.ndarray, p: int) -> np.ndarray:
+        u = self.knots
+        nb = len(u) - 1
+        B = np.zeros((len(t), nb))
+        for i in range(nb):
+            if u[i] < u[i + 1]:
+                B[:, i] = (t >= u[i]) & (t < u[i + 1])
+        last = np.flatnonzero(u[:-1] < u[1:])[-1]
+        B[t >= u[-1], last] = 1.0
+        for k in range(1, p + 1):
+            Bn = np.zeros((len(t), nb - k))
+            for i in range(nb - k):
+                d1, d2 = u[i + k] - u[i], u[i + k + 1] - u[i + 1]
+                if d1 > 0:
+                    Bn[:, i] += (t - u[i]) / d1 * B[:, i]
+                if d2 > 0:
+                    Bn[:, i] += (u[i + k + 1] - t) / d2 * B[:, i + 1]
+            B = Bn
+        return B
+
+    def basis(self, t, d: int = 0) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        p, u = self.degree, self.knots
+        if d == 0:
+            return self._basis(t, p)
+        # Derivative of a spline of degree p = spline of degree p-1 on the difference coefficients.
+        D = np.eye(self.count)
+        for k in range(d):
+            deg = p - k
+            m = D.shape[0]
+            Dk = np.zeros((m - 1, m))
+            for i in range(m - 1):
+                span = u[i + k + 1 + deg] - u[i + k + 1]
+                if span > 0:
+                    Dk[i, i + 1], Dk[i, i] = deg / span, -deg / span
+            D = Dk @ D
+        sub = BSpline.__new__(BSpline)
+        sub.degree, sub.knots = p - d, u[d:len(u) - d]
+        return sub._basis(t, p - d) @ D
+
+    def quadrature(self, points: int = 4):
+        """Gauss-Legendre nodes and weights on every non-empty knot interval."""
+        x, w = np.polynomial.legendre.leggauss(points)
+        breaks = np.unique(self.knots)
+        t, wt = [], []
+        for a, b in zip(breaks[:-1], breaks[1:]):
+            t.append(0.5 * (b - a) * x + 0.5 * (a + b))
+            wt.append(0.5 * (b - a) * w)
+        return np.concatenate(t), np.concatenate(wt)
+
+    def fit(self, t: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Least-squares control points of samples q(t), shape (len(t), n)."""
+        return np.linalg.lstsq(self.basis(t), q, rcond=None)[0]
+
+
+@dataclasses.dataclass
+class DirectSolution:
+    """A direct-method solution: control points, cost, IPOPT's status."""
+
+    spline: BSpline
+    control_points: np.ndarray
+    cost: float
+    success: bool
+    status: str
+    iterations: int
+
+    def motion(self, t):
+        """(q, v, a, jerk) at the times t, each shape (len(t), n)."""
+        C = self.control_points
+        return tuple(self.spline.basis(t, d) @ C for d in range(4))
+
+
+class _StopCallback(ca.Callback):
+    """IPOPT iteration callback: returning 1 stops the solver (deadline or cancellation)."""
+
+    def __init__(self, nx: int, ng: int):
+        ca.Callback.__init__(self)
+        self.nx, self.ng = nx, ng
+        self.should_stop = None
+        self.construct('direct_stop', {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return 'ret'
+
+    def get_sparsity_in(self, i):
+        name = ca.nlpsol_out(i)
+        if name == 'f':
+            return ca.Sparsity.scalar()
+        if name in ('x', 'lam_x'):
+            return ca.Sparsity.dense(self.nx)
+        if name in ('g', 'lam_g'):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        stop = self.should_stop is not None and self.should_stop()
+        return [1 if stop else 0]
+
+
+class DirectSolver:
+    """The direct transcription of one system, built once and solved for any boundary data.
+
+    The B-spline lives on normalised time :math:`\sigma = t/T`, so the NLP (and its exact
+    Hessian, the expensive part to build) does not depend on the duration: :math:`T` and the
+    homotopy parameter ``s`` are NLP parameters and the boundary states enter as constraint
+    bounds.
+
+    Args:
+        system: the optimal control system (its cost and effects).
+        control_points: number of B-spline control points per joint.
+        quadrature_points: Gauss-Legendre points per knot interval.
+        tol: IPOPT's tolerance.
+    """
+
+    def __init__(self, system: OptimalControlSystem, control_points: int = 14,
+                 quadrature_points: int = 4, tol: float = 1e-9, max_iterations: int = 500):
+        n = system.n
+        self.system, self.n, self.count = system, n, control_points
+        unit = BSpline(control_points, 1.0)
+        tq, wq = unit.quadrature(quadrature_points)
+        B0, B1, B2 = (unit.basis(tq, d) for d in range(3))
+        C = ca.SX.sym('C', control_points, n)
+        T, s, mu = ca.SX.sym('T'), ca.SX.sym('s'), ca.SX.sym('mu')
+        Q, V, A = B0 @ C, (B1 @ C) / T, (B2 @ C) / T ** 2
+        L = system.motion_cost.map(len(tq))(Q.T, V.T, A.T, s)[0] \
+            + mu * system.penalty.map(len(tq))(Q.T)
+        J = T * ca.dot(ca.DM(wq), L.T)
+        # Boundary rows: q(0), T q'(0), q(T), T q'(T) (linear in C, independent of T).
+        ends = np.vstack([unit.basis(0.0, 0), unit.basis(0.0, 1),
+                          unit.basis(1.0, 0), unit.basis(1.0, 1)])
+        g = ca.vec(ca.DM(ends) @ C)
+        self._stop = _StopCallback(control_points * n, g.shape[0])
+        opts = {'ipopt.print_level': 0, 'print_time': False, 'ipopt.sb': 'yes',
+                'ipopt.tol': tol, 'ipopt.max_iter': max_iterations,
+                'iteration_callback': self._stop}
+        self._solver = ca.nlpsol('direct', 'ipopt',
+                                 {'x': ca.vec(C), 'f': J, 'g': g, 'p': ca.vertcat(T, s, mu)}, opts)
+
+    def solve(self, start: np.ndarray, goal: np.ndarray, duration: float,
+              guess: Optional[np.ndarray] = None, s: float = 1.0, limits: bool = True,
+              mu: float = 0.0,
+              should_stop: Optional[Callable[[], bool]] = None) -> DirectSolution:
+        """Minimise the cost over B-spline trajectories with the boundary states fixed.
+
+        Args:
+            start, goal: (q, v) at t = 0 and t = T, shape (2n,).
+            duration: T [s].
+            guess: initial control points, shape (control_points, n); default: fit of the cubic.
+            s: homotopy parameter (1: the robot; 0: Euclidean).
+            limits: bound the control points by the model's position limits.
+            mu: weight of the limit penalty mu B(q) added to the running cost (the same
+                penalty as the indirect problem's, so that its costates match).
+            should_stop: polled every IPOPT iteration; True stops the solve.
+        """
+        n, K, T = self.n, self.count, float(duration)
+        spline = BSpline(K, T)
+        rhs = np.vstack([start[:n], T * start[n:], goal[:n], T * goal[n:]]).reshape(
+            -1, order='F')
+        lbx = np.full((K, n), -np.inf)
+        ubx = np.full((K, n), np.inf)
+        if limits:
+            lbx[:] = self.system.model.lower
+            ubx[:] = self.system.model.upper
+        if guess is None:
+            tt = np.linspace(0, T, 4 * K)
+            guess = spline.fit(tt, cubic_interpolation(start, goal, T, tt)[0])
+        guess = np.clip(guess, lbx, ubx)
+        self._stop.should_stop = should_stop
+        out = self._solver(x0=ca.vec(ca.DM(guess)), p=[T, s, mu], lbg=rhs, ubg=rhs,
+                           lbx=lbx.reshape(-1, order='F'), ubx=ubx.reshape(-1, order='F'))
+        self._stop.should_stop = None
+        stats = self._solver.stats()
+        Cx = np.array(out['x']).reshape(K, n, order='F')
+        effort = float(out['f'])
+        if mu > 0:  # report the effort alone, as the indirect solver does
+            tq, wq = spline.quadrature(4)
+            Bq = np.array(self.system.penalty.map(len(tq))((spline.basis(tq) @ Cx).T)).ravel()
+            effort -= mu * float(Bq @ wq)
+        return DirectSolution(spline=spline, control_points=Cx, cost=effort,
+                              success=bool(stats['success']), status=str(stats['return_status']),
+                              iterations=int(stats['iter_count']))
+
+
+def solve_direct(system: OptimalControlSystem, start: np.ndarray, goal: np.ndarray,
+                 duration: float, control_points: int = 14, **kwargs) -> DirectSolution:
+    """One-off :class:`DirectSolver` solve (builds the NLP each call)."""
+    return DirectSolver(system, control_points).solve(start, goal, duration, **kwargs)
+
+
+def cubic_interpolation(start: np.ndarray, goal: np.ndarray, duration: float, t):
+    r"""The cubic through the boundary states: the optimum of the Euclidean problem.
+
+    Returns (q, v, a, jerk) at the times t, each shape (len(t), n).
+    """
+    n = len(start) // 2
+    q0, v0, qT, vT = start[:n], start[n:], goal[:n], goal[n:]
+    T = float(duration)
+    t = np.atleast_1d(np.asarray(t, dtype=float))[:, None]
+    c2 = (3 * (qT - q0) / T - 2 * v0 - vT) / T
+    c3 = (2 * (q0 - qT) / T + v0 + vT) / T ** 2
+    return (q0 + v0 * t + c2 * t ** 2 + c3 * t ** 3, v0 + 2 * c2 * t + 3 * c3 * t ** 2,
+            2 * c2 + 6 * c3 * t, 6 * c3 + 0 * t)
+
+

@@ -1,0 +1,524 @@
+r"""The planner: search strategies over the PMP boundary-value problem, and the dense result.
+
+Minimum-effort problems under gravity have many stationary trajectories (the arm can lift and
+fold, or fall and swing through, each an extremal of the PMP system), so the planner searches:
+
+``local``
+    continuation in the homotopy parameter ``s`` from the Euclidean problem (whose solution, the
+    cubic interpolation, is known in closed form with its costates) to the robot's problem: the
+    optimum the paper compares with the interpolation, predictable and smooth in the request.
+
+``global`` (default)
+    the local candidate plus direct-method solutions (:mod:`riemannian_planner.direct`) from
+    several initial paths (the cubic and the cubic with a bump of +-pi/2 in each joint, then
+    seeded random bumps), each refined by the indirect solver from its costates; the lowest-cost
+    converged candidate inside the joint limits wins, certified ones (no conjugate point)
+    preferred.
+
+Joint position limits are part of the problem: a candidate that leaves them is solved again with
+the limit penalty :math:`\mu B(q)` of :class:`~riemannian_planner.pmp.OptimalControlSystem`, with
+:math:`\mu` raised tenfold until the trajectory stays inside (checked densely), so such requests
+still get a valid trajectory close to the constrained optimum (the direct method's bounded cost is
+reported beside it for comparison).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+from .direct import BSpline, DirectSolver, cubic_interpolation
+from .exceptions import Cancelled, InvalidRequest, NotWithinLimits, SolverFailed, TimedOut
+from .model import RobotModel
+from .pmp import COSTS, OptimalControlSystem
+from .result import PlanResult, Trajectory
+from .shooting import (BVPSolution, ShootingKernels, ShootingSettings, dense_samples,
+                       fit_costates, solve_bvp)
+
+__all__ = ['PlannerSettings', 'PlanRequest', 'Planner', 'SEARCH_MODES',
+           'no_conjugate_point']
+
+_log = logging.getLogger(__name__)
+_log.addHandler(logging.NullHandler())
+
+SEARCH_MODES = ('global', 'local')
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerSettings:
+    """Everything that configures the planner (the node builds one from its parameters).
+
+    Attributes:
+        cost: default cost functional ('torque', 'acceleration', 'euclidean').
+        search: default search mode ('global' or 'local').
+        cometric: actuation cometric C for the torque cost (row tuples), default identity.
+        gravity, joint_friction, frame_drag: effects switched on.
+        segments, substeps, tol, max_iterations: multiple shooting (see ShootingSettings).
+        control_points: B-spline control points per joint of the direct method's exploration.
+        refine_control_points: control points of the direct solve that refines each distinct
+            optimum before the indirect solve (its costates must be accurate).
+        starts: initial paths the global search tries with the direct method.
+        limit_margin: width of the band inside each position limit where the penalty acts
+            [rad or m].
+        time_limit: wall-clock limit of one plan [s].
+        samples: samples of the returned trajectory.
+        max_duration: longest duration accepted [s].
+    """
+
+    cost: str = 'torque'
+    search: str = 'global'
+    cometric: Optional[tuple] = None
+    gravity: bool = True
+    joint_friction: bool = True
+    frame_drag: bool = True
+    segments: int = 20
+    substeps: int = 4
+    tol: float = 1e-10
+    max_iterations: int = 40
+    control_points: int = 16
+    refine_control_points: int = 60
+    starts: int = 8
+    limit_margin: float = 0.05
+    time_limit: float = 60.0
+    samples: int = 101
+    max_duration: float = 600.0
+
+    def __post_init__(self):
+        if self.cost not in COSTS:
+            raise InvalidRequest(f'unknown cost {self.cost!r}; expected one of '
+                                 f'{", ".join(COSTS)}', 'cost')
+        if self.search not in SEARCH_MODES:
+            raise InvalidRequest(f'unknown search mode {self.search!r}; expected global or local',
+                                 'search')
+        if self.samples < 2 or self.segments < 1 or self.substeps < 1 or self.starts < 0:
+            raise InvalidRequest('samples >= 2, segments >= 1, substeps >= 1, starts >= 0')
+        if not self.time_limit > 0:
+            raise InvalidRequest('the time limit must be positive', 'time_limit')
+
+    @property
+    def shooting(self) -> ShootingSettings:
+        return ShootingSettings(segments=self.segments, substeps=self.substeps, tol=self.tol,
+                                max_iterations=self.max_iterations)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanRequest:
+    """One planning request, in the planning joints' order.
+
+    Attributes:
+        q0, qT: start and goal positions, shape (n,).
+        duration: T [s] (> 0).
+        v0, vT: start and goal velocities (default zero).
+        cost, search: override the planner's defaults.
+        samples: override the number of samples.
+    """
+
+    q0: Sequence[float]
+    qT: Sequence[float]
+    duration: float
+    v0: Optional[Sequence[float]] = None
+    vT: Optional[Sequence[float]] = None
+    cost: Optional[str] = None
+    search: Optional[str] = None
+    samples: Optional[int] = None
+
+
+@dataclasses.dataclass
+class _Candidate:
+    strategy: str
+    solution: BVPSolution
+    cost: float
+    certified: bool
+    within_limits: bool
+
+
+def no_conjugate_point(sol: BVPSolution, n: int) -> bool:
+    r"""Second-order test: :math:`\det \partial x(t_k)/\partial p(0) \neq 0` at every node.
+
+    For fixed end states the Jacobi (accessory) problem has a conjugate point where the map from
+    the initial costate :math:`p(0) = (p_q, p_v)(0)` to the state :math:`x(t) = (q, v)(t)` becomes
+    singular. The chained segment Jacobians give that map at every node; the test requires its
+    determinant to keep one sign on :math:`(0, T]` and its smallest singular value to stay
+    clear of zero relative to its largest.
+    """
+    if sol.stm is None:
+        return False
+    signs = []
+    for k in range(1, sol.stm.shape[0]):
+        W = sol.stm[k][:2 * n, 2 * n:]
+        if not np.all(np.isfinite(W)):
+            return False
+        sv = np.linalg.svd(W, compute_uv=False)
+        if sv[-1] <= 1e-13 * sv[0]:
+            return False
+        signs.append(np.sign(np.linalg.det(W)))
+    return len(set(signs)) == 1
+
+
+class _Problem:
+    """Per-cost machinery built once per model: system, shooting kernels, direct solver."""
+
+    def __init__(self, model: RobotModel, settings: PlannerSettings, cost: str):
+        cometric = None if settings.cometric is None else np.asarray(settings.cometric, float)
+        self.system = OptimalControlSystem(
+            model, cost=cost, cometric=cometric, gravity=settings.gravity,
+            joint_friction=settings.joint_friction, frame_drag=settings.frame_drag,
+            limit_margin=settings.limit_margin)
+        self.kernels = ShootingKernels(self.system)
+        self._direct = {}
+        self.coarse_points = settings.control_points
+        self.fine_points = settings.refine_control_points
+
+    def direct(self, control_points: int) -> DirectSolver:
+        """The direct solver with this many control points (built on first use)."""
+        if control_points not in self._direct:
+            self._direct[control_points] = DirectSolver(self.system, control_points)
+        return self._direct[control_points]
+
+
+class Planner:
+    """Plans optimal trajectories for one robot model.
+
+    The symbolic functions are built once per model and cost and reused by every request.
+    """
+
+    def __init__(self, model: RobotModel, settings: PlannerSettings = PlannerSettings()):
+        self.model = model
+        self.settings = settings
+        self._problems = {}
+
+    def problem(self, cost: str) -> _Problem:
+        if cost not in self._problems:
+            self._problems[cost] = _Problem(self.model, self.settings, cost)
+        return self._problems[cost]
+
+    # --- request validation ----------------------------------------------------------------
+
+    def _vector(self, x, name, default_zero=False):
+        n = self.model.n
+        if x is None or (default_zero and len(x) == 0):
+            if default_zero:
+                return np.zeros(n)
+            raise InvalidRequest(f'{name} is missing', name)
+        try:
+            a = np.asarray(x, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise InvalidRequest(f'{name} is not a vector of numbers: {exc}', name) from None
+        if a.shape != (n,):
+            raise InvalidRequest(f'{name} has {a.size} entries; the model has {n} planning '
+                                 f'joints ({", ".join(self.model.joint_names)})', name)
+        if not np.all(np.isfinite(a)):
+            bad = [self.model.joint_names[i] for i in np.flatnonzero(~np.isfinite(a))]
+            raise InvalidRequest(f'{name} is not finite for {", ".join(bad)}', name)
+        return a
+
+    def validate(self, request: PlanRequest):
+        """Check a request; returns (start, goal, T, cost, search, samples). Raises InvalidRequest."""
+        m = self.model
+        q0 = self._vector(request.q0, 'start position')
+        qT = self._vector(request.qT, 'goal position')
+        v0 = self._vector(request.v0, 'start velocity', default_zero=True)
+        vT = self._vector(request.vT, 'goal velocity', default_zero=True)
+        for which, q in (('start', q0), ('goal', qT)):
+            for k, name in enumerate(m.joint_names):
+                if not m.lower[k] <= q[k] <= m.upper[k]:
+                    raise NotWithinLimits(which, name, q[k], m.lower[k], m.upper[k])
+        T = request.duration
+        if not isinstance(T, (int, float)) or not math.isfinite(T) or T <= 0:
+            raise InvalidRequest(f'duration must be a positive number of seconds, got {T!r}',
+                                 'duration')
+        if T > self.settings.max_duration:
+            raise InvalidRequest(f'duration {T} s exceeds the limit of '
+                                 f'{self.settings.max_duration} s', 'duration')
+        if T < 1e-3:
+            raise InvalidRequest(f'duration {T} s is too short (minimum 1 ms)', 'duration')
+        cost = request.cost or self.settings.cost
+        if cost not in COSTS:
+            raise InvalidRequest(f'unknown cost {cost!r}; expected one of {", ".join(COSTS)}',
+                                 'cost')
+        search = request.search or self.settings.search
+        if search not in SEARCH_MODES:
+            raise InvalidRequest(f'unknown search mode {search!r}; expected global or local',
+                                 'search')
+        samples = request.samples or self.settings.samples
+        if not 2 <= int(samples) <= 100000:
+            raise InvalidRequest(f'samples must be between 2 and 100000, got {samples}',
+                                 'samples')
+        return np.concatenate([q0, v0]), np.concatenate([qT, vT]), float(T), cost, search, \
+            int(samples)
+
+    # --- planning --------------------------------------------------------------------------
+
+    def plan(self, request: PlanRequest, should_stop: Optional[Callable[[], bool]] = None,
+             feedback: Optional[Callable[[dict], None]] = None) -> PlanResult:
+        """Plan one trajectory.
+
+        Raises:
+            InvalidRequest: malformed request (NotWithinLimits for boundary states).
+            SolverFailed: no candidate converged; TimedOut: the time limit ran out first.
+            Cancelled: ``should_stop`` returned True.
+        """
+        start, goal, T, cost, search, samples = self.validate(request)
+        t0 = time.monotonic()
+        deadline = t0 + self.settings.time_limit
+        state = {'cancelled': False, 'timed_out': False, 'iterations': 0,
+                 'best': float('inf')}
+
+        def stop():
+            if should_stop is not None and should_stop():
+                state['cancelled'] = True
+            elif time.monotonic() > deadline:
+                state['timed_out'] = True
+            return state['cancelled'] or state['timed_out']
+
+        def report(strategy, step, it, res):
+            if feedback is not None:
+                feedback(dict(strategy=strategy, continuation_step=step, iteration=it,
+                              residual=float(res), best_cost=float(state['best'])))
+
+        prob = self.problem(cost)
+        shooting = dataclasses.replace(self.settings.shooting,
+                                       segments=self.settings.shooting.segments_for(T))
+        ctx = _Context(self, prob, start, goal, T, shooting, stop, report, state)
+        candidates = []
+        direct_cost = float('nan')
+        local = ctx.continuation()
+        if local is not None:
+            candidates.append(local)
+        if search == 'global' and cost != 'euclidean':
+            found, direct_cost = ctx.global_candidates()
+            candidates.extend(found)
+        if state['cancelled']:
+            raise Cancelled('planning was cancelled')
+        good = [c for c in candidates if c.solution.converged and c.within_limits]
+        if not good:
+            if state['timed_out']:
+                raise TimedOut(self.settings.time_limit, iterations=state['iterations'])
+            best_res = min([c.solution.residual for c in candidates], default=float('inf'))
+            raise SolverFailed('no candidate trajectory converged inside the joint limits',
+                               best_res, state['iterations'])
+        good.sort(key=lambda c: (not c.certified, c.cost))
+        best = good[0]
+        traj = ctx.sample(best.solution, samples)
+        boundary_error = float(max(np.abs(traj.q[0] - start[:self.model.n]).max(),
+                                   np.abs(traj.v[0] - start[self.model.n:]).max(),
+                                   np.abs(traj.q[-1] - goal[:self.model.n]).max(),
+                                   np.abs(traj.v[-1] - goal[self.model.n:]).max()))
+        return PlanResult(
+            converged=True, cost=best.cost, message=f'converged ({best.strategy})',
+            solve_time=time.monotonic() - t0, iterations=best.solution.iterations,
+            total_iterations=state['iterations'], search=search, strategy=best.strategy,
+            certified=best.certified, residual=best.solution.residual,
+            joint_names=self.model.joint_names, duration=T, cost_kind=cost,
+            interpolation_cost=ctx.interpolation_cost(), direct_cost=direct_cost,
+            boundary_error=boundary_error, limit_penalty=best.solution.mu,
+            within_limits=best.within_limits,
+            candidates=[dict(strategy=c.strategy, converged=c.solution.converged,
+                             cost=c.cost, certified=c.certified,
+                             within_limits=c.within_limits, residual=c.solution.residual)
+                        for c in candidates],
+            trajectory=traj)
+
+
+class _Context:
+    """One request's solve: the pieces the strategies share."""
+
+    def __init__(self, planner, prob, start, goal, T, shooting, stop, report, state):
+        self.planner, self.prob = planner, prob
+        self.model = planner.model
+        self.n = planner.model.n
+        self.start, self.goal, self.T = start, goal, T
+        self.shooting, self.stop, self.report, self.state = shooting, stop, report, state
+        self.N = shooting.segments
+        self.node_times = np.linspace(0.0, T, self.N + 1)[:-1]
+
+    # --- building blocks -------------------------------------------------------------------
+
+    def guess_from_motion(self, q, v, a, j, s):
+        """Node values z_k = (q, v, p_q, p_v) from a motion sampled at the node times."""
+        sysm = self.prob.system
+        Z = np.empty((self.N, 4 * self.n))
+        pq, pv = sysm.costate.map(self.N)(q.T, v.T, a.T, j.T, s)
+        Z[:, :self.n], Z[:, self.n:2 * self.n] = q, v
+        Z[:, 2 * self.n:3 * self.n] = np.array(pq).T
+        Z[:, 3 * self.n:] = np.array(pv).T
+        return Z
+
+    def newton(self, guess, s, mu, strategy, step=0):
+        def on_iteration(it, res):
+            self.state['iterations'] += 1
+            self.report(strategy, step, it, res)
+        return solve_bvp(self.prob.kernels, self.start, self.goal, self.T, guess, s=s, mu=mu,
+                         settings=self.shooting, should_stop=self.stop,
+                         on_iteration=on_iteration)
+
+    def within_limits(self, sol: BVPSolution) -> bool:
+        m = self.model
+        t = np.linspace(0.0, self.T, 8 * self.N + 1)
+        z, _ = dense_samples(self.prob.kernels, sol, t, self.shooting.substeps)
+        q = z[:, :self.n]
+        return bool(np.all(q >= m.lower - 1e-9) and np.all(q <= m.upper + 1e-9))
+
+    def candidate(self, strategy, sol) -> _Candidate:
+        cost = float(np.sum(sol.segment_cost))
+        ok = sol.converged
+        within = self.within_limits(sol) if ok else False
+        certified = no_conjugate_point(sol, self.n) if ok else False
+        if ok and within:
+            self.state['best'] = min(self.state['best'], cost)
+        return _Candidate(strategy, sol, cost, certified, within)
+
+    def penalty_scale(self) -> float:
+        """Unit of the limit-penalty weight: the interpolation's mean effort rate."""
+        if not hasattr(self, '_penalty_scale'):
+            self._penalty_scale = max(self.interpolation_cost() / self.T, 1e-6)
+        return self._penalty_scale
+
+    def enforce_limits(self, cand: _Candidate) -> _Candidate:
+        """Raise the limit penalty from a converged candidate until it stays inside."""
+        if not cand.solution.converged or cand.within_limits:
+            return cand
+        scale = self.penalty_scale()
+        sol = cand.solution
+        mu = sol.mu * 10.0 if sol.mu > 0 else scale * 1e-6
+        name = cand.strategy if cand.strategy.endswith('limit penalty') \
+            else f'{cand.strategy}+limit penalty'
+        step = 0
+        while mu <= scale * 1e6 and not self.stop():
+            step += 1
+            trial = self.newton(sol.nodes[:-1], 1.0, float(mu), name, step=step)
+            if trial.converged:
+                sol = trial
+                c = self.candidate(name, sol)
+                if c.within_limits:
+                    return c
+                mu *= 10.0
+            elif mu > sol.mu * 1.5:  # too big a jump: go back half way (in log scale)
+                mu = math.sqrt(mu * max(sol.mu, scale * 1e-7))
+                if mu < sol.mu * 1.2:
+                    break
+            else:
+                break
+        return cand
+
+    # --- strategies ------------------------------------------------------------------------
+
+    def continuation(self) -> Optional[_Candidate]:
+        """Homotopy s: 0 -> 1 from the Euclidean problem (the cubic, costates exact)."""
+        q, v, a, j = cubic_interpolation(self.start, self.goal, self.T, self.node_times)
+        guess = self.guess_from_motion(q, v, a, j, 0.0)
+        euclidean = self.prob.system.cost == 'euclidean'
+        # The limit penalty is on along the whole homotopy (it is zero away from the limits).
+        mu = 0.0 if euclidean else self.penalty_scale()
+        sol = self.newton(guess, 0.0, mu, 'continuation')
+        if not sol.converged:
+            return None
+        s, step, k = 0.0, 0.25, 0
+        while s < 1.0 and not euclidean:
+            if self.stop() or step < 1e-3:
+                return None
+            s1 = min(1.0, s + step)
+            k += 1
+            trial = self.newton(sol.nodes[:-1], s1, mu, 'continuation', step=k)
+            if trial.converged:
+                s, sol = s1, trial
+                step *= 2.0 if trial.iterations <= 4 else 1.0
+            else:
+                step *= 0.5
+        return self.enforce_limits(self.candidate('continuation', sol))
+
+    def initial_paths(self):
+        """Initial control points for the direct method: the cubic, then bumped cubics."""
+        n, T = self.n, self.T
+        spline = BSpline(self.prob.coarse_points, T)
+        tt = np.linspace(0, T, 4 * self.prob.coarse_points)
+        base = cubic_interpolation(self.start, self.goal, T, tt)[0]
+        bump = np.sin(np.pi * tt / T)[:, None] ** 2
+        paths = [('cubic', base)]
+        for j in range(n):
+            for sign in (1, -1):
+                d = np.zeros(n)
+                d[j] = sign * np.pi / 2
+                paths.append((f'bump {"+" if sign > 0 else "-"}pi/2 joint {j + 1}',
+                              base + bump * d))
+        rng = np.random.default_rng(12345)
+        while len(paths) < self.planner.settings.starts:
+            d = rng.uniform(-np.pi / 2, np.pi / 2, n)
+            paths.append((f'random bump {len(paths)}', base + bump * d))
+        paths = paths[:max(self.planner.settings.starts, 1)]
+        return [(name, spline.fit(tt, path)) for name, path in paths]
+
+    def global_candidates(self, refinements: int = 3):
+        """Direct solutions from several initial paths, refined by the indirect solver.
+
+        The direct problems carry the same limit penalty as the indirect one (weight
+        :meth:`penalty_scale`), so the costates estimated from them are consistent. Distinct
+        direct optima are refined cheapest first; refinement stops after ``refinements`` of
+        them, or once a certified solution is cheaper than every remaining direct optimum.
+        """
+        mu = self.penalty_scale()
+        direct = []
+        best_direct = float('nan')
+        for name, guess in self.initial_paths():
+            if self.stop():
+                break
+            d = self.prob.direct(self.prob.coarse_points).solve(
+                self.start, self.goal, self.T, guess=guess, s=1.0, limits=True, mu=mu,
+                should_stop=self.stop)
+            self.state['iterations'] += d.iterations
+            if d.status not in ('Solve_Succeeded', 'Solved_To_Acceptable_Level'):
+                continue
+            if not d.cost >= best_direct:  # nan-aware minimum
+                best_direct = d.cost
+            if all(abs(d.cost - other.cost) > 1e-6 * max(1.0, abs(d.cost))
+                   for _, other in direct):
+                direct.append((name, d))
+        direct.sort(key=lambda item: item[1].cost)
+        found = []
+        for name, d in direct[:refinements]:
+            if self.stop():
+                break
+            if any(c.certified and c.within_limits and c.cost <= d.cost * (1 - 1e-3)
+                   for c in found):
+                break
+            fine = self.prob.direct(self.prob.fine_points)
+            tt = np.linspace(0.0, self.T, 4 * fine.count)
+            guess_fine = BSpline(fine.count, self.T).fit(tt, d.motion(tt)[0])
+            df = fine.solve(self.start, self.goal, self.T, guess=guess_fine, s=1.0,
+                            limits=True, mu=mu, should_stop=self.stop)
+            self.state['iterations'] += df.iterations
+            if df.status in ('Solve_Succeeded', 'Solved_To_Acceptable_Level'):
+                d = df
+                best_direct = min(best_direct, d.cost)
+            q, v, a, j = d.motion(self.node_times)
+            guess_z = fit_costates(self.prob.kernels, self.guess_from_motion(q, v, a, j, 1.0),
+                                   self.goal, self.T, 1.0, mu, self.shooting)
+            strategy = f'direct[{name}]+newton'
+            sol = self.newton(guess_z, 1.0, mu, strategy)
+            found.append(self.enforce_limits(self.candidate(strategy, sol)))
+        return found, best_direct
+
+    # --- results ---------------------------------------------------------------------------
+
+    def sample(self, sol: BVPSolution, samples: int) -> Trajectory:
+        n, sysm = self.n, self.prob.system
+        t = np.linspace(0.0, self.T, samples)
+        z, cum = dense_samples(self.prob.kernels, sol, t, self.shooting.substeps)
+        field = self.prob.kernels.field.map(samples)
+        dz = np.array(field(z.T, sol.s, sol.mu)[0]).T
+        u, tau = sysm.control.map(samples)(z.T, sol.s)
+        q, v, a = z[:, :n], z[:, n:2 * n], dz[:, n:2 * n]
+        return Trajectory(t=t, q=q, v=v, a=a, tau=np.array(tau).T, u=np.array(u).T,
+                          p_q=z[:, 2 * n:3 * n], p_v=z[:, 3 * n:], cost=cum)
+
+    def interpolation_cost(self, points: int = 8) -> float:
+        """Effort of the cubic interpolation under this system's functional (Gauss quadrature)."""
+        spline = BSpline(6, self.T, degree=3)
+        tq, wq = spline.quadrature(points)
+        q, v, a, _ = cubic_interpolation(self.start, self.goal, self.T, tq)
+        L = self.prob.system.motion_cost.map(len(tq))(q.T, v.T, a.T, 1.0)[0]
+        return float(np.array(L).ravel() @ wq)
