@@ -21,7 +21,7 @@ import numpy as np
 
 from .pmp import OptimalControlSystem
 
-__all__ = ['BSpline', 'DirectSolution', 'DirectSolver', 'solve_direct', 'cubic_interpolation']
+__all__ = ['BSpline', 'DirectSolution', 'DirectSolver', 'DirectNewton', 'solve_direct', 'cubic_interpolation']
 
 
 class BSpline:
@@ -229,6 +229,150 @@ class DirectSolver:
         return DirectSolution(spline=spline, control_points=Cx, cost=effort,
                               success=bool(stats['success']), status=str(stats['return_status']),
                               iterations=int(stats['iter_count']))
+
+
+class DirectNewton:
+    r"""The same B-spline transcription, solved by a damped Newton method of its own.
+
+    The boundary states are linear constraints on the control points; they are eliminated
+    (:math:`C = C_p + Z Y`, :math:`Z` a basis of their null space), leaving an unconstrained
+    problem in :math:`Y`. The joint limits enter through the penalty :math:`\mu B(q)` only (no
+    bounds). Gradient and exact Hessian are assembled from one small SX function per quadrature
+    point (value, gradient and Hessian of the running cost in :math:`(q, \dot q, \ddot q)`),
+    using the B-spline basis' local support, so building costs milliseconds where an
+    SX-expanded IPOPT problem with 60 control points takes seconds; each step solves
+    :math:`(H + \lambda I)\delta = -g` with a Levenberg-Marquardt :math:`\lambda` that keeps the
+    matrix positive definite and the cost decreasing.
+
+    Args:
+        system: the optimal control system.
+        control_points: control points per joint.
+        quadrature_points: Gauss-Legendre points per knot interval.
+    """
+
+    def __init__(self, system: OptimalControlSystem, control_points: int = 60,
+                 quadrature_points: int = 4, max_iterations: int = 100):
+        n = system.n
+        self.system, self.n, self.count = system, n, control_points
+        self.max_iterations = max_iterations
+        unit = BSpline(control_points, 1.0)
+        tq, wq = unit.quadrature(quadrature_points)
+        self.t_unit, self.w_unit = tq, wq
+        B = np.stack([unit.basis(tq, d) for d in range(3)], axis=1)  # (P, 3, K)
+        P = len(tq)
+        support = unit.degree + 1
+        first = np.array([np.flatnonzero(np.abs(B[i]).sum(0) > 0)[0] for i in range(P)])
+        first = np.minimum(first, control_points - support)
+        self._first = first
+        self._B = B
+        self._Bl = np.stack([B[i][:, first[i]:first[i] + support] for i in range(P)])
+        ends = np.vstack([unit.basis(0.0, 0), unit.basis(0.0, 1),
+                          unit.basis(1.0, 0), unit.basis(1.0, 1)])
+        self._ends = ends
+        _, sv, Vt = np.linalg.svd(ends)
+        self._Z = Vt[4:].T  # (K, K - 4) null space of the boundary rows
+        self._Zn = np.kron(self._Z, np.eye(n))  # the same on vec(C) in row-major (k, j) order
+        q, v, a = (ca.SX.sym(x, n) for x in ('q', 'v', 'a'))
+        s, mu = ca.SX.sym('s'), ca.SX.sym('mu')
+        L = system.motion_cost(q, v, a, s)[0] + mu * system.penalty(q)
+        x = ca.vertcat(q, v, a)
+        H, g = ca.hessian(L, x)
+        point = ca.Function('point', [q, v, a, s, mu], [L, g, H])
+        value = ca.Function('value', [q, v, a, s, mu], [L])
+        self._point = point.map(P)
+        self._value = value.map(P)
+
+    def _qva(self, C, T):
+        B = self._B
+        return B[:, 0] @ C, (B[:, 1] @ C) / T, (B[:, 2] @ C) / T ** 2
+
+    def cost(self, C, T, s, mu):
+        q, v, a = self._qva(C, T)
+        L = np.array(self._value(q.T, v.T, a.T, s, mu)).ravel()
+        return T * float(L @ self.w_unit)
+
+    def _derivatives(self, C, T, s, mu):
+        n, K = self.n, self.count
+        q, v, a = self._qva(C, T)
+        L, g, H = self._point(q.T, v.T, a.T, s, mu)
+        L = np.array(L).ravel()
+        P = len(L)
+        g = np.array(g).T.reshape(P, 3, n)
+        H = np.array(H).reshape(3 * n, P, 3 * n).transpose(1, 0, 2).reshape(P, 3, n, 3, n)
+        scale = np.array([1.0, 1.0 / T, 1.0 / T ** 2])
+        wT = self.w_unit * T
+        Bs = self._B * scale[None, :, None]                       # (P, 3, K)
+        grad = np.einsum('i,iak,iaj->kj', wT, Bs, g, optimize=True)  # (K, n)
+        Bl = self._Bl * scale[None, :, None]                      # (P, 3, 6)
+        local = np.einsum('i,iak,iajbl,ibm->ikjml', wT, Bl, H, Bl, optimize=True)
+        by_first = np.zeros((K,) + local.shape[1:])
+        np.add.at(by_first, self._first, local)
+        hess = np.zeros((K, n, K, n))
+        sup = Bl.shape[2]
+        for f in np.unique(self._first):
+            hess[f:f + sup, :, f:f + sup, :] += by_first[f]
+        return T * float(L @ self.w_unit), grad, hess
+
+    def solve(self, start: np.ndarray, goal: np.ndarray, duration: float,
+              guess: Optional[np.ndarray] = None, s: float = 1.0, mu: float = 0.0,
+              should_stop: Optional[Callable[[], bool]] = None,
+              tol: float = 1e-10) -> DirectSolution:
+        """Minimise the cost over B-spline trajectories with the boundary states fixed.
+
+        Arguments as :meth:`DirectSolver.solve` (there are no hard position bounds here).
+        """
+        n, K, T = self.n, self.count, float(duration)
+        spline = BSpline(K, T)
+        R = np.vstack([start[:n], T * start[n:], goal[:n], T * goal[n:]])
+        Cp = np.linalg.lstsq(self._ends, R, rcond=None)[0]
+        Z = self._Z
+        if guess is None:
+            tt = np.linspace(0, T, 4 * K)
+            guess = spline.fit(tt, cubic_interpolation(start, goal, T, tt)[0])
+        Y = Z.T @ (guess - Cp)
+        J, G, H = self._derivatives(Cp + Z @ Y, T, s, mu)
+        lam, status, it = 1e-6, 'maximum iterations reached', 0
+        m = Y.size
+        for it in range(1, self.max_iterations + 1):
+            if should_stop is not None and should_stop():
+                status = 'User_Requested_Stop'
+                break
+            gY = (Z.T @ G).reshape(-1)
+            Hf = H.reshape(K * n, K * n)
+            HY = self._Zn.T @ Hf @ self._Zn
+            if np.linalg.norm(gY, np.inf) <= tol * max(1.0, abs(J)):
+                status = 'Solve_Succeeded'
+                break
+            accepted = False
+            while lam < 1e12:
+                try:
+                    Lc = np.linalg.cholesky(HY + lam * np.eye(m) * max(1.0, np.abs(HY).max()))
+                except np.linalg.LinAlgError:
+                    lam *= 10.0
+                    continue
+                d = -np.linalg.solve(Lc.T, np.linalg.solve(Lc, gY))
+                Yn = Y + d.reshape(Y.shape)
+                Jn = self.cost(Cp + Z @ Yn, T, s, mu)
+                if np.isfinite(Jn) and Jn <= J + 1e-4 * (gY @ d):
+                    accepted = True
+                    lam = max(lam / 10.0, 1e-12)
+                    break
+                lam *= 10.0
+            if not accepted:
+                status = 'Solve_Succeeded' if np.linalg.norm(gY, np.inf) <= 1e-6 * max(
+                    1.0, abs(J)) else 'no descent direction'
+                break
+            converged_step = abs(J - Jn) <= 1e-14 * max(1.0, abs(J))
+            Y = Yn
+            J, G, H = self._derivatives(Cp + Z @ Y, T, s, mu)
+            if converged_step:
+                status = 'Solve_Succeeded'
+                break
+        C = Cp + Z @ Y
+        effort = self.cost(C, T, s, 0.0)
+        return DirectSolution(spline=spline, control_points=C, cost=effort,
+                              success=status == 'Solve_Succeeded', status=status,
+                              iterations=it)
 
 
 def solve_direct(system: OptimalControlSystem, start: np.ndarray, goal: np.ndarray,

@@ -31,7 +31,7 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from .direct import BSpline, DirectSolver, cubic_interpolation
+from .direct import BSpline, DirectNewton, cubic_interpolation
 from .exceptions import Cancelled, InvalidRequest, NotWithinLimits, SolverFailed, TimedOut
 from .model import RobotModel
 from .pmp import COSTS, OptimalControlSystem
@@ -173,10 +173,10 @@ class _Problem:
         self.coarse_points = settings.control_points
         self.fine_points = settings.refine_control_points
 
-    def direct(self, control_points: int) -> DirectSolver:
+    def direct(self, control_points: int) -> DirectNewton:
         """The direct solver with this many control points (built on first use)."""
         if control_points not in self._direct:
-            self._direct[control_points] = DirectSolver(self.system, control_points)
+            self._direct[control_points] = DirectNewton(self.system, control_points)
         return self._direct[control_points]
 
 
@@ -467,10 +467,10 @@ class _Context:
             if self.stop():
                 break
             d = self.prob.direct(self.prob.coarse_points).solve(
-                self.start, self.goal, self.T, guess=guess, s=1.0, limits=True, mu=mu,
+                self.start, self.goal, self.T, guess=guess, s=1.0, mu=mu,
                 should_stop=self.stop)
             self.state['iterations'] += d.iterations
-            if d.status not in ('Solve_Succeeded', 'Solved_To_Acceptable_Level'):
+            if not d.success:
                 continue
             if not d.cost >= best_direct:  # nan-aware minimum
                 best_direct = d.cost
@@ -489,9 +489,9 @@ class _Context:
             tt = np.linspace(0.0, self.T, 4 * fine.count)
             guess_fine = BSpline(fine.count, self.T).fit(tt, d.motion(tt)[0])
             df = fine.solve(self.start, self.goal, self.T, guess=guess_fine, s=1.0,
-                            limits=True, mu=mu, should_stop=self.stop)
+                            mu=mu, should_stop=self.stop)
             self.state['iterations'] += df.iterations
-            if df.status in ('Solve_Succeeded', 'Solved_To_Acceptable_Level'):
+            if df.success:
                 d = df
                 best_direct = min(best_direct, d.cost)
             q, v, a, j = d.motion(self.node_times)
