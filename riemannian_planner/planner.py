@@ -40,7 +40,7 @@ from .shooting import (BVPSolution, ShootingKernels, ShootingSettings, dense_sam
                        fit_costates, solve_bvp)
 
 __all__ = ['PlannerSettings', 'PlanRequest', 'Planner', 'SEARCH_MODES',
-           'no_conjugate_point']
+           'no_conjugate_point', 'plan_shortest', 'exceeded_limits']
 
 _log = logging.getLogger(__name__)
 _log.addHandler(logging.NullHandler())
@@ -322,6 +322,81 @@ class Planner:
                              within_limits=c.within_limits, residual=c.solution.residual)
                         for c in candidates],
             trajectory=traj)
+
+
+def exceeded_limits(result: PlanResult, model: RobotModel) -> list:
+    """Names of the URDF velocity and effort limits the trajectory exceeds."""
+    traj = result.trajectory
+    out = []
+    for k, name in enumerate(model.joint_names):
+        if np.max(np.abs(traj.v[:, k])) > model.velocity_limit[k] * (1 + 1e-9):
+            out.append(f'{name} velocity')
+        if np.max(np.abs(traj.tau[:, k])) > model.effort_limit[k] * (1 + 1e-9):
+            out.append(f'{name} effort')
+    return out
+
+
+def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: float,
+                  tolerance: float = 0.05,
+                  should_stop: Optional[Callable[[], bool]] = None,
+                  feedback: Optional[Callable[[dict], None]] = None) -> PlanResult:
+    """The shortest duration (to ``tolerance``, relative) whose plan respects the URDF limits.
+
+    Feasible means: the plan converges and no sample exceeds a velocity or effort limit. The
+    search brackets from ``default_duration`` (halving or doubling) and bisects. Without any
+    finite velocity or effort limit the default duration is planned.
+    """
+    m = planner.model
+    if not (np.any(np.isfinite(m.velocity_limit)) or np.any(np.isfinite(m.effort_limit))):
+        return planner.plan(dataclasses.replace(request, duration=default_duration),
+                            should_stop, feedback)
+    tried = {}
+
+    def attempt(T):
+        try:
+            r = planner.plan(dataclasses.replace(request, duration=T), should_stop, feedback)
+        except (SolverFailed, InvalidRequest) as exc:
+            if isinstance(exc, (TimedOut,)) or isinstance(exc, InvalidRequest) and \
+                    'duration' not in str(exc):
+                raise
+            tried[T] = None
+            return None
+        tried[T] = r if not exceeded_limits(r, m) else None
+        return tried[T]
+
+    T = float(default_duration)
+    best = attempt(T)
+    lo, hi = (None, T) if best is not None else (T, None)
+    while best is not None and lo is None:
+        T /= 2
+        if T < 1e-2:
+            lo = T
+            break
+        r = attempt(T)
+        if r is None:
+            lo = T
+        else:
+            best, hi = r, T
+    while best is None:
+        T *= 2
+        if T > planner.settings.max_duration:
+            raise SolverFailed(f'no duration up to {planner.settings.max_duration} s respects '
+                               'the velocity and effort limits')
+        best = attempt(T)
+        if best is None:
+            lo = T
+        else:
+            hi = T
+    while (hi - lo) > tolerance * hi:
+        mid = 0.5 * (lo + hi)
+        r = attempt(mid)
+        if r is None:
+            lo = mid
+        else:
+            best, hi = r, mid
+    best.message += f'; shortest duration within the URDF limits: {best.duration:.4g} s ' \
+                    f'(tolerance {tolerance:.0%})'
+    return best
 
 
 class _Context:

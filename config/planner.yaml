@@ -1,0 +1,35 @@
+# Parameters of riemannian_planner_node (descriptions: riemannian_planner/config.py, or the
+# node's parameter descriptors). Lists with one empty string / one 0.0 mean "none".
+riemannian_planner:
+  ros__parameters:
+    urdf_path: ''                 # '' with no robot_description: the bundled UR5
+    robot_description: ''
+    robot_description_timeout: 2.0
+    # The paper's UR5 set-up: the first three joints move, the wrist is locked at 0.1 rad.
+    planning_joints: [shoulder_pan_joint, shoulder_lift_joint, elbow_joint]
+    locked_joint_names: [wrist_1_joint, wrist_2_joint, wrist_3_joint]
+    locked_joint_positions: [0.1, 0.1, 0.1]
+    cost: torque                  # torque | acceleration | euclidean
+    search: global                # global | local
+    cometric: [0.0]               # row-major n*n; [0.0] = identity
+    gravity: [0.0, 0.0, -9.81]
+    joint_friction: true          # URDF <dynamics damping>, overridden below
+    joint_friction_names: ['']
+    joint_friction_values: [0.0]
+    frame_drag_frame: ''          # e.g. tool0
+    frame_drag_linear: 0.0
+    frame_drag_angular: 0.0
+    limit_names: ['']             # narrow URDF position limits, e.g. to stay above a table
+    limit_lower: [0.0]
+    limit_upper: [0.0]
+    default_duration: 2.0
+    duration_tolerance: 0.05
+    time_limit: 30.0
+    samples: 101
+    segments: 20
+    starts: 8
+    publish_effort: false
+    joint_states_timeout: 1.0
+    max_queue: 16
+    log_dir: ''                   # '' = $ROS_HOME/riemannian_planner
+    log_max_bytes: 100000000

@@ -1,0 +1,160 @@
+"""``riemannian-plan``: plan one optimal trajectory from the command line (no ROS needed)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Optional, Sequence
+
+
+from .exceptions import PlannerError
+from .model import FrameDrag, RobotModel, bundled_urdf
+from .planner import PlannerSettings, PlanRequest, Planner
+
+__all__ = ['main', 'build_parser', 'plan_from_args']
+
+
+def _floats(text: str):
+    try:
+        return [float(x) for x in text.split(',') if x.strip() != '']
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected comma-separated numbers, got {text!r}')
+
+
+def _assignments(text: str):
+    """'a=1,b=2' -> {'a': '1', 'b': '2'}."""
+    out = {}
+    for item in text.split(','):
+        if not item.strip():
+            continue
+        if '=' not in item:
+            raise argparse.ArgumentTypeError(f'expected name=value pairs, got {item!r}')
+        k, v = item.split('=', 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog='riemannian-plan',
+        description='Plan an optimal trajectory (Pontryagin optimal spline equation, solved by '
+                    'multiple shooting) for a robot arm described by a URDF. Angles in rad, '
+                    'prismatic positions in m, times in s.')
+    p.add_argument('--urdf', default=None,
+                   help='URDF file (default: the bundled UR5; "two_link" or "ur5" name a '
+                        'bundled robot)')
+    p.add_argument('--start', type=_floats, required=True,
+                   help='start positions q0 [rad], comma-separated, in --joints order')
+    p.add_argument('--goal', type=_floats, required=True,
+                   help='goal positions qT [rad], comma-separated')
+    p.add_argument('--duration', type=float, required=True, help='duration T [s], > 0')
+    p.add_argument('--joints', default=None,
+                   help='planning joints, comma-separated (default: every movable joint)')
+    p.add_argument('--lock', type=_assignments, default={},
+                   help='positions of the joints not planned, j=val,.. [rad] (default 0)')
+    p.add_argument('--start-vel', type=_floats, default=None,
+                   help='start velocities v0 [rad/s] (default 0)')
+    p.add_argument('--goal-vel', type=_floats, default=None,
+                   help='goal velocities vT [rad/s] (default 0)')
+    p.add_argument('--cost', choices=('torque', 'acceleration', 'euclidean'), default='torque',
+                   help='cost functional: torque (int tau^T C tau dt [N^2 m^2 s]), '
+                        'acceleration (int |u|_M^2 dt) or euclidean (int |q\'\'|^2 dt, the '
+                        'cubic interpolation)')
+    g = p.add_mutually_exclusive_group()
+    g.add_argument('--gravity', type=_floats, default=None,
+                   help='gravity vector gx,gy,gz [m/s^2] (default 0,0,-9.81)')
+    g.add_argument('--no-gravity', action='store_true', help='plan without gravity')
+    p.add_argument('--friction', default=None,
+                   help='joint viscous friction [N m s/rad]: one number for every joint, or '
+                        'j=d,.. per joint (default: the URDF <dynamics damping>)')
+    p.add_argument('--no-friction', action='store_true', help='plan without joint friction')
+    p.add_argument('--frame-drag', default=None,
+                   help='drag at a frame, FRAME=c_lin[,c_ang] (c_lin [N s/m], c_ang '
+                        '[N m s/rad])')
+    p.add_argument('--search', choices=('global', 'local'), default='global',
+                   help='global: lowest-cost solution over several homotopy classes; local: '
+                        'continuation from the Euclidean interpolation')
+    p.add_argument('--limits', type=_assignments, default={},
+                   help='narrow the URDF position limits, j=lo:hi,.. [rad]')
+    p.add_argument('--samples', type=int, default=101, help='number of output samples')
+    p.add_argument('--time-limit', type=float, default=120.0, help='solver time limit [s]')
+    p.add_argument('--output', default=None, help='write the result as JSON to this file')
+    p.add_argument('--plot', default=None, help='write a summary figure (PNG) to this file')
+    return p
+
+
+def _model_from_args(args) -> RobotModel:
+    urdf = args.urdf or bundled_urdf('ur5')
+    if urdf in ('ur5', 'two_link'):
+        urdf = bundled_urdf(urdf)
+    joints = [j.strip() for j in args.joints.split(',')] if args.joints else None
+    locked = {k: float(v) for k, v in args.lock.items()}
+    gravity = (0.0, 0.0, 0.0) if args.no_gravity else (args.gravity or (0.0, 0.0, -9.81))
+    if len(gravity) != 3:
+        raise PlannerError('--gravity takes three numbers gx,gy,gz')
+    friction = None
+    if args.friction is not None:
+        if '=' in args.friction:
+            friction = {k: float(v) for k, v in _assignments(args.friction).items()}
+        else:
+            friction = float(args.friction)
+    drag = None
+    if args.frame_drag:
+        frame, _, coeffs = args.frame_drag.partition('=')
+        c = _floats(coeffs)
+        if not frame or not 1 <= len(c) <= 2:
+            raise PlannerError('--frame-drag takes FRAME=c_lin[,c_ang]')
+        drag = FrameDrag(frame, c[0], c[1] if len(c) > 1 else 0.0)
+    limits = {}
+    for name, rng in args.limits.items():
+        lo, sep, hi = rng.partition(':')
+        if not sep:
+            raise PlannerError(f'--limits {name}={rng}: expected lo:hi')
+        limits[name] = (float(lo), float(hi))
+    return RobotModel(urdf, joints=joints, locked=locked, gravity=gravity, friction=friction,
+                      frame_drag=drag, limits=limits)
+
+
+def plan_from_args(args):
+    """Build the model and planner from parsed arguments and plan. Returns (model, result)."""
+    model = _model_from_args(args)
+    settings = PlannerSettings(cost=args.cost, search=args.search, gravity=not args.no_gravity,
+                               joint_friction=not args.no_friction,
+                               frame_drag=args.frame_drag is not None,
+                               time_limit=args.time_limit, samples=args.samples)
+    planner = Planner(model, settings)
+    request = PlanRequest(q0=args.start, qT=args.goal, duration=args.duration,
+                          v0=args.start_vel, vT=args.goal_vel)
+    return model, planner.plan(request)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        model, result = plan_from_args(args)
+    except PlannerError as exc:
+        payload = {'converged': False, 'message': str(exc), 'error': type(exc).__name__}
+        if args.output:
+            with open(args.output, 'w', encoding='utf-8') as f:
+                json.dump(payload, f, indent=1)
+        print(f'riemannian-plan: {exc}', file=sys.stderr)
+        return 1
+    d = result.to_dict()
+    if args.output:
+        with open(args.output, 'w', encoding='utf-8') as f:
+            json.dump(d, f)
+    if args.plot:
+        from .figures import plan_summary
+        plan_summary(result, model, args.plot)
+    print(f'converged: {result.converged}  cost: {result.cost:.6g}  '
+          f'(interpolation {result.interpolation_cost:.6g})  strategy: {result.strategy}  '
+          f'certified: {result.certified}  solve time: {result.solve_time:.3f} s  '
+          f'iterations: {result.iterations}  residual: {result.residual:.2e}')
+    if args.output:
+        print(f'wrote {args.output}')
+    return 0 if result.converged else 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,185 @@
+"""The node's configuration: its parameters, declared in one table, as one frozen object.
+
+No ROS types here: the node reads its parameters into :class:`NodeConfig`, and everything below
+the node (model, planner) sees only this object.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Optional, Tuple
+
+from .exceptions import InvalidRequest
+from .model import FrameDrag
+from .planner import SEARCH_MODES, PlannerSettings
+from .pmp import COSTS
+
+__all__ = ['PARAMETERS', 'NodeConfig', 'RUNTIME_PARAMETERS']
+
+# name: (default, description, read_only, (min, max) or None)
+# read_only parameters change the model or the symbolic functions (a rebuild): restart to change.
+PARAMETERS = {
+    'urdf_path': ('', 'URDF file used when neither the robot_description parameter nor the '
+                      'robot_description topic gives one; empty: the bundled UR5', True, None),
+    'robot_description': ('', 'URDF XML text (as robot_state_publisher takes it)', True, None),
+    'robot_description_timeout': (2.0, 'how long to wait for the robot_description topic at '
+                                       'start [s]', True, (0.0, 60.0)),
+    'planning_joints': ([''], 'planning joints in the order of the trajectory; [""]: every '
+                              'movable joint', True, None),
+    'locked_joint_names': ([''], 'joints held fixed (not planned)', True, None),
+    'locked_joint_positions': ([0.0], 'their positions [rad or m], same order', True, None),
+    'cost': ('torque', 'default cost: torque, acceleration or euclidean', False, None),
+    'search': ('global', 'default search mode: global or local', False, None),
+    'cometric': ([0.0], 'actuation cometric C, row-major n*n; [0.0]: identity', True, None),
+    'gravity': ([0.0, 0.0, -9.81], 'gravity vector in the world frame [m/s^2]', True, None),
+    'joint_friction': (True, 'include joint viscous friction', True, None),
+    'joint_friction_names': ([''], 'joints whose friction overrides the URDF damping', True,
+                             None),
+    'joint_friction_values': ([0.0], 'their viscous friction [N m s/rad]', True, None),
+    'frame_drag_frame': ('', 'frame with viscous drag; empty: none', True, None),
+    'frame_drag_linear': (0.0, 'linear drag coefficient at that frame [N s/m]', True,
+                          (0.0, 1e6)),
+    'frame_drag_angular': (0.0, 'angular drag coefficient [N m s/rad]', True, (0.0, 1e6)),
+    'limit_names': ([''], 'joints whose position limits are narrowed', True, None),
+    'limit_lower': ([0.0], 'their lower limits [rad or m]', True, None),
+    'limit_upper': ([0.0], 'their upper limits [rad or m]', True, None),
+    'default_duration': (2.0, 'duration used when a request gives 0 and the URDF has no '
+                              'velocity or effort limits [s]', False, (0.01, 600.0)),
+    'duration_tolerance': (0.05, 'relative tolerance of the shortest feasible duration', False,
+                           (0.001, 0.5)),
+    'time_limit': (30.0, 'wall-clock limit of one plan [s]', False, (0.01, 3600.0)),
+    'samples': (101, 'points of a returned trajectory', False, (2, 10000)),
+    'segments': (20, 'multiple-shooting segments (at least; more for long durations)', True,
+                 (1, 1000)),
+    'starts': (8, 'initial paths tried by the global search', False, (0, 64)),
+    'publish_effort': (False, 'fill effort in trajectories published on ~/trajectory', False,
+                       None),
+    'joint_states_timeout': (1.0, 'an empty start uses /joint_states no older than this [s]',
+                             False, (0.0, 3600.0)),
+    'max_queue': (16, 'planning requests that may wait while one is planned; more are '
+                      'answered busy', False, (0, 1000)),
+    'log_dir': ('', 'folder of the MCAP plan logs; empty: $ROS_HOME/riemannian_planner '
+                    '(~/.ros/riemannian_planner)', True, None),
+    'log_max_bytes': (100_000_000, 'size at which a log file is closed and a new one started',
+                      True, (10_000, 10_000_000_000)),
+}
+
+RUNTIME_PARAMETERS = tuple(k for k, v in PARAMETERS.items() if not v[2])
+
+
+def _clean(names):
+    return [x for x in names if x != '']
+
+
+@dataclasses.dataclass(frozen=True)
+class NodeConfig:
+    """All parameters of the node, validated."""
+
+    urdf_path: str = ''
+    robot_description: str = ''
+    robot_description_timeout: float = 2.0
+    planning_joints: Tuple[str, ...] = ()
+    locked: Tuple[Tuple[str, float], ...] = ()
+    cost: str = 'torque'
+    search: str = 'global'
+    cometric: Optional[Tuple[float, ...]] = None
+    gravity: Tuple[float, float, float] = (0.0, 0.0, -9.81)
+    joint_friction: bool = True
+    friction: Tuple[Tuple[str, float], ...] = ()
+    frame_drag: Optional[FrameDrag] = None
+    limits: Tuple[Tuple[str, float, float], ...] = ()
+    default_duration: float = 2.0
+    duration_tolerance: float = 0.05
+    time_limit: float = 30.0
+    samples: int = 101
+    segments: int = 20
+    starts: int = 8
+    publish_effort: bool = False
+    joint_states_timeout: float = 1.0
+    max_queue: int = 16
+    log_dir: str = ''
+    log_max_bytes: int = 100_000_000
+
+    @classmethod
+    def from_parameters(cls, p: dict) -> 'NodeConfig':
+        """Build from a {name: value} dict of the node's parameters. Raises InvalidRequest."""
+        locked_names = _clean(p['locked_joint_names'])
+        locked_pos = list(p['locked_joint_positions'])[:len(locked_names)]
+        if len(locked_pos) != len(locked_names):
+            raise InvalidRequest('locked_joint_positions needs one value per locked joint name')
+        fr_names = _clean(p['joint_friction_names'])
+        fr_vals = list(p['joint_friction_values'])[:len(fr_names)]
+        if len(fr_vals) != len(fr_names):
+            raise InvalidRequest('joint_friction_values needs one value per name')
+        lim_names = _clean(p['limit_names'])
+        lo, hi = list(p['limit_lower']), list(p['limit_upper'])
+        if len(lo) < len(lim_names) or len(hi) < len(lim_names):
+            raise InvalidRequest('limit_lower and limit_upper need one value per limit name')
+        cometric = list(p['cometric'])
+        if cometric == [0.0] or not cometric:
+            cometric = None
+        else:
+            n = int(round(math.sqrt(len(cometric))))
+            if n * n != len(cometric):
+                raise InvalidRequest('cometric must have n*n entries (row-major)')
+        gravity = tuple(float(x) for x in p['gravity'])
+        if len(gravity) != 3:
+            raise InvalidRequest('gravity must have three entries')
+        drag = None
+        if p['frame_drag_frame']:
+            drag = FrameDrag(p['frame_drag_frame'], float(p['frame_drag_linear']),
+                             float(p['frame_drag_angular']))
+        cfg = cls(
+            urdf_path=p['urdf_path'], robot_description=p['robot_description'],
+            robot_description_timeout=float(p['robot_description_timeout']),
+            planning_joints=tuple(_clean(p['planning_joints'])),
+            locked=tuple(zip(locked_names, map(float, locked_pos))),
+            cost=p['cost'], search=p['search'],
+            cometric=None if cometric is None else tuple(map(float, cometric)),
+            gravity=gravity, joint_friction=bool(p['joint_friction']),
+            friction=tuple(zip(fr_names, map(float, fr_vals))), frame_drag=drag,
+            limits=tuple((n, float(a), float(b)) for n, a, b in zip(lim_names, lo, hi)),
+            default_duration=float(p['default_duration']),
+            duration_tolerance=float(p['duration_tolerance']),
+            time_limit=float(p['time_limit']), samples=int(p['samples']),
+            segments=int(p['segments']), starts=int(p['starts']),
+            publish_effort=bool(p['publish_effort']),
+            joint_states_timeout=float(p['joint_states_timeout']),
+            max_queue=int(p['max_queue']), log_dir=p['log_dir'],
+            log_max_bytes=int(p['log_max_bytes']))
+        cfg.validate()
+        return cfg
+
+    def validate(self):
+        if self.cost not in COSTS:
+            raise InvalidRequest(f'cost must be one of {", ".join(COSTS)}, not {self.cost!r}')
+        if self.search not in SEARCH_MODES:
+            raise InvalidRequest(f'search must be global or local, not {self.search!r}')
+
+    @property
+    def resolved_log_dir(self) -> str:
+        if self.log_dir:
+            return os.path.expanduser(self.log_dir)
+        home = os.environ.get('ROS_HOME', os.path.join(os.path.expanduser('~'), '.ros'))
+        return os.path.join(home, 'riemannian_planner')
+
+    def model_kwargs(self) -> dict:
+        friction = dict(self.friction) if self.friction else None
+        return dict(joints=list(self.planning_joints) or None, locked=dict(self.locked),
+                    gravity=self.gravity, friction=friction, frame_drag=self.frame_drag,
+                    limits={n: (a, b) for n, a, b in self.limits})
+
+    def planner_settings(self, n: int) -> PlannerSettings:
+        cometric = None
+        if self.cometric is not None:
+            if len(self.cometric) != n * n:
+                raise InvalidRequest(f'cometric has {len(self.cometric)} entries; the model '
+                                     f'has {n} planning joints ({n * n} needed)')
+            cometric = tuple(tuple(self.cometric[i * n:(i + 1) * n]) for i in range(n))
+        return PlannerSettings(cost=self.cost, search=self.search, cometric=cometric,
+                               gravity=any(g != 0 for g in self.gravity),
+                               joint_friction=self.joint_friction,
+                               frame_drag=self.frame_drag is not None,
+                               segments=self.segments, time_limit=self.time_limit,
+                               samples=self.samples, starts=self.starts)

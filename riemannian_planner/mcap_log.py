@@ -1,0 +1,395 @@
+"""The plan log: ROS 2 messages in MCAP files that rosbag2, Foxglove and rosbags read.
+
+Layout of a file (one per node run, rotated by size):
+
+* profile ``ros2``; schemas ``ros2msg`` (the complete .msg text with every dependency after a line
+  of 80 ``=`` and ``MSG: pkg/msg/Name``), messages CDR as rclpy serialises them;
+* channel metadata ``offered_qos_profiles`` (and ``topic_type_hash`` where the interface
+  package ships it);
+* service traffic as Jazzy's service introspection records it: ``<service>/_service_event``
+  topics of type ``riemannian_planner_interfaces/srv/PlanTrajectory_Event``, one event with the
+  request (REQUEST_RECEIVED) and one with the response (RESPONSE_SENT) per call;
+* the inputs that triggered topic plans (``/joint_states``, ``~/goal``) and the published
+  trajectories and statuses on their own topics;
+* the ``rosbag2`` metadata record when the file is closed.
+
+Crash safety: messages are written unchunked and the file is flushed and fsync'ed after every
+plan, so a killed node loses at most the plan in flight and what is on disk stays readable
+(readers fall back to a linear scan when the summary is missing). Files are created exclusively
+and never overwritten. Write failures (full or read-only disk) are reported once; logging resumes
+on a new file when writing works again.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import logging
+import os
+import sys
+import threading
+import time
+from typing import Callable, Dict, Optional
+
+from mcap.writer import Writer
+
+__all__ = ['PlanLog', 'message_definition', 'QOS_RELIABLE', 'QOS_TRANSIENT_LOCAL']
+
+_log = logging.getLogger(__name__)
+_log.addHandler(logging.NullHandler())
+
+_PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
+               'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
+
+_QOS = """- history: 3
+  depth: 0
+  reliability: {reliability}
+  durability: {durability}
+  deadline:
+    sec: 9223372036
+    nsec: 854775807
+  lifespan:
+    sec: 9223372036
+    nsec: 854775807
+  liveliness: 1
+  liveliness_lease_duration:
+    sec: 9223372036
+    nsec: 854775807
+  avoid_ros_namespace_conventions: false"""
+QOS_RELIABLE = _QOS.format(reliability=1, durability=2)
+QOS_TRANSIENT_LOCAL = _QOS.format(reliability=1, durability=1)
+
+
+def _share_dirs():
+    dirs = []
+    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+        if prefix:
+            dirs.append(os.path.join(prefix, 'share'))
+    dirs.append(os.path.join(sys.prefix, 'share'))
+    return dirs
+
+
+def _interface_file(pkg: str, kind: str, name: str) -> str:
+    for share in _share_dirs():
+        path = os.path.join(share, pkg, kind, f'{name}.{kind}')
+        if os.path.isfile(path):
+            return path
+    raise FileNotFoundError(f'interface {pkg}/{kind}/{name} not found in {_share_dirs()}')
+
+
+def _own_text(type_name: str) -> str:
+    """The .msg text of a type; service parts and events are cut from the .srv."""
+    pkg, kind, name = type_name.split('/')
+    if kind == 'msg':
+        with open(_interface_file(pkg, 'msg', name), encoding='utf-8') as f:
+            return f.read()
+    base, _, part = name.rpartition('_')
+    if kind != 'srv' or part not in ('Request', 'Response', 'Event'):
+        raise ValueError(f'unsupported interface type {type_name}')
+    if part == 'Event':
+        return (f'service_msgs/ServiceEventInfo info\n{base}_Request[<=1] request\n'
+                f'{base}_Response[<=1] response\n')
+    with open(_interface_file(pkg, 'srv', base), encoding='utf-8') as f:
+        request, _, response = f.read().partition('\n---')
+    return request.strip('\n') + '\n' if part == 'Request' else response.strip('\n') + '\n'
+
+
+def _dependencies(type_name: str, text: str):
+    pkg, kind, _ = type_name.split('/')
+    out = []
+    for line in text.splitlines():
+        line = line.split('#', 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        if len(parts) < 2 or '=' in parts[1]:  # a constant
+            continue
+        ftype = parts[0].split('[', 1)[0].split('<=', 1)[0]
+        if ftype in _PRIMITIVES:
+            continue
+        if ftype == 'Header':
+            out.append('std_msgs/msg/Header')
+        elif '/' in ftype:
+            fpkg, fname = ftype.split('/')[0], ftype.split('/')[-1]
+            out.append(f'{fpkg}/msg/{fname}')
+        elif kind == 'srv' and ftype.endswith(('_Request', '_Response')):
+            out.append(f'{pkg}/srv/{ftype}')  # the parts of a service event
+        else:
+            out.append(f'{pkg}/msg/{ftype}')
+    return out
+
+
+def message_definition(type_name: str) -> str:
+    """The complete ``ros2msg`` definition of a type (``pkg/msg/Name`` or ``pkg/srv/Name_X``)."""
+    main = _own_text(type_name)
+    seen, order, stack = {type_name}, [], list(reversed(_dependencies(type_name, main)))
+    while stack:
+        dep = stack.pop()
+        if dep in seen:
+            continue
+        seen.add(dep)
+        text = _own_text(dep)
+        order.append((dep, text))
+        stack.extend(reversed(_dependencies(dep, text)))
+    parts = [main.rstrip('\n')]
+    for dep, text in order:
+        parts.append('=' * 80 + f'\nMSG: {dep}\n' + text.rstrip('\n'))
+    return '\n'.join(parts) + '\n'
+
+
+def _type_hash(type_name: str) -> Optional[str]:
+    pkg, kind, name = type_name.split('/')
+    base = name.rpartition('_')[0] if kind == 'srv' else name
+    try:
+        with open(_interface_file(pkg, kind, base).rsplit('.', 1)[0] + '.json',
+                  encoding='utf-8') as f:
+            for entry in json.load(f)['type_hashes']:
+                if entry['type_name'] == type_name:
+                    return entry['hash_string']
+    except (OSError, KeyError, ValueError):
+        return None
+    return None
+
+
+class CdrSerializer:
+    """rclpy message -> CDR bytes, through rosbags' CDR serializer.
+
+    ``rclpy.serialization.serialize_message`` of this distribution returns buffers longer than
+    their CDR content for some types (``sensor_msgs/JointState`` gets 8 trailing bytes of
+    uninitialised memory), which strict readers (rosbags) reject. The message is converted field
+    by field to rosbags' dataclass of the same type (registered from the same ``ros2msg`` text
+    the file carries) and serialised there; the tests check that rclpy deserialises the result.
+    """
+
+    def __init__(self):
+        from rosbags.typesys import Stores, get_typestore
+        self._store = get_typestore(Stores.ROS2_JAZZY)
+        self._known = set(self._store.types)
+
+    @staticmethod
+    def _rosbags_name(type_name: str) -> str:
+        """rosbags names service parts 'pkg/srv/msg/Name' where ROS says 'pkg/srv/Name'."""
+        pkg, kind, name = type_name.split('/')
+        return type_name if kind == 'msg' else f'{pkg}/{kind}/msg/{name}'
+
+    def _ensure(self, type_name: str) -> str:
+        key = self._rosbags_name(type_name)
+        if key not in self._known:
+            from rosbags.typesys import get_types_from_msg
+            self._store.register(get_types_from_msg(message_definition(type_name), type_name))
+            self._known = set(self._store.types)
+        return key
+
+    def _convert(self, msg, type_name: str):
+        import numpy as np
+        from rosidl_parser import definition as d
+        cls = self._store.types[self._ensure(type_name)]
+        fields = {}
+        for name, slot in zip(msg.get_fields_and_field_types(), msg.SLOT_TYPES):
+            value = getattr(msg, name)
+            if isinstance(slot, d.NamespacedType):
+                fields[name] = self._convert(value, '/'.join(slot.namespaces + [slot.name]))
+            elif isinstance(slot, d.AbstractNestedType):  # sequences and arrays
+                inner = slot.value_type
+                if isinstance(inner, d.NamespacedType):
+                    tname = '/'.join(inner.namespaces + [inner.name])
+                    fields[name] = [self._convert(v, tname) for v in value]
+                elif isinstance(inner, d.BasicType):
+                    if inner.typename == 'char' and isinstance(value, (list, tuple)) and \
+                            value and isinstance(value[0], (str, bytes)):
+                        value = [ord(c) if isinstance(c, str) else c[0] for c in value]
+                    fields[name] = np.asarray(value, dtype=_NUMPY[inner.typename])
+                else:  # strings
+                    fields[name] = list(value)
+            else:
+                fields[name] = value
+        return cls(**fields)
+
+    def __call__(self, msg, type_name: str) -> bytes:
+        return bytes(self._store.serialize_cdr(self._convert(msg, type_name),
+                                               self._rosbags_name(type_name)))
+
+
+_NUMPY = {'double': 'float64', 'float': 'float32', 'int8': 'int8', 'uint8': 'uint8',
+          'int16': 'int16', 'uint16': 'uint16', 'int32': 'int32', 'uint32': 'uint32',
+          'int64': 'int64', 'uint64': 'uint64', 'boolean': 'bool', 'octet': 'uint8',
+          'char': 'uint8'}
+
+
+class PlanLog:
+    """Writes the node's plans to MCAP files in ``log_dir``.
+
+    Args:
+        log_dir: folder of the files (created).
+        prefix: file name prefix (the node name).
+        max_bytes: a file larger than this is closed and a new one started.
+        serialize: (msg, type_name) -> CDR bytes; default :class:`CdrSerializer`.
+        report: called with a message when logging stops or resumes (the node logs it).
+    """
+
+    def __init__(self, log_dir: str, prefix: str, max_bytes: int,
+                 serialize: Optional[Callable[[object, str], bytes]] = None,
+                 report: Callable[[str], None] = lambda m: _log.warning(m)):
+        self.log_dir = os.path.abspath(os.path.expanduser(log_dir))
+        self.prefix = prefix
+        self.max_bytes = int(max_bytes)
+        self._serialize = serialize or CdrSerializer()
+        self._report = report
+        self._lock = threading.Lock()
+        self._index = 0
+        self._run = datetime.datetime.now().strftime('%Y%m%d-%H%M%S') + f'_{os.getpid()}'
+        self._file = None
+        self._writer = None
+        self.path: Optional[str] = None
+        self.paths = []
+        self.failed = False
+        self._retry_at = 0.0
+        self._reset_counts()
+
+    def _reset_counts(self):
+        self._schemas: Dict[str, int] = {}
+        self._channels: Dict[str, int] = {}
+        self._counts: Dict[str, int] = {}
+        self._types: Dict[str, str] = {}
+        self._qos: Dict[str, str] = {}
+        self._first_ns = None
+        self._last_ns = None
+
+    # --- files -----------------------------------------------------------------------------
+
+    def _open(self):
+        os.makedirs(self.log_dir, exist_ok=True)
+        while True:
+            self._index += 1
+            path = os.path.join(self.log_dir, f'{self.prefix}_{self._run}_{self._index}.mcap')
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+                break
+            except FileExistsError:
+                continue
+        self._file = os.fdopen(fd, 'wb')
+        self._writer = Writer(self._file, use_chunking=False, use_summary_offsets=True,
+                              enable_crcs=True)
+        self._writer.start(profile='ros2', library='riemannian_planner')
+        self._reset_counts()
+        self.path = path
+        self.paths.append(path)
+
+    def _close_current(self):
+        if self._writer is None:
+            return
+        try:
+            self._writer.add_metadata('rosbag2', {
+                'serialized_metadata': self._bag_metadata(), 'ROS_DISTRO': 'jazzy'})
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        finally:
+            self._file.close()
+            self._writer = None
+            self._file = None
+
+    def _bag_metadata(self) -> str:
+        first = self._first_ns or 0
+        duration = (self._last_ns or first) - first
+        topics = []
+        for topic, count in self._counts.items():
+            qos = self._qos[topic].replace('\n', '\n          ')
+            topics.append(
+                f'    - topic_metadata:\n'
+                f'        name: {topic}\n'
+                f'        type: {self._types[topic]}\n'
+                f'        serialization_format: cdr\n'
+                f'        offered_qos_profiles: |\n          {qos}\n'
+                f'        type_description_hash: {_type_hash(self._types[topic]) or ""}\n'
+                f'      message_count: {count}')
+        name = os.path.basename(self.path or '')
+        return ('rosbag2_bagfile_information:\n'
+                '  version: 9\n'
+                '  storage_identifier: mcap\n'
+                f'  duration:\n    nanoseconds: {duration}\n'
+                f'  starting_time:\n    nanoseconds_since_epoch: {first}\n'
+                f'  message_count: {sum(self._counts.values())}\n'
+                '  topics_with_message_count:\n' + ('\n'.join(topics) if topics else '    []')
+                + '\n  compression_format: ""\n  compression_mode: ""\n'
+                f'  relative_file_paths:\n    - {name}\n'
+                '  custom_data: {}\n  ros_distro: jazzy\n')
+
+    # --- writing ---------------------------------------------------------------------------
+
+    def _channel(self, topic: str, type_name: str, qos: str) -> int:
+        if topic in self._channels:
+            return self._channels[topic]
+        if type_name not in self._schemas:
+            self._schemas[type_name] = self._writer.register_schema(
+                name=type_name, encoding='ros2msg',
+                data=message_definition(type_name).encode())
+        meta = {'offered_qos_profiles': qos}
+        h = _type_hash(type_name)
+        if h:
+            meta['topic_type_hash'] = h
+        cid = self._writer.register_channel(topic=topic, message_encoding='cdr',
+                                            schema_id=self._schemas[type_name], metadata=meta)
+        self._channels[topic] = cid
+        self._counts[topic] = 0
+        self._types[topic] = type_name
+        self._qos[topic] = qos
+        return cid
+
+    def write_plan(self, records) -> bool:
+        """Write one plan's messages atomically with respect to crashes.
+
+        Args:
+            records: iterable of (topic, type_name, msg, log_time_ns[, qos]).
+        Returns:
+            True when written; False when logging is (still) failing.
+        """
+        with self._lock:
+            now = time.monotonic()
+            if self.failed and now < self._retry_at:
+                return False
+            try:
+                if self._writer is None:
+                    self._open()
+                for rec in records:
+                    topic, type_name, msg, stamp = rec[:4]
+                    qos = rec[4] if len(rec) > 4 else QOS_RELIABLE
+                    cid = self._channel(topic, type_name, qos)
+                    data = self._serialize(msg, type_name)
+                    self._writer.add_message(channel_id=cid, log_time=stamp, data=data,
+                                             publish_time=stamp, sequence=self._counts[topic])
+                    self._counts[topic] += 1
+                    self._first_ns = stamp if self._first_ns is None else min(self._first_ns,
+                                                                                stamp)
+                    self._last_ns = stamp if self._last_ns is None else max(self._last_ns, stamp)
+                self._file.flush()
+                os.fsync(self._file.fileno())
+                if self.failed:
+                    self.failed = False
+                    self._report(f'plan logging resumed: writing {self.path}')
+                if self._file.tell() > self.max_bytes:
+                    self._close_current()
+                return True
+            except OSError as exc:
+                if not self.failed:
+                    self._report(f'plan logging stopped: cannot write to {self.log_dir}: '
+                                 f'{exc.strerror or exc}; planning continues, logging will '
+                                 f'resume when the directory is writable again')
+                self.failed = True
+                self._retry_at = now + 1.0
+                # The current file may be damaged mid-record: abandon it (what was flushed
+                # before stays readable) and start a new one on the next success.
+                try:
+                    if self._file is not None:
+                        self._file.close()
+                except OSError:
+                    pass
+                self._writer = None
+                self._file = None
+                return False
+
+    def close(self):
+        with self._lock:
+            try:
+                self._close_current()
+            except OSError as exc:
+                self._report(f'plan log {self.path} could not be closed cleanly: {exc}')

@@ -1,0 +1,524 @@
+"""``riemannian_planner_node``: the ROS 2 planning node, a thin layer over the solver library.
+
+Interfaces (``~`` is the node's name, ``/riemannian_planner`` by default):
+
+* service ``~/plan`` and action ``~/plan_trajectory`` (riemannian_planner_interfaces);
+* subscriptions ``/joint_states`` (the measured state), ``~/goal`` (``sensor_msgs/JointState``:
+  plan from the latest measured state, velocity included, to this goal) and ``robot_description``
+  (``std_msgs/String``, transient local: a new URDF replaces the model for later plans);
+* publications ``~/trajectory`` (``trajectory_msgs/JointTrajectory`` for a controller's
+  ``~/joint_trajectory`` input) and ``~/status`` (``PlanStatus``, one per plan).
+
+Concurrency: one planning worker thread solves one request at a time; service and action
+callbacks are coroutines that hand their request to the worker and await its answer, so no
+executor thread is blocked while a plan runs and joint states, parameters and other clients are
+served meanwhile. A request arriving during a plan waits in a FIFO queue (``max_queue`` places;
+beyond that it is answered at once with ``PLANNING_FAILED`` and "busy"). Topic goals do not
+queue: only the newest goal waits (older waiting goals are dropped as stale, and counted), and it
+is planned before the queued requests, from the robot's state at the moment its plan starts.
+"""
+from __future__ import annotations
+
+import collections
+import copy
+import dataclasses
+import queue
+import threading
+import time
+import traceback
+from typing import Optional
+
+import numpy as np
+import rclpy
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, HistoryPolicy
+from rclpy.task import Future
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from service_msgs.msg import ServiceEventInfo
+from trajectory_msgs.msg import JointTrajectory
+
+from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
+from riemannian_planner_interfaces.msg import PlanStatus
+from riemannian_planner_interfaces.srv import PlanTrajectory
+
+from .config import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig
+from .conversions import check_trajectory, joint_state_to_vectors, result_to_joint_trajectory
+from .exceptions import (Cancelled, InvalidRequest, ModelError, NotWithinLimits, PlannerError,
+                         SolverFailed, TimedOut)
+from .mcap_log import QOS_TRANSIENT_LOCAL, PlanLog
+from .model import RobotModel, bundled_urdf, load_urdf_text
+from .planner import PlanRequest, Planner, exceeded_limits, plan_shortest
+
+__all__ = ['PlannerNode', 'main']
+
+E = PlanTrajectory.Response
+SRV_EVENT = 'riemannian_planner_interfaces/srv/PlanTrajectory_Event'
+GOAL_TYPE = 'riemannian_planner_interfaces/action/PlanTrajectory_Goal'
+RESULT_TYPE = 'riemannian_planner_interfaces/action/PlanTrajectory_Result'
+
+
+@dataclasses.dataclass
+class _Job:
+    source: str                 # 'service', 'action' or 'topic'
+    start: JointState
+    goal: JointState
+    duration: float
+    cost: str
+    search: str
+    future: Optional[Future] = None
+    goal_handle: object = None
+    received_ns: int = 0
+    request_msg: object = None
+    started_ns: int = 0
+
+
+@dataclasses.dataclass
+class _Answer:
+    success: bool
+    error_code: int
+    message: str
+    trajectory: JointTrajectory
+    cost: float = float('nan')
+    interpolation_cost: float = float('nan')
+    duration: float = 0.0
+    solve_time: float = 0.0
+    iterations: int = 0
+    search: str = ''
+    strategy: str = ''
+    certified: bool = False
+    residual: float = float('nan')
+    limits_exceeded: bool = False
+
+    def fill(self, msg):
+        for f in dataclasses.fields(self):
+            setattr(msg, f.name, getattr(self, f.name))
+        return msg
+
+
+def _error_code(exc: Exception) -> int:
+    if isinstance(exc, TimedOut):
+        return E.TIMED_OUT
+    if isinstance(exc, Cancelled):
+        return E.PREEMPTED
+    if isinstance(exc, NotWithinLimits):
+        return E.START_STATE_INVALID if exc.which == 'start' else E.GOAL_STATE_INVALID
+    if isinstance(exc, InvalidRequest):
+        field = getattr(exc, 'field', '')
+        if field.startswith('start'):
+            return E.START_STATE_INVALID
+        if field.startswith('goal'):
+            return E.GOAL_STATE_INVALID
+        if field == 'joint_states':
+            return E.ROBOT_STATE_STALE
+        return E.INVALID_REQUEST
+    if isinstance(exc, SolverFailed):
+        return E.PLANNING_FAILED
+    return E.FAILURE
+
+
+class PlannerNode(Node):
+    """The planning node. See the module docstring for its interfaces."""
+
+    def __init__(self, **kwargs):
+        super().__init__('riemannian_planner', **kwargs)
+        self._declare_parameters()
+        self.config = NodeConfig.from_parameters(self._parameter_values())
+        self._io_group = MutuallyExclusiveCallbackGroup()
+        self._plan_group = ReentrantCallbackGroup()
+        self._robot_description_msg = None
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                             history=HistoryPolicy.KEEP_LAST)
+        self.create_subscription(String, 'robot_description', self._on_robot_description,
+                                 latched, callback_group=self._io_group)
+        urdf, source = self._initial_robot_description()
+        self.planner = self._make_planner(urdf)
+        self.get_logger().info(
+            f'robot model from {source}: {self.planner.model.n} planning joints '
+            f'({", ".join(self.planner.model.joint_names)}), cost {self.config.cost}, '
+            f'search {self.config.search}')
+        self._urdf_text = self.planner.model.urdf_text
+        self._latest_js = None
+        self._latest_js_time = 0.0
+        self._js_lock = threading.Lock()
+        self._jobs = queue.Queue()
+        self._goal_slot = None
+        self._goal_lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self.stats = collections.Counter()
+        self.log = PlanLog(self.config.resolved_log_dir, self.get_name(),
+                           self.config.log_max_bytes,
+                           report=lambda m: self.get_logger().warning(m))
+        self.create_subscription(JointState, '/joint_states', self._on_joint_states, 10,
+                                 callback_group=self._io_group)
+        self.create_subscription(JointState, '~/goal', self._on_goal, 10,
+                                 callback_group=self._io_group)
+        self._traj_pub = self.create_publisher(JointTrajectory, '~/trajectory', 10)
+        self._status_pub = self.create_publisher(PlanStatus, '~/status', 10)
+        self.create_service(PlanTrajectory, '~/plan', self._on_plan_service,
+                            callback_group=self._plan_group)
+        self._action = ActionServer(self, PlanAction, '~/plan_trajectory',
+                                    execute_callback=self._on_action_execute,
+                                    goal_callback=lambda goal: GoalResponse.ACCEPT,
+                                    cancel_callback=lambda handle: CancelResponse.ACCEPT,
+                                    callback_group=self._plan_group)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._worker = threading.Thread(target=self._work, name='planner', daemon=True)
+        self._worker.start()
+        self.get_logger().info(f'ready: service {self.resolve_service_name("~/plan")}, '
+                               f'plan log in {self.config.resolved_log_dir}')
+
+    # --- parameters ------------------------------------------------------------------------
+
+    def _declare_parameters(self):
+        for name, (default, description, read_only, rng) in PARAMETERS.items():
+            d = ParameterDescriptor(description=description, read_only=read_only)
+            if rng is not None and isinstance(default, float):
+                d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]),
+                                                             to_value=float(rng[1]))]
+            elif rng is not None and isinstance(default, int) and not isinstance(default, bool):
+                d.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]),
+                                                step=1)]
+            self.declare_parameter(name, default, d)
+
+    def _parameter_values(self, overrides=None) -> dict:
+        values = {name: self.get_parameter(name).value for name in PARAMETERS}
+        values.update(overrides or {})
+        return values
+
+    def _on_set_parameters(self, params):
+        changes = {p.name: p.value for p in params}
+        bad = [n for n in changes if n not in RUNTIME_PARAMETERS and n in PARAMETERS]
+        if bad:
+            return SetParametersResult(successful=False,
+                                       reason=f'{", ".join(bad)} cannot change at run time '
+                                              '(they need a model rebuild): restart the node')
+        try:
+            cfg = NodeConfig.from_parameters(self._parameter_values(changes))
+            settings = cfg.planner_settings(self.planner.model.n)
+        except (PlannerError, ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.config = cfg
+        self.planner.settings = settings  # read by the next plan
+        return SetParametersResult(successful=True)
+
+    # --- robot model -----------------------------------------------------------------------
+
+    def _initial_robot_description(self):
+        if self.config.robot_description:
+            return self.config.robot_description, 'the robot_description parameter'
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < self.config.robot_description_timeout and \
+                self._robot_description_msg is None:
+            rclpy.spin_once(self, timeout_sec=0.05)
+            if time.monotonic() - t0 > 0.5 and self.count_publishers('robot_description') == 0:
+                break  # nobody publishes it: do not wait the whole timeout
+        if self._robot_description_msg is not None:
+            return self._robot_description_msg, 'the robot_description topic'
+        if self.config.urdf_path:
+            return load_urdf_text(self.config.urdf_path), f'urdf_path {self.config.urdf_path}'
+        path = bundled_urdf('ur5')
+        return load_urdf_text(path), f'the bundled UR5 ({path})'
+
+    def _make_planner(self, urdf: str) -> Planner:
+        model = RobotModel(urdf, **self.config.model_kwargs())
+        return Planner(model, self.config.planner_settings(model.n))
+
+    def _on_robot_description(self, msg: String):
+        if not hasattr(self, 'planner'):
+            self._robot_description_msg = msg.data
+            return
+        if msg.data == getattr(self, '_urdf_text', None):
+            return
+        self._jobs.put(('robot_description', msg.data))
+        self._wake.set()
+
+    def _swap_model(self, urdf: str):
+        """In the worker, between plans: later plans use the new model (or it is refused)."""
+        try:
+            planner = self._make_planner(urdf)
+        except (PlannerError, ValueError) as exc:
+            self.get_logger().error(f'new robot_description refused, keeping the current model:'
+                                    f' {exc}')
+            return
+        self.planner = planner
+        self._urdf_text = urdf
+        self.get_logger().info(f'new robot_description: {planner.model.n} planning joints; '
+                               'it serves the next plans')
+
+    # --- inputs ----------------------------------------------------------------------------
+
+    def _on_joint_states(self, msg: JointState):
+        with self._js_lock:
+            if self._latest_js is None or not msg.name or set(msg.name) >= set(
+                    self._latest_js.name):
+                self._latest_js = msg
+            else:  # partial joint_states (several publishers): merge by name
+                merged = {n: (p, v) for n, p, v in self._js_items(self._latest_js)}
+                merged.update({n: (p, v) for n, p, v in self._js_items(msg)})
+                m = JointState(header=msg.header, name=list(merged))
+                m.position = [merged[n][0] for n in m.name]
+                m.velocity = [merged[n][1] for n in m.name]
+                self._latest_js = m
+            self._latest_js_time = time.monotonic()
+
+    @staticmethod
+    def _js_items(msg):
+        vel = list(msg.velocity) if len(msg.velocity) == len(msg.name) else [0.0] * len(msg.name)
+        pos = list(msg.position) if len(msg.position) == len(msg.name) else [float('nan')] * len(
+            msg.name)
+        return zip(msg.name, pos, vel)
+
+    def _current_state(self) -> JointState:
+        with self._js_lock:
+            js, t = self._latest_js, self._latest_js_time
+        if js is None:
+            raise InvalidRequest('the start state is empty and no /joint_states message has '
+                                 'arrived', 'joint_states')
+        age = time.monotonic() - t
+        if age > self.config.joint_states_timeout:
+            raise InvalidRequest(f'the start state is empty and the latest /joint_states is '
+                                 f'{age:.2f} s old (limit {self.config.joint_states_timeout} s)',
+                                 'joint_states')
+        return js
+
+    def _on_goal(self, msg: JointState):
+        job = _Job('topic', JointState(), msg, 0.0, '', '', received_ns=self._now_ns())
+        with self._goal_lock:
+            if self._goal_slot is not None:
+                self.stats['stale_goals_dropped'] += 1
+            self._goal_slot = job
+        self._wake.set()
+
+    def _now_ns(self) -> int:
+        return time.time_ns()
+
+    # --- service and action ----------------------------------------------------------------
+
+    def _submit(self, job: _Job) -> Optional[_Answer]:
+        if self._jobs.qsize() >= self.config.max_queue:
+            self.stats['busy'] += 1
+            return _Answer(False, E.PLANNING_FAILED,
+                           f'busy: {self._jobs.qsize()} requests are waiting (max_queue '
+                           f'{self.config.max_queue}); try again later', JointTrajectory())
+        job.future = Future(executor=self.executor)
+        job.future.add_done_callback(lambda _: None)  # wakes the executor on completion
+        self._jobs.put(job)
+        self._wake.set()
+        return None
+
+    async def _on_plan_service(self, request, response):
+        job = _Job('service', request.start, request.goal, request.duration, request.cost,
+                   request.search, received_ns=self._now_ns(), request_msg=request)
+        busy = self._submit(job)
+        answer = busy if busy is not None else await job.future
+        return answer.fill(response)
+
+    async def _on_action_execute(self, goal_handle):
+        g = goal_handle.request
+        job = _Job('action', g.start, g.goal, g.duration, g.cost, g.search,
+                   goal_handle=goal_handle, received_ns=self._now_ns(), request_msg=g)
+        busy = self._submit(job)
+        answer = busy if busy is not None else await job.future
+        result = answer.fill(PlanAction.Result())
+        if answer.error_code == E.PREEMPTED and goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        elif answer.success:
+            goal_handle.succeed()
+        else:
+            goal_handle.abort()
+        return result
+
+    # --- the worker ------------------------------------------------------------------------
+
+    def _next_job(self):
+        with self._goal_lock:
+            job, self._goal_slot = self._goal_slot, None
+        if job is not None:
+            return job
+        try:
+            return self._jobs.get_nowait()
+        except queue.Empty:
+            return None
+
+    def _work(self):
+        while not self._stop.is_set():
+            job = self._next_job()
+            if job is None:
+                self._wake.wait(0.1)
+                self._wake.clear()
+                continue
+            if isinstance(job, tuple):
+                self._swap_model(job[1])
+                continue
+            try:
+                answer, start_used = self._plan(job)
+            except Exception as exc:  # noqa: BLE001 - the node must keep serving
+                self.get_logger().error(f'unexpected error in a plan: {exc}\n'
+                                        f'{traceback.format_exc()}')
+                answer, start_used = _Answer(False, E.CRASH, f'internal error: {exc}',
+                                             JointTrajectory()), None
+            self.stats['plans'] += 1
+            self.stats['success' if answer.success else 'failure'] += 1
+            self._publish_and_log(job, answer, start_used)
+            if job.future is not None:
+                job.future.set_result(answer)
+
+    def _plan(self, job: _Job):
+        job.started_ns = self._now_ns()
+        planner = self.planner  # a model swap between plans does not affect this one
+        model = planner.model
+        start_msg = job.start
+        try:
+            if job.source == 'topic' or not start_msg.name:
+                start_msg = self._current_state()
+            q0, v0 = joint_state_to_vectors(start_msg, model, 'start')
+            qT, vT = joint_state_to_vectors(job.goal, model, 'goal')
+            duration = float(job.duration)
+            if not np.isfinite(duration) or duration < 0:
+                raise InvalidRequest(f'duration must be positive or 0 (planner chooses), got '
+                                     f'{duration}', 'duration')
+            request = PlanRequest(q0=q0, qT=qT, duration=duration or 1.0, v0=v0, vT=vT,
+                                  cost=job.cost or None, search=job.search or None)
+            handle = job.goal_handle
+            last = [0.0]
+
+            def should_stop():
+                return handle is not None and handle.is_cancel_requested
+
+            def feedback(info):
+                if handle is None or time.monotonic() - last[0] < 0.05:
+                    return
+                last[0] = time.monotonic()
+                fb = PlanAction.Feedback(strategy=info['strategy'],
+                                         continuation_step=int(info['continuation_step']),
+                                         iteration=int(info['iteration']),
+                                         residual=float(info['residual']),
+                                         best_cost=float(info['best_cost']))
+                handle.publish_feedback(fb)
+
+            if duration == 0:
+                result = plan_shortest(planner, request, self.config.default_duration,
+                                       self.config.duration_tolerance, should_stop, feedback)
+            else:
+                result = planner.plan(request, should_stop, feedback)
+            start = np.concatenate([q0, v0])
+            goal = np.concatenate([qT, vT])
+            problem = check_trajectory(result, model, start, goal)
+            if problem is not None:
+                return _Answer(False, E.INVALID_MOTION_PLAN,
+                               f'the solver returned a trajectory that fails a check: {problem}',
+                               JointTrajectory()), start_msg
+            exceeded = exceeded_limits(result, model)
+            message = result.message
+            if exceeded:
+                message += '; exceeds URDF limits at this duration: ' + ', '.join(exceeded)
+            traj = result_to_joint_trajectory(result, with_effort=True)
+            return _Answer(True, E.SUCCESS, message, traj, cost=result.cost,
+                           interpolation_cost=result.interpolation_cost,
+                           duration=result.duration, solve_time=result.solve_time,
+                           iterations=result.iterations, search=result.search,
+                           strategy=result.strategy, certified=result.certified,
+                           residual=result.residual,
+                           limits_exceeded=bool(exceeded)), start_msg
+        except (PlannerError, ModelError) as exc:
+            return _Answer(False, _error_code(exc), str(exc), JointTrajectory()), start_msg
+
+    def _publish_and_log(self, job: _Job, answer: _Answer, start_used):
+        now = self._now_ns()
+        status = PlanStatus(source=job.source, success=answer.success,
+                            error_code=answer.error_code, message=answer.message,
+                            cost=float(answer.cost), duration=float(answer.duration),
+                            solve_time=float(answer.solve_time), iterations=answer.iterations,
+                            strategy=answer.strategy)
+        status.stamp = self.get_clock().now().to_msg()
+        self._status_pub.publish(status)
+        name = self.get_fully_qualified_name()
+        records = []
+        published = None
+        if job.source == 'topic':
+            if start_used is not None:
+                records.append(('/joint_states', 'sensor_msgs/msg/JointState', start_used,
+                                job.started_ns))
+            records.append((f'{name}/goal', 'sensor_msgs/msg/JointState', job.goal,
+                            job.received_ns))
+            if answer.success:
+                published = answer.trajectory
+                if not self.config.publish_effort:
+                    published = copy.deepcopy(published)
+                    for p in published.points:
+                        p.effort = []
+                self._traj_pub.publish(published)
+                records.append((f'{name}/trajectory', 'trajectory_msgs/msg/JointTrajectory',
+                                published, now))
+        elif job.source == 'service':
+            records.extend(self._service_events(job, answer, name, now))
+        else:
+            goal = PlanAction.Goal(start=job.start, goal=job.goal, duration=job.duration,
+                                   cost=job.cost, search=job.search)
+            records.append((f'{name}/plan_trajectory/goal', GOAL_TYPE, goal, job.received_ns))
+            records.append((f'{name}/plan_trajectory/result', RESULT_TYPE,
+                            answer.fill(PlanAction.Result()), now))
+        records.append((f'{name}/status', 'riemannian_planner_interfaces/msg/PlanStatus',
+                        status, now + 1))
+        if not self.log.write_plan(records):
+            self.stats['log_failures'] += 1
+
+    def _service_events(self, job, answer, name, now):
+        self.stats['service_sequence'] += 1
+        seq = self.stats['service_sequence']
+        req_event = PlanTrajectory.Event()
+        req_event.info = ServiceEventInfo(event_type=ServiceEventInfo.REQUEST_RECEIVED,
+                                          sequence_number=seq)
+        req_event.info.stamp.sec, req_event.info.stamp.nanosec = divmod(job.received_ns,
+                                                                        1_000_000_000)
+        req_event.request.append(job.request_msg)
+        res_event = PlanTrajectory.Event()
+        res_event.info = ServiceEventInfo(event_type=ServiceEventInfo.RESPONSE_SENT,
+                                          sequence_number=seq)
+        res_event.info.stamp.sec, res_event.info.stamp.nanosec = divmod(now, 1_000_000_000)
+        res_event.response.append(answer.fill(PlanTrajectory.Response()))
+        topic = f'{name}/plan/_service_event'
+        return [(topic, SRV_EVENT, req_event, job.received_ns), (topic, SRV_EVENT, res_event,
+                                                                 now)]
+
+    def destroy_node(self):
+        self._stop.set()
+        self._wake.set()
+        if self._worker.is_alive():
+            self._worker.join(timeout=5.0)
+        self.log.close()
+        super().destroy_node()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = PlannerNode()
+        except (PlannerError, ModelError) as exc:
+            import sys
+            print(f'riemannian_planner_node: cannot start: {exc}', file=sys.stderr)
+            return 1
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
