@@ -148,7 +148,7 @@ class _StopCallback(ca.Callback):
 
 
 class DirectSolver:
-    """The direct transcription of one system, built once and solved for any boundary data.
+    r"""The direct transcription of one system, built once and solved for any boundary data.
 
     The B-spline lives on normalised time :math:`\sigma = t/T`, so the NLP (and its exact
     Hessian, the expensive part to build) does not depend on the duration: :math:`T` and the

@@ -29,6 +29,7 @@ import math
 import time
 from typing import Callable, Optional, Sequence
 
+import casadi as ca
 import numpy as np
 
 from .direct import BSpline, DirectNewton, cubic_interpolation
@@ -169,6 +170,8 @@ class _Problem:
             joint_friction=settings.joint_friction, frame_drag=settings.frame_drag,
             limit_margin=settings.limit_margin)
         self.kernels = ShootingKernels(self.system)
+        q = ca.SX.sym('q', model.n)
+        self.system_drag = ca.Function('drag', [q], [self.system.drag(q)])
         self._direct = {}
         self.coarse_points = settings.control_points
         self.fine_points = settings.refine_control_points
@@ -251,6 +254,25 @@ class Planner:
         return np.concatenate([q0, v0]), np.concatenate([qT, vT]), float(T), cost, search, \
             int(samples)
 
+    MAX_SEGMENTS = 200
+
+    def _stiff_segments(self, prob, start, goal, T) -> int:
+        """Segments that keep each RK4 step inside the drag's time scale.
+
+        Drag makes the Hamiltonian flow stiff: its rates are the eigenvalues of
+        :math:`M^{-1}D` (the state decays, the costates grow, at that rate). RK4 steps are kept
+        below one time constant along the cubic interpolation (capped at MAX_SEGMENTS).
+        """
+        if prob.system.cost == 'euclidean':
+            return 1
+        rate = 0.0
+        for q in cubic_interpolation(start, goal, T, np.linspace(0, T, 5))[0]:
+            M = np.array(self.model.mass_matrix(q))
+            D = np.array(prob.system_drag(q))
+            rate = max(rate, float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, D))))))
+        steps = T * rate
+        return int(min(self.MAX_SEGMENTS, np.ceil(steps / self.settings.substeps)))
+
     # --- planning --------------------------------------------------------------------------
 
     def plan(self, request: PlanRequest, should_stop: Optional[Callable[[], bool]] = None,
@@ -281,8 +303,9 @@ class Planner:
                               residual=float(res), best_cost=float(state['best'])))
 
         prob = self.problem(cost)
-        shooting = dataclasses.replace(self.settings.shooting,
-                                       segments=self.settings.shooting.segments_for(T))
+        segments = max(self.settings.shooting.segments_for(T),
+                       self._stiff_segments(prob, start, goal, T))
+        shooting = dataclasses.replace(self.settings.shooting, segments=segments)
         ctx = _Context(self, prob, start, goal, T, shooting, stop, report, state)
         candidates = []
         direct_cost = float('nan')

@@ -1,0 +1,49 @@
+"""Shared fixtures: the project's robots and planners, built once per test session."""
+import glob
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from riemannian_planner.model import RobotModel, bundled_urdf
+from riemannian_planner.planner import Planner, PlannerSettings
+
+UR5_ARM = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint']
+UR5_WRIST_LOCK = {'wrist_1_joint': 0.1, 'wrist_2_joint': 0.1, 'wrist_3_joint': 0.1}
+PAPER_TWO_LINK = (np.array([np.pi / 2, -3 * np.pi / 4]), np.array([3 * np.pi / 4, -3 * np.pi / 4]))
+PAPER_UR5 = (np.array([0.1, 0.1, np.pi / 2]), np.array([np.pi / 2, -1.0, 1.0]))
+
+
+def example_robot_data_ur5() -> str:
+    hits = glob.glob(os.path.join(sys.prefix, 'lib', 'python3*', 'site-packages', 'cmeel.prefix',
+                                  'share', 'example-robot-data', 'robots', 'ur_description',
+                                  'urdf', 'ur5_robot.urdf'))
+    if not hits:
+        raise FileNotFoundError('example-robot-data UR5 not installed (see requirements.txt)')
+    return hits[0]
+
+
+@pytest.fixture(scope='session')
+def two_link():
+    return RobotModel(bundled_urdf('two_link'))
+
+
+@pytest.fixture(scope='session')
+def ur5_arm():
+    return RobotModel(bundled_urdf('ur5'), joints=UR5_ARM, locked=UR5_WRIST_LOCK)
+
+
+@pytest.fixture(scope='session')
+def two_link_planner(two_link):
+    return Planner(two_link, PlannerSettings())
+
+
+@pytest.fixture(scope='session')
+def ur5_planner(ur5_arm):
+    return Planner(ur5_arm, PlannerSettings())
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)

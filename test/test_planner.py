@@ -1,0 +1,267 @@
+"""The solver's answers, proved by independent recomputation, perturbation and other solvers."""
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from riemannian_planner.direct import DirectSolver, cubic_interpolation
+from riemannian_planner.exceptions import InvalidRequest, NotWithinLimits, TimedOut
+from riemannian_planner.model import FrameDrag, RobotModel, bundled_urdf
+from riemannian_planner.planner import (PlannerSettings, PlanRequest, Planner,
+                                        no_conjugate_point)
+from riemannian_planner.pmp import OptimalControlSystem
+from riemannian_planner.shooting import BVPSolution
+
+from conftest import PAPER_TWO_LINK, PAPER_UR5
+
+
+def _simpson(y, t):
+    h = t[1] - t[0]
+    assert len(t) % 2 == 1
+    return h / 3 * (y[0] + y[-1] + 4 * y[1:-1:2].sum() + 2 * y[2:-1:2].sum())
+
+
+def _pinocchio_torque(model, q, v, a):
+    data = model.model.createData()
+    model.model.gravity.linear = model.gravity
+    tau = np.array([model.from_pinocchio_velocity(pin.rnea(
+        model.model, data, model.to_pinocchio(q[k]), model.to_pinocchio_velocity(v[k]),
+        model.to_pinocchio_velocity(a[k]))) for k in range(len(q))])
+    return tau + v * model.damping  # joint viscous friction
+
+
+@pytest.fixture(scope='module')
+def paper_two_link(two_link_planner):
+    q0, qT = PAPER_TWO_LINK
+    return two_link_planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0, samples=2001))
+
+
+def test_boundary_conditions_and_convergence(paper_two_link):
+    r = paper_two_link
+    q0, qT = PAPER_TWO_LINK
+    assert r.converged and r.residual < 1e-10 and r.certified
+    np.testing.assert_allclose(r.trajectory.q[0], q0, atol=1e-8)
+    np.testing.assert_allclose(r.trajectory.q[-1], qT, atol=1e-8)
+    np.testing.assert_allclose(r.trajectory.v[[0, -1]], 0.0, atol=1e-8)
+    assert r.boundary_error < 1e-8
+    assert r.search == 'global' and r.strategy
+
+
+def test_cost_equals_pinocchio_recomputation(paper_two_link, two_link):
+    tr = paper_two_link.trajectory
+    tau = _pinocchio_torque(two_link, tr.q, tr.v, tr.a)
+    np.testing.assert_allclose(tr.tau, tau, atol=1e-8)
+    cost = _simpson(np.sum(tau ** 2, axis=1), tr.t)
+    assert cost == pytest.approx(paper_two_link.cost, rel=1e-4)
+    assert tr.cost[-1] == pytest.approx(paper_two_link.cost, rel=1e-12)
+
+
+def test_first_order_optimality_by_perturbation(paper_two_link, two_link, rng):
+    tr = paper_two_link.trajectory
+    t, T = tr.t, tr.t[-1]
+    # Smooth perturbations vanishing with their derivative at both ends.
+    s = np.sin(np.pi * t / T)
+    phi, dphi = s ** 2, 2 * s * np.cos(np.pi * t / T) * np.pi / T
+    ddphi = 2 * (np.pi / T) ** 2 * np.cos(2 * np.pi * t / T)
+    for _ in range(3):
+        d = rng.normal(size=2)
+
+        def J(eps):
+            q = tr.q + eps * phi[:, None] * d
+            v = tr.v + eps * dphi[:, None] * d
+            a = tr.a + eps * ddphi[:, None] * d
+            return _simpson(np.sum(_pinocchio_torque(two_link, q, v, a) ** 2, axis=1), t)
+
+        J0 = J(0.0)
+        for eps in (1e-2, 2e-2):
+            even = 0.5 * (J(eps) + J(-eps)) - J0
+            odd = 0.5 * (J(eps) - J(-eps))
+            assert even > 0                      # a minimum, not only stationary
+            assert abs(odd) < 1e-2 * even        # no first-order term
+        ratio = (0.5 * (J(2e-2) + J(-2e-2)) - J0) / (0.5 * (J(1e-2) + J(-1e-2)) - J0)
+        assert ratio == pytest.approx(4.0, rel=0.05)  # O(eps^2)
+
+
+def _collocation_cost(model, q0, qT, T, N=120):
+    """Independent direct method: trapezoidal collocation on the forward dynamics, IPOPT."""
+    n = model.n
+    X = ca.MX.sym('X', 2 * n, N + 1)
+    U = ca.MX.sym('U', n, N + 1)
+    qs, vs, us = ca.SX.sym('q', n), ca.SX.sym('v', n), ca.SX.sym('u', n)
+    acc = ca.solve(model.mass_matrix(qs), us - model.bias(qs, vs) - model.damping * vs)
+    f = ca.Function('f', [ca.vertcat(qs, vs), us], [ca.vertcat(vs, acc)])
+    h = T / N
+    F = f.map(N + 1)(X, U)
+    g = [ca.vec(X[:, 1:] - X[:, :-1] - h / 2 * (F[:, 1:] + F[:, :-1])),
+         X[:, 0] - np.r_[q0, np.zeros(n)], X[:, -1] - np.r_[qT, np.zeros(n)]]
+    w = np.full(N + 1, h)
+    w[[0, -1]] = h / 2
+    J = ca.sum2(ca.sum1(U ** 2) * w[None, :])
+    lin = np.linspace(0, 1, N + 1)
+    x0 = np.vstack([np.outer(q0, 1 - lin) + np.outer(qT, lin), np.zeros((n, N + 1))])
+    solver = ca.nlpsol('col', 'ipopt', {'x': ca.veccat(X, U), 'f': J, 'g': ca.vertcat(*g)},
+                       {'ipopt.print_level': 0, 'print_time': False, 'ipopt.sb': 'yes'})
+    sol = solver(x0=np.r_[x0.ravel(order='F'), np.zeros(n * (N + 1))], lbg=0, ubg=0)
+    assert solver.stats()['success']
+    return float(sol['f'])
+
+
+def test_agrees_with_an_independent_direct_method(paper_two_link, two_link):
+    q0, qT = PAPER_TWO_LINK
+    direct = _collocation_cost(two_link, q0, qT, 2.0)
+    # The indirect optimum is not above the direct one beyond its O(h^2) discretisation error,
+    # and the direct one converges to it.
+    assert paper_two_link.cost <= direct * (1 + 1e-3)
+    assert direct == pytest.approx(paper_two_link.cost, rel=1e-2)
+
+
+def test_agrees_with_ipopt_on_the_same_bspline_transcription(paper_two_link, two_link):
+    q0, qT = PAPER_TWO_LINK
+    sysm = OptimalControlSystem(two_link)
+    d = DirectSolver(sysm, 40).solve(np.r_[q0, 0, 0], np.r_[qT, 0, 0], 2.0)
+    assert d.success
+    # The B-spline optimum is an upper bound of the continuous optimum; the indirect cost
+    # carries the RK4 error of the shooting (h = 25 ms): within 1e-5, and halving the step
+    # brings it down to the direct one.
+    assert paper_two_link.cost <= d.cost * (1 + 1e-5)
+    fine = Planner(two_link, PlannerSettings(substeps=8)).plan(
+        PlanRequest(q0=q0, qT=qT, duration=2.0))
+    assert abs(fine.cost - d.cost) < 0.2 * abs(paper_two_link.cost - d.cost)
+    assert fine.cost <= d.cost * (1 + 1e-6)
+
+
+def test_euclidean_cost_gives_the_cubic_exactly(two_link_planner, rng):
+    q0, qT = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)
+    v0, vT = rng.normal(size=2), rng.normal(size=2)
+    r = two_link_planner.plan(PlanRequest(q0=q0, qT=qT, v0=v0, vT=vT, duration=1.7,
+                                          cost='euclidean', samples=51))
+    q, v, a, _ = cubic_interpolation(np.r_[q0, v0], np.r_[qT, vT], 1.7, r.trajectory.t)
+    np.testing.assert_allclose(r.trajectory.q, q, atol=1e-10)
+    np.testing.assert_allclose(r.trajectory.v, v, atol=1e-10)
+    np.testing.assert_allclose(r.trajectory.a, a, atol=1e-9)
+    assert r.cost == pytest.approx(_simpson(np.sum(a ** 2, 1), r.trajectory.t), rel=1e-9)
+
+
+def test_moving_start_and_goal_velocities(two_link_planner):
+    q0, qT = PAPER_TWO_LINK
+    v0, vT = np.array([0.8, -0.3]), np.array([-0.2, 0.5])
+    r = two_link_planner.plan(PlanRequest(q0=q0, qT=qT, v0=v0, vT=vT, duration=1.5,
+                                          search='local'))
+    np.testing.assert_allclose(r.trajectory.v[0], v0, atol=1e-8)
+    np.testing.assert_allclose(r.trajectory.v[-1], vT, atol=1e-8)
+    np.testing.assert_allclose(r.trajectory.q[-1], qT, atol=1e-8)
+
+
+def _tip_path_deviation(model, traj):
+    tip = model.frame_position('tip')
+    p = np.array([np.array(tip(q)).ravel() for q in traj.q])
+    a, b = p[0], p[-1]
+    d = (b - a) / np.linalg.norm(b - a)
+    rel = p - a
+    return np.max(np.linalg.norm(rel - np.outer(rel @ d, d), axis=1))
+
+
+def _drag_geodesic(model, q0, qT, K=30):
+    """Geodesic of the metric D^T C D (C = I), by direct energy minimisation (IPOPT)."""
+    from riemannian_planner.direct import BSpline
+    sp = BSpline(K, 1.0)
+    tq, wq = sp.quadrature(4)
+    C = ca.SX.sym('C', K, 2)
+    qs, vs = ca.SX.sym('q', 2), ca.SX.sym('v', 2)
+    D = model.drag_tensor(qs)
+    e = ca.Function('e', [qs, vs], [vs.T @ D.T @ D @ vs]).map(len(tq))
+    J = ca.dot(ca.DM(wq), e((sp.basis(tq) @ C).T, (sp.basis(tq, 1) @ C).T).T)
+    g = ca.vertcat((ca.DM(sp.basis(0.0)) @ C).T, (ca.DM(sp.basis(1.0)) @ C).T)
+    x0 = np.array([q0 + (qT - q0) * s for s in np.linspace(0, 1, K)])
+    solver = ca.nlpsol('geo', 'ipopt', {'x': ca.vec(C), 'f': J, 'g': g},
+                       {'ipopt.print_level': 0, 'print_time': False, 'ipopt.sb': 'yes'})
+    out = solver(x0=ca.vec(ca.DM(x0)), lbg=np.r_[q0, qT], ubg=np.r_[q0, qT])
+    return sp.basis(np.linspace(0, 1, 400)) @ np.array(out['x']).reshape(K, 2, order='F')
+
+
+def _hausdorff(a, b):
+    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    return max(d.min(1).max(), d.min(0).max())
+
+
+def test_end_effector_drag_straightens_the_path_towards_the_drag_geodesic():
+    # Paper, section IV-C: drag at the tip makes the task-space path straighter. As the drag
+    # coefficient grows, the drag term dominates the torque cost, |D v|^2 = v^T D^T D v, so the
+    # path tends to the geodesic of D^T D (the straight line of the task space's drag metric
+    # D = c J^T J, reweighted by the torque norm); both are checked.
+    q0, qT = PAPER_TWO_LINK
+    devs, dists = [], []
+    geo = None
+    for c in (0.0, 5.0, 20.0, 50.0):
+        m = RobotModel(bundled_urdf('two_link'), gravity=(0, 0, 0), friction=0.0,
+                       frame_drag=FrameDrag('tip', c) if c else None)
+        r = Planner(m, PlannerSettings(search='local')).plan(
+            PlanRequest(q0=q0, qT=qT, duration=2.0, samples=400))
+        devs.append(_tip_path_deviation(m, r.trajectory))
+        if c == 5.0:
+            geo = _drag_geodesic(m, q0, qT)
+        if c:
+            dists.append(_hausdorff(r.trajectory.q, geo))
+    assert devs[1] < 0.5 * devs[0]           # straighter with drag than without
+    assert dists[0] > dists[1] > dists[2]   # converging to the drag geodesic
+    assert dists[2] < 0.005
+
+
+def test_narrowed_limits_hold_at_every_sample(two_link):
+    q0, qT = PAPER_TWO_LINK
+    free = Planner(two_link).plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
+    assert free.trajectory.q[:, 1].min() < -3.2  # the free optimum folds the elbow past -3.2
+    m = RobotModel(bundled_urdf('two_link'), limits={'joint2': (-3.0, 3.0)})
+    r = Planner(m).plan(PlanRequest(q0=q0, qT=qT, duration=2.0, samples=1001))
+    assert r.converged and r.within_limits
+    assert r.trajectory.q[:, 1].min() >= -3.0
+    assert r.cost >= free.cost
+    # Near the constrained optimum: the IPOPT direct method with hard bounds.
+    d = DirectSolver(OptimalControlSystem(m), 40).solve(np.r_[q0, 0, 0], np.r_[qT, 0, 0], 2.0)
+    assert d.success
+    assert r.cost == pytest.approx(d.cost, rel=0.05)
+
+
+def test_global_search_beats_the_local_optimum_on_the_paper_ur5(ur5_planner):
+    q0, qT = PAPER_UR5
+    local = ur5_planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0, search='local'))
+    glob = ur5_planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0, search='global'))
+    assert local.converged and glob.converged
+    assert glob.cost <= local.cost
+    assert glob.cost < 0.25 * glob.interpolation_cost
+    for r in (local, glob):
+        assert r.within_limits
+        assert np.all(r.trajectory.q >= ur5_planner.model.lower - 1e-9)
+        assert np.all(r.trajectory.q <= ur5_planner.model.upper + 1e-9)
+
+
+def test_time_limit_and_invalid_requests(two_link):
+    q0, qT = PAPER_TWO_LINK
+    p = Planner(two_link, PlannerSettings(time_limit=1e-3))
+    with pytest.raises(TimedOut):
+        p.plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
+    p = Planner(two_link)
+    with pytest.raises(InvalidRequest, match='duration'):
+        p.plan(PlanRequest(q0=q0, qT=qT, duration=-1.0))
+    with pytest.raises(InvalidRequest, match='not finite'):
+        p.plan(PlanRequest(q0=[np.nan, 0], qT=qT, duration=1.0))
+    with pytest.raises(InvalidRequest, match='entries'):
+        p.plan(PlanRequest(q0=[0.0], qT=qT, duration=1.0))
+    with pytest.raises(NotWithinLimits, match='joint2'):
+        p.plan(PlanRequest(q0=[0.0, 7.0], qT=qT, duration=1.0))
+    with pytest.raises(InvalidRequest, match='unknown cost'):
+        p.plan(PlanRequest(q0=q0, qT=qT, duration=1.0, cost='jerk'))
+
+
+def test_conjugate_point_test_detects_a_sign_change():
+    n, N = 1, 4
+    stm = np.tile(np.eye(4 * n), (N + 1, 1, 1))
+    for k in range(1, N + 1):
+        stm[k][:2, 2:] = np.diag([1.0, 1.0 if k < 3 else -1.0])
+    sol = BVPSolution(True, np.zeros((N + 1, 4)), np.linspace(0, 1, N + 1), 0.0, 1,
+                      np.zeros(N), stm, 'converged')
+    assert not no_conjugate_point(sol, n)
+    stm[3:, 1, 3] = 2.0
+    assert no_conjugate_point(dataclasses.replace(sol, stm=stm), n)
