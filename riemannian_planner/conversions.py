@@ -63,10 +63,6 @@ def joint_state_to_vectors(msg, model: RobotModel, which: str, lock_tolerance: f
     vel = _finite_list(msg.velocity, f'{which} velocity', which) if len(msg.velocity) \
         else np.zeros(len(names))
     index = {name: i for i, name in enumerate(names)}
-    missing = [j for j in model.joint_names if j not in index]
-    if missing:
-        raise InvalidRequest(f'{which} state lacks planning joint(s) {", ".join(missing)}',
-                             which)
     for name in names:
         if name in model.joint_names:
             continue
@@ -79,6 +75,10 @@ def joint_state_to_vectors(msg, model: RobotModel, which: str, lock_tolerance: f
             continue
         raise InvalidRequest(f'{which} state names unknown joint {name!r}; the robot has '
                              f'{", ".join(list(model.joint_names) + list(model.locked))}', which)
+    missing = [j for j in model.joint_names if j not in index]
+    if missing:
+        raise InvalidRequest(f'{which} state lacks planning joint(s) {", ".join(missing)}',
+                             which)
     q = np.array([pos[index[j]] for j in model.joint_names])
     v = np.array([vel[index[j]] for j in model.joint_names])
     return q, v

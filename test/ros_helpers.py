@@ -1,0 +1,65 @@
+"""Start the node as a user would (console entry point, parameter file) and talk to it."""
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import yaml
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+NODE = os.path.join(sys.prefix, 'bin', 'riemannian_planner_node')
+
+
+def write_params(path, **overrides):
+    with open(os.path.join(ROOT, 'config', 'planner.yaml')) as f:
+        params = yaml.safe_load(f)
+    params['riemannian_planner']['ros__parameters'].update(overrides)
+    with open(path, 'w') as f:
+        yaml.safe_dump(params, f)
+    return path
+
+
+def two_link_params(path, log_dir, **overrides):
+    base = dict(urdf_path=os.path.join(ROOT, 'config', 'urdf', 'two_link.urdf'),
+                planning_joints=['joint1', 'joint2'], locked_joint_names=[''],
+                locked_joint_positions=[0.0], log_dir=str(log_dir), search='local',
+                robot_description_timeout=0.0)
+    base.update(overrides)
+    return write_params(path, **base)
+
+
+class NodeProcess:
+    """The node in its own process; stdout/stderr to a file."""
+
+    def __init__(self, params_file, log_file, extra_args=()):
+        self.log_file = log_file
+        self._out = open(log_file, 'w')
+        self.proc = subprocess.Popen([NODE, '--ros-args', '--params-file', str(params_file),
+                                      *extra_args], stdout=self._out, stderr=subprocess.STDOUT,
+                                     env=dict(os.environ))
+
+    def output(self):
+        self._out.flush()
+        with open(self.log_file) as f:
+            return f.read()
+
+    def kill(self, sig=signal.SIGINT, timeout=10.0):
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._out.close()
+        return self.proc.returncode
+
+
+def wait_for(predicate, timeout, period=0.05):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(period)
+    return False
