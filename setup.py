@@ -38,6 +38,7 @@ setup(
             'riemannian_planner_node = riemannian_planner.node:main',
             'riemannian-plan = riemannian_planner.cli:main',
             'riemannian-plan-client = riemannian_planner.client:main',
+            'riemannian-replay = riemannian_planner.replay:main',
         ],
     },
 )

@@ -224,16 +224,20 @@ class PlanLog:
         max_bytes: a file larger than this is closed and a new one started.
         serialize: (msg, type_name) -> CDR bytes; default :class:`CdrSerializer`.
         report: called with a message when logging stops or resumes (the node logs it).
+        preamble: returns records written at the start of every file (the node logs its
+            robot description and parameters there, so that a file replays on its own).
     """
 
     def __init__(self, log_dir: str, prefix: str, max_bytes: int,
                  serialize: Optional[Callable[[object, str], bytes]] = None,
-                 report: Callable[[str], None] = lambda m: _log.warning(m)):
+                 report: Callable[[str], None] = lambda m: _log.warning(m),
+                 preamble: Optional[Callable[[], list]] = None):
         self.log_dir = os.path.abspath(os.path.expanduser(log_dir))
         self.prefix = prefix
         self.max_bytes = int(max_bytes)
         self._serialize = serialize or CdrSerializer()
         self._report = report
+        self._preamble = preamble
         self._lock = threading.Lock()
         self._index = 0
         self._run = datetime.datetime.now().strftime('%Y%m%d-%H%M%S') + f'_{os.getpid()}'
@@ -350,6 +354,7 @@ class PlanLog:
             try:
                 if self._writer is None:
                     self._open()
+                    records = list(self._preamble() if self._preamble else []) + list(records)
                 for rec in records:
                     topic, type_name, msg, stamp = rec[:4]
                     qos = rec[4] if len(rec) > 4 else QOS_RELIABLE

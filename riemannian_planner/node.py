@@ -30,6 +30,7 @@ from typing import Optional
 
 import numpy as np
 import rclpy
+import yaml
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
@@ -155,7 +156,8 @@ class PlannerNode(Node):
         self.stats = collections.Counter()
         self.log = PlanLog(self.config.resolved_log_dir, self.get_name(),
                            self.config.log_max_bytes,
-                           report=lambda m: self.get_logger().warning(m))
+                           report=lambda m: self.get_logger().warning(m),
+                           preamble=self._log_preamble)
         self.create_subscription(JointState, '/joint_states', self._on_joint_states, 10,
                                  callback_group=self._io_group)
         self.create_subscription(JointState, '~/goal', self._on_goal, 10,
@@ -250,6 +252,9 @@ class PlannerNode(Node):
             return
         self.planner = planner
         self._urdf_text = urdf
+        self.log.write_plan([(f'{self.get_fully_qualified_name()}/robot_description',
+                              'std_msgs/msg/String', String(data=urdf), self._now_ns(),
+                              QOS_TRANSIENT_LOCAL)])
         self.get_logger().info(f'new robot_description: {planner.model.n} planning joints; '
                                'it serves the next plans')
 
@@ -470,6 +475,17 @@ class PlannerNode(Node):
                         status, now + 1))
         if not self.log.write_plan(records):
             self.stats['log_failures'] += 1
+
+    def _log_preamble(self):
+        """The robot description and the parameters, at the start of every log file."""
+        name = self.get_fully_qualified_name()
+        now = self._now_ns()
+        params = yaml.safe_dump({name.lstrip('/'): {'ros__parameters': {
+            k: v for k, v in self._parameter_values().items() if k != 'robot_description'}}})
+        return [(f'{name}/robot_description', 'std_msgs/msg/String',
+                 String(data=self._urdf_text), now, QOS_TRANSIENT_LOCAL),
+                (f'{name}/parameters', 'std_msgs/msg/String', String(data=params), now,
+                 QOS_TRANSIENT_LOCAL)]
 
     def _service_events(self, job, answer, name, now):
         self.stats['service_sequence'] += 1

@@ -1,0 +1,301 @@
+"""``riemannian-replay``: turn plan logs into regression tests, or replay their inputs.
+
+``riemannian-replay LOG.mcap [...]`` re-plans every logged request (service, action and topic
+plans) with the current code and the current parameters (``--params-file``, default the
+package's ``config/planner.yaml``; the robot is the one logged in the file unless ``--urdf``
+says otherwise) and compares with the logged answer:
+
+* success must be the same;
+* cost within ``--cost-tol`` (relative, default 1e-3);
+* duration within 1e-6 s;
+* largest joint deviation between the two trajectories, on the logged time samples, within
+  ``--q-tol`` [rad] (default 1e-3).
+
+It prints a table and exits 1 when any plan regressed, 2 when the file could not be read at all.
+A truncated or corrupted file is read up to the damage (the message says where it stopped).
+
+``riemannian-replay --play LOG.mcap`` publishes the file's ``/joint_states`` and goal messages
+into a running node with their original timing (there is no ``ros2 bag play`` in these wheels),
+so that topic-triggered replanning can be tested offline.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from typing import List, Optional
+
+import numpy as np
+import yaml
+
+__all__ = ['read_log', 'LoggedPlan', 'main']
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@dataclasses.dataclass
+class LoggedPlan:
+    """One logged plan: what was asked and what was answered."""
+
+    source: str
+    stamp_ns: int
+    start: object          # sensor_msgs/JointState
+    goal: object
+    duration: float
+    cost_kind: str
+    search: str
+    answer: object         # a PlanTrajectory Response / action Result / PlanStatus
+    trajectory: object = None
+
+
+@dataclasses.dataclass
+class LogContents:
+    plans: List[LoggedPlan]
+    robot_description: Optional[str]
+    parameters: Optional[dict]
+    messages: list           # (topic, type_name, log_time_ns, msg) in file order
+    error: Optional[str]     # why reading stopped early, if it did
+
+
+def _message_class(type_name: str):
+    """The rclpy class of 'pkg/msg/Name', 'pkg/srv/Name_Part' or 'pkg/action/Name_Part'."""
+    import importlib
+    pkg, kind, name = type_name.split('/')
+    module = importlib.import_module(f'{pkg}.{kind}')
+    if kind == 'msg':
+        return getattr(module, name)
+    base, _, part = name.rpartition('_')
+    return getattr(getattr(module, base), part)
+
+
+def read_log(path: str) -> LogContents:
+    """Read a plan log with the MCAP stream reader (which also reads unfinished files)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+    from rclpy.serialization import deserialize_message
+
+    schemas, channels, messages = {}, {}, []
+    error = None
+    try:
+        with open(path, 'rb') as f:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    ch = channels[record.channel_id]
+                    type_name = schemas[ch.schema_id].name
+                    msg = deserialize_message(record.data, _message_class(type_name))
+                    messages.append((ch.topic, type_name, record.log_time, msg))
+    except (McapError, KeyError, ValueError, EOFError, OSError, Exception) as exc:  # noqa: B014
+        error = f'{type(exc).__name__}: {exc}' if str(exc) else type(exc).__name__
+    return _assemble(messages, error)
+
+
+def _assemble(messages, error) -> LogContents:
+    from service_msgs.msg import ServiceEventInfo
+    plans, requests = [], {}
+    urdf, params = None, None
+    last_js, pending_goal, pending_action = None, None, None
+    for topic, type_name, stamp, msg in messages:
+        if topic.endswith('/robot_description'):
+            urdf = urdf or msg.data
+        elif topic.endswith('/parameters'):
+            params = params or yaml.safe_load(msg.data)
+        elif topic == '/joint_states':
+            last_js = msg
+        elif topic.endswith('/goal') and type_name == 'sensor_msgs/msg/JointState':
+            pending_goal = (stamp, msg, last_js)
+        elif topic.endswith('/plan/_service_event'):
+            seq = msg.info.sequence_number
+            if msg.info.event_type == ServiceEventInfo.REQUEST_RECEIVED and msg.request:
+                requests[seq] = (stamp, msg.request[0])
+            elif msg.info.event_type == ServiceEventInfo.RESPONSE_SENT and msg.response \
+                    and seq in requests:
+                t, req = requests.pop(seq)
+                plans.append(LoggedPlan('service', t, req.start, req.goal, req.duration,
+                                        req.cost, req.search, msg.response[0],
+                                        msg.response[0].trajectory))
+        elif topic.endswith('/plan_trajectory/goal'):
+            pending_action = (stamp, msg)
+        elif topic.endswith('/plan_trajectory/result') and pending_action is not None:
+            t, g = pending_action
+            plans.append(LoggedPlan('action', t, g.start, g.goal, g.duration, g.cost, g.search,
+                                    msg, msg.trajectory))
+            pending_action = None
+        elif topic.endswith('/status') and msg.source == 'topic' and pending_goal is not None:
+            t, goal, js = pending_goal
+            plans.append(LoggedPlan('topic', t, js, goal, 0.0, '', '', msg, None))
+            pending_goal = None
+        elif topic.endswith('/trajectory') and plans and plans[-1].source == 'topic':
+            plans[-1].trajectory = msg
+    return LogContents(plans, urdf, params, messages, error)
+
+
+def _positions(traj):
+    t = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9
+                  for p in traj.points])
+    q = np.array([list(p.positions) for p in traj.points])
+    return t, q
+
+
+def _load_params(path: Optional[str]) -> dict:
+    path = path or os.path.join(ROOT, 'config', 'planner.yaml')
+    with open(path) as f:
+        data = yaml.safe_load(f)
+    return next(iter(data.values()))['ros__parameters']
+
+
+def _replan(contents: LogContents, args):
+    """Re-plan each logged request in-process; returns rows of the comparison table."""
+    from sensor_msgs.msg import JointState
+    from .config import PARAMETERS, NodeConfig
+    from .conversions import joint_state_to_vectors
+    from .exceptions import PlannerError
+    from .model import RobotModel, load_urdf_text
+    from .planner import PlanRequest, Planner, plan_shortest
+
+    values = {k: v[0] for k, v in PARAMETERS.items()}
+    values.update(_load_params(args.params_file))
+    cfg = NodeConfig.from_parameters(values)
+    urdf = load_urdf_text(args.urdf) if args.urdf else contents.robot_description
+    if urdf is None:
+        raise PlannerError('the log holds no robot description; give --urdf')
+    model = RobotModel(urdf, **cfg.model_kwargs())
+    planner = Planner(model, cfg.planner_settings(model.n))
+    rows = []
+    for plan in contents.plans:
+        row = dict(source=plan.source, logged_success=bool(plan.answer.success),
+                   logged_cost=float(plan.answer.cost), logged_duration=float(
+                       plan.answer.duration))
+        try:
+            start = plan.start if plan.start is not None else JointState()
+            q0, v0 = joint_state_to_vectors(start, model, 'start')
+            qT, vT = joint_state_to_vectors(plan.goal, model, 'goal')
+            req = PlanRequest(q0=q0, qT=qT, duration=plan.duration or 1.0, v0=v0, vT=vT,
+                              cost=plan.cost_kind or None, search=plan.search or None)
+            if plan.duration == 0:
+                r = plan_shortest(planner, req, cfg.default_duration, cfg.duration_tolerance)
+            else:
+                r = planner.plan(req)
+            row.update(success=True, cost=r.cost, duration=r.duration)
+            if plan.trajectory is not None and len(plan.trajectory.points):
+                t_old, q_old = _positions(plan.trajectory)
+                q_new = np.column_stack([np.interp(t_old, r.trajectory.t, r.trajectory.q[:, k])
+                                         for k in range(model.n)])
+                row['dq'] = float(np.max(np.abs(q_new - q_old)))
+        except PlannerError as exc:
+            row.update(success=False, cost=float('nan'), duration=float('nan'),
+                       message=str(exc))
+        row['regression'] = _regressed(row, args)
+        rows.append(row)
+    return rows
+
+
+def _regressed(row, args) -> str:
+    if row['success'] != row['logged_success']:
+        return 'success changed'
+    if not row['success']:
+        return ''
+    if abs(row['cost'] - row['logged_cost']) > args.cost_tol * max(abs(row['logged_cost']),
+                                                                   1e-12):
+        return 'cost'
+    if abs(row['duration'] - row['logged_duration']) > 1e-6:
+        return 'duration'
+    if row.get('dq', 0.0) > args.q_tol:
+        return 'trajectory'
+    return ''
+
+
+def _print_table(rows, out=sys.stdout):
+    out.write(f'{"#":>3} {"source":8} {"ok(log/now)":12} {"cost log":>12} {"cost now":>12} '
+              f'{"T log":>7} {"T now":>7} {"max dq":>9}  verdict\n')
+    for i, r in enumerate(rows):
+        ok = f'{int(r["logged_success"])}/{int(r["success"])}'
+        out.write(f'{i:>3} {r["source"]:8} {ok:12} {r["logged_cost"]:12.6g} {r["cost"]:12.6g} '
+                  f'{r["logged_duration"]:7.3f} {r["duration"]:7.3f} '
+                  f'{r.get("dq", float("nan")):9.2e}  {r["regression"] or "ok"}\n')
+
+
+def play(contents: LogContents, node_name: str, rate: float = 1.0) -> int:
+    """Publish the logged /joint_states and goal messages with their original timing."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    rclpy.init()
+    node = rclpy.create_node('riemannian_replay_player')
+    pubs = {}
+    try:
+        inputs = [(t, topic, msg) for topic, type_name, t, msg in contents.messages
+                  if type_name == 'sensor_msgs/msg/JointState' and (
+                      topic == '/joint_states' or topic.endswith('/goal'))]
+        if not inputs:
+            print('riemannian-replay: the log holds no /joint_states or goal messages',
+                  file=sys.stderr)
+            return 2
+        time.sleep(1.0)  # discovery
+        t0, wall0 = inputs[0][0], time.monotonic()
+        for t, topic, msg in inputs:
+            target = topic if topic == '/joint_states' else f'/{node_name}/goal'
+            if target not in pubs:
+                pubs[target] = node.create_publisher(JointState, target, 10)
+                time.sleep(0.3)
+            delay = (t - t0) * 1e-9 / rate - (time.monotonic() - wall0)
+            if delay > 0:
+                time.sleep(delay)
+            pubs[target].publish(msg)
+        time.sleep(0.5)
+        print(f'published {len(inputs)} messages')
+        return 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog='riemannian-replay', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('logs', nargs='+', help='MCAP plan logs')
+    p.add_argument('--play', action='store_true',
+                   help='publish the logged /joint_states and goals into a running node')
+    p.add_argument('--node', default='riemannian_planner', help='node name for --play')
+    p.add_argument('--rate', type=float, default=1.0, help='playback speed factor for --play')
+    p.add_argument('--params-file', default=None, help='parameters to re-plan with')
+    p.add_argument('--urdf', default=None, help='robot to re-plan with (default: the logged)')
+    p.add_argument('--cost-tol', type=float, default=1e-3, help='relative cost tolerance')
+    p.add_argument('--q-tol', type=float, default=1e-3, help='joint deviation tolerance [rad]')
+    args = p.parse_args(argv)
+    status = 0
+    for path in args.logs:
+        if not os.path.isfile(path):
+            print(f'riemannian-replay: {path}: no such file', file=sys.stderr)
+            return 2
+        contents = read_log(path)
+        print(f'{path}: {len(contents.messages)} messages, {len(contents.plans)} plans'
+              + (f'; reading stopped early: {contents.error}' if contents.error else ''))
+        if not contents.messages:
+            print(f'riemannian-replay: {path}: nothing readable', file=sys.stderr)
+            return 2
+        if args.play:
+            status = max(status, play(contents, args.node, args.rate))
+            continue
+        try:
+            rows = _replan(contents, args)
+        except Exception as exc:  # noqa: BLE001 - report, never a traceback
+            print(f'riemannian-replay: {path}: cannot re-plan: {exc}', file=sys.stderr)
+            return 2
+        _print_table(rows)
+        bad = [r for r in rows if r['regression']]
+        print(f'{len(rows) - len(bad)} passed, {len(bad)} failed')
+        if bad:
+            status = max(status, 1)
+        if contents.error:
+            status = max(status, 2)
+    return status
+
+
+if __name__ == '__main__':
+    sys.exit(main())
