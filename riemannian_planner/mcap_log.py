@@ -13,9 +13,11 @@ Layout of a file (one per node run, rotated by size):
   trajectories and statuses on their own topics;
 * the ``rosbag2`` metadata record when the file is closed.
 
-Crash safety: messages are written unchunked and the file is flushed and fsync'ed after every
-plan, so a killed node loses at most the plan in flight and what is on disk stays readable
-(readers fall back to a linear scan when the summary is missing). Files are created exclusively
+Crash safety: every plan's messages form one chunk (with its message indexes), written, flushed
+and fsync'ed when the plan is logged, so a killed node loses at most the plan in flight. What is
+on disk stays readable by a streaming reader (``mcap``'s StreamReader, ``riemannian-replay``);
+readers that need the summary at the end of the file (rosbags) read a finished copy that
+:func:`recover` writes (the node recovers the unfinished files of earlier runs at start). Files are created exclusively
 and never overwritten. Write failures (full or read-only disk) are reported once; logging resumes
 on a new file when writing works again.
 """
@@ -83,6 +85,11 @@ def _own_text(type_name: str) -> str:
         with open(_interface_file(pkg, 'msg', name), encoding='utf-8') as f:
             return f.read()
     base, _, part = name.rpartition('_')
+    if kind == 'action' and part in ('Goal', 'Result', 'Feedback'):
+        with open(_interface_file(pkg, 'action', base), encoding='utf-8') as f:
+            sections = f.read().split('\n---')
+        text = sections[('Goal', 'Result', 'Feedback').index(part)]
+        return text.strip('\n') + '\n'
     if kind != 'srv' or part not in ('Request', 'Response', 'Event'):
         raise ValueError(f'unsupported interface type {type_name}')
     if part == 'Event':
@@ -163,21 +170,24 @@ class CdrSerializer:
     def __init__(self):
         from rosbags.typesys import Stores, get_typestore
         self._store = get_typestore(Stores.ROS2_JAZZY)
-        self._known = set(self._store.types)
-
-    @staticmethod
-    def _rosbags_name(type_name: str) -> str:
-        """rosbags names service parts 'pkg/srv/msg/Name' where ROS says 'pkg/srv/Name'."""
-        pkg, kind, name = type_name.split('/')
-        return type_name if kind == 'msg' else f'{pkg}/{kind}/msg/{name}'
+        self._names = {}
 
     def _ensure(self, type_name: str) -> str:
-        key = self._rosbags_name(type_name)
-        if key not in self._known:
-            from rosbags.typesys import get_types_from_msg
-            self._store.register(get_types_from_msg(message_definition(type_name), type_name))
-            self._known = set(self._store.types)
-        return key
+        """Register a type from its ros2msg text; returns the name rosbags gives it.
+
+        (rosbags 0.11 names service parts 'pkg/srv/msg/Name' but keeps action parts as ROS
+        names them: the name is taken from what it registers.)
+        """
+        if type_name in self._names:
+            return self._names[type_name]
+        if type_name in self._store.types:
+            self._names[type_name] = type_name
+            return type_name
+        from rosbags.typesys import get_types_from_msg
+        types = get_types_from_msg(message_definition(type_name), type_name)
+        self._store.register(types)
+        self._names[type_name] = next(iter(types))
+        return self._names[type_name]
 
     def _convert(self, msg, type_name: str):
         import numpy as np
@@ -206,7 +216,7 @@ class CdrSerializer:
 
     def __call__(self, msg, type_name: str) -> bytes:
         return bytes(self._store.serialize_cdr(self._convert(msg, type_name),
-                                               self._rosbags_name(type_name)))
+                                               self._ensure(type_name)))
 
 
 _NUMPY = {'double': 'float64', 'float': 'float32', 'int8': 'int8', 'uint8': 'uint8',
@@ -271,7 +281,7 @@ class PlanLog:
             except FileExistsError:
                 continue
         self._file = os.fdopen(fd, 'wb')
-        self._writer = Writer(self._file, use_chunking=False, use_summary_offsets=True,
+        self._writer = Writer(self._file, use_chunking=True, use_summary_offsets=True,
                               enable_crcs=True)
         self._writer.start(profile='ros2', library='riemannian_planner')
         self._reset_counts()
@@ -355,17 +365,26 @@ class PlanLog:
                 if self._writer is None:
                     self._open()
                     records = list(self._preamble() if self._preamble else []) + list(records)
-                for rec in records:
+                encoded = []
+                for rec in records:  # serialise everything before writing anything
+                    try:
+                        encoded.append((rec, self._serialize(rec[2], rec[1])))
+                    except Exception as exc:  # noqa: BLE001 - one bad record must not stop it
+                        self._report(f'plan log: cannot serialise a {rec[1]} on {rec[0]}: '
+                                     f'{exc!r}; the record is skipped')
+                for rec, data in encoded:
                     topic, type_name, msg, stamp = rec[:4]
                     qos = rec[4] if len(rec) > 4 else QOS_RELIABLE
                     cid = self._channel(topic, type_name, qos)
-                    data = self._serialize(msg, type_name)
-                    self._writer.add_message(channel_id=cid, log_time=stamp, data=data,
+                    # log_time is when the record was written (non-decreasing in the file);
+                    # publish_time keeps when the message was received or sent.
+                    log_time = max(stamp, self._last_ns or 0)
+                    self._writer.add_message(channel_id=cid, log_time=log_time, data=data,
                                              publish_time=stamp, sequence=self._counts[topic])
                     self._counts[topic] += 1
-                    self._first_ns = stamp if self._first_ns is None else min(self._first_ns,
-                                                                                stamp)
-                    self._last_ns = stamp if self._last_ns is None else max(self._last_ns, stamp)
+                    self._first_ns = log_time if self._first_ns is None else self._first_ns
+                    self._last_ns = log_time
+                self._writer.flush()  # closes the chunk: this plan is complete on disk
                 self._file.flush()
                 os.fsync(self._file.fileno())
                 if self.failed:

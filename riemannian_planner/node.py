@@ -372,9 +372,14 @@ class PlannerNode(Node):
                                              JointTrajectory()), None
             self.stats['plans'] += 1
             self.stats['success' if answer.success else 'failure'] += 1
-            self._publish_and_log(job, answer, start_used)
-            if job.future is not None:
-                job.future.set_result(answer)
+            try:
+                self._publish_and_log(job, answer, start_used)
+            except Exception as exc:  # noqa: BLE001 - the answer must still go out
+                self.get_logger().error(f'publishing or logging a plan failed: {exc}\n'
+                                        f'{traceback.format_exc()}')
+            finally:
+                if job.future is not None:
+                    job.future.set_result(answer)
 
     def _plan(self, job: _Job):
         job.started_ns = self._now_ns()

@@ -167,11 +167,19 @@ def _replan(contents: LogContents, args):
         raise PlannerError('the log holds no robot description; give --urdf')
     model = RobotModel(urdf, **cfg.model_kwargs())
     planner = Planner(model, cfg.planner_settings(model.n))
+    from riemannian_planner_interfaces.srv import PlanTrajectory
+    not_reproducible = {PlanTrajectory.Response.PREEMPTED: 'skipped (cancelled)',
+                        PlanTrajectory.Response.TIMED_OUT: 'skipped (timed out)'}
     rows = []
     for plan in contents.plans:
         row = dict(source=plan.source, logged_success=bool(plan.answer.success),
                    logged_cost=float(plan.answer.cost), logged_duration=float(
-                       plan.answer.duration))
+                       plan.answer.duration), success=False, cost=float('nan'),
+                   duration=float('nan'))
+        if plan.answer.error_code in not_reproducible:
+            row.update(regression='', skipped=not_reproducible[plan.answer.error_code])
+            rows.append(row)
+            continue
         try:
             start = plan.start if plan.start is not None else JointState()
             q0, v0 = joint_state_to_vectors(start, model, 'start')
@@ -218,7 +226,8 @@ def _print_table(rows, out=sys.stdout):
         ok = f'{int(r["logged_success"])}/{int(r["success"])}'
         out.write(f'{i:>3} {r["source"]:8} {ok:12} {r["logged_cost"]:12.6g} {r["cost"]:12.6g} '
                   f'{r["logged_duration"]:7.3f} {r["duration"]:7.3f} '
-                  f'{r.get("dq", float("nan")):9.2e}  {r["regression"] or "ok"}\n')
+                  f'{r.get("dq", float("nan")):9.2e}  '
+                  f'{r["regression"] or r.get("skipped") or "ok"}\n')
 
 
 def play(contents: LogContents, node_name: str, rate: float = 1.0) -> int:
@@ -289,7 +298,8 @@ def main(argv=None) -> int:
             return 2
         _print_table(rows)
         bad = [r for r in rows if r['regression']]
-        print(f'{len(rows) - len(bad)} passed, {len(bad)} failed')
+        skipped = sum(1 for r in rows if r.get('skipped'))
+        print(f'{len(rows) - len(bad) - skipped} passed, {len(bad)} failed, {skipped} skipped')
         if bad:
             status = max(status, 1)
         if contents.error:

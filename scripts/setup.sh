@@ -13,6 +13,7 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
 PYTHON=${PYTHON:-python3.11}
+PIP_VERSION=26.3
 VENV="$root/.venv"
 STAMPS="$VENV/.stamps"
 
@@ -30,6 +31,9 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 h=$(inputs_hash requirements.txt constraints.txt)
 if ! up_to_date pip "$h"; then
+  # The pip that ships with the interpreter installs editable projects without a
+  # pyproject.toml the legacy way (setup.py develop: console scripts into lib/, not bin/).
+  "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check "pip==$PIP_VERSION"
   log 'installing the pinned Python packages (a few minutes on a new machine)'
   "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check \
     -r requirements.txt -c constraints.txt
@@ -65,11 +69,14 @@ if ! up_to_date colcon "$h" || [ ! -d install/riemannian_planner_interfaces ]; t
 fi
 
 # 4. riemannian_planner itself into the venv (editable: the source tree is what runs).
-h=$(inputs_hash setup.py setup.cfg package.xml)
-if ! up_to_date project "$h"; then
+h=$(inputs_hash setup.py setup.cfg package.xml "$STAMPS/pip")
+if ! up_to_date project "$h" || [ ! -x "$VENV/bin/riemannian_planner_node" ]; then
   log 'installing riemannian_planner (editable) into the venv'
   "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-deps \
     --no-build-isolation -e "$root"
+  for exe in riemannian_planner_node riemannian-plan; do
+    [ -x "$VENV/bin/$exe" ] || { log "error: $VENV/bin/$exe was not installed"; exit 1; }
+  done
   mark_done project "$h"
 fi
 log "ready: $VENV/bin/riemannian_planner_node, $VENV/bin/riemannian-plan"
