@@ -417,3 +417,78 @@ class PlanLog:
                 self._close_current()
             except OSError as exc:
                 self._report(f'plan log {self.path} could not be closed cleanly: {exc}')
+
+
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+
+
+def is_finished(path: str) -> bool:
+    """True when the file ends with the MCAP magic (it was closed properly)."""
+    try:
+        with open(path, 'rb') as f:
+            f.seek(0, os.SEEK_END)
+            if f.tell() < 2 * len(MCAP_MAGIC):
+                return False
+            f.seek(-len(MCAP_MAGIC), os.SEEK_END)
+            return f.read() == MCAP_MAGIC
+    except OSError:
+        return False
+
+
+def recover(path: str, out_path: Optional[str] = None) -> tuple:
+    """Write a finished copy of an unfinished (crashed) log: every complete record, in order.
+
+    The original is not modified. Returns (out_path, messages copied, why reading stopped).
+    """
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    out_path = out_path or path[:-len('.mcap')] + '.recovered.mcap'
+    schemas, channels, written_schema, written_channel = {}, {}, {}, {}
+    count, stopped = 0, ''
+    fd = os.open(out_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    with open(path, 'rb') as src, os.fdopen(fd, 'wb') as dst:
+        writer = Writer(dst)
+        writer.start(profile='ros2', library='riemannian_planner (recovered)')
+        try:
+            for record in StreamReader(src).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Metadata):
+                    writer.add_metadata(record.name, record.metadata)
+                elif isinstance(record, Message):
+                    ch = channels[record.channel_id]
+                    if ch.schema_id not in written_schema:
+                        s = schemas[ch.schema_id]
+                        written_schema[ch.schema_id] = writer.register_schema(
+                            s.name, s.encoding, s.data)
+                    if ch.id not in written_channel:
+                        written_channel[ch.id] = writer.register_channel(
+                            ch.topic, ch.message_encoding, written_schema[ch.schema_id],
+                            ch.metadata)
+                    writer.add_message(written_channel[ch.id], record.log_time, record.data,
+                                       record.publish_time, record.sequence)
+                    count += 1
+        except Exception as exc:  # noqa: BLE001 - a truncated record ends the copy
+            stopped = f'{type(exc).__name__}: {exc}'
+        writer.finish()
+    return out_path, count, stopped
+
+
+def recover_directory(log_dir: str, exclude=()) -> list:
+    """Recover every unfinished log in ``log_dir`` that has no recovered copy yet."""
+    done = []
+    if not os.path.isdir(log_dir):
+        return done
+    for name in sorted(os.listdir(log_dir)):
+        path = os.path.join(log_dir, name)
+        if not name.endswith('.mcap') or name.endswith('.recovered.mcap') or path in exclude:
+            continue
+        if is_finished(path) or os.path.exists(path[:-5] + '.recovered.mcap'):
+            continue
+        try:
+            done.append(recover(path))
+        except OSError as exc:
+            _log.warning('cannot recover %s: %s', path, exc)
+    return done

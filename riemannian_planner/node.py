@@ -52,7 +52,7 @@ from .config import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig
 from .conversions import check_trajectory, joint_state_to_vectors, result_to_joint_trajectory
 from .exceptions import (Cancelled, InvalidRequest, ModelError, NotWithinLimits, PlannerError,
                          SolverFailed, TimedOut)
-from .mcap_log import QOS_TRANSIENT_LOCAL, PlanLog
+from .mcap_log import QOS_TRANSIENT_LOCAL, PlanLog, recover_directory
 from .model import RobotModel, bundled_urdf, load_urdf_text
 from .planner import PlanRequest, Planner, exceeded_limits, plan_shortest
 
@@ -354,6 +354,13 @@ class PlannerNode(Node):
             return None
 
     def _work(self):
+        try:  # unfinished logs of earlier (crashed) runs get a finished copy
+            for path, count, why in recover_directory(self.config.resolved_log_dir,
+                                                      exclude=self.log.paths):
+                self.get_logger().warning(f'recovered {count} messages of an unfinished plan '
+                                          f'log into {path} ({why or "complete"})')
+        except OSError as exc:
+            self.get_logger().warning(f'could not recover earlier plan logs: {exc}')
         while not self._stop.is_set():
             job = self._next_job()
             if job is None:

@@ -238,3 +238,43 @@ def test_mcap_log_is_readable_by_rosbags_and_replays(node):
                           '--params-file', str(other)], capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 1 and 'cost' in out.stdout
+
+
+def test_sigkill_mid_plan_loses_only_the_plan_in_flight(tmp_path, ros):
+    from riemannian_planner.mcap_log import is_finished
+    from riemannian_planner.replay import read_log
+    params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs')
+    proc = NodeProcess(params, tmp_path / 'node.log')
+    client = ros.create_client(PlanTrajectory, '/riemannian_planner/plan')
+    assert client.wait_for_service(timeout_sec=60.0), proc.output()
+    for _ in range(2):
+        assert call(client, request()).success
+    slow = client.call_async(_slow_request())
+    time.sleep(1.0)
+    proc.kill(signal.SIGKILL)
+    assert not slow.done()
+    files = sorted(glob.glob(str(tmp_path / 'logs' / '*.mcap')))
+    assert len(files) == 1 and not is_finished(files[0])
+    before = open(files[0], 'rb').read()
+    contents = read_log(files[0])  # the streaming reader reads the unfinished file
+    assert [p.source for p in contents.plans] == ['service', 'service']
+    assert all(p.answer.success for p in contents.plans)
+    # Restart: a new file; the old one is untouched and gets a finished copy rosbags reads.
+    proc2 = NodeProcess(params, tmp_path / 'node2.log')
+    try:
+        assert wait_for(lambda: 'ready:' in proc2.output(), 60), proc2.output()
+        # A fresh client: the old one may still match the killed server in the DDS graph.
+        client2 = ros.create_client(PlanTrajectory, '/riemannian_planner/plan')
+        assert client2.wait_for_service(timeout_sec=60.0)
+        time.sleep(1.0)
+        assert call(client2, request()).success
+        recovered = files[0][:-5] + '.recovered.mcap'
+        assert wait_for(lambda: os.path.exists(recovered), 10), proc2.output()
+    finally:
+        proc2.kill()
+    assert open(files[0], 'rb').read() == before
+    statuses = [m for t, _, m in _rosbags_read(recovered) if t.endswith('/status')]
+    assert len(statuses) == 2
+    new = [f for f in glob.glob(str(tmp_path / 'logs' / '*.mcap'))
+           if f != files[0] and not f.endswith('.recovered.mcap')]
+    assert len(new) == 1 and is_finished(new[0])
