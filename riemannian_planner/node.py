@@ -220,8 +220,8 @@ class PlannerNode(Node):
         while time.monotonic() - t0 < self.config.robot_description_timeout and \
                 self._robot_description_msg is None:
             rclpy.spin_once(self, timeout_sec=0.05)
-            if time.monotonic() - t0 > 0.5 and self.count_publishers('robot_description') == 0:
-                break  # nobody publishes it: do not wait the whole timeout
+            if time.monotonic() - t0 > 1.5 and self.count_publishers('robot_description') == 0:
+                break  # nobody publishes it (after discovery): do not wait the whole timeout
         if self._robot_description_msg is not None:
             return self._robot_description_msg, 'the robot_description topic'
         if self.config.urdf_path:
@@ -450,7 +450,8 @@ class PlannerNode(Node):
 
     def _publish_and_log(self, job: _Job, answer: _Answer, start_used):
         now = self._now_ns()
-        status = PlanStatus(source=job.source, success=answer.success,
+        status = PlanStatus(plan_id=self.stats['plans'], source=job.source,
+                            success=answer.success,
                             error_code=answer.error_code, message=answer.message,
                             cost=float(answer.cost), duration=float(answer.duration),
                             solve_time=float(answer.solve_time), iterations=answer.iterations,

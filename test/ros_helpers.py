@@ -63,3 +63,32 @@ def wait_for(predicate, timeout, period=0.05):
             return True
         time.sleep(period)
     return False
+
+
+def connected_client(ros_node, srv_type, name, proc=None, timeout=60.0):
+    """A service client that has had one answer from the server.
+
+    DDS can drop the response to a request sent right after ``wait_for_service`` (the server
+    has matched the request topic but not yet the client's response reader); a cheap invalid
+    request is re-sent until it is answered, so that the test's real requests are not lost.
+    The warm-up requests are answered (and logged) as errors naming the joint '__warmup__'.
+
+    Returns (client, number of warm-up requests sent).
+    """
+    client = ros_node.create_client(srv_type, name)
+    if not client.wait_for_service(timeout_sec=timeout):
+        raise AssertionError(f'service {name} not available' +
+                             (f'\n{proc.output()}' if proc else ''))
+    end = time.monotonic() + timeout
+    sent = 0
+    while time.monotonic() < end:
+        from sensor_msgs.msg import JointState
+        req = srv_type.Request(duration=1.0)  # invalid: answered at once
+        req.start = JointState(name=['__warmup__'], position=[0.0])
+        fut = client.call_async(req)
+        sent += 1
+        if wait_for(fut.done, 2.0):
+            if sent > 1:
+                time.sleep(2.5)  # let every earlier try be answered (and logged)
+            return client, sent
+    raise AssertionError(f'service {name} never answered')

@@ -16,7 +16,7 @@ from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
 from riemannian_planner_interfaces.msg import PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import NodeProcess, two_link_params
+from ros_helpers import NodeProcess, connected_client, two_link_params
 
 E = PlanTrajectory.Response
 Q0, QT = [math.pi / 2, -3 * math.pi / 4], [3 * math.pi / 4, -3 * math.pi / 4]
@@ -43,8 +43,7 @@ def planner_node(tmp_path_factory, ros):
     d = tmp_path_factory.mktemp('node')
     params = two_link_params(d / 'params.yaml', d / 'logs')
     proc = NodeProcess(params, d / 'node.log')
-    client = ros.create_client(PlanTrajectory, '/riemannian_planner/plan')
-    assert client.wait_for_service(timeout_sec=60.0), proc.output()
+    client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
     yield dict(proc=proc, client=client, log_dir=d / 'logs')
     proc.kill()
 

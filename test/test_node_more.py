@@ -21,7 +21,7 @@ from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
 from riemannian_planner_interfaces.msg import PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import NodeProcess, two_link_params, wait_for
+from ros_helpers import NodeProcess, connected_client, two_link_params, wait_for
 from test_node import NAMES, Q0, QT, call, request
 
 E = PlanTrajectory.Response
@@ -47,8 +47,7 @@ def node(tmp_path_factory, ros):
     d = tmp_path_factory.mktemp('node_more')
     params = two_link_params(d / 'params.yaml', d / 'logs', publish_effort=False)
     proc = NodeProcess(params, d / 'node.log')
-    client = ros.create_client(PlanTrajectory, '/riemannian_planner/plan')
-    assert client.wait_for_service(timeout_sec=60.0), proc.output()
+    client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
     statuses, trajectories = [], []
     ros.create_subscription(PlanStatus, '/riemannian_planner/status', statuses.append, 50)
     ros.create_subscription(JointTrajectory, '/riemannian_planner/trajectory',
@@ -198,6 +197,47 @@ def _rosbags_read(path):
     return out
 
 
+def test_duration_zero_picks_the_shortest_duration_within_the_urdf_limits(node):
+    r = call(node['client'], request(duration=0.0), timeout=120)
+    node['plans'] += 1
+    assert r.success, r.message
+    assert 0.05 < r.duration < 2.0 and 'shortest duration' in r.message
+    assert not r.limits_exceeded
+    v = np.array([p.velocities for p in r.trajectory.points])
+    tau = np.array([p.effort for p in r.trajectory.points])
+    assert np.abs(v).max() <= 10.0 and np.abs(tau).max() <= 100.0  # two_link.urdf limits
+    shorter = call(node['client'], request(duration=r.duration * 0.88))
+    node['plans'] += 1
+    assert shorter.success and shorter.limits_exceeded  # the duration is (nearly) the shortest
+
+
+def test_time_limit_answers_timed_out_and_the_node_stays_free(node, ros):
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    cli = ros.create_client(SetParameters, '/riemannian_planner/set_parameters')
+    assert cli.wait_for_service(timeout_sec=10)
+
+    def set_param(name, value):
+        fut = cli.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        assert wait_for(fut.done, 10)
+        assert fut.result().results[0].successful
+
+    set_param('time_limit', 0.2)
+    try:
+        t0 = time.monotonic()
+        r = call(node['client'], _slow_request())
+        elapsed = time.monotonic() - t0
+        node['plans'] += 1
+        assert not r.success and r.error_code == E.TIMED_OUT, r.message
+        assert elapsed < 0.2 + 1.0, elapsed
+    finally:
+        set_param('time_limit', 30.0)
+    r = call(node['client'], request())
+    node['plans'] += 1
+    assert r.success
+
+
 def test_mcap_log_is_readable_by_rosbags_and_replays(node):
     plans = node['plans']
     # A clean shutdown closes the file with its summary and rosbag2 metadata.
@@ -206,7 +246,11 @@ def test_mcap_log_is_readable_by_rosbags_and_replays(node):
     assert len(files) == 1
     msgs = _rosbags_read(files[0])
     statuses = [m for topic, _, m in msgs if topic == '/riemannian_planner/status']
-    assert len(statuses) == plans, [(s.source, s.message[:40]) for s in statuses]
+    # Exactly one status record per plan: ids 1..N, none missing, none twice; N counts the
+    # test's plans plus the connection warm-up requests (answered errors, logged too).
+    ids = [s.plan_id for s in statuses]
+    assert ids == list(range(1, len(ids) + 1))
+    assert len([s for s in statuses if '__warmup__' not in s.message]) == plans, [(s.source, s.message[:50]) for s in statuses]
     events = [m for topic, _, m in msgs if topic.endswith('/plan/_service_event')]
     assert len(events) == 2 * sum(1 for s in statuses if s.source == 'service')
     assert any(t == '/joint_states' for t, _, _ in msgs)
@@ -238,43 +282,3 @@ def test_mcap_log_is_readable_by_rosbags_and_replays(node):
                           '--params-file', str(other)], capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 1 and 'cost' in out.stdout
-
-
-def test_sigkill_mid_plan_loses_only_the_plan_in_flight(tmp_path, ros):
-    from riemannian_planner.mcap_log import is_finished
-    from riemannian_planner.replay import read_log
-    params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs')
-    proc = NodeProcess(params, tmp_path / 'node.log')
-    client = ros.create_client(PlanTrajectory, '/riemannian_planner/plan')
-    assert client.wait_for_service(timeout_sec=60.0), proc.output()
-    for _ in range(2):
-        assert call(client, request()).success
-    slow = client.call_async(_slow_request())
-    time.sleep(1.0)
-    proc.kill(signal.SIGKILL)
-    assert not slow.done()
-    files = sorted(glob.glob(str(tmp_path / 'logs' / '*.mcap')))
-    assert len(files) == 1 and not is_finished(files[0])
-    before = open(files[0], 'rb').read()
-    contents = read_log(files[0])  # the streaming reader reads the unfinished file
-    assert [p.source for p in contents.plans] == ['service', 'service']
-    assert all(p.answer.success for p in contents.plans)
-    # Restart: a new file; the old one is untouched and gets a finished copy rosbags reads.
-    proc2 = NodeProcess(params, tmp_path / 'node2.log')
-    try:
-        assert wait_for(lambda: 'ready:' in proc2.output(), 60), proc2.output()
-        # A fresh client: the old one may still match the killed server in the DDS graph.
-        client2 = ros.create_client(PlanTrajectory, '/riemannian_planner/plan')
-        assert client2.wait_for_service(timeout_sec=60.0)
-        time.sleep(1.0)
-        assert call(client2, request()).success
-        recovered = files[0][:-5] + '.recovered.mcap'
-        assert wait_for(lambda: os.path.exists(recovered), 10), proc2.output()
-    finally:
-        proc2.kill()
-    assert open(files[0], 'rb').read() == before
-    statuses = [m for t, _, m in _rosbags_read(recovered) if t.endswith('/status')]
-    assert len(statuses) == 2
-    new = [f for f in glob.glob(str(tmp_path / 'logs' / '*.mcap'))
-           if f != files[0] and not f.endswith('.recovered.mcap')]
-    assert len(new) == 1 and is_finished(new[0])

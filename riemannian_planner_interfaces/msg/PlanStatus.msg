@@ -1,5 +1,7 @@
 # Published on ~/status for every plan the node makes.
 builtin_interfaces/Time stamp
+# Number of the plan in this node run: 1, 2, ... (none skipped, none repeated).
+uint64 plan_id
 # 'service', 'action' or 'topic'.
 string source
 bool success
