@@ -39,6 +39,7 @@ setup(
             'riemannian-plan = riemannian_planner.cli:main',
             'riemannian-plan-client = riemannian_planner.client:main',
             'riemannian-replay = riemannian_planner.replay:main',
+            'riemannian-figures = riemannian_planner.figures:main',
         ],
     },
 )

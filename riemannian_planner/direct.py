@@ -251,7 +251,8 @@ class DirectNewton:
     """
 
     def __init__(self, system: OptimalControlSystem, control_points: int = 60,
-                 quadrature_points: int = 4, max_iterations: int = 100):
+                 quadrature_points: int = 4, max_iterations: int = 100,
+                 point_functions: Optional[tuple] = None):
         n = system.n
         self.system, self.n, self.count = system, n, control_points
         self.max_iterations = max_iterations
@@ -272,13 +273,7 @@ class DirectNewton:
         _, sv, Vt = np.linalg.svd(ends)
         self._Z = Vt[4:].T  # (K, K - 4) null space of the boundary rows
         self._Zn = np.kron(self._Z, np.eye(n))  # the same on vec(C) in row-major (k, j) order
-        q, v, a = (ca.SX.sym(x, n) for x in ('q', 'v', 'a'))
-        s, mu = ca.SX.sym('s'), ca.SX.sym('mu')
-        L = system.motion_cost(q, v, a, s)[0] + mu * system.penalty(q)
-        x = ca.vertcat(q, v, a)
-        H, g = ca.hessian(L, x)
-        point = ca.Function('point', [q, v, a, s, mu], [L, g, H])
-        value = ca.Function('value', [q, v, a, s, mu], [L])
+        point, value = point_functions or direct_point_functions(system)
         self._point = point.map(P)
         self._value = value.map(P)
 
@@ -373,6 +368,18 @@ class DirectNewton:
         return DirectSolution(spline=spline, control_points=C, cost=effort,
                               success=status == 'Solve_Succeeded', status=status,
                               iterations=it)
+
+
+def direct_point_functions(system: OptimalControlSystem):
+    """(point, value): the running cost with its gradient and Hessian in (q, q', q'')."""
+    n = system.n
+    q, v, a = (ca.SX.sym(x, n) for x in ('q', 'v', 'a'))
+    s, mu = ca.SX.sym('s'), ca.SX.sym('mu')
+    L = system.motion_cost(q, v, a, s)[0] + mu * system.penalty(q)
+    H, g = ca.hessian(L, ca.vertcat(q, v, a))
+    point = ca.Function('direct_point', [q, v, a, s, mu], [L, g, H])
+    value = ca.Function('direct_value', [q, v, a, s, mu], [L])
+    return point, value
 
 
 def solve_direct(system: OptimalControlSystem, start: np.ndarray, goal: np.ndarray,

@@ -26,13 +26,16 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
+import threading
 import time
 from typing import Callable, Optional, Sequence
 
 import casadi as ca
 import numpy as np
 
-from .direct import BSpline, DirectNewton, cubic_interpolation
+from .codegen import CompileError, compile_groups, is_large
+from .direct import BSpline, DirectNewton, cubic_interpolation, direct_point_functions
 from .exceptions import Cancelled, InvalidRequest, NotWithinLimits, SolverFailed, TimedOut
 from .model import RobotModel
 from .pmp import COSTS, OptimalControlSystem
@@ -66,6 +69,9 @@ class PlannerSettings:
         limit_margin: width of the band inside each position limit where the penalty acts
             [rad or m].
         time_limit: wall-clock limit of one plan [s].
+        compile: 'background' (compile the inner functions to C while the first plans run
+            interpreted, then switch; cached on disk), 'sync' (compile or load before the
+            first plan) or 'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'background'.
         samples: samples of the returned trajectory.
         max_duration: longest duration accepted [s].
     """
@@ -87,8 +93,12 @@ class PlannerSettings:
     time_limit: float = 60.0
     samples: int = 101
     max_duration: float = 600.0
+    compile: str = dataclasses.field(
+        default_factory=lambda: os.environ.get('RIEMANNIAN_PLANNER_COMPILE', 'background'))
 
     def __post_init__(self):
+        if self.compile not in ('background', 'sync', 'off'):
+            raise InvalidRequest(f'compile must be background, sync or off, not {self.compile!r}')
         if self.cost not in COSTS:
             raise InvalidRequest(f'unknown cost {self.cost!r}; expected one of '
                                  f'{", ".join(COSTS)}', 'cost')
@@ -172,14 +182,78 @@ class _Problem:
         self.kernels = ShootingKernels(self.system)
         q = ca.SX.sym('q', model.n)
         self.system_drag = ca.Function('drag', [q], [self.system.drag(q)])
+        self.point_functions = direct_point_functions(self.system)
         self._direct = {}
         self.coarse_points = settings.control_points
         self.fine_points = settings.refine_control_points
+        self.compiled = False
+        self.optimised = False
+        self.compile_error = None
+        self._ready = None
+        self._installed = None
+        self._thread = None
+        self._optimiser = None
+        if settings.compile == 'sync':
+            self._compile()
+            self.install_compiled()
+        elif settings.compile == 'background':
+            self._thread = threading.Thread(target=self._compile, daemon=True,
+                                            name='riemannian_planner-compile')
+            self._thread.start()
+
+    def _function_groups(self):
+        point, value = self.point_functions
+        return [{'field': self.kernels.field, 'field_jac': self.kernels.field_jac},
+                {'point': point, 'value': value}]
+
+    def _compile(self, optimise_later: bool = True):
+        """Quick build first (large functions at -O0, seconds); then, in the background, the
+        optimised build of those large functions, installed when ready (both cached)."""
+        groups = self._function_groups()
+        try:
+            self._ready = compile_groups(groups)
+        except (CompileError, OSError, RuntimeError) as exc:
+            self.compile_error = str(exc)
+            _log.warning('keeping interpreted functions: %s', exc)
+            return
+        if optimise_later and any(is_large(g) for g in groups):
+            def optimise():
+                try:
+                    self._ready = compile_groups(groups, quick=False)
+                    self.optimised = True
+                except (CompileError, OSError, RuntimeError) as exc:
+                    _log.warning('keeping the quick build: %s', exc)
+            self._optimiser = threading.Thread(target=optimise, daemon=True,
+                                               name='riemannian_planner-optimise')
+            self._optimiser.start()
+        else:
+            self.optimised = True
+
+    def install_compiled(self):
+        """Use the newest compiled functions from now on (called between plans)."""
+        c = self._ready
+        if c is None or c is self._installed:
+            return self.compiled
+        self.kernels = ShootingKernels(self.system, field=c['field'], field_jac=c['field_jac'])
+        self.point_functions = (c['point'], c['value'])
+        self._direct = {}
+        self._installed = c
+        self.compiled = True
+        return True
+
+    def wait_compiled(self, timeout: Optional[float] = None, optimised: bool = False) -> bool:
+        """Block until the (quick, or with ``optimised`` the final) build is ready; install it."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+        if optimised and self._optimiser is not None:
+            self._optimiser.join(timeout)
+        return self.install_compiled()
 
     def direct(self, control_points: int) -> DirectNewton:
         """The direct solver with this many control points (built on first use)."""
         if control_points not in self._direct:
-            self._direct[control_points] = DirectNewton(self.system, control_points)
+            self._direct[control_points] = DirectNewton(
+                self.system, control_points, point_functions=self.point_functions)
         return self._direct[control_points]
 
 
@@ -303,6 +377,7 @@ class Planner:
                               residual=float(res), best_cost=float(state['best'])))
 
         prob = self.problem(cost)
+        prob.install_compiled()
         segments = max(self.settings.shooting.segments_for(T),
                        self._stiff_segments(prob, start, goal, T))
         shooting = dataclasses.replace(self.settings.shooting, segments=segments)

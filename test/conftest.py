@@ -6,6 +6,11 @@ import sys
 import numpy as np
 import pytest
 
+# Unit tests run the interpreted CasADi functions (compiling each test's systems would only
+# slow them down); test_codegen.py checks the compiled path against them. Node processes the
+# tests start inherit this too.
+os.environ.setdefault('RIEMANNIAN_PLANNER_COMPILE', 'off')
+
 from riemannian_planner.model import RobotModel, bundled_urdf
 from riemannian_planner.planner import Planner, PlannerSettings
 

@@ -1,0 +1,108 @@
+"""Compiled CasADi functions, cached on disk by what they compute.
+
+The solver's inner loops evaluate a few small SX functions (the Hamiltonian vector field, its
+Jacobian, the direct method's per-point cost derivatives) hundreds of thousands of times. They are
+generated as C once, compiled with the system's C compiler into a shared library, and loaded with
+``casadi.external``. The library's name is a hash of the functions' serialised expression graphs
+(and the CasADi version and compiler flags), so a cached library is reused exactly when it
+computes the same thing: the next start of the node loads it in milliseconds.
+
+Cache folder: ``$RIEMANNIAN_PLANNER_CACHE``, else ``$XDG_CACHE_HOME/riemannian_planner``, else
+``~/.cache/riemannian_planner``.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from typing import Dict
+
+import casadi as ca
+
+__all__ = ['cache_dir', 'compile_functions', 'compile_groups', 'CompileError']
+
+_log = logging.getLogger(__name__)
+_log.addHandler(logging.NullHandler())
+
+FLAGS = ('-O1', '-fPIC', '-shared')
+# gcc's optimiser is superlinear in function size: above this much generated C, compile at -O0
+# (about 5x faster to build, about 2x slower to run), so the first plan does not wait a minute.
+LARGE_SOURCE = 400_000
+
+
+class CompileError(RuntimeError):
+    """The C compiler failed (the solver then keeps the interpreted functions)."""
+
+
+def cache_dir() -> str:
+    if os.environ.get('RIEMANNIAN_PLANNER_CACHE'):
+        return os.environ['RIEMANNIAN_PLANNER_CACHE']
+    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
+    return os.path.join(base, 'riemannian_planner')
+
+
+def library_key(functions: Dict[str, ca.Function], flags=FLAGS) -> str:
+    h = hashlib.sha256()
+    h.update(ca.__version__.encode())
+    h.update(' '.join(flags).encode())
+    for name in sorted(functions):
+        h.update(name.encode())
+        h.update(functions[name].serialize().encode())
+    return h.hexdigest()[:20]
+
+
+def compile_functions(functions: Dict[str, ca.Function], folder: str | None = None,
+                      flags=FLAGS, compiler: str = 'gcc',
+                      quick: bool = True) -> Dict[str, ca.Function]:
+    """Compiled versions of ``functions`` (name -> Function), from the cache when present.
+
+    ``quick``: large sources are built at -O0 (see LARGE_SOURCE); False builds everything
+    with ``flags``.
+
+    Raises:
+        CompileError: no compiler, or it failed.
+    """
+    folder = folder or cache_dir()
+    key = library_key(functions, tuple(flags) + (('quick',) if quick else ()))
+    lib = os.path.join(folder, f'rp_{key}.so')
+    if not os.path.isfile(lib):
+        if shutil.which(compiler) is None:
+            raise CompileError(f'no C compiler {compiler!r} on the PATH')
+        os.makedirs(folder, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            src = os.path.join(tmp, f'rp_{key}.c')
+            gen = ca.CodeGenerator(os.path.basename(src), {'with_header': False})
+            for f in functions.values():
+                gen.add(f)
+            gen.generate(tmp + os.sep)
+            build_flags = list(flags)
+            if quick and os.path.getsize(src) > LARGE_SOURCE:
+                build_flags = ['-O0' if f.startswith('-O') else f for f in build_flags]
+            out = os.path.join(tmp, f'rp_{key}.so')
+            proc = subprocess.run([compiler, *build_flags, src, '-o', out, '-lm'],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise CompileError(f'{compiler} failed: {proc.stderr[-2000:]}')
+            os.replace(out, lib)  # atomic: concurrent builders never see a partial file
+        _log.info('compiled %s', lib)
+    return {name: ca.external(f.name(), lib) for name, f in functions.items()}
+
+
+def is_large(functions: Dict[str, ca.Function]) -> bool:
+    """Whether the quick build would use -O0 for this group (estimated from the graph size)."""
+    return sum(f.n_instructions() for f in functions.values()) * 25 > LARGE_SOURCE
+
+
+def compile_groups(groups, folder: str | None = None, quick: bool = True
+                   ) -> Dict[str, ca.Function]:
+    """Compile several groups of functions into one library each, in parallel processes."""
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(max_workers=max(1, min(len(groups), os.cpu_count() or 1))) as ex:
+        parts = list(ex.map(lambda g: compile_functions(g, folder, quick=quick), groups))
+    out = {}
+    for part in parts:
+        out.update(part)
+    return out

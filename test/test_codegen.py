@@ -1,0 +1,43 @@
+"""Compiled functions compute what the interpreted ones do, and are reused from the cache."""
+import os
+import time
+
+import numpy as np
+import pytest
+
+from riemannian_planner.codegen import compile_functions
+from riemannian_planner.planner import Planner, PlannerSettings, PlanRequest
+
+from conftest import PAPER_TWO_LINK
+
+
+def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
+    monkeypatch.setenv('RIEMANNIAN_PLANNER_CACHE', str(tmp_path))
+    q0, qT = PAPER_TWO_LINK
+    req = PlanRequest(q0=q0, qT=qT, duration=2.0)
+    ref = Planner(two_link, PlannerSettings(compile='off')).plan(req)
+    t0 = time.monotonic()
+    p = Planner(two_link, PlannerSettings(compile='sync'))
+    prob = p.problem('torque')
+    assert prob.compiled and prob.compile_error is None
+    first_build = time.monotonic() - t0
+    r = p.plan(req)
+    assert r.cost == pytest.approx(ref.cost, rel=1e-10)
+    np.testing.assert_allclose(r.trajectory.q, ref.trajectory.q, atol=1e-10)
+    libs = sorted(os.listdir(tmp_path))
+    assert libs and all(x.endswith('.so') for x in libs)
+    # A second planner (the next start) loads the cached libraries instead of compiling.
+    t0 = time.monotonic()
+    p2 = Planner(two_link, PlannerSettings(compile='sync'))
+    assert p2.problem('torque').compiled
+    assert time.monotonic() - t0 < min(1.0, first_build)
+    assert sorted(os.listdir(tmp_path)) == libs
+
+
+def test_cache_key_follows_the_function(two_link, tmp_path):
+    import casadi as ca
+    x = ca.SX.sym('x')
+    a = compile_functions({'f': ca.Function('f', [x], [x ** 2])}, str(tmp_path))
+    b = compile_functions({'f': ca.Function('f', [x], [x ** 3])}, str(tmp_path))
+    assert float(a['f'](3.0)) == 9.0 and float(b['f'](3.0)) == 27.0
+    assert len(os.listdir(tmp_path)) == 2
