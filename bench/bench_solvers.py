@@ -97,6 +97,14 @@ def crocoddyl_solve(model: RobotModel, q0, qT, T, knots=100, maxiter=200):
     return dict(time=elapsed, cost=cost, iterations=solver.iter, terminal_error=miss)
 
 
+def _plan(planner, req, search):
+    from riemannian_planner.exceptions import SolverFailed
+    try:
+        return planner.plan(PlanRequest(**req, search=search))
+    except SolverFailed:
+        return None
+
+
 def median_time(fn, repeats):
     times, out = [], None
     for _ in range(repeats):
@@ -123,19 +131,25 @@ def main(argv=None):
             # First plan of a fresh planner: build + compile (cold cache), then solve.
             t0 = time.perf_counter()
             planner = Planner(model, PlannerSettings(compile='sync'))
-            first = planner.plan(PlanRequest(**req, search='local'))
+            planner.problem('torque')
+            build = time.perf_counter() - t0
+            first = _plan(planner, req, 'global')
             cold = time.perf_counter() - t0
             # Next start: the compiled functions come from the cache.
             t0 = time.perf_counter()
             planner = Planner(model, PlannerSettings(compile='sync'))
-            planner.plan(PlanRequest(**req, search='local'))
-            warm_start = time.perf_counter() - t0
+            planner.problem('torque')
+            build_cached = time.perf_counter() - t0
             # Warm solves with the final (optimised) build.
             planner.problem('torque').wait_compiled(optimised=True)
-            row = dict(problem=name, n=model.n, first_plan_cold=cold, first_plan_cached=warm_start)
+            row = dict(problem=name, n=model.n, build=build, first_plan_cold=cold,
+                       build_cached=build_cached)
             for search in ('local', 'global'):
-                t, r = median_time(lambda: planner.plan(PlanRequest(**req, search=search)),
-                                   args.repeats)
+                t, r = median_time(lambda: _plan(planner, req, search), args.repeats)
+                if r is None:
+                    row[search] = dict(time=t, cost=float('nan'), certified=False,
+                                       strategy='failed', check=float('nan'))
+                    continue
                 tr = r.trajectory
                 row[search] = dict(time=t, cost=r.cost, certified=r.certified,
                                    strategy=r.strategy,
@@ -156,8 +170,8 @@ def main(argv=None):
 
 
 def print_row(r):
-    print(f"{r['problem']}: cold first plan {r['first_plan_cold']:.2f} s, cached "
-          f"{r['first_plan_cached']:.2f} s; local {r['local']['time'] * 1e3:.0f} ms cost "
+    print(f"{r['problem']}: build {r['build']:.2f} s (cached {r['build_cached']:.2f} s), "
+          f"first plan incl. build {r['first_plan_cold']:.2f} s; local {r['local']['time'] * 1e3:.0f} ms cost "
           f"{r['local']['cost']:.2f}; global {r['global']['time'] * 1e3:.0f} ms cost "
           f"{r['global']['cost']:.2f}; crocoddyl {r['crocoddyl']['time'] * 1e3:.0f} ms cost "
           f"{r['crocoddyl']['cost']:.2f} (terminal error {r['crocoddyl']['terminal_error']:.1e})",
@@ -165,14 +179,15 @@ def print_row(r):
 
 
 def print_table(rows):
-    print('| problem | n | first plan, cold / cached [s] | local: time [ms], cost | '
+    print('| problem | n | build, cold / cached [s] | first plan incl. build [s] | '
+          'local: time [ms], cost | '
           'global: time [ms], cost | crocoddyl FDDP 100 knots: time [ms], cost | '
           'time ratio croc/local | croc/global |')
-    print('|---|---|---|---|---|---|---|---|')
+    print('|---|---|---|---|---|---|---|---|---|')
     for r in rows:
         c = r['crocoddyl']
-        print(f"| {r['problem']} | {r['n']} | {r['first_plan_cold']:.2f} / "
-              f"{r['first_plan_cached']:.2f} | {r['local']['time'] * 1e3:.0f}, "
+        print(f"| {r['problem']} | {r['n']} | {r['build']:.2f} / {r['build_cached']:.2f} | "
+              f"{r['first_plan_cold']:.2f} | {r['local']['time'] * 1e3:.0f}, "
               f"{r['local']['cost']:.2f} | {r['global']['time'] * 1e3:.0f}, "
               f"{r['global']['cost']:.2f} | {c['time'] * 1e3:.0f}, {c['cost']:.2f} | "
               f"{c['time'] / r['local']['time']:.2f} | {c['time'] / r['global']['time']:.2f} |")

@@ -32,7 +32,7 @@ import pinocchio as pin
 
 from .exceptions import ModelError, UnknownJoint, UnsupportedJoint
 
-__all__ = ['FrameDrag', 'RobotModel', 'load_urdf_text', 'bundled_urdf']
+__all__ = ['FrameDrag', 'RobotModel', 'load_urdf_text', 'check_urdf_text', 'bundled_urdf']
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
 
@@ -57,14 +57,67 @@ def bundled_urdf(name: str) -> str:
     raise ModelError(f'no bundled URDF named {name!r} (looked in {candidates[0]})')
 
 
+MAX_URDF_BYTES = 5_000_000
+MAX_LINKS = 1000
+MAX_PLANNING_JOINTS = 32
+
+
 def load_urdf_text(urdf: str) -> str:
     """Return URDF XML from either XML text or a file path."""
     if urdf.lstrip().startswith('<'):
         return urdf
     if not os.path.isfile(urdf):
         raise ModelError(f'URDF file not found: {urdf}')
+    if os.path.getsize(urdf) > MAX_URDF_BYTES:
+        raise ModelError(f'URDF file {urdf} is larger than {MAX_URDF_BYTES} bytes')
     with open(urdf, 'r', encoding='utf-8') as f:
         return f.read()
+
+
+def check_urdf_text(text: str) -> None:
+    """Refuse hostile or absurd robot descriptions before any parser sees them.
+
+    No document type declarations (they carry entity definitions: "billion laughs" bombs and
+    external entities, which could make a parser read files), a bounded size, a bounded number
+    of links. Nothing in a URDF makes this package read a file: pinocchio builds the kinematic
+    and inertial model only, and meshes are never loaded.
+    """
+    if len(text) > MAX_URDF_BYTES:
+        raise ModelError(f'the URDF is {len(text)} bytes, more than the {MAX_URDF_BYTES} allowed')
+    head = text.lower()
+    if '<!doctype' in head or '<!entity' in head:
+        raise ModelError('the URDF contains a DOCTYPE or ENTITY declaration; entities are not '
+                         'allowed in robot descriptions')
+    import xml.etree.ElementTree as ET
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise ModelError(f'the URDF is not well-formed XML: {exc}') from None
+    if root.tag != 'robot':
+        raise ModelError(f'the URDF root element is <{root.tag}>, not <robot>')
+    links = root.findall('link')
+    if len(links) > MAX_LINKS:
+        raise ModelError(f'the URDF has {len(links)} links, more than the {MAX_LINKS} allowed')
+    for link in links:
+        mass = link.find('inertial/mass')
+        if mass is not None:
+            try:
+                value = float(mass.get('value', 'nan'))
+            except ValueError:
+                value = float('nan')
+            if not math.isfinite(value) or value < 0:
+                raise ModelError(f'link {link.get("name")!r} has mass {mass.get("value")!r}: '
+                                 'masses must be finite and non-negative')
+    children = {}
+    for joint in root.findall('joint'):
+        child = joint.find('child')
+        if child is None:
+            raise ModelError(f'joint {joint.get("name")!r} has no child link')
+        name = child.get('link')
+        if name in children:
+            raise ModelError(f'link {name!r} is the child of two joints ({children[name]!r} and '
+                             f'{joint.get("name")!r}): kinematic loops are not supported')
+        children[name] = joint.get('name')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,6 +227,7 @@ class RobotModel:
                  frame_drag: Optional[FrameDrag] = None,
                  limits: Optional[Mapping[str, tuple]] = None):
         self.urdf_text = load_urdf_text(urdf)
+        check_urdf_text(self.urdf_text)
         try:
             full = pin.buildModelFromXML(self.urdf_text)
         except Exception as exc:  # noqa: BLE001 - pinocchio raises bare RuntimeError/ValueError
@@ -190,6 +244,9 @@ class RobotModel:
         joints = list(joints)
         if not joints:
             raise ModelError('no planning joints')
+        if len(joints) > MAX_PLANNING_JOINTS:
+            raise ModelError(f'{len(joints)} planning joints; at most {MAX_PLANNING_JOINTS} are '
+                             'supported (lock the others)')
         if len(set(joints)) != len(joints):
             raise ModelError(f'duplicate planning joint names in {joints}')
         for name in joints:
