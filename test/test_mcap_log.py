@@ -1,0 +1,84 @@
+"""The plan log on its own: schemas, an unwritable directory, recovery of unfinished files."""
+import shutil
+import time
+
+from sensor_msgs.msg import JointState
+
+from riemannian_planner.mcap_log import (PlanLog, is_finished, message_definition, recover)
+from riemannian_planner.replay import read_log
+
+
+def test_definitions_carry_their_dependencies():
+    text = message_definition('trajectory_msgs/msg/JointTrajectory')
+    assert 'JointTrajectoryPoint[] points' in text
+    for dep in ('std_msgs/msg/Header', 'builtin_interfaces/msg/Time',
+                'trajectory_msgs/msg/JointTrajectoryPoint', 'builtin_interfaces/msg/Duration'):
+        assert '=' * 80 + f'\nMSG: {dep}\n' in text
+    ev = message_definition('riemannian_planner_interfaces/srv/PlanTrajectory_Event')
+    assert ev.startswith('service_msgs/ServiceEventInfo info\n')
+    assert 'MSG: riemannian_planner_interfaces/srv/PlanTrajectory_Request' in ev
+    assert 'MSG: riemannian_planner_interfaces/srv/PlanTrajectory_Response' in ev
+
+
+def _records(k):
+    js = JointState(name=['a'], position=[float(k)])
+    return [('/joint_states', 'sensor_msgs/msg/JointState', js, time.time_ns())]
+
+
+def test_unwritable_directory_reports_once_and_resumes(tmp_path):
+    blocker = tmp_path / 'logs'
+    blocker.write_text('a file where the folder should be')
+    reports = []
+    log = PlanLog(str(blocker), 'n', 10 ** 7, report=reports.append)
+    assert not log.write_plan(_records(1))
+    assert not log.write_plan(_records(2))
+    assert len(reports) == 1 and 'logging stopped' in reports[0]
+    blocker.unlink()
+    log._retry_at = 0.0  # (the log retries after a second; do not wait in the test)
+    assert log.write_plan(_records(3))
+    assert len(reports) == 2 and 'resumed' in reports[1]
+    log.close()
+    contents = read_log(log.path)
+    assert [m.position[0] for _, _, _, m in contents.messages] == [3.0]
+
+
+def test_recover_copies_every_complete_record(tmp_path):
+    log = PlanLog(str(tmp_path), 'n', 10 ** 7)
+    for k in range(3):
+        log.write_plan(_records(k))
+    crashed = str(tmp_path / 'crashed.mcap')
+    shutil.copy(log.path, crashed)  # the file as a killed node leaves it
+    log.close()
+    with open(crashed, 'ab') as f:
+        f.write(b'\x05garbage of a half-written record')
+    assert not is_finished(crashed)
+    out, count, why = recover(crashed)
+    assert count == 3 and why and is_finished(out)
+    contents = read_log(out)
+    assert contents.error is None
+    assert [m.position[0] for _, _, _, m in contents.messages] == [0.0, 1.0, 2.0]
+    for _, _, _, m in contents.messages:
+        assert isinstance(m, JointState)
+
+
+def test_replay_of_corrupted_files_fails_clearly(tmp_path):
+    import subprocess
+    import sys
+    replay = [sys.executable, '-m', 'riemannian_planner.replay']
+    log = PlanLog(str(tmp_path), 'n', 10 ** 7)
+    for k in range(3):
+        log.write_plan(_records(k))
+    log.close()
+    data = open(log.path, 'rb').read()
+    truncated = tmp_path / 'truncated.mcap'
+    truncated.write_bytes(data[:len(data) // 2])
+    garbage = tmp_path / 'garbage.mcap'
+    garbage.write_bytes(b'not an mcap file at all' * 10)
+    for path, words in ((truncated, 'reading stopped early'), (garbage, 'nothing readable')):
+        out = subprocess.run(replay + [str(path)], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 2, out.stdout + out.stderr
+        assert 'Traceback' not in out.stderr
+        assert words in out.stdout + out.stderr
+    out = subprocess.run(replay + [str(tmp_path / 'missing.mcap')], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 2 and 'no such file' in out.stderr
