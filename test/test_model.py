@@ -92,6 +92,9 @@ def test_errors_name_the_problem(tmp_path):
     planar = open(bundled_urdf('two_link')).read().replace('type="revolute"', 'type="planar"', 1)
     with pytest.raises(UnsupportedJoint, match='joint1'):
         RobotModel(planar)
-    with pytest.raises(ModelError, match='parse'):
+    with pytest.raises(ModelError, match='no child link'):
         RobotModel('<robot name="x"><link name="a"/><joint name="j" type="revolute">'
                    '</joint></robot>')
+    with pytest.raises(ModelError, match='pinocchio cannot parse'):
+        RobotModel('<robot name="x"><link name="a"/><joint name="j" type="revolute">'
+                   '<parent link="a"/><child link="missing"/></joint></robot>')
