@@ -592,8 +592,12 @@ class _Context:
             return None
         s, step, k = 0.0, 0.25, 0
         while s < 1.0 and not euclidean:
-            if self.stop() or step < 1e-3:
+            if self.stop():
                 return None
+            if step < 1e-3:
+                # The homotopy path folds before s = 1 (no continuation-connected optimum):
+                # finish from the last solution's path with the direct method at s = 1.
+                return self.finish_from_path(sol, 'continuation', mu)
             s1 = min(1.0, s + step)
             k += 1
             trial = self.newton(sol.nodes[:-1], s1, mu, 'continuation', step=k)
@@ -603,6 +607,25 @@ class _Context:
             else:
                 step *= 0.5
         return self.enforce_limits(self.candidate('continuation', sol))
+
+    def finish_from_path(self, sol: BVPSolution, name: str, mu: float) -> Optional[_Candidate]:
+        """Refine a path (a solution of another homotopy stage) at s = 1: the fine direct
+        method from its q(t), costates fitted, Newton."""
+        fine = self.prob.direct(self.prob.fine_points)
+        tt = np.linspace(0.0, self.T, 4 * fine.count)
+        z, _ = dense_samples(self.prob.kernels, sol, tt, self.shooting.substeps)
+        guess = BSpline(fine.count, self.T).fit(tt, z[:, :self.n])
+        d = fine.solve(self.start, self.goal, self.T, guess=guess, s=1.0, mu=mu,
+                       should_stop=self.stop)
+        self.state['iterations'] += d.iterations
+        if not d.success or self.stop():
+            return None
+        q, v, a, j = d.motion(self.node_times)
+        guess_z = fit_costates(self.prob.kernels, self.guess_from_motion(q, v, a, j, 1.0),
+                               self.goal, self.T, 1.0, mu, self.shooting)
+        strategy = f'{name} to s={sol.s:.3f}+direct+newton'
+        return self.enforce_limits(self.candidate(strategy, self.newton(guess_z, 1.0, mu,
+                                                                        strategy)))
 
     def initial_paths(self):
         """Initial control points for the direct method: the cubic, then bumped cubics."""
