@@ -1,8 +1,10 @@
 """Start the node as a user would (console entry point, parameter file) and talk to it."""
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import yaml
@@ -92,3 +94,27 @@ def connected_client(ros_node, srv_type, name, proc=None, timeout=60.0):
                 time.sleep(2.5)  # let every earlier try be answered (and logged)
             return client, sent
     raise AssertionError(f'service {name} never answered')
+
+
+@contextlib.contextmanager
+def ros_client_node(name: str, domain_id: int):
+    """An rclpy node spinning in a background thread, on its own ROS_DOMAIN_ID.
+
+    The nodes the test starts inherit the domain from the environment, so concurrent test
+    modules (and concurrent test runs) do not see each other.
+    """
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    rclpy.init()
+    node = rclpy.create_node(name)
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        yield node
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()

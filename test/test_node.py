@@ -1,14 +1,12 @@
 """The node end to end: started from its entry point, called from rclpy clients."""
 import math
 import os
-import threading
 import time
 
 import numpy as np
 import pytest
 import rclpy
 from rclpy.action import ActionClient
-from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -16,7 +14,7 @@ from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
 from riemannian_planner_interfaces.msg import PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import NodeProcess, connected_client, two_link_params
+from ros_helpers import ros_client_node, NodeProcess, connected_client, two_link_params
 
 E = PlanTrajectory.Response
 Q0, QT = [math.pi / 2, -3 * math.pi / 4], [3 * math.pi / 4, -3 * math.pi / 4]
@@ -25,17 +23,8 @@ NAMES = ['joint1', 'joint2']
 
 @pytest.fixture(scope='module')
 def ros():
-    os.environ['ROS_DOMAIN_ID'] = str(150 + os.getpid() % 80)
-    rclpy.init()
-    node = rclpy.create_node('test_client')
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    yield node
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
+    with ros_client_node('test_client', 150 + os.getpid() % 80) as node:
+        yield node
 
 
 @pytest.fixture(scope='module')

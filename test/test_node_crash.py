@@ -2,33 +2,21 @@
 import glob
 import os
 import signal
-import threading
 import time
 
 import pytest
-import rclpy
-from rclpy.executors import MultiThreadedExecutor
 
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import NodeProcess, connected_client, two_link_params, wait_for
+from ros_helpers import ros_client_node, NodeProcess, connected_client, two_link_params, wait_for
 from test_node import call, request
 from test_node_more import _rosbags_read, _slow_request
 
 
 @pytest.fixture(scope='module')
 def ros():
-    os.environ['ROS_DOMAIN_ID'] = str(100 + os.getpid() % 40)
-    rclpy.init()
-    node = rclpy.create_node('test_crash')
-    executor = MultiThreadedExecutor(num_threads=2)
-    executor.add_node(node)
-    th = threading.Thread(target=executor.spin, daemon=True)
-    th.start()
-    yield node
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
+    with ros_client_node('test_crash', 100 + os.getpid() % 40) as node:
+        yield node
 
 
 def test_sigkill_mid_plan_loses_only_the_plan_in_flight(tmp_path, ros):

@@ -4,13 +4,11 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -19,7 +17,7 @@ from trajectory_msgs.msg import JointTrajectory
 from riemannian_planner.mcap_log import PlanLog, is_finished
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import ROOT, NodeProcess, connected_client, two_link_params, wait_for
+from ros_helpers import ros_client_node, ROOT, NodeProcess, connected_client, two_link_params, wait_for
 from test_node import NAMES, Q0, QT, call, request
 
 TWO_LINK = os.path.join(ROOT, 'config', 'urdf', 'two_link.urdf')
@@ -27,17 +25,8 @@ TWO_LINK = os.path.join(ROOT, 'config', 'urdf', 'two_link.urdf')
 
 @pytest.fixture(scope='module')
 def ros():
-    os.environ['ROS_DOMAIN_ID'] = str(90 + os.getpid() % 9)
-    rclpy.init()
-    node = rclpy.create_node('test_inputs')
-    executor = MultiThreadedExecutor(num_threads=2)
-    executor.add_node(node)
-    th = threading.Thread(target=executor.spin, daemon=True)
-    th.start()
-    yield node
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
+    with ros_client_node('test_inputs', 90 + os.getpid() % 9) as node:
+        yield node
 
 
 def test_robot_description_topic_and_runtime_change(tmp_path, ros):

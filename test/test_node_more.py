@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.action import ActionClient
-from rclpy.executors import MultiThreadedExecutor
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -21,7 +20,7 @@ from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
 from riemannian_planner_interfaces.msg import PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import NodeProcess, connected_client, two_link_params, wait_for
+from ros_helpers import ros_client_node, NodeProcess, connected_client, two_link_params, wait_for
 from test_node import NAMES, Q0, QT, call, request
 
 E = PlanTrajectory.Response
@@ -29,17 +28,8 @@ E = PlanTrajectory.Response
 
 @pytest.fixture(scope='module')
 def ros():
-    os.environ['ROS_DOMAIN_ID'] = str(10 + os.getpid() % 80)
-    rclpy.init()
-    node = rclpy.create_node('test_client_more')
-    executor = MultiThreadedExecutor(num_threads=2)
-    executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    yield node
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown()
+    with ros_client_node('test_client_more', 10 + os.getpid() % 80) as node:
+        yield node
 
 
 @pytest.fixture(scope='module')
