@@ -4,7 +4,7 @@ riemannian_planner:
   ros__parameters:
     urdf_path: ''                 # '' with no robot_description: the bundled UR5
     robot_description: ''
-    robot_description_timeout: 2.0
+    robot_description_timeout: 2.0   # waited in full when nobody publishes it
     # The paper's UR5 set-up: the first three joints move, the wrist is locked at 0.1 rad.
     planning_joints: [shoulder_pan_joint, shoulder_lift_joint, elbow_joint]
     locked_joint_names: [wrist_1_joint, wrist_2_joint, wrist_3_joint]

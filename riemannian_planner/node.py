@@ -220,8 +220,6 @@ class PlannerNode(Node):
         while time.monotonic() - t0 < self.config.robot_description_timeout and \
                 self._robot_description_msg is None:
             rclpy.spin_once(self, timeout_sec=0.05)
-            if time.monotonic() - t0 > 1.5 and self.count_publishers('robot_description') == 0:
-                break  # nobody publishes it (after discovery): do not wait the whole timeout
         if self._robot_description_msg is not None:
             return self._robot_description_msg, 'the robot_description topic'
         if self.config.urdf_path:

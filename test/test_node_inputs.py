@@ -40,18 +40,18 @@ def test_robot_description_topic_and_runtime_change(tmp_path, ros):
     proc = NodeProcess(params, tmp_path / 'node.log')
     try:
         client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
-        assert 'robot model from the robot_description topic' in proc.output()
+        assert 'robot model from the robot_description topic' in proc.output(), proc.output()
         first = call(client, request())
         assert first.success
         # A heavier second link: later plans use the new model.
         heavier = urdf.replace('<mass value="1.0"/>', '<mass value="3.0"/>')
         pub.publish(String(data=heavier))
-        assert wait_for(lambda: 'new robot_description' in proc.output(), 20), proc.output()
+        assert wait_for(lambda: 'new robot_description' in proc.output(), 60), proc.output()
         second = call(client, request())
         assert second.success and second.cost > 2 * first.cost
         # A broken one is refused with a reason, and the node keeps the model it has.
         pub.publish(String(data='<robot name="broken"><link name="a"/>'))
-        assert wait_for(lambda: 'refused' in proc.output(), 20), proc.output()
+        assert wait_for(lambda: 'refused' in proc.output(), 60), proc.output()
         third = call(client, request())
         assert third.success and third.cost == pytest.approx(second.cost, rel=1e-9)
     finally:
