@@ -65,6 +65,7 @@ def _client(index, count, queue):
         results.append(dict(ok=bool(ok), why='' if ok else f'wrong answer: {r.message}',
                             latency=latency, valid=kind < 3))
     queue.put((index, results, warmups))
+    ex.shutdown()
     node.destroy_node()
     rclpy.try_shutdown()
 
