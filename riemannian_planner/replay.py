@@ -245,13 +245,24 @@ def play(contents: LogContents, node_name: str, rate: float = 1.0) -> int:
             print('riemannian-replay: the log holds no /joint_states or goal messages',
                   file=sys.stderr)
             return 2
-        time.sleep(1.0)  # discovery
-        t0, wall0 = inputs[0][0], time.monotonic()
-        for t, topic, msg in inputs:
+        for _, topic, _ in inputs:
             target = topic if topic == '/joint_states' else f'/{node_name}/goal'
             if target not in pubs:
                 pubs[target] = node.create_publisher(JointState, target, 10)
-                time.sleep(0.3)
+        # Start only when the node listens on every topic (messages before that are lost).
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and any(p.get_subscription_count() == 0
+                                                  for p in pubs.values()):
+            time.sleep(0.05)
+        missing = [t for t, p in pubs.items() if p.get_subscription_count() == 0]
+        if missing:
+            print(f'riemannian-replay: nobody subscribes to {", ".join(missing)}',
+                  file=sys.stderr)
+            return 2
+        time.sleep(0.5)  # let the subscriptions match the publishers both ways
+        t0, wall0 = inputs[0][0], time.monotonic()
+        for t, topic, msg in inputs:
+            target = topic if topic == '/joint_states' else f'/{node_name}/goal'
             delay = (t - t0) * 1e-9 / rate - (time.monotonic() - wall0)
             if delay > 0:
                 time.sleep(delay)
