@@ -15,7 +15,8 @@ executor thread is blocked while a plan runs and joint states, parameters and ot
 served meanwhile. A request arriving during a plan waits in a FIFO queue (``max_queue`` places;
 beyond that it is answered at once with ``PLANNING_FAILED`` and "busy"). Topic goals do not
 queue: only the newest goal waits (older waiting goals are dropped as stale, and counted), and it
-is planned before the queued requests, from the robot's state at the moment its plan starts.
+is planned before the queued requests — but never twice in a row while requests wait, so a goal
+stream faster than planning cannot starve them — from the robot's state when its plan starts.
 """
 from __future__ import annotations
 
@@ -150,6 +151,7 @@ class PlannerNode(Node):
         self._js_lock = threading.Lock()
         self._jobs = queue.Queue()
         self._goal_slot = None
+        self._last_was_topic = False
         self._goal_lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -342,10 +344,15 @@ class PlannerNode(Node):
     # --- the worker ------------------------------------------------------------------------
 
     def _next_job(self):
-        with self._goal_lock:
-            job, self._goal_slot = self._goal_slot, None
-        if job is not None:
-            return job
+        """The newest topic goal first, but never twice in a row while requests wait: a goal
+        stream faster than planning must not starve the service and action clients."""
+        if not (self._last_was_topic and not self._jobs.empty()):
+            with self._goal_lock:
+                job, self._goal_slot = self._goal_slot, None
+            if job is not None:
+                self._last_was_topic = True
+                return job
+        self._last_was_topic = False
         try:
             return self._jobs.get_nowait()
         except queue.Empty:

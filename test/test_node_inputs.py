@@ -4,6 +4,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -19,6 +20,8 @@ from riemannian_planner_interfaces.srv import PlanTrajectory
 
 from ros_helpers import ros_client_node, ROOT, NodeProcess, connected_client, two_link_params, wait_for
 from test_node import NAMES, Q0, QT, call, request
+
+sys.path.insert(0, os.path.join(ROOT, 'bench'))
 
 TWO_LINK = os.path.join(ROOT, 'config', 'urdf', 'two_link.urdf')
 
@@ -108,3 +111,58 @@ def test_play_a_recorded_bag_into_a_running_node(tmp_path, ros):
     np.testing.assert_allclose(traj.points[0].positions, [1.2, -1.4], atol=1e-8)
     np.testing.assert_allclose(traj.points[0].velocities, [0.1, 0.0], atol=1e-8)
     np.testing.assert_allclose(traj.points[-1].positions, [0.4, -0.9], atol=1e-8)
+
+
+def test_topic_storm_keeps_the_node_responsive(tmp_path, ros):
+    from riemannian_planner_interfaces.msg import PlanStatus
+    from soak import _rss_mb
+    params = two_link_params(tmp_path / 'p.yaml', tmp_path / 'logs')
+    proc = NodeProcess(params, tmp_path / 'node.log')
+    client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
+    js_pub = ros.create_publisher(JointState, '/joint_states', 100)
+    goal_pub = ros.create_publisher(JointState, '/riemannian_planner/goal', 10)
+    statuses = []
+    ros.create_subscription(PlanStatus, '/riemannian_planner/status', statuses.append, 100)
+    stop = threading.Event()
+    sent = {'js': 0, 'goals': 0}
+
+    def joint_states():  # 1 kHz
+        msg = JointState(name=NAMES, position=[1.0, -1.5], velocity=[0.0, 0.0])
+        nxt = time.monotonic()
+        while not stop.is_set():
+            js_pub.publish(msg)
+            sent['js'] += 1
+            nxt += 1e-3
+            time.sleep(max(0.0, nxt - time.monotonic()))
+
+    def goals():  # 50 Hz
+        k = 0
+        while not stop.is_set():
+            k += 1
+            goal_pub.publish(JointState(name=NAMES, position=[0.5 + 0.001 * (k % 100), -1.0]))
+            sent['goals'] += 1
+            time.sleep(0.02)
+
+    threads = [threading.Thread(target=f, daemon=True) for f in (joint_states, goals)]
+    rss0 = _rss_mb(proc.proc.pid)
+    try:
+        for th in threads:
+            th.start()
+        time.sleep(2.0)
+        t0 = time.monotonic()
+        r = call(client, request(), timeout=60)  # the service is still served, in turn
+        latency = time.monotonic() - t0
+        time.sleep(3.0)
+        rss1 = _rss_mb(proc.proc.pid)
+    finally:
+        stop.set()
+        for th in threads:
+            th.join()
+    topic_plans = [s for s in statuses if s.source == 'topic']
+    proc.kill()
+    assert r.success and latency < 10.0, latency
+    assert sent['goals'] > 150 and sent['js'] > 2000
+    # Stale goals are dropped: far fewer plans than goals, and every plan succeeded.
+    assert 0 < len(topic_plans) < sent['goals'] / 2
+    assert all(s.success for s in topic_plans)
+    assert rss1 - rss0 < 100.0  # nothing queues without bound
