@@ -21,7 +21,8 @@ import numpy as np
 
 from .pmp import OptimalControlSystem
 
-__all__ = ['BSpline', 'DirectSolution', 'DirectSolver', 'DirectNewton', 'solve_direct', 'cubic_interpolation']
+__all__ = ['BSpline', 'DirectSolution', 'DirectSolver', 'DirectNewton',
+           'cubic_interpolation', 'direct_point_functions']
 
 
 class BSpline:
@@ -380,12 +381,6 @@ def direct_point_functions(system: OptimalControlSystem):
     point = ca.Function('direct_point', [q, v, a, s, mu], [L, g, H])
     value = ca.Function('direct_value', [q, v, a, s, mu], [L])
     return point, value
-
-
-def solve_direct(system: OptimalControlSystem, start: np.ndarray, goal: np.ndarray,
-                 duration: float, control_points: int = 14, **kwargs) -> DirectSolution:
-    """One-off :class:`DirectSolver` solve (builds the NLP each call)."""
-    return DirectSolver(system, control_points).solve(start, goal, duration, **kwargs)
 
 
 def cubic_interpolation(start: np.ndarray, goal: np.ndarray, duration: float, t):

@@ -187,7 +187,6 @@ class OptimalControlSystem:
         self.vector_field = ca.Function('vector_field', [z, s, mu], [dz, L],
                                         ['z', 's', 'mu'], ['dz', 'L'])
         self.control = ca.Function('control', [z, s], [u, tau_act], ['z', 's'], ['u', 'tau'])
-        self.effort_rate = ca.Function('effort_rate', [z, s], [quad], ['z', 's'], ['K_uu'])
         # Costates of a given motion (q, v, a, jerk): u = a - a_free, p_v = 2 K u,
         # p_q = -dp_v/dt - d/dv (p_v . a_free)   (from dp_v/dt = -dH/dv).
         a, jerk = ca.SX.sym('a', n), ca.SX.sym('j', n)
@@ -210,7 +209,7 @@ class OptimalControlSystem:
                                        ['q', 'v', 'a', 's'], ['L', 'u', 'tau'])
         self.penalty = ca.Function('penalty', [q], [B], ['q'], ['B'])
         for f in (self.hamiltonian, self.vector_field, self.control, self.costate,
-                  self.effort_rate, self.motion_cost, self.penalty):
+                  self.motion_cost, self.penalty):
             assert not f.has_free(), f
 
     # --- Proposition 1: the covariant form -------------------------------------------------

@@ -57,7 +57,8 @@ class ShootingKernels:
     """The CasADi building blocks of shooting for one :class:`OptimalControlSystem`.
 
     ``field(z, s, mu) -> (dz, L)`` and ``field_jac(z, s, mu) -> (dz, A, L)``, with
-    ``A = d(dz)/dz`` shape (4n, 4n). ``compiled`` optionally replaces them by compiled code.
+    ``A = d(dz)/dz`` shape (4n, 4n); ``field`` and ``field_jac`` may be given as compiled
+    replacements (:mod:`riemannian_planner.codegen`).
     """
 
     def __init__(self, system: OptimalControlSystem, field=None, field_jac=None):
@@ -72,10 +73,6 @@ class ShootingKernels:
             'field_jac', [z, s, mu], [dz, ca.jacobian(dz, z), L],
             ['z', 's', 'mu'], ['dz', 'A', 'L'])
         self._cache = {}
-
-    def symbolic(self):
-        """The SX functions to compile (name -> Function)."""
-        return {'field': self.field, 'field_jac': self.field_jac}
 
     def segment(self, substeps: int, jacobian: bool) -> ca.Function:
         """(z, h, s, mu) -> (z_end, Phi, cost): ``substeps`` RK4 steps of length h/substeps."""
@@ -118,13 +115,6 @@ class ShootingKernels:
         key = ('map', substeps, count, jacobian)
         if key not in self._cache:
             self._cache[key] = self.segment(substeps, jacobian).map(count)
-        return self._cache[key]
-
-    def flow(self, substeps: int, count: int) -> ca.Function:
-        """Mapped flow without Jacobian over ``count`` (z, dt) pairs: dense sampling."""
-        key = ('flow', substeps, count)
-        if key not in self._cache:
-            self._cache[key] = self.segment(substeps, False).map(count)
         return self._cache[key]
 
 
@@ -288,7 +278,7 @@ def dense_samples(kernels: ShootingKernels, sol: BVPSolution, t: np.ndarray,
     h = sol.times[1] - sol.times[0]
     k = np.clip(np.floor(t / h + 1e-12).astype(int), 0, N - 1)
     dt = t - sol.times[k]
-    f = kernels.flow(substeps, len(t))
+    f = kernels.segments_map(substeps, len(t), False)  # each sample its own (z, dt)
     z0 = sol.nodes[k]
     z, _, c = f(z0.T, dt[None, :], sol.s, sol.mu)
     z = np.array(z).T
