@@ -427,6 +427,7 @@ class RobotModel:
         return pos, jd['oR'] @ Rf, lin, ang
 
     def _build(self):
+        self._kinematics = {}  # drawing functions, built on first use
         n = self.n
         q, v, a = ca.SX.sym('q', n), ca.SX.sym('v', n), ca.SX.sym('a', n)
         tau = self._rnea(q, v, a, self.gravity)
@@ -460,17 +461,23 @@ class RobotModel:
     # --- numeric helpers --------------------------------------------------------------------
 
     def frame_position(self, frame: str):
-        """CasADi function q -> world position [m] of a frame of the reduced model."""
-        q = ca.SX.sym('q', self.n)
-        pos, _, _, _ = self._frame_pose_velocity(q, ca.SX.zeros(self.n), frame)
-        return ca.Function(f'position_{frame}', [q], [pos], ['q'], ['p'])
+        """CasADi function q -> world position [m] of a frame (built once per frame)."""
+        key = ('position', frame)
+        if key not in self._kinematics:
+            q = ca.SX.sym('q', self.n)
+            pos, _, _, _ = self._frame_pose_velocity(q, ca.SX.zeros(self.n), frame)
+            self._kinematics[key] = ca.Function(f'position_{frame}', [q], [pos], ['q'], ['p'])
+        return self._kinematics[key]
 
     def joint_positions(self):
         """CasADi function q -> 3 x njoints world positions of the joint frames (for drawing)."""
-        q = ca.SX.sym('q', self.n)
-        fw = self._forward_pass(q, ca.SX.zeros(self.n), ca.SX.zeros(self.n), np.zeros(3))
-        pts = ca.horzcat(*[fw[i]['op'] for i in range(self.model.njoints)])
-        return ca.Function('joint_positions', [q], [pts], ['q'], ['points'])
+        if 'joints' not in self._kinematics:
+            q = ca.SX.sym('q', self.n)
+            fw = self._forward_pass(q, ca.SX.zeros(self.n), ca.SX.zeros(self.n), np.zeros(3))
+            pts = ca.horzcat(*[fw[i]['op'] for i in range(self.model.njoints)])
+            self._kinematics['joints'] = ca.Function('joint_positions', [q], [pts], ['q'],
+                                                     ['points'])
+        return self._kinematics['joints']
 
     def to_pinocchio(self, q: np.ndarray) -> np.ndarray:
         """Planning-order joint vector -> pinocchio configuration of the reduced model."""
