@@ -1,4 +1,5 @@
 """Start the node as a user would (console entry point, parameter file) and talk to it."""
+import atexit
 import contextlib
 import os
 import signal
@@ -31,6 +32,17 @@ def two_link_params(path, log_dir, **overrides):
     return write_params(path, **base)
 
 
+_STARTED = []
+
+
+@atexit.register
+def _kill_leftovers():
+    """A failing test must not leave its node running into later tests (or runs)."""
+    for proc in _STARTED:
+        if proc.poll() is None:
+            proc.kill()
+
+
 class NodeProcess:
     """The node in its own process; stdout/stderr to a file."""
 
@@ -40,6 +52,7 @@ class NodeProcess:
         self.proc = subprocess.Popen([NODE, '--ros-args', '--params-file', str(params_file),
                                       *extra_args], stdout=self._out, stderr=subprocess.STDOUT,
                                      env=dict(os.environ))
+        _STARTED.append(self.proc)
 
     def output(self):
         self._out.flush()

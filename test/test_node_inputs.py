@@ -65,10 +65,12 @@ def test_robot_description_topic_and_runtime_change(tmp_path, ros):
 def test_log_rotation_keeps_every_file_readable(tmp_path, ros):
     params = two_link_params(tmp_path / 'p.yaml', tmp_path / 'logs', log_max_bytes=10_000)
     proc = NodeProcess(params, tmp_path / 'node.log')
-    client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
-    for _ in range(4):
-        assert call(client, request()).success
-    proc.kill(signal.SIGINT)
+    try:
+        client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
+        for _ in range(4):
+            assert call(client, request()).success
+    finally:
+        proc.kill(signal.SIGINT)
     from riemannian_planner.replay import read_log
     files = sorted(glob.glob(str(tmp_path / 'logs' / '*.mcap')))
     assert len(files) >= 3
@@ -158,8 +160,8 @@ def test_topic_storm_keeps_the_node_responsive(tmp_path, ros):
         stop.set()
         for th in threads:
             th.join()
+        proc.kill()
     topic_plans = [s for s in statuses if s.source == 'topic']
-    proc.kill()
     assert r.success and latency < 10.0, latency
     assert sent['goals'] > 150 and sent['js'] > 2000
     # Stale goals are dropped: far fewer plans than goals, and every plan succeeded.
