@@ -34,6 +34,8 @@ from typing import Callable, Dict, Optional
 
 from mcap.writer import Writer
 
+from .faults import SlowFile
+
 __all__ = ['PlanLog', 'message_definition', 'QOS_RELIABLE', 'QOS_TRANSIENT_LOCAL']
 
 _log = logging.getLogger(__name__)
@@ -236,12 +238,14 @@ class PlanLog:
         report: called with a message when logging stops or resumes (the node logs it).
         preamble: returns records written at the start of every file (the node logs its
             robot description and parameters there, so that a file replays on its own).
+        write_delay: fault injection (:mod:`riemannian_planner.faults`): write files in 4 KiB
+            pieces this many seconds apart; 0: normal writes.
     """
 
     def __init__(self, log_dir: str, prefix: str, max_bytes: int,
                  serialize: Optional[Callable[[object, str], bytes]] = None,
                  report: Callable[[str], None] = lambda m: _log.warning(m),
-                 preamble: Optional[Callable[[], list]] = None):
+                 preamble: Optional[Callable[[], list]] = None, write_delay: float = 0.0):
         self.log_dir = os.path.abspath(os.path.expanduser(log_dir))
         self.prefix = prefix
         self.max_bytes = int(max_bytes)
@@ -256,7 +260,10 @@ class PlanLog:
         self.path: Optional[str] = None
         self.paths = []
         self.failed = False
+        self.missed = 0  # plans not logged in the current outage
         self._retry_at = 0.0
+        self._write_delay = float(write_delay)
+        self._plans_in_file = 0
         self._reset_counts()
 
     def _reset_counts(self):
@@ -281,6 +288,9 @@ class PlanLog:
             except FileExistsError:
                 continue
         self._file = os.fdopen(fd, 'wb')
+        if self._write_delay > 0:
+            self._file = SlowFile(self._file, self._write_delay)
+        self._plans_in_file = 0
         self._writer = Writer(self._file, use_chunking=True, use_summary_offsets=True,
                               enable_crcs=True)
         self._writer.start(profile='ros2', library='riemannian_planner')
@@ -360,6 +370,7 @@ class PlanLog:
         with self._lock:
             now = time.monotonic()
             if self.failed and now < self._retry_at:
+                self.missed += 1
                 return False
             try:
                 if self._writer is None:
@@ -387,9 +398,12 @@ class PlanLog:
                 self._writer.flush()  # closes the chunk: this plan is complete on disk
                 self._file.flush()
                 os.fsync(self._file.fileno())
+                self._plans_in_file += 1
                 if self.failed:
                     self.failed = False
-                    self._report(f'plan logging resumed: writing {self.path}')
+                    self._report(f'plan logging resumed: writing {self.path}; {self.missed} '
+                                 f'plan(s) before this one were not logged')
+                    self.missed = 0
                 if self._file.tell() > self.max_bytes:
                     self._close_current()
                 return True
@@ -399,6 +413,7 @@ class PlanLog:
                                  f'{exc.strerror or exc}; planning continues, logging will '
                                  f'resume when the directory is writable again')
                 self.failed = True
+                self.missed += 1
                 self._retry_at = now + 1.0
                 # The current file may be damaged mid-record: abandon it (what was flushed
                 # before stays readable) and start a new one on the next success.
@@ -409,6 +424,14 @@ class PlanLog:
                     pass
                 self._writer = None
                 self._file = None
+                if self._plans_in_file == 0 and self.path is not None:
+                    # A file that never received a whole plan holds nothing to keep.
+                    try:
+                        os.unlink(self.path)
+                        self.paths.remove(self.path)
+                    except (OSError, ValueError):
+                        pass
+                    self.path = None
                 return False
 
     def close(self):

@@ -49,6 +49,7 @@ from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
 from riemannian_planner_interfaces.msg import PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
+from . import faults
 from .config import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig
 from .conversions import check_trajectory, joint_state_to_vectors, result_to_joint_trajectory
 from .exceptions import (Cancelled, InvalidRequest, ModelError, NotWithinLimits, PlannerError,
@@ -156,10 +157,15 @@ class PlannerNode(Node):
         self._wake = threading.Event()
         self._stop = threading.Event()
         self.stats = collections.Counter()
+        self._faults = faults.active()
+        if self._faults:
+            self.get_logger().warning(f'FAULT INJECTION ACTIVE ({faults.ENV}): {self._faults}; '
+                                      'this node damages its own results or log on purpose')
         self.log = PlanLog(self.config.resolved_log_dir, self.get_name(),
                            self.config.log_max_bytes,
                            report=lambda m: self.get_logger().warning(m),
-                           preamble=self._log_preamble)
+                           preamble=self._log_preamble,
+                           write_delay=float(self._faults.get('log_write_delay', 0.0)))
         self.create_subscription(JointState, '/joint_states', self._on_joint_states, 10,
                                  callback_group=self._io_group)
         self.create_subscription(JointState, '~/goal', self._on_goal, 10,
@@ -431,6 +437,11 @@ class PlannerNode(Node):
                                        self.config.duration_tolerance, should_stop, feedback)
             else:
                 result = planner.plan(request, should_stop, feedback)
+            if 'corrupt_result' in self._faults:
+                kinds = self._faults['corrupt_result'].split(',')
+                result = faults.corrupt(result, kinds[self.stats['corruptions'] % len(kinds)],
+                                        model.lower)
+                self.stats['corruptions'] += 1
             start = np.concatenate([q0, v0])
             goal = np.concatenate([qT, vT])
             problem = check_trajectory(result, model, start, goal)

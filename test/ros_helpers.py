@@ -46,12 +46,12 @@ def _kill_leftovers():
 class NodeProcess:
     """The node in its own process; stdout/stderr to a file."""
 
-    def __init__(self, params_file, log_file, extra_args=()):
+    def __init__(self, params_file, log_file, extra_args=(), env=None):
         self.log_file = log_file
         self._out = open(log_file, 'w')
         self.proc = subprocess.Popen([NODE, '--ros-args', '--params-file', str(params_file),
                                       *extra_args], stdout=self._out, stderr=subprocess.STDOUT,
-                                     env=dict(os.environ))
+                                     env={**os.environ, **(env or {})})
         _STARTED.append(self.proc)
 
     def output(self):
