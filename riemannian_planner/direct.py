@@ -263,20 +263,28 @@ class DirectNewton:
         B = np.stack([unit.basis(tq, d) for d in range(3)], axis=1)  # (P, 3, K)
         P = len(tq)
         support = unit.degree + 1
+        # Quadrature points come interval by interval; on each knot interval the same
+        # degree + 1 basis functions are non-zero (local support).
+        self._per_interval = quadrature_points
         first = np.array([np.flatnonzero(np.abs(B[i]).sum(0) > 0)[0] for i in range(P)])
         first = np.minimum(first, control_points - support)
-        self._first = first
+        self._interval_first = first[::quadrature_points]
         self._B = B
         self._Bl = np.stack([B[i][:, first[i]:first[i] + support] for i in range(P)])
         ends = np.vstack([unit.basis(0.0, 0), unit.basis(0.0, 1),
                           unit.basis(1.0, 0), unit.basis(1.0, 1)])
+        # A clamped B-spline's end position and velocity involve only its two first (last)
+        # control points: those four are fixed by the boundary states, the others are free.
+        self._fixed = np.array([0, 1, control_points - 2, control_points - 1])
+        assert np.allclose(np.delete(ends, self._fixed, axis=1), 0.0)
         self._ends = ends
-        _, sv, Vt = np.linalg.svd(ends)
-        self._Z = Vt[4:].T  # (K, K - 4) null space of the boundary rows
-        self._Zn = np.kron(self._Z, np.eye(n))  # the same on vec(C) in row-major (k, j) order
+        self._free = np.arange(2, control_points - 2)
         point, value = point_functions or direct_point_functions(system)
         self._point = point.map(P)
         self._value = value.map(P)
+        shape_H = (P, 3, n, 3, n)
+        self._path_local = np.einsum_path('i,iak,iajbl,ibm->ikjml', np.empty(P), self._Bl,
+                                          np.empty(shape_H), self._Bl, optimize='optimal')[0]
 
     def _qva(self, C, T):
         B = self._B
@@ -297,16 +305,15 @@ class DirectNewton:
         H = np.array(H).reshape(3 * n, P, 3 * n).transpose(1, 0, 2).reshape(P, 3, n, 3, n)
         scale = np.array([1.0, 1.0 / T, 1.0 / T ** 2])
         wT = self.w_unit * T
-        Bs = self._B * scale[None, :, None]                       # (P, 3, K)
-        grad = np.einsum('i,iak,iaj->kj', wT, Bs, g, optimize=True)  # (K, n)
+        grad = sum((self._B[:, d].T * (wT * scale[d])) @ g[:, d] for d in range(3))  # (K, n)
         Bl = self._Bl * scale[None, :, None]                      # (P, 3, 6)
-        local = np.einsum('i,iak,iajbl,ibm->ikjml', wT, Bl, H, Bl, optimize=True)
-        by_first = np.zeros((K,) + local.shape[1:])
-        np.add.at(by_first, self._first, local)
+        local = np.einsum('i,iak,iajbl,ibm->ikjml', wT, Bl, H, Bl, optimize=self._path_local)
+        qp = self._per_interval
+        by_interval = local.reshape((-1, qp) + local.shape[1:]).sum(axis=1)
         hess = np.zeros((K, n, K, n))
         sup = Bl.shape[2]
-        for f in np.unique(self._first):
-            hess[f:f + sup, :, f:f + sup, :] += by_first[f]
+        for f, block in zip(self._interval_first, by_interval):
+            hess[f:f + sup, :, f:f + sup, :] += block
         return T * float(L @ self.w_unit), grad, hess
 
     def solve(self, start: np.ndarray, goal: np.ndarray, duration: float,
@@ -320,22 +327,28 @@ class DirectNewton:
         n, K, T = self.n, self.count, float(duration)
         spline = BSpline(K, T)
         R = np.vstack([start[:n], T * start[n:], goal[:n], T * goal[n:]])
-        Cp = np.linalg.lstsq(self._ends, R, rcond=None)[0]
-        Z = self._Z
+        fixed, free = self._fixed, self._free
+        Cp = np.zeros((K, n))
+        Cp[fixed] = np.linalg.solve(self._ends[:, fixed], R)
         if guess is None:
             tt = np.linspace(0, T, 4 * K)
             guess = spline.fit(tt, cubic_interpolation(start, goal, T, tt)[0])
-        Y = Z.T @ (guess - Cp)
-        J, G, H = self._derivatives(Cp + Z @ Y, T, s, mu)
+
+        def full(Y):
+            C = Cp.copy()
+            C[free] = Y
+            return C
+
+        Y = np.array(guess, dtype=float)[free]
+        J, G, H = self._derivatives(full(Y), T, s, mu)
         lam, status, it = 1e-6, 'maximum iterations reached', 0
         m = Y.size
         for it in range(1, self.max_iterations + 1):
             if should_stop is not None and should_stop():
                 status = 'User_Requested_Stop'
                 break
-            gY = (Z.T @ G).reshape(-1)
-            Hf = H.reshape(K * n, K * n)
-            HY = self._Zn.T @ Hf @ self._Zn
+            gY = G[free].reshape(-1)
+            HY = H[free][:, :, free].reshape(m, m)
             if np.linalg.norm(gY, np.inf) <= tol * max(1.0, abs(J)):
                 status = 'Solve_Succeeded'
                 break
@@ -348,7 +361,7 @@ class DirectNewton:
                     continue
                 d = -np.linalg.solve(Lc.T, np.linalg.solve(Lc, gY))
                 Yn = Y + d.reshape(Y.shape)
-                Jn = self.cost(Cp + Z @ Yn, T, s, mu)
+                Jn = self.cost(full(Yn), T, s, mu)
                 if np.isfinite(Jn) and Jn <= J + 1e-4 * (gY @ d):
                     accepted = True
                     lam = max(lam / 10.0, 1e-12)
@@ -360,11 +373,11 @@ class DirectNewton:
                 break
             converged_step = abs(J - Jn) <= 1e-14 * max(1.0, abs(J))
             Y = Yn
-            J, G, H = self._derivatives(Cp + Z @ Y, T, s, mu)
+            J, G, H = self._derivatives(full(Y), T, s, mu)
             if converged_step:
                 status = 'Solve_Succeeded'
                 break
-        C = Cp + Z @ Y
+        C = full(Y)
         effort = self.cost(C, T, s, 0.0)
         return DirectSolution(spline=spline, control_points=C, cost=effort,
                               success=status == 'Solve_Succeeded', status=status,

@@ -521,13 +521,15 @@ class _Context:
         Z[:, 3 * self.n:] = np.array(pv).T
         return Z
 
-    def newton(self, guess, s, mu, strategy, step=0):
+    def newton(self, guess, s, mu, strategy, step=0, seeded=False):
+        """Newton from a guess; ``seeded``: the guess comes from a direct solution (it falls
+        back to Levenberg-Marquardt steps rather than stopping)."""
         def on_iteration(it, res):
             self.state['iterations'] += 1
             self.report(strategy, step, it, res)
         return solve_bvp(self.prob.kernels, self.start, self.goal, self.T, guess, s=s, mu=mu,
                          settings=self.shooting, should_stop=self.stop,
-                         on_iteration=on_iteration)
+                         on_iteration=on_iteration, levenberg_marquardt=seeded)
 
     def within_limits(self, sol: BVPSolution) -> bool:
         m = self.model
@@ -609,23 +611,49 @@ class _Context:
         return self.enforce_limits(self.candidate('continuation', sol))
 
     def finish_from_path(self, sol: BVPSolution, name: str, mu: float) -> Optional[_Candidate]:
-        """Refine a path (a solution of another homotopy stage) at s = 1: the fine direct
-        method from its q(t), costates fitted, Newton."""
-        fine = self.prob.direct(self.prob.fine_points)
-        tt = np.linspace(0.0, self.T, 4 * fine.count)
-        z, _ = dense_samples(self.prob.kernels, sol, tt, self.shooting.substeps)
-        guess = BSpline(fine.count, self.T).fit(tt, z[:, :self.n])
-        d = fine.solve(self.start, self.goal, self.T, guess=guess, s=1.0, mu=mu,
-                       should_stop=self.stop)
-        self.state['iterations'] += d.iterations
-        if not d.success or self.stop():
-            return None
-        q, v, a, j = d.motion(self.node_times)
-        guess_z = fit_costates(self.prob.kernels, self.guess_from_motion(q, v, a, j, 1.0),
-                               self.goal, self.T, 1.0, mu, self.shooting)
-        strategy = f'{name} to s={sol.s:.3f}+direct+newton'
-        return self.enforce_limits(self.candidate(strategy, self.newton(guess_z, 1.0, mu,
-                                                                        strategy)))
+        """Refine a path (a solution of another homotopy stage) at s = 1 (see :meth:`refine`)."""
+        def path(t):
+            return dense_samples(self.prob.kernels, sol, t, self.shooting.substeps)[0][:, :self.n]
+        cand, _ = self.refine(path, f'{name} to s={sol.s:.3f}+direct+newton', mu)
+        return cand
+
+    def refine(self, path, strategy: str, mu: float, fallback=None):
+        """A path to a PMP solution: the fine direct method from ``path`` (q(t) as a function of
+        the times), costates fitted to its node states, then Newton.
+
+        When Newton does not converge, the direct solution is refined once more with twice the
+        control points: on the 6-joint UR5 the wrist's small inertia makes the optimum need a
+        fine spline before its costates are good enough (60 points: Newton stalls at a residual
+        of 2e-2; 120 points: it converges in 3 iterations).
+
+        Returns (candidate or None, lowest direct cost reached).
+        """
+        best_direct = float('nan')
+        cand = None
+        d_used = fallback
+        for level, points in enumerate((self.prob.fine_points, 2 * self.prob.fine_points)):
+            if self.stop():
+                break
+            fine = self.prob.direct(points)
+            tt = np.linspace(0.0, self.T, 4 * points)
+            d = fine.solve(self.start, self.goal, self.T,
+                           guess=BSpline(points, self.T).fit(tt, path(tt)), s=1.0, mu=mu,
+                           should_stop=self.stop)
+            self.state['iterations'] += d.iterations
+            if d.success:
+                d_used = d
+                best_direct = d.cost if not d.cost >= best_direct else best_direct
+            if d_used is None or self.stop():
+                break
+            q, v, a, j = d_used.motion(self.node_times)
+            guess_z = fit_costates(self.prob.kernels, self.guess_from_motion(q, v, a, j, 1.0),
+                                   self.goal, self.T, 1.0, mu, self.shooting)
+            name = strategy if level == 0 else f'{strategy} ({points} control points)'
+            cand = self.candidate(name, self.newton(guess_z, 1.0, mu, name, seeded=True))
+            if cand.solution.converged or not d.success:
+                break
+            path = (lambda t, d=d: d.motion(t)[0])
+        return (self.enforce_limits(cand) if cand is not None else None), best_direct
 
     def initial_paths(self):
         """Initial control points for the direct method: the cubic, then bumped cubics."""
@@ -681,21 +709,12 @@ class _Context:
             if any(c.certified and c.within_limits and c.cost <= d.cost * (1 - 1e-3)
                    for c in found):
                 break
-            fine = self.prob.direct(self.prob.fine_points)
-            tt = np.linspace(0.0, self.T, 4 * fine.count)
-            guess_fine = BSpline(fine.count, self.T).fit(tt, d.motion(tt)[0])
-            df = fine.solve(self.start, self.goal, self.T, guess=guess_fine, s=1.0,
-                            mu=mu, should_stop=self.stop)
-            self.state['iterations'] += df.iterations
-            if df.success:
-                d = df
-                best_direct = min(best_direct, d.cost)
-            q, v, a, j = d.motion(self.node_times)
-            guess_z = fit_costates(self.prob.kernels, self.guess_from_motion(q, v, a, j, 1.0),
-                                   self.goal, self.T, 1.0, mu, self.shooting)
-            strategy = f'direct[{name}]+newton'
-            sol = self.newton(guess_z, 1.0, mu, strategy)
-            found.append(self.enforce_limits(self.candidate(strategy, sol)))
+            cand, reached = self.refine(lambda t, d=d: d.motion(t)[0], f'direct[{name}]+newton',
+                                        mu, fallback=d)
+            if not reached >= best_direct:
+                best_direct = reached
+            if cand is not None:
+                found.append(cand)
         return found, best_direct
 
     # --- results ---------------------------------------------------------------------------

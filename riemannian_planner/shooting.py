@@ -173,7 +173,8 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
               guess: np.ndarray, s: float = 1.0, mu: float = 0.0,
               settings: ShootingSettings = ShootingSettings(),
               should_stop: Optional[Callable[[], bool]] = None,
-              on_iteration: Optional[Callable[[int, float], None]] = None) -> BVPSolution:
+              on_iteration: Optional[Callable[[int, float], None]] = None,
+              levenberg_marquardt: bool = False) -> BVPSolution:
     """Solve the BVP by damped Newton on the multiple-shooting equations.
 
     Args:
@@ -185,6 +186,9 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
         s, mu: homotopy parameter and limit-penalty weight.
         should_stop: polled between iterations; True stops the solve (not converged).
         on_iteration: called with (iteration, residual) after each iteration.
+        levenberg_marquardt: when the Newton direction gives no descent, take
+            Levenberg-Marquardt steps instead of stopping (for a guess from another method,
+            which should converge; a continuation step would rather fail fast and shorten).
     """
     n = kernels.n
     m = 4 * n
@@ -208,6 +212,7 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
     message = 'maximum iterations reached'
     it = 0
     converged = res < settings.tol
+    lm_lambda = 1e-3
     while not converged and it < settings.max_iterations:
         if should_stop is not None and should_stop():
             message = 'stopped'
@@ -243,9 +248,31 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
                 accepted = True
                 break
             alpha *= 0.5
+        if not accepted and levenberg_marquardt:
+            # Far from a solution the Newton direction may not decrease ||r||: take
+            # Levenberg-Marquardt steps (J'J + lam diag(J'J)) dx = -J'r instead, which do for
+            # a large enough lam (a scaled gradient step), and retry Newton next iteration.
+            JtJ = J.T @ J
+            g = J.T @ r
+            scale = np.maximum(np.diag(JtJ), 1e-12 * max(1.0, np.max(np.diag(JtJ))))
+            while lm_lambda < 1e12 and not accepted:
+                try:
+                    dx = np.linalg.solve(JtJ + lm_lambda * np.diag(scale), -g)
+                except np.linalg.LinAlgError:
+                    lm_lambda *= 10.0
+                    continue
+                x_new = x + dx
+                z_new, _, _ = _evaluate(kernels, settings, unpack(x_new), h, s, mu, False)
+                r_new = _residual(unpack(x_new), z_new, goal, n)
+                if np.all(np.isfinite(r_new)) and np.linalg.norm(r_new) < norm0:
+                    accepted = True
+                    lm_lambda = max(lm_lambda / 10.0, 1e-9)
+                else:
+                    lm_lambda *= 10.0
         it += 1
         if not accepted:
-            message = 'line search failed (no descent along the Newton direction)'
+            message = 'no descent along the Newton' + (
+                ' or Levenberg-Marquardt directions' if levenberg_marquardt else ' direction')
             break
         x = x_new
         z_end, Phi, cost = _evaluate(kernels, settings, unpack(x), h, s, mu, True)
