@@ -18,6 +18,7 @@ from typing import Callable, Optional
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 
 from .pmp import OptimalControlSystem
 
@@ -263,6 +264,7 @@ class DirectNewton:
         B = np.stack([unit.basis(tq, d) for d in range(3)], axis=1)  # (P, 3, K)
         P = len(tq)
         support = unit.degree + 1
+        self.spline_degree = unit.degree
         # Quadrature points come interval by interval; on each knot interval the same
         # degree + 1 basis functions are non-zero (local support).
         self._per_interval = quadrature_points
@@ -343,6 +345,7 @@ class DirectNewton:
         J, G, H = self._derivatives(full(Y), T, s, mu)
         lam, status, it = 1e-6, 'maximum iterations reached', 0
         m = Y.size
+        bw = min(m - 1, self.spline_degree * n + n - 1)
         for it in range(1, self.max_iterations + 1):
             if should_stop is not None and should_stop():
                 status = 'User_Requested_Stop'
@@ -353,13 +356,21 @@ class DirectNewton:
                 status = 'Solve_Succeeded'
                 break
             accepted = False
+            # HY is banded (a control point couples with its 5 neighbours on each side):
+            # factor it in LAPACK's banded storage.
+            band = np.zeros((bw + 1, m))
+            for k in range(bw + 1):
+                band[bw - k, k:] = np.diagonal(HY, k)
+            shift = max(1.0, np.abs(HY).max())
             while lam < 1e12:
+                shifted = band.copy()
+                shifted[bw] += lam * shift
                 try:
-                    Lc = np.linalg.cholesky(HY + lam * np.eye(m) * max(1.0, np.abs(HY).max()))
+                    factor = scipy.linalg.cholesky_banded(shifted, lower=False)
                 except np.linalg.LinAlgError:
                     lam *= 10.0
                     continue
-                d = -np.linalg.solve(Lc.T, np.linalg.solve(Lc, gY))
+                d = -scipy.linalg.cho_solve_banded((factor, False), gY)
                 Yn = Y + d.reshape(Y.shape)
                 Jn = self.cost(full(Yn), T, s, mu)
                 if np.isfinite(Jn) and Jn <= J + 1e-4 * (gY @ d):

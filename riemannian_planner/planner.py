@@ -9,11 +9,11 @@ fold, or fall and swing through, each an extremal of the PMP system), so the pla
     optimum the paper compares with the interpolation, predictable and smooth in the request.
 
 ``global`` (default)
-    the local candidate plus direct-method solutions (:mod:`riemannian_planner.direct`) from
-    several initial paths (the cubic and the cubic with a bump of +-pi/2 in each joint, then
-    seeded random bumps), each refined by the indirect solver from its costates; the lowest-cost
-    converged candidate inside the joint limits wins, certified ones (no conjugate point)
-    preferred.
+    direct-method solutions (:mod:`riemannian_planner.direct`) from several initial paths (the
+    cubic and the cubic with a bump of +-pi/2 in each joint, then seeded random bumps), each
+    refined by the indirect solver from its costates, and the local candidate when none of
+    those is certified; the lowest-cost converged candidate inside the joint limits wins,
+    certified ones (no conjugate point) preferred.
 
 Joint position limits are part of the problem: a candidate that leaves them is solved again with
 the limit penalty :math:`\mu B(q)` of :class:`~riemannian_planner.pmp.OptimalControlSystem`, with
@@ -384,12 +384,17 @@ class Planner:
         ctx = _Context(self, prob, start, goal, T, shooting, stop, report, state)
         candidates = []
         direct_cost = float('nan')
-        local = ctx.continuation()
-        if local is not None:
-            candidates.append(local)
         if search == 'global' and cost != 'euclidean':
             found, direct_cost = ctx.global_candidates()
             candidates.extend(found)
+        # The continuation is the local mode's answer; in global mode it is the fallback when
+        # no direct-seeded candidate is certified and inside the limits (it rarely wins: on
+        # the paper's UR5 it gives 1167 against 159, and it is the slowest strategy).
+        if search == 'local' or cost == 'euclidean' or not any(
+                c.solution.converged and c.within_limits and c.certified for c in candidates):
+            local = ctx.continuation()
+            if local is not None:
+                candidates.append(local)
         if state['cancelled']:
             raise Cancelled('planning was cancelled')
         good = [c for c in candidates if c.solution.converged and c.within_limits]

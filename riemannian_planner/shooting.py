@@ -24,6 +24,7 @@ from typing import Callable, Optional
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 
 from .pmp import OptimalControlSystem
 
@@ -160,6 +161,23 @@ def _evaluate(kernels, settings, Z, h, s, mu, jacobian):
     return z_end, Phi, cost
 
 
+def _solve_banded(J, b, lower, upper):
+    """Solve J x = b for J with ``lower`` and ``upper`` bandwidths (LAPACK gbsv, pivoting)."""
+    size = J.shape[0]
+    lower, upper = min(lower, size - 1), min(upper, size - 1)
+    band = np.zeros((lower + upper + 1, size))
+    for d in range(-lower, upper + 1):
+        diag = np.diagonal(J, d)
+        if d >= 0:
+            band[upper - d, d:] = diag
+        else:
+            band[upper - d, :size + d] = diag
+    x = scipy.linalg.solve_banded((lower, upper), band, b, check_finite=False)
+    if not np.all(np.isfinite(x)):
+        raise np.linalg.LinAlgError('singular')
+    return x
+
+
 def _residual(Z, z_end, goal, n):
     r = np.empty(Z.shape[0] * 4 * n - 2 * n)
     m = 4 * n
@@ -213,6 +231,8 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
     it = 0
     converged = res < settings.tol
     lm_lambda = 1e-3
+    # J is block bidiagonal: row block k holds Phi_k at z_k's columns and -I at z_{k+1}'s.
+    lower, upper = (2 * m - 2 * n - 1, 2 * n + m - 1) if N > 1 else (nu - 1, nu - 1)
     while not converged and it < settings.max_iterations:
         if should_stop is not None and should_stop():
             message = 'stopped'
@@ -233,8 +253,8 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
                 c1 = 2 * n + m * k
                 J[rows, c1:c1 + m] -= np.eye(m)
         try:
-            dx = np.linalg.solve(J, -r)
-        except np.linalg.LinAlgError:
+            dx = _solve_banded(J, -r, lower, upper)
+        except (np.linalg.LinAlgError, ValueError):
             dx = np.linalg.lstsq(J, -r, rcond=None)[0]
         norm0 = np.linalg.norm(r)
         alpha = 1.0
