@@ -82,13 +82,23 @@ def compile_functions(functions: Dict[str, ca.Function], folder: str | None = No
             if quick and os.path.getsize(src) > LARGE_SOURCE:
                 build_flags = ['-O0' if f.startswith('-O') else f for f in build_flags]
             out = os.path.join(tmp, f'rp_{key}.so')
+            # The optimised build runs while plans are served with the quick one: at the lowest
+            # CPU priority, so that it takes idle cores and not the planner's.
             proc = subprocess.run([compiler, *build_flags, src, '-o', out, '-lm'],
-                                  capture_output=True, text=True)
+                                  capture_output=True, text=True,
+                                  preexec_fn=None if quick else _lowest_priority)
             if proc.returncode != 0:
                 raise CompileError(f'{compiler} failed: {proc.stderr[-2000:]}')
             os.replace(out, lib)  # atomic: concurrent builders never see a partial file
         _log.info('compiled %s', lib)
     return {name: ca.external(f.name(), lib) for name, f in functions.items()}
+
+
+def _lowest_priority():
+    try:
+        os.nice(19)
+    except OSError:
+        pass
 
 
 def is_large(functions: Dict[str, ca.Function]) -> bool:

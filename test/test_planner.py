@@ -1,5 +1,6 @@
 """The solver's answers, proved by independent recomputation, perturbation and other solvers."""
 import dataclasses
+import os
 
 import casadi as ca
 import numpy as np
@@ -265,3 +266,25 @@ def test_conjugate_point_test_detects_a_sign_change():
     assert not no_conjugate_point(sol, n)
     stm[3:, 1, 3] = 2.0
     assert no_conjugate_point(dataclasses.replace(sol, stm=stm), n)
+
+
+def test_six_joint_ur5_converges_and_costs_less_than_crocoddyl(tmp_path, monkeypatch):
+    """The full UR5 (its wrist's small inertia makes this the ill-conditioned case): global
+    search converges, certified, inside the limits; its effort matches pinocchio's RNEA and is
+    not above crocoddyl FDDP's on the same problem (no friction: crocoddyl has none)."""
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), 'bench'))
+    from bench_solvers import crocoddyl_solve, effort
+    monkeypatch.setenv('RIEMANNIAN_PLANNER_CACHE', str(tmp_path))
+    m = RobotModel(bundled_urdf('ur5'), friction=0.0)
+    q0 = [0.1, 0.1, np.pi / 2, 0.1, 0.1, 0.1]
+    qT = [np.pi / 2, -1.0, 1.0, -0.5, 0.8, 0.3]
+    planner = Planner(m, PlannerSettings(compile='sync', samples=2001))
+    r = planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0, search='global'))
+    assert r.converged and r.certified and r.within_limits, r.message
+    assert r.residual < 1e-10 and r.boundary_error < 1e-8
+    tr = r.trajectory
+    assert effort(m, tr.q, tr.v, tr.a, tr.t) == pytest.approx(r.cost, rel=1e-3)
+    croc = crocoddyl_solve(m, q0, qT, 2.0)
+    assert croc['terminal_error'] < 1e-2
+    assert r.cost <= croc['cost']
