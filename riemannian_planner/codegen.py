@@ -21,8 +21,9 @@ import tempfile
 from typing import Dict
 
 import casadi as ca
+import numpy as np
 
-__all__ = ['cache_dir', 'compile_functions', 'compile_groups', 'CompileError']
+__all__ = ['cache_dir', 'compile_functions', 'compile_groups', 'CompileError', 'BufferedCall']
 
 _log = logging.getLogger(__name__)
 _log.addHandler(logging.NullHandler())
@@ -116,3 +117,57 @@ def compile_groups(groups, folder: str | None = None, quick: bool = True
     for part in parts:
         out.update(part)
     return out
+
+
+class BufferedCall:
+    """Evaluate a CasADi Function on NumPy arrays through a FunctionBuffer.
+
+    A plain call converts every output through a DM and a Python list, which for the direct
+    method's per-point Hessians costs as much as computing them; this writes straight into
+    NumPy arrays. Scalars and short inputs are broadcast to the input's full size (a mapped
+    function's ``s`` and ``mu``). Outputs are returned as new (rows, cols) arrays. Not
+    thread-safe: one instance per evaluating thread.
+    """
+
+    def __init__(self, function: ca.Function):
+        self.function = function
+        self._buf, self._eval = function.buffer()
+        self._in = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self._out = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        for i, a in enumerate(self._in):
+            if not function.sparsity_in(i).is_dense():
+                raise ValueError(f'{function.name()}: input {i} is not dense')
+            self._buf.set_arg(i, memoryview(a))
+        self._scatter = []
+        for i, a in enumerate(self._out):
+            self._buf.set_res(i, memoryview(a))
+            sp = function.sparsity_out(i)
+            if sp.is_dense():
+                self._scatter.append(None)
+            else:  # structural zeros: the buffer holds the nonzeros (column-major)
+                rows, cols = sp.get_triplet()
+                self._scatter.append(np.asarray(rows) + np.asarray(cols) * sp.size1())
+        self._shapes = [function.size_out(i) for i in range(function.n_out())]
+
+    def __call__(self, *args):
+        for i, (buf, x) in enumerate(zip(self._in, args)):
+            x = np.asarray(x, dtype=float)
+            if x.size == buf.size:
+                buf[:] = x.reshape(-1, order='F')
+            elif x.size == 1:
+                buf[:] = float(x.reshape(-1)[0])
+            else:
+                raise ValueError(f'{self.function.name()}: input {i} has {x.size} values, '
+                                 f'expected {buf.size}')
+        self._eval()
+        if self._buf.ret() != 0:
+            raise RuntimeError(f'{self.function.name()} failed to evaluate')
+        results = []
+        for out, shape, where in zip(self._out, self._shapes, self._scatter):
+            if where is None:
+                results.append(out.reshape(shape, order='F').copy())
+            else:
+                full = np.zeros(shape[0] * shape[1])
+                full[where] = out
+                results.append(full.reshape(shape, order='F'))
+        return results

@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from .codegen import BufferedCall
 from .pmp import OptimalControlSystem
 
 __all__ = ['BSpline', 'DirectSolution', 'DirectSolver', 'DirectNewton',
@@ -282,8 +283,8 @@ class DirectNewton:
         self._ends = ends
         self._free = np.arange(2, control_points - 2)
         point, value = point_functions or direct_point_functions(system)
-        self._point = point.map(P)
-        self._value = value.map(P)
+        self._point = BufferedCall(point.map(P))
+        self._value = BufferedCall(value.map(P))
         shape_H = (P, 3, n, 3, n)
         self._path_local = np.einsum_path('i,iak,iajbl,ibm->ikjml', np.empty(P), self._Bl,
                                           np.empty(shape_H), self._Bl, optimize='optimal')[0]

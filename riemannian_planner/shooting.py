@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from .codegen import BufferedCall
 from .pmp import OptimalControlSystem
 
 __all__ = ['ShootingSettings', 'ShootingKernels', 'BVPSolution', 'solve_bvp']
@@ -112,6 +113,13 @@ class ShootingKernels:
         self._cache[key] = f
         return f
 
+    def segments_call(self, substeps: int, count: int, jacobian: bool) -> BufferedCall:
+        """:meth:`segments_map` evaluated on NumPy arrays (see BufferedCall)."""
+        key = ('call', substeps, count, jacobian)
+        if key not in self._cache:
+            self._cache[key] = BufferedCall(self.segments_map(substeps, count, jacobian))
+        return self._cache[key]
+
     def segments_map(self, substeps: int, count: int, jacobian: bool) -> ca.Function:
         key = ('map', substeps, count, jacobian)
         if key not in self._cache:
@@ -149,7 +157,7 @@ class BVPSolution:
 
 def _evaluate(kernels, settings, Z, h, s, mu, jacobian):
     N = Z.shape[0]
-    f = kernels.segments_map(settings.substeps, N, jacobian)
+    f = kernels.segments_call(settings.substeps, N, jacobian)
     z_end, Phi, cost = f(Z.T, h, s, mu)
     z_end = np.array(z_end).T
     cost = np.array(cost).ravel()

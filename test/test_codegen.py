@@ -41,3 +41,20 @@ def test_cache_key_follows_the_function(two_link, tmp_path):
     b = compile_functions({'f': ca.Function('f', [x], [x ** 3])}, str(tmp_path))
     assert float(a['f'](3.0)) == 9.0 and float(b['f'](3.0)) == 27.0
     assert len(os.listdir(tmp_path)) == 2
+
+
+def test_buffered_call_matches_a_plain_call():
+    import casadi as ca
+    import numpy as np
+    from riemannian_planner.codegen import BufferedCall
+    x, y = ca.SX.sym('x', 3), ca.SX.sym('y')
+    f = ca.Function('f', [x, y], [ca.sin(x) * y, ca.diag(x),  # dense, and sparse
+                                  ca.hessian(ca.sin(x[0]) * x[1] * y, x)[0]]).map(7)
+    X = np.random.default_rng(1).random((3, 7))
+    plain = [np.array(o) for o in f(X, 2.5)]
+    fast = BufferedCall(f)(X, 2.5)  # the scalar is broadcast like a plain call does
+    assert [a.shape for a in fast] == [a.shape for a in plain]
+    for a, b in zip(fast, plain):
+        assert np.array_equal(a, b)
+    with pytest.raises(ValueError, match='input 0 has 6 values'):
+        BufferedCall(f)(np.zeros(6), 1.0)
