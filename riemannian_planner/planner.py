@@ -44,7 +44,7 @@ from .shooting import (BVPSolution, ShootingKernels, ShootingSettings, dense_sam
                        fit_costates, solve_bvp)
 
 __all__ = ['PlannerSettings', 'PlanRequest', 'Planner', 'SEARCH_MODES',
-           'no_conjugate_point', 'plan_shortest', 'exceeded_limits']
+           'no_conjugate_point', 'equilibrate', 'plan_shortest', 'exceeded_limits']
 
 _log = logging.getLogger(__name__)
 _log.addHandler(logging.NullHandler())
@@ -147,14 +147,35 @@ class _Candidate:
     within_limits: bool
 
 
+def equilibrate(W: np.ndarray, sweeps: int = 20) -> np.ndarray:
+    """W with rows and columns scaled to unit length (alternating sweeps).
+
+    The scaling is by positive diagonal matrices, so the determinant keeps its sign, and what
+    is left of the conditioning is the matrix's own, not its units': the columns of
+    dx(t)/dp(0) are in costate units that differ by orders of magnitude between a UR5's
+    shoulder and its wrist.
+    """
+    W = np.array(W, dtype=float, copy=True)
+    for _ in range(sweeps):
+        W /= np.maximum(np.linalg.norm(W, axis=1, keepdims=True), 1e-300)
+        W /= np.maximum(np.linalg.norm(W, axis=0, keepdims=True), 1e-300)
+    return W
+
+
+# Below this ratio of extreme singular values (after equilibration), dx(t)/dp(0) counts as
+# singular: a conjugate point, or too close to one to tell.
+CONJUGATE_POINT_RATIO = 1e-10
+
+
 def no_conjugate_point(sol: BVPSolution, n: int) -> bool:
     r"""Second-order test: :math:`\det \partial x(t_k)/\partial p(0) \neq 0` at every node.
 
     For fixed end states the Jacobi (accessory) problem has a conjugate point where the map from
     the initial costate :math:`p(0) = (p_q, p_v)(0)` to the state :math:`x(t) = (q, v)(t)` becomes
-    singular. The chained segment Jacobians give that map at every node; the test requires its
-    determinant to keep one sign on :math:`(0, T]` and its smallest singular value to stay
-    clear of zero relative to its largest.
+    singular. The chained segment Jacobians give that map at every node; after equilibration
+    (:func:`equilibrate`) the test requires its determinant to keep one sign on
+    :math:`(0, T]` and its smallest singular value to stay above ``CONJUGATE_POINT_RATIO``
+    times its largest.
     """
     if sol.stm is None:
         return False
@@ -163,10 +184,11 @@ def no_conjugate_point(sol: BVPSolution, n: int) -> bool:
         W = sol.stm[k][:2 * n, 2 * n:]
         if not np.all(np.isfinite(W)):
             return False
+        W = equilibrate(W)
         sv = np.linalg.svd(W, compute_uv=False)
-        if sv[-1] <= 1e-13 * sv[0]:
+        if not sv[-1] > CONJUGATE_POINT_RATIO * sv[0]:
             return False
-        signs.append(np.sign(np.linalg.det(W)))
+        signs.append(np.linalg.slogdet(W)[0])
     return len(set(signs)) == 1
 
 

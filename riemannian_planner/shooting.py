@@ -169,6 +169,11 @@ def _evaluate(kernels, settings, Z, h, s, mu, jacobian):
     return z_end, Phi, cost
 
 
+# A Levenberg-Marquardt solve that has not cut its residual tenfold in this many iterations has
+# stalled (on a spurious minimum of ||r||); the caller then tries a better guess.
+STALL_WINDOW = 8
+
+
 def _solve_banded(J, b, lower, upper):
     """Solve J x = b for J with ``lower`` and ``upper`` bandwidths (LAPACK gbsv, pivoting)."""
     size = J.shape[0]
@@ -238,6 +243,7 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
     message = 'maximum iterations reached'
     it = 0
     converged = res < settings.tol
+    history = [res]
     lm_lambda = 1e-3
     # J is block bidiagonal: row block k holds Phi_k at z_k's columns and -I at z_{k+1}'s.
     lower, upper = (2 * m - 2 * n - 1, 2 * n + m - 1) if N > 1 else (nu - 1, nu - 1)
@@ -309,6 +315,11 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
         if on_iteration is not None:
             on_iteration(it, res)
         converged = res < settings.tol
+        history.append(res)
+        if levenberg_marquardt and not converged and len(history) > STALL_WINDOW and \
+                history[-1] > 0.1 * history[-1 - STALL_WINDOW]:
+            message = f'stalled (residual down less than 10x in {STALL_WINDOW} iterations)'
+            break
     Zs = unpack(x)
     nodes = np.vstack([Zs, z_end[-1]])
     stm = None

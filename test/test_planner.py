@@ -268,6 +268,31 @@ def test_conjugate_point_test_detects_a_sign_change():
     assert no_conjugate_point(dataclasses.replace(sol, stm=stm), n)
 
 
+def test_conjugate_point_test_ignores_units_but_not_singularity(rng):
+    """Scaling the costates (columns) or the states (rows) by positive factors, even 1e12
+    apart, changes neither the sign of det dx/dp(0) nor the verdict; a singular block is one."""
+    n, N = 2, 5
+    base = rng.normal(size=(2 * n, 2 * n))
+    base = base @ base.T + 4 * np.eye(2 * n)  # regular, det > 0
+    stm = np.tile(np.eye(4 * n), (N + 1, 1, 1))
+    for k in range(1, N + 1):
+        stm[k][:2 * n, 2 * n:] = base * (1 + 0.1 * k)
+    sol = BVPSolution(True, np.zeros((N + 1, 4 * n)), np.linspace(0, 1, N + 1), 0.0, 1,
+                      np.zeros(N), stm, 'converged')
+    assert no_conjugate_point(sol, n)
+    scaled = stm.copy()
+    rows, cols = np.diag([1e-6, 1.0, 1e3, 1e6]), np.diag([1e6, 1e-6, 1.0, 1e-3])
+    for k in range(1, N + 1):
+        scaled[k][:2 * n, 2 * n:] = rows @ stm[k][:2 * n, 2 * n:] @ cols
+    raw = scaled[3][:2 * n, 2 * n:]
+    sv = np.linalg.svd(raw, compute_uv=False)
+    assert sv[-1] / sv[0] < 1e-13  # the old unscaled test would have called this singular
+    assert no_conjugate_point(dataclasses.replace(sol, stm=scaled), n)
+    singular = scaled.copy()
+    singular[3][:2 * n, 2 * n + 1] = 1e-3 * singular[3][:2 * n, 2 * n]  # rank deficient
+    assert not no_conjugate_point(dataclasses.replace(sol, stm=singular), n)
+
+
 def test_six_joint_ur5_converges_and_costs_less_than_crocoddyl(tmp_path, monkeypatch):
     """The full UR5 (its wrist's small inertia makes this the ill-conditioned case): global
     search converges, certified, inside the limits; its effort matches pinocchio's RNEA and is
