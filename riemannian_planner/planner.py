@@ -44,7 +44,7 @@ from .shooting import (BVPSolution, ShootingKernels, ShootingSettings, dense_sam
                        fit_costates, solve_bvp)
 
 __all__ = ['PlannerSettings', 'PlanRequest', 'Planner', 'SEARCH_MODES',
-           'no_conjugate_point', 'equilibrate', 'plan_shortest', 'exceeded_limits']
+           'no_conjugate_point', 'plan_shortest', 'exceeded_limits']
 
 _log = logging.getLogger(__name__)
 _log.addHandler(logging.NullHandler())
@@ -147,22 +147,7 @@ class _Candidate:
     within_limits: bool
 
 
-def equilibrate(W: np.ndarray, sweeps: int = 20) -> np.ndarray:
-    """W with rows and columns scaled to unit length (alternating sweeps).
-
-    The scaling is by positive diagonal matrices, so the determinant keeps its sign, and what
-    is left of the conditioning is the matrix's own, not its units': the columns of
-    dx(t)/dp(0) are in costate units that differ by orders of magnitude between a UR5's
-    shoulder and its wrist.
-    """
-    W = np.array(W, dtype=float, copy=True)
-    for _ in range(sweeps):
-        W /= np.maximum(np.linalg.norm(W, axis=1, keepdims=True), 1e-300)
-        W /= np.maximum(np.linalg.norm(W, axis=0, keepdims=True), 1e-300)
-    return W
-
-
-# Below this ratio of extreme singular values (after equilibration), dx(t)/dp(0) counts as
+# Below this ratio of extreme singular values, the state part of the orthonormal basis counts as
 # singular: a conjugate point, or too close to one to tell.
 CONJUGATE_POINT_RATIO = 1e-10
 
@@ -170,25 +155,36 @@ CONJUGATE_POINT_RATIO = 1e-10
 def no_conjugate_point(sol: BVPSolution, n: int) -> bool:
     r"""Second-order test: :math:`\det \partial x(t_k)/\partial p(0) \neq 0` at every node.
 
-    For fixed end states the Jacobi (accessory) problem has a conjugate point where the map from
-    the initial costate :math:`p(0) = (p_q, p_v)(0)` to the state :math:`x(t) = (q, v)(t)` becomes
-    singular. The chained segment Jacobians give that map at every node; after equilibration
-    (:func:`equilibrate`) the test requires its determinant to keep one sign on
-    :math:`(0, T]` and its smallest singular value to stay above ``CONJUGATE_POINT_RATIO``
-    times its largest.
+    For fixed end states the Jacobi (accessory) problem has a conjugate point where the map
+    :math:`W(t) = \partial x(t)/\partial p(0)` from the initial costate to the state
+    :math:`x = (q, v)` becomes singular. :math:`W` itself is useless numerically on stiff
+    problems: with joint friction the costates grow like :math:`e^{t\,\lambda(M^{-1}D)}` (a UR5
+    wrist: about :math:`e^{30 t}`), so its singular values spread over dozens of decades
+    although it is far from singular. The test therefore follows the Lagrangian plane the
+    columns of :math:`\partial z(t)/\partial p(0)` span, in an orthonormal basis
+    :math:`Y_k = [X_k; P_k]` that is re-orthonormalised (QR, positive diagonal) after every
+    segment: :math:`W(t_k) = X_k R`, with :math:`R` a product of triangular factors of positive
+    determinant, so :math:`\det W(t_k)` has the sign of :math:`\det X_k`, and :math:`X_k` is
+    singular exactly when :math:`W(t_k)` is, but is conditioned by the geometry, not by the
+    growth rates. Required: one sign of :math:`\det X_k` on :math:`(0, T]` and
+    :math:`\sigma_{min}(X_k) > 10^{-10} \sigma_{max}(X_k)`.
     """
-    if sol.stm is None:
+    Phi = sol.segment_stm
+    if Phi is None or not np.all(np.isfinite(Phi)):
         return False
+    m = 4 * n
+    Y = np.zeros((m, 2 * n))
+    Y[2 * n:] = np.eye(2 * n)  # p(0) perturbed, x(0) fixed
     signs = []
-    for k in range(1, sol.stm.shape[0]):
-        W = sol.stm[k][:2 * n, 2 * n:]
-        if not np.all(np.isfinite(W)):
-            return False
-        W = equilibrate(W)
-        sv = np.linalg.svd(W, compute_uv=False)
+    for P in Phi:
+        Y = P @ Y
+        X = Y[:2 * n]
+        sv = np.linalg.svd(X, compute_uv=False)
         if not sv[-1] > CONJUGATE_POINT_RATIO * sv[0]:
             return False
-        signs.append(np.linalg.slogdet(W)[0])
+        signs.append(np.linalg.slogdet(X)[0])
+        Q, R = np.linalg.qr(Y)
+        Y = Q * np.sign(np.diag(R))  # positive diagonal of R: det R > 0
     return len(set(signs)) == 1
 
 

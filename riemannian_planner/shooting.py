@@ -138,8 +138,8 @@ class BVPSolution:
         residual: largest residual reached.
         iterations: Newton iterations.
         segment_cost: integral of the running cost on each segment, shape (N,).
-        stm: chained state transition matrices d z(t_k) / d z(t_0), shape (N+1, 4n, 4n) (only
-            filled on convergence).
+        segment_stm: the segments' state transition matrices d z(t_k+1) / d z(t_k), shape
+            (N, 4n, 4n) (only filled on convergence).
         message: why it stopped.
     """
 
@@ -149,7 +149,7 @@ class BVPSolution:
     residual: float
     iterations: int
     segment_cost: np.ndarray
-    stm: Optional[np.ndarray]
+    segment_stm: Optional[np.ndarray]
     message: str
     s: float = 1.0
     mu: float = 0.0
@@ -322,15 +322,11 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
             break
     Zs = unpack(x)
     nodes = np.vstack([Zs, z_end[-1]])
-    stm = None
     if converged:
         message = 'converged'
-        stm = np.empty((N + 1, m, m))
-        stm[0] = np.eye(m)
-        for k in range(N):
-            stm[k + 1] = Phi[k] @ stm[k]
     return BVPSolution(converged=converged, nodes=nodes, times=times, residual=float(res),
-                       iterations=it, segment_cost=cost, stm=stm, message=message, s=s, mu=mu)
+                       iterations=it, segment_cost=cost,
+                       segment_stm=Phi if converged else None, message=message, s=s, mu=mu)
 
 
 def dense_samples(kernels: ShootingKernels, sol: BVPSolution, t: np.ndarray,

@@ -256,41 +256,46 @@ def test_time_limit_and_invalid_requests(two_link):
         p.plan(PlanRequest(q0=q0, qT=qT, duration=1.0, cost='jerk'))
 
 
-def test_conjugate_point_test_detects_a_sign_change():
-    n, N = 1, 4
-    stm = np.tile(np.eye(4 * n), (N + 1, 1, 1))
-    for k in range(1, N + 1):
-        stm[k][:2, 2:] = np.diag([1.0, 1.0 if k < 3 else -1.0])
-    sol = BVPSolution(True, np.zeros((N + 1, 4)), np.linspace(0, 1, N + 1), 0.0, 1,
-                      np.zeros(N), stm, 'converged')
-    assert not no_conjugate_point(sol, n)
-    stm[3:, 1, 3] = 2.0
-    assert no_conjugate_point(dataclasses.replace(sol, stm=stm), n)
+def _linear_solution(blocks, T, N=40, mixing=0.7):
+    """A BVPSolution whose segment Jacobians are those of a linear Hamiltonian system: for
+    each of (q, v) a 1-D block x' = p, p' = -k x (k = omega^2 > 0: oscillator, W = sin(omega
+    t)/omega, conjugate point at pi/omega; k < 0: W = sinh(lambda t)/lambda, none), seen in
+    coordinates rotated by ``mixing`` rad so that no diagonal scaling separates the blocks."""
+    import scipy.linalg
+    A = np.zeros((4, 4))
+    for i, k in enumerate(blocks):
+        A[i, 2 + i] = 1.0
+        A[2 + i, i] = -k
+    c, s = np.cos(mixing), np.sin(mixing)
+    R = np.array([[c, -s], [s, c]])
+    S = scipy.linalg.block_diag(R, R)
+    h = T / N
+    Phi = np.tile(S @ scipy.linalg.expm(h * A) @ S.T, (N, 1, 1))
+    return BVPSolution(True, np.zeros((N + 1, 4)), np.linspace(0, T, N + 1), 0.0, 1,
+                       np.zeros(N), Phi, 'converged')
 
 
-def test_conjugate_point_test_ignores_units_but_not_singularity(rng):
-    """Scaling the costates (columns) or the states (rows) by positive factors, even 1e12
-    apart, changes neither the sign of det dx/dp(0) nor the verdict; a singular block is one."""
-    n, N = 2, 5
-    base = rng.normal(size=(2 * n, 2 * n))
-    base = base @ base.T + 4 * np.eye(2 * n)  # regular, det > 0
-    stm = np.tile(np.eye(4 * n), (N + 1, 1, 1))
-    for k in range(1, N + 1):
-        stm[k][:2 * n, 2 * n:] = base * (1 + 0.1 * k)
-    sol = BVPSolution(True, np.zeros((N + 1, 4 * n)), np.linspace(0, 1, N + 1), 0.0, 1,
-                      np.zeros(N), stm, 'converged')
-    assert no_conjugate_point(sol, n)
-    scaled = stm.copy()
-    rows, cols = np.diag([1e-6, 1.0, 1e3, 1e6]), np.diag([1e6, 1e-6, 1.0, 1e-3])
-    for k in range(1, N + 1):
-        scaled[k][:2 * n, 2 * n:] = rows @ stm[k][:2 * n, 2 * n:] @ cols
-    raw = scaled[3][:2 * n, 2 * n:]
-    sv = np.linalg.svd(raw, compute_uv=False)
-    assert sv[-1] / sv[0] < 1e-13  # the old unscaled test would have called this singular
-    assert no_conjugate_point(dataclasses.replace(sol, stm=scaled), n)
-    singular = scaled.copy()
-    singular[3][:2 * n, 2 * n + 1] = 1e-3 * singular[3][:2 * n, 2 * n]  # rank deficient
-    assert not no_conjugate_point(dataclasses.replace(sol, stm=singular), n)
+def test_conjugate_point_test_finds_the_known_conjugate_points():
+    # Oscillators of frequencies 1 and 3: det W = sin(t) sin(3t) / 3 changes sign at pi/3.
+    assert no_conjugate_point(_linear_solution([1.0, 9.0], T=0.9), 1)
+    assert not no_conjugate_point(_linear_solution([1.0, 9.0], T=1.5), 1)
+    # Past pi for the slow one too (both factors negative again after 3 sign changes).
+    assert not no_conjugate_point(_linear_solution([1.0, 9.0], T=3.3), 1)
+
+
+def test_conjugate_point_test_is_not_fooled_by_stiffness():
+    """A rate-30 hyperbolic block beside a slow oscillator (what friction does to a UR5
+    wrist): W(t) spans 25 decades, yet it is regular until the oscillator's pi/omega."""
+    sol = _linear_solution([-900.0, 0.25], T=2.0)  # omega = 0.5: first zero at 2 pi
+    W = np.eye(4)
+    for P in sol.segment_stm:
+        W = P @ W
+    sv = np.linalg.svd(W[:2, 2:], compute_uv=False)
+    # The raw map is numerically singular: its true smallest singular value, sin(1)/0.5 =
+    # 1.7, is lost below rounding (the computed one is off by orders of magnitude).
+    assert sv[-1] / sv[0] < 1e-13 and abs(sv[-1] - 2 * np.sin(1.0)) > 1.0
+    assert no_conjugate_point(sol, 1)
+    assert not no_conjugate_point(_linear_solution([-900.0, 4.0], T=2.0), 1)  # pi/2 < 2
 
 
 def test_six_joint_ur5_converges_and_costs_less_than_crocoddyl(tmp_path, monkeypatch):
@@ -313,3 +318,15 @@ def test_six_joint_ur5_converges_and_costs_less_than_crocoddyl(tmp_path, monkeyp
     croc = crocoddyl_solve(m, q0, qT, 2.0)
     assert croc['terminal_error'] < 1e-2
     assert r.cost <= croc['cost']
+    # Certified means a local minimum: smooth perturbations that vanish with their velocity
+    # and acceleration at both ends raise the effort (same quadrature for both).
+    t = tr.t
+    base = effort(m, tr.q, tr.v, tr.a, t)
+    w = np.sin(np.pi * t / 2.0) ** 3
+    dw = np.gradient(w, t)
+    ddw = np.gradient(dw, t)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        d = 0.05 * rng.normal(size=6)
+        assert effort(m, tr.q + np.outer(w, d), tr.v + np.outer(dw, d),
+                      tr.a + np.outer(ddw, d), t) > base
