@@ -12,6 +12,7 @@ Cache folder: ``$RIEMANNIAN_PLANNER_CACHE``, else ``$XDG_CACHE_HOME/riemannian_p
 """
 from __future__ import annotations
 
+import atexit
 import hashlib
 import logging
 import os
@@ -85,14 +86,34 @@ def compile_functions(functions: Dict[str, ca.Function], folder: str | None = No
             out = os.path.join(tmp, f'rp_{key}.so')
             # The optimised build runs while plans are served with the quick one: at the lowest
             # CPU priority, so that it takes idle cores and not the planner's.
-            proc = subprocess.run([compiler, *build_flags, src, '-o', out, '-lm'],
-                                  capture_output=True, text=True,
-                                  preexec_fn=None if quick else _lowest_priority)
+            proc = subprocess.Popen([compiler, *build_flags, src, '-o', out, '-lm'],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    preexec_fn=None if quick else _lowest_priority)
+            _RUNNING[proc] = tmp
+            try:
+                _, stderr = proc.communicate()
+            finally:
+                _RUNNING.pop(proc, None)
             if proc.returncode != 0:
-                raise CompileError(f'{compiler} failed: {proc.stderr[-2000:]}')
+                raise CompileError(f'{compiler} failed: {stderr[-2000:]}')
             os.replace(out, lib)  # atomic: concurrent builders never see a partial file
         _log.info('compiled %s', lib)
     return {name: ca.external(f.name(), lib) for name, f in functions.items()}
+
+
+# Compiler processes in flight and their build folders. A short-lived program (the command line,
+# the figures) may exit while the optimised build still runs in a daemon thread: the compiler
+# is stopped and its folder removed rather than left behind.
+_RUNNING: Dict[subprocess.Popen, str] = {}
+
+
+@atexit.register
+def _stop_builds():
+    for proc, folder in list(_RUNNING.items()):
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _lowest_priority():

@@ -69,9 +69,12 @@ class PlannerSettings:
         limit_margin: width of the band inside each position limit where the penalty acts
             [rad or m].
         time_limit: wall-clock limit of one plan [s].
-        compile: 'background' (compile the inner functions to C while the first plans run
-            interpreted, then switch; cached on disk), 'sync' (compile or load before the
-            first plan) or 'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'background'.
+        compile: 'sync' (before the first plan, a quick build: large functions at -O0, a few
+            seconds; the optimised -O1 build then runs at the lowest CPU priority and is
+            installed between plans; both cached on disk), 'background' (the first plans run
+            interpreted while the quick build compiles: better for small models only; the
+            6-joint UR5's first global plan takes 39 s this way against 11 s with 'sync') or
+            'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'sync'.
         samples: samples of the returned trajectory.
         max_duration: longest duration accepted [s].
     """
@@ -94,7 +97,7 @@ class PlannerSettings:
     samples: int = 101
     max_duration: float = 600.0
     compile: str = dataclasses.field(
-        default_factory=lambda: os.environ.get('RIEMANNIAN_PLANNER_COMPILE', 'background'))
+        default_factory=lambda: os.environ.get('RIEMANNIAN_PLANNER_COMPILE', 'sync'))
 
     def __post_init__(self):
         if self.compile not in ('background', 'sync', 'off'):
