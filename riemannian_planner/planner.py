@@ -201,6 +201,7 @@ class _Problem:
             joint_friction=settings.joint_friction, frame_drag=settings.frame_drag,
             limit_margin=settings.limit_margin)
         self.kernels = ShootingKernels(self.system)
+        self.substeps = settings.substeps
         q = ca.SX.sym('q', model.n)
         self.system_drag = ca.Function('drag', [q], [self.system.drag(q)])
         self.point_functions = direct_point_functions(self.system)
@@ -224,7 +225,10 @@ class _Problem:
 
     def _function_groups(self):
         point, value = self.point_functions
-        return [{'field': self.kernels.field, 'field_jac': self.kernels.field_jac},
+        k, sub = self.kernels, self.substeps
+        return [{'field': k.field, 'field_jac': k.field_jac,
+                 k.segment_name(sub, False): k.segment(sub, False),
+                 k.segment_name(sub, True): k.segment(sub, True)},
                 {'point': point, 'value': value}]
 
     def _compile(self, optimise_later: bool = True):
@@ -255,7 +259,10 @@ class _Problem:
         c = self._ready
         if c is None or c is self._installed:
             return self.compiled
-        self.kernels = ShootingKernels(self.system, field=c['field'], field_jac=c['field_jac'])
+        sub = self.substeps
+        self.kernels = ShootingKernels(
+            self.system, field=c['field'], field_jac=c['field_jac'],
+            segments={(sub, j): c[ShootingKernels.segment_name(sub, j)] for j in (False, True)})
         self.point_functions = (c['point'], c['value'])
         self._direct = {}
         self._installed = c

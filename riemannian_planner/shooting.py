@@ -60,10 +60,13 @@ class ShootingKernels:
 
     ``field(z, s, mu) -> (dz, L)`` and ``field_jac(z, s, mu) -> (dz, A, L)``, with
     ``A = d(dz)/dz`` shape (4n, 4n); ``field`` and ``field_jac`` may be given as compiled
-    replacements (:mod:`riemannian_planner.codegen`).
+    replacements (:mod:`riemannian_planner.codegen`), and so may whole segments (``segments``:
+    {(substeps, jacobian): compiled :meth:`segment`}), which takes the RK4 chain out of the
+    MX virtual machine.
     """
 
-    def __init__(self, system: OptimalControlSystem, field=None, field_jac=None):
+    def __init__(self, system: OptimalControlSystem, field=None, field_jac=None,
+                 segments=None):
         self.system = system
         n = system.n
         self.n = n
@@ -74,7 +77,11 @@ class ShootingKernels:
         self.field_jac = field_jac or ca.Function(
             'field_jac', [z, s, mu], [dz, ca.jacobian(dz, z), L],
             ['z', 's', 'mu'], ['dz', 'A', 'L'])
-        self._cache = {}
+        self._cache = {('segment', k[0], k[1]): f for k, f in (segments or {}).items()}
+
+    @staticmethod
+    def segment_name(substeps: int, jacobian: bool) -> str:
+        return f'segment{substeps}' + ('_jac' if jacobian else '')
 
     def segment(self, substeps: int, jacobian: bool) -> ca.Function:
         """(z, h, s, mu) -> (z_end, Phi, cost): ``substeps`` RK4 steps of length h/substeps."""
@@ -108,7 +115,7 @@ class ShootingKernels:
                 k4, l4 = self.field(z + dt * k3, s, mu)
             z = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             cost = cost + dt / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
-        f = ca.Function('segment', [z0, h, s, mu], [z, Phi, cost],
+        f = ca.Function(self.segment_name(substeps, jacobian), [z0, h, s, mu], [z, Phi, cost],
                         ['z', 'h', 's', 'mu'], ['z_end', 'Phi', 'cost'])
         self._cache[key] = f
         return f
