@@ -21,8 +21,8 @@ def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
     prob = p.problem('torque')
     assert prob.compiled and prob.compile_error is None
     # The RK4 segments themselves (with their variational equation) run compiled.
-    assert prob.kernels.segment(4, True).class_name() == 'GenericExternal'
-    assert prob.kernels.field_jac.class_name() == 'GenericExternal'
+    assert prob.kernels.segment(4, True).class_name() == 'External'
+    assert prob.kernels.field_jac.class_name() == 'External'
     first_build = time.monotonic() - t0
     r = p.plan(req)
     assert r.cost == pytest.approx(ref.cost, rel=1e-10)
