@@ -225,11 +225,16 @@ class _Problem:
 
     def _function_groups(self):
         point, value = self.point_functions
-        k, sub = self.kernels, self.substeps
-        return [{'field': k.field, 'field_jac': k.field_jac,
-                 k.segment_name(sub, False): k.segment(sub, False),
-                 k.segment_name(sub, True): k.segment(sub, True)},
-                {'point': point, 'value': value}]
+        k = self.kernels
+        shooting = {'field': k.field, 'field_jac': k.field_jac}
+        for sub, jac in self._segment_kinds():
+            shooting[k.segment_name(sub, jac)] = k.segment(sub, jac)
+        return [shooting, {'point': point, 'value': value}]
+
+    def _segment_kinds(self):
+        """The compiled segments: the request's RK4 steps and the continuation's half."""
+        subs = sorted({self.substeps, max(1, self.substeps // 2)})
+        return [(sub, jac) for sub in subs for jac in (False, True)]
 
     def _compile(self, optimise_later: bool = True):
         """Quick build first (large functions at -O0, seconds); then, in the background, the
@@ -259,10 +264,10 @@ class _Problem:
         c = self._ready
         if c is None or c is self._installed:
             return self.compiled
-        sub = self.substeps
         self.kernels = ShootingKernels(
             self.system, field=c['field'], field_jac=c['field_jac'],
-            segments={(sub, j): c[ShootingKernels.segment_name(sub, j)] for j in (False, True)})
+            segments={kind: c[ShootingKernels.segment_name(*kind)]
+                      for kind in self._segment_kinds()})
         self.point_functions = (c['point'], c['value'])
         self._direct = {}
         self._installed = c
@@ -554,20 +559,21 @@ class _Context:
         Z[:, 3 * self.n:] = np.array(pv).T
         return Z
 
-    def newton(self, guess, s, mu, strategy, step=0, seeded=False):
+    def newton(self, guess, s, mu, strategy, step=0, seeded=False, settings=None):
         """Newton from a guess; ``seeded``: the guess comes from a direct solution (it falls
-        back to Levenberg-Marquardt steps rather than stopping)."""
+        back to Levenberg-Marquardt steps rather than stopping); ``settings``: another
+        discretisation than the request's (the continuation's coarse one)."""
         def on_iteration(it, res):
             self.state['iterations'] += 1
             self.report(strategy, step, it, res)
         return solve_bvp(self.prob.kernels, self.start, self.goal, self.T, guess, s=s, mu=mu,
-                         settings=self.shooting, should_stop=self.stop,
+                         settings=settings or self.shooting, should_stop=self.stop,
                          on_iteration=on_iteration, levenberg_marquardt=seeded)
 
     def within_limits(self, sol: BVPSolution) -> bool:
         m = self.model
         t = np.linspace(0.0, self.T, 8 * self.N + 1)
-        z, _ = dense_samples(self.prob.kernels, sol, t, self.shooting.substeps)
+        z, _ = dense_samples(self.prob.kernels, sol, t)
         q = z[:, :self.n]
         return bool(np.all(q >= m.lower - 1e-9) and np.all(q <= m.upper + 1e-9))
 
@@ -616,13 +622,22 @@ class _Context:
     # --- strategies ------------------------------------------------------------------------
 
     def continuation(self) -> Optional[_Candidate]:
-        """Homotopy s: 0 -> 1 from the Euclidean problem (the cubic, costates exact)."""
+        """Homotopy s: 0 -> 1 from the Euclidean problem (the cubic, costates exact).
+
+        The path is followed on a coarse discretisation (half the RK4 steps per segment: its
+        solutions only seed the next step), and its end at s = 1 is solved again on the
+        request's discretisation, from the coarse solution (2 or 3 Newton iterations).
+        """
         q, v, a, j = cubic_interpolation(self.start, self.goal, self.T, self.node_times)
         guess = self.guess_from_motion(q, v, a, j, 0.0)
         euclidean = self.prob.system.cost == 'euclidean'
+        coarse = dataclasses.replace(self.shooting,
+                                     substeps=max(1, self.shooting.substeps // 2))
+        if euclidean:
+            coarse = self.shooting
         # The limit penalty is on along the whole homotopy (it is zero away from the limits).
         mu = 0.0 if euclidean else self.penalty_scale()
-        sol = self.newton(guess, 0.0, mu, 'continuation')
+        sol = self.newton(guess, 0.0, mu, 'continuation', settings=coarse)
         if not sol.converged:
             return None
         s, step, k = 0.0, 0.25, 0
@@ -635,18 +650,23 @@ class _Context:
                 return self.finish_from_path(sol, 'continuation', mu)
             s1 = min(1.0, s + step)
             k += 1
-            trial = self.newton(sol.nodes[:-1], s1, mu, 'continuation', step=k)
+            trial = self.newton(sol.nodes[:-1], s1, mu, 'continuation', step=k, settings=coarse)
             if trial.converged:
                 s, sol = s1, trial
                 step *= 2.0 if trial.iterations <= 4 else 1.0
             else:
                 step *= 0.5
+        if sol.substeps != self.shooting.substeps:
+            fine = self.newton(sol.nodes[:-1], 1.0, mu, 'continuation', step=k + 1)
+            if not fine.converged:
+                return self.finish_from_path(sol, 'continuation', mu)
+            sol = fine
         return self.enforce_limits(self.candidate('continuation', sol))
 
     def finish_from_path(self, sol: BVPSolution, name: str, mu: float) -> Optional[_Candidate]:
         """Refine a path (a solution of another homotopy stage) at s = 1 (see :meth:`refine`)."""
         def path(t):
-            return dense_samples(self.prob.kernels, sol, t, self.shooting.substeps)[0][:, :self.n]
+            return dense_samples(self.prob.kernels, sol, t)[0][:, :self.n]
         cand, _ = self.refine(path, f'{name} to s={sol.s:.3f}+direct+newton', mu)
         return cand
 
@@ -755,7 +775,7 @@ class _Context:
     def sample(self, sol: BVPSolution, samples: int) -> Trajectory:
         n, sysm = self.n, self.prob.system
         t = np.linspace(0.0, self.T, samples)
-        z, cum = dense_samples(self.prob.kernels, sol, t, self.shooting.substeps)
+        z, cum = dense_samples(self.prob.kernels, sol, t)
         field = self.prob.kernels.field.map(samples)
         dz = np.array(field(z.T, sol.s, sol.mu)[0]).T
         u, tau = sysm.control.map(samples)(z.T, sol.s)

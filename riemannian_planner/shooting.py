@@ -160,6 +160,7 @@ class BVPSolution:
     message: str
     s: float = 1.0
     mu: float = 0.0
+    substeps: int = 4  # RK4 steps per segment of the discretisation solved
 
 
 def _evaluate(kernels, settings, Z, h, s, mu, jacobian):
@@ -333,15 +334,20 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
         message = 'converged'
     return BVPSolution(converged=converged, nodes=nodes, times=times, residual=float(res),
                        iterations=it, segment_cost=cost,
-                       segment_stm=Phi if converged else None, message=message, s=s, mu=mu)
+                       segment_stm=Phi if converged else None, message=message, s=s, mu=mu,
+                       substeps=settings.substeps)
 
 
 def dense_samples(kernels: ShootingKernels, sol: BVPSolution, t: np.ndarray,
-                  substeps: int) -> tuple:
+                  substeps: Optional[int] = None) -> tuple:
     """z(t) and the cumulative cost at the times ``t``, integrated from the preceding node.
+
+    ``substeps``: RK4 steps from a node to a sample; default: those the solution was solved
+    with.
 
     Returns (Z shape (len(t), 4n), cumulative cost shape (len(t),)).
     """
+    substeps = substeps or sol.substeps
     t = np.asarray(t, dtype=float)
     N = len(sol.times) - 1
     h = sol.times[1] - sol.times[0]
