@@ -215,6 +215,7 @@ class _Problem:
         self._installed = None
         self._thread = None
         self._optimiser = None
+        self._optimiser_lock = threading.Lock()
         if settings.compile == 'sync':
             self._compile()
             self.install_compiled()
@@ -223,12 +224,13 @@ class _Problem:
                                             name='riemannian_planner-compile')
             self._thread.start()
 
-    def _function_groups(self):
+    def _function_groups(self, segments: bool = True):
         point, value = self.point_functions
         k = self.kernels
         shooting = {'field': k.field, 'field_jac': k.field_jac}
-        for sub, jac in self._segment_kinds():
-            shooting[k.segment_name(sub, jac)] = k.segment(sub, jac)
+        if segments:
+            for sub, jac in self._segment_kinds():
+                shooting[k.segment_name(sub, jac)] = k.segment(sub, jac)
         return [shooting, {'point': point, 'value': value}]
 
     def _segment_kinds(self):
@@ -240,8 +242,12 @@ class _Problem:
         """Quick build first (large functions at -O0, seconds); then, in the background, the
         optimised build of those large functions, installed when ready (both cached)."""
         groups = self._function_groups()
+        # A group built at -O0 leaves the segments to the MX virtual machine: its dense
+        # 4n x 4n products run faster in CasADi's own (optimised) code than in -O0 C.
+        quick = [full if not is_large(bare) else bare
+                 for full, bare in zip(groups, self._function_groups(segments=False))]
         try:
-            self._ready = compile_groups(groups)
+            self._ready = compile_groups(quick)
         except (CompileError, OSError, RuntimeError) as exc:
             self.compile_error = str(exc)
             _log.warning('keeping interpreted functions: %s', exc)
@@ -253,11 +259,19 @@ class _Problem:
                     self.optimised = True
                 except (CompileError, OSError, RuntimeError) as exc:
                     _log.warning('keeping the quick build: %s', exc)
+            # Started after the first plan (start_optimiser): a minute of gcc beside the
+            # first plan slowed it by up to 40 % on two cores, even at the lowest priority.
             self._optimiser = threading.Thread(target=optimise, daemon=True,
                                                name='riemannian_planner-optimise')
-            self._optimiser.start()
         else:
             self.optimised = True
+
+    def start_optimiser(self):
+        """Start the optimised build if it is waiting (the planner calls this after a plan)."""
+        with self._optimiser_lock:
+            t = self._optimiser
+            if t is not None and t.ident is None:
+                t.start()
 
     def install_compiled(self):
         """Use the newest compiled functions from now on (called between plans)."""
@@ -267,7 +281,8 @@ class _Problem:
         self.kernels = ShootingKernels(
             self.system, field=c['field'], field_jac=c['field_jac'],
             segments={kind: c[ShootingKernels.segment_name(*kind)]
-                      for kind in self._segment_kinds()})
+                      for kind in self._segment_kinds()
+                      if ShootingKernels.segment_name(*kind) in c})
         self.point_functions = (c['point'], c['value'])
         self._direct = {}
         self._installed = c
@@ -279,6 +294,7 @@ class _Problem:
         if self._thread is not None:
             self._thread.join(timeout)
         if optimised and self._optimiser is not None:
+            self.start_optimiser()
             self._optimiser.join(timeout)
         return self.install_compiled()
 
@@ -391,6 +407,13 @@ class Planner:
             SolverFailed: no candidate converged; TimedOut: the time limit ran out first.
             Cancelled: ``should_stop`` returned True.
         """
+        try:
+            return self._plan(request, should_stop, feedback)
+        finally:
+            for prob in self._problems.values():
+                prob.start_optimiser()
+
+    def _plan(self, request, should_stop, feedback) -> PlanResult:
         start, goal, T, cost, search, samples = self.validate(request)
         t0 = time.monotonic()
         deadline = t0 + self.settings.time_limit
