@@ -10,6 +10,8 @@ node's environment::
 ``log_write_delay=SECONDS``
     the plan log writes its file in 4 KiB pieces and sleeps this long before each piece (a slow
     disk: the node can be killed in the middle of a chunk).
+``plan_delay=SECONDS``
+    every plan takes this much longer (a slow solve: the node can be killed mid-plan).
 ``corrupt_result=KIND,KIND,..``
     plan k's result is damaged by ``KIND[k mod len]`` after the solver and before the node's
     checks; kinds: ``none``, ``nan``, ``inf``, ``times``, ``boundary``, ``start_velocity``,
@@ -39,7 +41,7 @@ def active(environ=os.environ) -> Dict[str, str]:
     out = {}
     for item in filter(None, (x.strip() for x in environ.get(ENV, '').split(';'))):
         name, _, value = item.partition('=')
-        if name == 'log_write_delay':
+        if name in ('log_write_delay', 'plan_delay'):
             float(value)
         elif name == 'corrupt_result':
             bad = [k for k in value.split(',') if k not in CORRUPTIONS]

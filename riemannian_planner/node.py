@@ -24,6 +24,7 @@ import collections
 import copy
 import dataclasses
 import queue
+import sys
 import threading
 import time
 import traceback
@@ -236,8 +237,17 @@ class PlannerNode(Node):
         return load_urdf_text(path), f'the bundled UR5 ({path})'
 
     def _make_planner(self, urdf: str) -> Planner:
+        """The planner of a robot, with the default cost's functions built (and compiled).
+
+        Building them is thousands of small CasADi calls that each release the GIL; done
+        lazily in the first plan while a 1 kHz /joint_states stream keeps the executor busy,
+        it took 15-20 s instead of 0.2 s. So they are built here: before the node serves, or
+        in the worker when the robot description changes.
+        """
         model = RobotModel(urdf, **self.config.model_kwargs())
-        return Planner(model, self.config.planner_settings(model.n))
+        planner = Planner(model, self.config.planner_settings(model.n))
+        planner.problem(planner.settings.cost)
+        return planner
 
     def _on_robot_description(self, msg: String):
         if not hasattr(self, 'planner'):
@@ -437,6 +447,8 @@ class PlannerNode(Node):
                                        self.config.duration_tolerance, should_stop, feedback)
             else:
                 result = planner.plan(request, should_stop, feedback)
+            if 'plan_delay' in self._faults:
+                time.sleep(float(self._faults['plan_delay']))
             if 'corrupt_result' in self._faults:
                 kinds = self._faults['corrupt_result'].split(',')
                 result = faults.corrupt(result, kinds[self.stats['corruptions'] % len(kinds)],
@@ -544,13 +556,15 @@ class PlannerNode(Node):
 
 
 def main(args=None):
+    # The worker thread's many short GIL-releasing calls (CasADi, LAPACK) each wait for the
+    # executor's threads to give the GIL back; a shorter switch interval bounds that wait.
+    sys.setswitchinterval(5e-4)
     rclpy.init(args=args)
     node = None
     try:
         try:
             node = PlannerNode()
         except (PlannerError, ModelError) as exc:
-            import sys
             print(f'riemannian_planner_node: cannot start: {exc}', file=sys.stderr)
             return 1
         executor = MultiThreadedExecutor(num_threads=4)

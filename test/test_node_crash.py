@@ -23,7 +23,9 @@ def test_sigkill_mid_plan_loses_only_the_plan_in_flight(tmp_path, ros):
     from riemannian_planner.mcap_log import is_finished
     from riemannian_planner.replay import read_log
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs')
-    proc = NodeProcess(params, tmp_path / 'node.log')
+    # Every plan takes 3 s longer (fault injection): the third is surely in flight at the kill.
+    proc = NodeProcess(params, tmp_path / 'node.log',
+                       env={'RIEMANNIAN_PLANNER_FAULTS': 'plan_delay=3'})
     client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
     for _ in range(2):
         assert call(client, request()).success

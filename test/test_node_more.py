@@ -49,8 +49,9 @@ def node(tmp_path_factory, ros):
 
 
 def _slow_request():
-    # A long duration needs many shooting segments, and global search explores: seconds.
-    return request(duration=12.0, search='global')
+    # A long duration needs many shooting segments (600), and global search explores: about
+    # 1.3 s interpreted on this machine.
+    return request(duration=60.0, search='global')
 
 
 def test_action_gives_feedback_and_result(node, ros):
@@ -112,7 +113,7 @@ def test_a_second_request_during_a_plan_waits_and_is_answered(node):
     np.testing.assert_allclose(fast.result().trajectory.points[-1].positions, other_goal,
                                atol=1e-8)
     np.testing.assert_allclose(slow.result().trajectory.points[-1].positions, QT, atol=1e-8)
-    assert abs(slow.result().duration - 12.0) < 1e-9 and fast.result().duration == 2.0
+    assert abs(slow.result().duration - 60.0) < 1e-9 and fast.result().duration == 2.0
     assert bad.result().error_code == E.INVALID_REQUEST
     del t0
 
