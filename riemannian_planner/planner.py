@@ -73,7 +73,7 @@ class PlannerSettings:
             seconds; the optimised -O1 build then runs at the lowest CPU priority and is
             installed between plans; both cached on disk), 'background' (the first plans run
             interpreted while the quick build compiles: better for small models only; the
-            6-joint UR5's first global plan takes 39 s this way against 11 s with 'sync') or
+            6-joint UR5's first global plan took 39 s this way, against 9-10 s with 'sync') or
             'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'sync'.
         samples: samples of the returned trajectory.
         max_duration: longest duration accepted [s].
