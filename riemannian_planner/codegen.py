@@ -17,8 +17,10 @@ import hashlib
 import logging
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
+import time
 from typing import Dict
 
 import casadi as ca
@@ -74,7 +76,8 @@ def compile_functions(functions: Dict[str, ca.Function], folder: str | None = No
         if shutil.which(compiler) is None:
             raise CompileError(f'no C compiler {compiler!r} on the PATH')
         os.makedirs(folder, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+        _remove_stale_builds(folder)
+        with tempfile.TemporaryDirectory(dir=folder, prefix=BUILD_PREFIX) as tmp:
             src = os.path.join(tmp, f'rp_{key}.c')
             gen = ca.CodeGenerator(os.path.basename(src), {'with_header': False})
             for f in functions.values():
@@ -88,7 +91,8 @@ def compile_functions(functions: Dict[str, ca.Function], folder: str | None = No
             # CPU priority, so that it takes idle cores and not the planner's.
             proc = subprocess.Popen([compiler, *build_flags, src, '-o', out, '-lm'],
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    preexec_fn=None if quick else _lowest_priority)
+                                    preexec_fn=None if quick else _lowest_priority,
+                                    start_new_session=True)  # its own group: see _stop_builds
             _RUNNING[proc] = tmp
             try:
                 _, stderr = proc.communicate()
@@ -111,9 +115,29 @@ _RUNNING: Dict[subprocess.Popen, str] = {}
 def _stop_builds():
     for proc, folder in list(_RUNNING.items()):
         if proc.poll() is None:
-            proc.kill()
+            try:  # the whole group: the driver's cc1 and as would outlive it otherwise
+                os.killpg(proc.pid, signal.SIGKILL)
+            except OSError:
+                pass
             proc.wait()
         shutil.rmtree(folder, ignore_errors=True)
+
+
+BUILD_PREFIX = 'build-'
+
+
+def _remove_stale_builds(folder: str, age: float = 3600.0):
+    """Remove build folders older than ``age`` seconds: left by a process that was killed
+    (SIGKILL skips the clean-up) while its compiler ran."""
+    now = time.time()
+    for name in os.listdir(folder):
+        path = os.path.join(folder, name)
+        try:
+            if name.startswith(BUILD_PREFIX) and os.path.isdir(path) and \
+                    now - os.path.getmtime(path) > age:
+                shutil.rmtree(path, ignore_errors=True)
+        except OSError:
+            pass
 
 
 def _lowest_priority():

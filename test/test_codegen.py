@@ -61,3 +61,44 @@ def test_buffered_call_matches_a_plain_call():
         assert np.array_equal(a, b)
     with pytest.raises(ValueError, match='input 0 has 6 values'):
         BufferedCall(f)(np.zeros(6), 1.0)
+
+
+def test_stale_build_folders_are_removed_and_fresh_ones_kept(tmp_path):
+    from riemannian_planner.codegen import BUILD_PREFIX, _remove_stale_builds
+    stale, fresh, other = (tmp_path / f'{BUILD_PREFIX}old', tmp_path / f'{BUILD_PREFIX}new',
+                           tmp_path / 'mine')
+    for d in (stale, fresh, other):
+        d.mkdir()
+    os.utime(stale, (time.time() - 7200, time.time() - 7200))
+    os.utime(other, (time.time() - 7200, time.time() - 7200))
+    _remove_stale_builds(str(tmp_path))
+    assert not stale.exists() and fresh.exists() and other.exists()
+
+
+def test_a_program_that_exits_mid_build_leaves_no_compiler_behind(tmp_path):
+    """The command line exits while its optimised build runs in a daemon thread: gcc and its
+    cc1 are killed with their process group, and the build folder is removed."""
+    import subprocess
+    import sys
+    script = f'''
+import threading, time, casadi as ca
+from riemannian_planner.codegen import compile_functions, _RUNNING
+x = ca.SX.sym('x', 40)
+e = x
+for _ in range(60):
+    e = ca.sin(e) * ca.cos(ca.dot(e, e)) + e
+f = ca.Function('big', [x], [ca.jacobian(e, x)])
+threading.Thread(target=compile_functions, args=({{'big': f}}, {str(tmp_path)!r}),
+                 kwargs=dict(quick=False), daemon=True).start()
+while not _RUNNING:
+    time.sleep(0.05)
+time.sleep(1.0)
+print('exiting with a build running', flush=True)
+'''
+    out = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                         timeout=120)
+    assert 'exiting with a build running' in out.stdout, out.stderr
+    time.sleep(0.5)
+    ps = subprocess.run(['ps', '-eww', '-o', 'args'], capture_output=True, text=True).stdout
+    assert str(tmp_path) not in ps, [line for line in ps.splitlines() if str(tmp_path) in line]
+    assert not [p for p in os.listdir(tmp_path) if p.startswith('build-')]
