@@ -558,6 +558,12 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
     return best
 
 
+def _lowest(a: float, b: float) -> float:
+    """min(a, b) for a running minimum a that starts as nan ('none yet'); a nan b replaces
+    it too."""
+    return b if not b >= a else a
+
+
 class _Context:
     """One request's solve: the pieces the strategies share."""
 
@@ -718,7 +724,7 @@ class _Context:
             self.state['iterations'] += d.iterations
             if d.success:
                 d_used = d
-                best_direct = d.cost if not d.cost >= best_direct else best_direct
+                best_direct = _lowest(best_direct, d.cost)
             if d_used is None or self.stop():
                 break
             q, v, a, j = d_used.motion(self.node_times)
@@ -772,8 +778,7 @@ class _Context:
             self.state['iterations'] += d.iterations
             if not d.success:
                 continue
-            if not d.cost >= best_direct:  # nan-aware minimum
-                best_direct = d.cost
+            best_direct = _lowest(best_direct, d.cost)
             if all(abs(d.cost - other.cost) > 1e-6 * max(1.0, abs(d.cost))
                    for _, other in direct):
                 direct.append((name, d))
@@ -787,8 +792,7 @@ class _Context:
                 break
             cand, reached = self.refine(lambda t, d=d: d.motion(t)[0], f'direct[{name}]+newton',
                                         mu, fallback=d)
-            if not reached >= best_direct:
-                best_direct = reached
+            best_direct = _lowest(best_direct, reached)
             if cand is not None:
                 found.append(cand)
         return found, best_direct
