@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from .banded import band_storage
 from .codegen import BufferedCall
 from .pmp import OptimalControlSystem
 
@@ -295,17 +296,17 @@ class DirectNewton:
 
     def cost(self, C, T, s, mu):
         q, v, a = self._qva(C, T)
-        L = np.array(self._value(q.T, v.T, a.T, s, mu)).ravel()
+        L = self._value(q.T, v.T, a.T, s, mu)[0].ravel()
         return T * float(L @ self.w_unit)
 
     def _derivatives(self, C, T, s, mu):
         n, K = self.n, self.count
         q, v, a = self._qva(C, T)
         L, g, H = self._point(q.T, v.T, a.T, s, mu)
-        L = np.array(L).ravel()
+        L = L.ravel()
         P = len(L)
-        g = np.array(g).T.reshape(P, 3, n)
-        H = np.array(H).reshape(3 * n, P, 3 * n).transpose(1, 0, 2).reshape(P, 3, n, 3, n)
+        g = g.T.reshape(P, 3, n)
+        H = H.reshape(3 * n, P, 3 * n).transpose(1, 0, 2).reshape(P, 3, n, 3, n)
         scale = np.array([1.0, 1.0 / T, 1.0 / T ** 2])
         wT = self.w_unit * T
         grad = sum((self._B[:, d].T * (wT * scale[d])) @ g[:, d] for d in range(3))  # (K, n)
@@ -359,9 +360,7 @@ class DirectNewton:
             accepted = False
             # HY is banded (a control point couples with its 5 neighbours on each side):
             # factor it in LAPACK's banded storage.
-            band = np.zeros((bw + 1, m))
-            for k in range(bw + 1):
-                band[bw - k, k:] = np.diagonal(HY, k)
+            band = band_storage(HY, 0, bw)
             shift = max(1.0, np.abs(HY).max())
             while lam < 1e12:
                 shifted = band.copy()

@@ -24,8 +24,8 @@ from typing import Callable, Optional
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
+from .banded import solve_banded
 from .codegen import BufferedCall
 from .pmp import OptimalControlSystem
 
@@ -167,11 +167,11 @@ def _evaluate(kernels, settings, Z, h, s, mu, jacobian):
     N = Z.shape[0]
     f = kernels.segments_call(settings.substeps, N, jacobian)
     z_end, Phi, cost = f(Z.T, h, s, mu)
-    z_end = np.array(z_end).T
-    cost = np.array(cost).ravel()
+    z_end = z_end.T
+    cost = cost.ravel()
     if jacobian:
         m = Z.shape[1]
-        Phi = np.array(Phi).reshape(m, N, m).transpose(1, 0, 2)
+        Phi = Phi.reshape(m, N, m).transpose(1, 0, 2)
     else:
         Phi = None
     return z_end, Phi, cost
@@ -180,23 +180,6 @@ def _evaluate(kernels, settings, Z, h, s, mu, jacobian):
 # A Levenberg-Marquardt solve that has not cut its residual tenfold in this many iterations has
 # stalled (on a spurious minimum of ||r||); the caller then tries a better guess.
 STALL_WINDOW = 8
-
-
-def _solve_banded(J, b, lower, upper):
-    """Solve J x = b for J with ``lower`` and ``upper`` bandwidths (LAPACK gbsv, pivoting)."""
-    size = J.shape[0]
-    lower, upper = min(lower, size - 1), min(upper, size - 1)
-    band = np.zeros((lower + upper + 1, size))
-    for d in range(-lower, upper + 1):
-        diag = np.diagonal(J, d)
-        if d >= 0:
-            band[upper - d, d:] = diag
-        else:
-            band[upper - d, :size + d] = diag
-    x = scipy.linalg.solve_banded((lower, upper), band, b, check_finite=False)
-    if not np.all(np.isfinite(x)):
-        raise np.linalg.LinAlgError('singular')
-    return x
 
 
 def _residual(Z, z_end, goal, n):
@@ -275,7 +258,7 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
                 c1 = 2 * n + m * k
                 J[rows, c1:c1 + m] -= np.eye(m)
         try:
-            dx = _solve_banded(J, -r, lower, upper)
+            dx = solve_banded(J, -r, lower, upper)
         except (np.linalg.LinAlgError, ValueError):
             dx = np.linalg.lstsq(J, -r, rcond=None)[0]
         norm0 = np.linalg.norm(r)

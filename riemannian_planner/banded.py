@@ -1,0 +1,43 @@
+"""Banded matrices in LAPACK's storage: both Newton systems of the solver are banded.
+
+The shooting Jacobian is block bidiagonal (segment k couples z_k and z_k+1), the direct method's
+Hessian couples each B-spline control point with its degree neighbours on either side; both are
+solved in banded form (LU with partial pivoting, and Cholesky) instead of as dense matrices.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+__all__ = ['band_storage', 'solve_banded']
+
+
+def band_storage(A: np.ndarray, lower: int, upper: int) -> np.ndarray:
+    """A square matrix in LAPACK band storage: ``ab[upper + i - j, j] = A[i, j]``.
+
+    With ``lower = 0`` this is the upper form ``scipy.linalg.cholesky_banded`` takes.
+    """
+    size = A.shape[0]
+    lower, upper = min(lower, size - 1), min(upper, size - 1)
+    band = np.zeros((lower + upper + 1, size))
+    for d in range(-lower, upper + 1):
+        diag = np.diagonal(A, d)
+        if d >= 0:
+            band[upper - d, d:] = diag
+        else:
+            band[upper - d, :size + d] = diag
+    return band
+
+
+def solve_banded(A: np.ndarray, b: np.ndarray, lower: int, upper: int) -> np.ndarray:
+    """Solve A x = b for A with ``lower`` and ``upper`` bandwidths (LAPACK gbsv, pivoting).
+
+    Raises np.linalg.LinAlgError when A is singular.
+    """
+    size = A.shape[0]
+    lower, upper = min(lower, size - 1), min(upper, size - 1)
+    x = scipy.linalg.solve_banded((lower, upper), band_storage(A, lower, upper), b,
+                                  check_finite=False)
+    if not np.all(np.isfinite(x)):
+        raise np.linalg.LinAlgError('singular')
+    return x
