@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+from scipy.linalg.lapack import dpbtrf, dpbtrs
 
-__all__ = ['band_storage', 'solve_banded']
+__all__ = ['band_storage', 'solve_banded', 'cholesky_banded_solve']
 
 
 def band_storage(A: np.ndarray, lower: int, upper: int) -> np.ndarray:
@@ -39,5 +40,21 @@ def solve_banded(A: np.ndarray, b: np.ndarray, lower: int, upper: int) -> np.nda
     x = scipy.linalg.solve_banded((lower, upper), band_storage(A, lower, upper), b,
                                   check_finite=False)
     if not np.all(np.isfinite(x)):
+        raise np.linalg.LinAlgError('singular')
+    return x
+
+
+def cholesky_banded_solve(band: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve A x = b for a symmetric positive definite A in upper band storage (LAPACK pbtrf,
+    pbtrs, called directly: the scipy wrappers' checks cost more than the factorisation at
+    the direct method's sizes).
+
+    Raises np.linalg.LinAlgError when A is not positive definite.
+    """
+    factor, info = dpbtrf(band, lower=0)
+    if info != 0:
+        raise np.linalg.LinAlgError('not positive definite')
+    x, info = dpbtrs(factor, b, lower=0)
+    if info != 0 or not np.all(np.isfinite(x)):
         raise np.linalg.LinAlgError('singular')
     return x

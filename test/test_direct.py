@@ -1,0 +1,73 @@
+"""The direct method's own Newton solver against an SX-expanded transcription and IPOPT."""
+import casadi as ca
+import numpy as np
+import pytest
+
+from riemannian_planner.banded import band_storage
+from riemannian_planner.direct import BSpline, DirectNewton, DirectSolver
+from riemannian_planner.pmp import OptimalControlSystem
+
+from conftest import PAPER_UR5
+
+
+def _expanded_cost(system, K, T, s, mu, points=4):
+    """The transcribed cost as one SX expression of all control points (built independently
+    of DirectNewton's per-point assembly: whole basis matrices, no local support)."""
+    n = system.n
+    spline = BSpline(K, T)
+    tq, wq = spline.quadrature(points)
+    C = ca.SX.sym('C', K, n)
+    Q, V, A = (ca.DM(spline.basis(tq, d)) @ C for d in range(3))
+    L = system.motion_cost.map(len(tq))(Q.T, V.T, A.T, s)[0] \
+        + mu * system.penalty.map(len(tq))(Q.T)
+    J = ca.dot(ca.DM(wq), L.T)
+    Y = ca.vec(C.T)  # control point-major, joint-minor: DirectNewton's ordering
+    H, g = ca.hessian(J, Y)
+    return ca.Function('expanded', [Y], [J, g, H])
+
+
+@pytest.mark.parametrize('mu', [0.0, 3.0])
+def test_banded_hessian_and_gradient_equal_the_expanded_transcription(ur5_arm, rng, mu):
+    system = OptimalControlSystem(ur5_arm)
+    K, T, s = 12, 1.7, 0.8
+    newton = DirectNewton(system, K)
+    C = rng.normal(scale=0.7, size=(K, system.n))
+    J, G, band = newton._derivatives(C, T, s, mu)
+    Je, ge, He = _expanded_cost(system, K, T, s, mu)(C.reshape(-1))
+    ge, He = np.array(ge).reshape(K, system.n), np.array(He)
+    assert J == pytest.approx(float(Je), rel=1e-12)
+    assert np.allclose(G, ge, rtol=1e-10, atol=1e-10 * np.abs(ge).max())
+    n = system.n
+    free = slice(2 * n, (K - 2) * n)
+    HY = He[free, free]
+    bw = band.shape[0] - 1
+    assert np.allclose(band, band_storage(HY, 0, bw), rtol=1e-10,
+                       atol=1e-10 * np.abs(HY).max())
+    # Nothing of the Hessian lies outside the band.
+    assert np.allclose(np.triu(HY, bw + 1), 0.0)
+
+
+def test_newton_and_ipopt_agree_on_the_same_transcription(ur5_arm):
+    system = OptimalControlSystem(ur5_arm)
+    q0, qT = PAPER_UR5
+    start, goal = np.r_[q0, 0, 0, 0], np.r_[qT, 0, 0, 0]
+    K = 16
+    ipopt = DirectSolver(system, K).solve(start, goal, 2.0, limits=False)
+    newton = DirectNewton(system, K).solve(start, goal, 2.0)
+    assert ipopt.success and newton.success
+    assert newton.cost == pytest.approx(ipopt.cost, rel=1e-7)
+    assert np.allclose(newton.control_points, ipopt.control_points, atol=1e-5)
+
+
+def test_bspline_basis_is_a_partition_of_unity_with_consistent_derivatives():
+    sp = BSpline(11, 2.5)
+    t = np.linspace(0.0, 2.5, 301)
+    assert np.allclose(sp.basis(t).sum(axis=1), 1.0)
+    h = 1e-6
+    inner = t[1:-1]
+    for d in range(3):
+        fd = (sp.basis(inner + h, d) - sp.basis(inner - h, d)) / (2 * h)
+        assert np.allclose(fd, sp.basis(inner, d + 1), atol=1e-4 * np.abs(fd).max())
+    # Clamped: the ends are the first and last control points.
+    assert np.allclose(sp.basis(0.0)[0], np.eye(11)[0])
+    assert np.allclose(sp.basis(2.5)[0], np.eye(11)[-1])
