@@ -14,14 +14,14 @@ indirect optimum must not exceed.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import casadi as ca
 import numpy as np
 import scipy.interpolate
 
 from .banded import cholesky_banded_solve
-from .codegen import BufferedCall
+from .codegen import BufferedCall, ParallelMap
 from .pmp import OptimalControlSystem
 
 __all__ = ['BSpline', 'DirectSolution', 'DirectSolver', 'DirectNewton',
@@ -82,6 +82,7 @@ class DirectSolution:
     success: bool
     status: str
     iterations: int
+    duplicate_of: Optional[int] = None
 
     def motion(self, t):
         """(q, v, a, jerk) at the times t, each shape (len(t), n)."""
@@ -234,11 +235,15 @@ class DirectNewton:
         system: the optimal control system.
         control_points: control points per joint.
         quadrature_points: Gauss-Legendre points per knot interval.
+        threads: threads that share the per-point Hessians when they are large (ParallelMap).
     """
+
+    # Per-point Hessian entries (points x (3n)^2) from which splitting them over threads pays.
+    PARALLEL_ENTRIES = 10_000
 
     def __init__(self, system: OptimalControlSystem, control_points: int = 60,
                  quadrature_points: int = 4, max_iterations: int = 100,
-                 point_functions: Optional[tuple] = None):
+                 point_functions: Optional[tuple] = None, threads: int = 1):
         n = system.n
         if control_points < 6:
             raise ValueError('the direct method needs at least 6 control points')
@@ -283,7 +288,10 @@ class DirectNewton:
         self._band_src, self._band_dst = np.concatenate(src), np.concatenate(dst)
         self._band_shape = (bw + 1, m)
         point, value = point_functions or direct_point_functions(system)
-        self._point = BufferedCall(point.map(P))
+        if threads > 1 and P * (3 * n) ** 2 >= self.PARALLEL_ENTRIES:
+            self._point = ParallelMap(point, P, threads)
+        else:
+            self._point = BufferedCall(point.map(P))
         self._value = BufferedCall(value.map(P))
 
     def _qva(self, C, T):
@@ -323,10 +331,15 @@ class DirectNewton:
     def solve(self, start: np.ndarray, goal: np.ndarray, duration: float,
               guess: Optional[np.ndarray] = None, s: float = 1.0, mu: float = 0.0,
               should_stop: Optional[Callable[[], bool]] = None,
-              tol: float = 1e-10) -> DirectSolution:
+              tol: float = 1e-10, known: Sequence[np.ndarray] = (),
+              known_radius: float = 0.0) -> DirectSolution:
         """Minimise the cost over B-spline trajectories with the boundary states fixed.
 
-        Arguments as :meth:`DirectSolver.solve` (there are no hard position bounds here).
+        Arguments as :meth:`DirectSolver.solve` (there are no hard position bounds here), and
+        ``known``: control points of optima already found; the solve stops with status
+        ``'Known_Optimum'`` (and ``duplicate_of`` its index) once an accepted step is shorter
+        than ``known_radius`` [rad] and the iterate lies within ``known_radius`` of one of
+        them (a multi-start search does not need to converge to the same optimum twice).
         """
         n, K, T = self.n, self.count, float(duration)
         spline = BSpline(K, T)
@@ -341,6 +354,7 @@ class DirectNewton:
         J, G, band = self._derivatives(C, T, s, mu)
         bw = self._bandwidth
         lam, grow, status, it = 1e-6, 2.0, 'maximum iterations reached', 0
+        duplicate_of = None
         for it in range(1, self.max_iterations + 1):
             if should_stop is not None and should_stop():
                 status = 'User_Requested_Stop'
@@ -380,6 +394,12 @@ class DirectNewton:
                 break
             converged_step = abs(J - Jn) <= 1e-14 * max(1.0, abs(J))
             C = Cn
+            if known_radius > 0 and np.abs(d).max() < known_radius:
+                near = [i for i, Ck in enumerate(known)
+                        if np.abs(C - Ck).max() < known_radius]
+                if near:
+                    status, duplicate_of = 'Known_Optimum', near[0]
+                    break
             J, G, band = self._derivatives(C, T, s, mu)
             if converged_step:
                 status = 'Solve_Succeeded'
@@ -387,7 +407,7 @@ class DirectNewton:
         effort = self.cost(C, T, s, 0.0)
         return DirectSolution(spline=spline, control_points=C, cost=effort,
                               success=status == 'Solve_Succeeded', status=status,
-                              iterations=it)
+                              iterations=it, duplicate_of=duplicate_of)
 
 
 def direct_point_functions(system: OptimalControlSystem):

@@ -33,6 +33,7 @@ from typing import Callable, Optional, Sequence
 
 import casadi as ca
 import numpy as np
+import threadpoolctl
 
 from .codegen import CompileError, compile_groups, is_large
 from .direct import BSpline, DirectNewton, cubic_interpolation, direct_point_functions
@@ -50,6 +51,40 @@ _log = logging.getLogger(__name__)
 _log.addHandler(logging.NullHandler())
 
 SEARCH_MODES = ('global', 'local')
+
+
+class _SingleThreadedBlas:
+    """One BLAS thread while any plan runs (re-entrant across threads).
+
+    The Newton systems are small banded solves: OpenBLAS's threads only add hand-over costs,
+    and they fight the planner's own evaluation threads for the cores (on the 6-joint UR5,
+    splitting the direct method's Hessians over two threads gained nothing until BLAS was
+    limited to one thread).
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._users = 0
+        self._limit = None
+        self._controller = None
+
+    def __enter__(self):
+        with self._lock:
+            if self._users == 0:
+                if self._controller is None:
+                    self._controller = threadpoolctl.ThreadpoolController()
+                self._limit = self._controller.limit(limits=1, user_api='blas')
+            self._users += 1
+
+    def __exit__(self, *exc):
+        with self._lock:
+            self._users -= 1
+            if self._users == 0 and self._limit is not None:
+                self._limit.restore_original_limits()
+                self._limit = None
+
+
+_single_threaded_blas = _SingleThreadedBlas()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,6 +112,9 @@ class PlannerSettings:
             'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'sync'.
         samples: samples of the returned trajectory.
         max_duration: longest duration accepted [s].
+        threads: threads a plan evaluates its large CasADi maps on (the direct method's
+            per-point Hessians, the shooting segments with their variational equation).
+            Default: 2, or 1 on a single-core machine.
     """
 
     cost: str = 'torque'
@@ -98,6 +136,7 @@ class PlannerSettings:
     max_duration: float = 600.0
     compile: str = dataclasses.field(
         default_factory=lambda: os.environ.get('RIEMANNIAN_PLANNER_COMPILE', 'sync'))
+    threads: int = dataclasses.field(default_factory=lambda: min(2, os.cpu_count() or 1))
 
     def __post_init__(self):
         if self.compile not in ('background', 'sync', 'off'):
@@ -108,8 +147,10 @@ class PlannerSettings:
         if self.search not in SEARCH_MODES:
             raise InvalidRequest(f'unknown search mode {self.search!r}; expected global or local',
                                  'search')
-        if self.samples < 2 or self.segments < 1 or self.substeps < 1 or self.starts < 0:
-            raise InvalidRequest('samples >= 2, segments >= 1, substeps >= 1, starts >= 0')
+        if self.samples < 2 or self.segments < 1 or self.substeps < 1 or self.starts < 0 \
+                or self.threads < 1:
+            raise InvalidRequest('samples >= 2, segments >= 1, substeps >= 1, starts >= 0, '
+                                 'threads >= 1')
         if not self.time_limit > 0:
             raise InvalidRequest('the time limit must be positive', 'time_limit')
 
@@ -200,7 +241,8 @@ class _Problem:
             model, cost=cost, cometric=cometric, gravity=settings.gravity,
             joint_friction=settings.joint_friction, frame_drag=settings.frame_drag,
             limit_margin=settings.limit_margin)
-        self.kernels = ShootingKernels(self.system)
+        self.threads = settings.threads
+        self.kernels = ShootingKernels(self.system, threads=self.threads)
         self.substeps = settings.substeps
         q = ca.SX.sym('q', model.n)
         self.system_drag = ca.Function('drag', [q], [self.system.drag(q)])
@@ -282,7 +324,7 @@ class _Problem:
             self.system, field=c['field'], field_jac=c['field_jac'],
             segments={kind: c[ShootingKernels.segment_name(*kind)]
                       for kind in self._segment_kinds()
-                      if ShootingKernels.segment_name(*kind) in c})
+                      if ShootingKernels.segment_name(*kind) in c}, threads=self.threads)
         self.point_functions = (c['point'], c['value'])
         self._direct = {}
         self._installed = c
@@ -302,7 +344,8 @@ class _Problem:
         """The direct solver with this many control points (built on first use)."""
         if control_points not in self._direct:
             self._direct[control_points] = DirectNewton(
-                self.system, control_points, point_functions=self.point_functions)
+                self.system, control_points, point_functions=self.point_functions,
+                threads=self.threads)
         return self._direct[control_points]
 
 
@@ -408,7 +451,8 @@ class Planner:
             Cancelled: ``should_stop`` returned True.
         """
         try:
-            return self._plan(request, should_stop, feedback)
+            with _single_threaded_blas:
+                return self._plan(request, should_stop, feedback)
         finally:
             for prob in self._problems.values():
                 prob.start_optimiser()
@@ -758,6 +802,10 @@ class _Context:
         paths = paths[:max(self.planner.settings.starts, 1)]
         return [(name, spline.fit(tt, path)) for name, path in paths]
 
+    # An exploration solve that comes this close [rad, in every control point] to an optimum
+    # an earlier start found, with its steps as short, stops there: it would converge to it.
+    KNOWN_RADIUS = 1e-2
+
     def global_candidates(self, refinements: int = 3):
         """Direct solutions from several initial paths, refined by the indirect solver.
 
@@ -774,7 +822,8 @@ class _Context:
                 break
             d = self.prob.direct(self.prob.coarse_points).solve(
                 self.start, self.goal, self.T, guess=guess, s=1.0, mu=mu,
-                should_stop=self.stop)
+                should_stop=self.stop, known=[other.control_points for _, other in direct],
+                known_radius=self.KNOWN_RADIUS)
             self.state['iterations'] += d.iterations
             if not d.success:
                 continue

@@ -200,7 +200,18 @@ class OptimalControlSystem:
         self.costate = ca.Function('costate', [q, v, a, jerk, s], [pq_m, pv_m],
                                    ['q', 'v', 'a', 'j', 's'], ['p_q', 'p_v'])
         # The running cost of a given motion, K_s(u, u) with u = q'' - a_free (direct methods).
-        tau_m = Ms @ u_m
+        if self.cost == 'torque':
+            # tau = M_s u = M_s a + forces = (1 - s) a + s (RNEA(q, v, a) + D v): one
+            # Newton-Euler pass, without factorising M_s (the direct method's per-point
+            # Hessians take 1.8 (UR5 joints 1-3) to 2.5 (6-joint UR5) times fewer
+            # instructions than through M_s (a - a_free)).
+            m = self.model
+            rnea = m.inverse_dynamics(q, v, a)
+            if not self.effects['gravity']:
+                rnea = rnea - m.gravity_torque(q)
+            tau_m = (1 - s) * a + s * (rnea + self._forces(q, ca.SX.zeros(n))[1] @ v)
+        else:
+            tau_m = Ms @ u_m
         if self.cost == 'torque':
             L_m = tau_m.T @ self.cometric @ tau_m
         else:

@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from .banded import solve_banded
-from .codegen import BufferedCall
+from .codegen import BufferedCall, ParallelMap
 from .pmp import OptimalControlSystem
 
 __all__ = ['ShootingSettings', 'ShootingKernels', 'BVPSolution', 'solve_bvp']
@@ -66,8 +66,9 @@ class ShootingKernels:
     """
 
     def __init__(self, system: OptimalControlSystem, field=None, field_jac=None,
-                 segments=None):
+                 segments=None, threads: int = 1):
         self.system = system
+        self.threads = max(1, int(threads))
         n = system.n
         self.n = n
         z, s, mu = ca.SX.sym('z', 4 * n), ca.SX.sym('s'), ca.SX.sym('mu')
@@ -120,11 +121,16 @@ class ShootingKernels:
         self._cache[key] = f
         return f
 
-    def segments_call(self, substeps: int, count: int, jacobian: bool) -> BufferedCall:
-        """:meth:`segments_map` evaluated on NumPy arrays (see BufferedCall)."""
+    def segments_call(self, substeps: int, count: int, jacobian: bool):
+        """:meth:`segments_map` evaluated on NumPy arrays (see BufferedCall); segments with
+        their variational equation are split over ``threads`` threads (ParallelMap)."""
         key = ('call', substeps, count, jacobian)
         if key not in self._cache:
-            self._cache[key] = BufferedCall(self.segments_map(substeps, count, jacobian))
+            if jacobian and self.threads > 1 and count >= 2 * self.threads:
+                self._cache[key] = ParallelMap(self.segment(substeps, jacobian), count,
+                                               self.threads)
+            else:
+                self._cache[key] = BufferedCall(self.segments_map(substeps, count, jacobian))
         return self._cache[key]
 
     def segments_map(self, substeps: int, count: int, jacobian: bool) -> ca.Function:

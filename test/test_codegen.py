@@ -63,6 +63,27 @@ def test_buffered_call_matches_a_plain_call():
         BufferedCall(f)(np.zeros(6), 1.0)
 
 
+@pytest.mark.parametrize('parts', [1, 2, 3])
+def test_parallel_map_equals_one_mapped_call(parts):
+    import casadi as ca
+    from riemannian_planner.codegen import ParallelMap
+    x, y, w = ca.SX.sym('x', 3), ca.SX.sym('y'), ca.SX.sym('w', 2, 2)
+    f = ca.Function('f', [x, y, w], [ca.sin(x) * y, ca.diag(x) @ ca.DM.ones(3, 2) + w[0, 1],
+                                     ca.hessian(ca.sin(x[0]) * x[1] * y, x)[0]])
+    rng = np.random.default_rng(2)
+    X, Y, W = rng.random((3, 11)), rng.random((1, 11)), rng.random((2, 22))
+    plain = [np.array(o) for o in f.map(11)(X, Y, W)]
+    split = ParallelMap(f, 11, parts)
+    for _ in range(3):  # the pool's threads are reused
+        out = split(X, Y, W)
+        assert [a.shape for a in out] == [a.shape for a in plain]
+        for a, b in zip(out, plain):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
+    assert np.allclose(split(X, 0.5, W)[0], np.array(f.map(11)(X, 0.5, W)[0]))
+    with pytest.raises(ValueError, match='columns'):
+        split(X[:, :10], Y, W)
+
+
 def test_stale_build_folders_are_removed_and_fresh_ones_kept(tmp_path):
     from riemannian_planner.codegen import BUILD_PREFIX, _remove_stale_builds
     stale, fresh, other = (tmp_path / f'{BUILD_PREFIX}old', tmp_path / f'{BUILD_PREFIX}new',

@@ -71,3 +71,22 @@ def test_bspline_basis_is_a_partition_of_unity_with_consistent_derivatives():
     # Clamped: the ends are the first and last control points.
     assert np.allclose(sp.basis(0.0)[0], np.eye(11)[0])
     assert np.allclose(sp.basis(2.5)[0], np.eye(11)[-1])
+
+
+def test_a_start_near_a_known_optimum_stops_there(ur5_arm):
+    system = OptimalControlSystem(ur5_arm)
+    q0, qT = PAPER_UR5
+    start, goal = np.r_[q0, 0, 0, 0], np.r_[qT, 0, 0, 0]
+    newton = DirectNewton(system, 16)
+    first = newton.solve(start, goal, 2.0)
+    assert first.success
+    nudged = first.control_points + 0.05 * np.sin(np.arange(first.control_points.size)).reshape(
+        first.control_points.shape)
+    far = first.control_points + 1.0
+    again = newton.solve(start, goal, 2.0, guess=nudged, known=[far, first.control_points],
+                         known_radius=1e-2)
+    assert again.status == 'Known_Optimum' and again.duplicate_of == 1 and not again.success
+    assert np.abs(again.control_points - first.control_points).max() < 1e-2
+    full = newton.solve(start, goal, 2.0, guess=nudged)
+    assert full.success and full.iterations > again.iterations
+    assert full.cost == pytest.approx(first.cost, rel=1e-9)

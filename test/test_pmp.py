@@ -88,6 +88,29 @@ def test_torque_cost_rate_is_tau_C_tau(ur5_arm, rng):
     np.testing.assert_allclose(tau, M @ u, atol=1e-10)
 
 
+@pytest.mark.parametrize('name,effects', [('two_link_tip_drag', {}), ('ur5_arm', {}),
+                                          ('ur5_arm', {'gravity': False})])
+def test_motion_torque_is_the_metric_times_the_control(name, effects, rng):
+    # motion_cost computes tau = (1 - s) a + s (RNEA(q, v, a) + D v) in one Newton-Euler pass;
+    # by definition it is M_s u with u = a - a_free, a_free = -M_s^-1 (s forces).
+    model = _model(name)
+    sysm = OptimalControlSystem(model, cost='torque',
+                                cometric=np.diag(np.arange(1.0, model.n + 1)), **effects)
+    n = model.n
+    for s in (1.0, 0.37):
+        q, v, a = (rng.normal(size=n) for _ in range(3))
+        L, u, tau = (np.array(x).ravel() for x in sysm.motion_cost(q, v, a, s))
+        Ms = (1 - s) * np.eye(n) + s * np.array(model.mass_matrix(q))
+        forces = np.array(model.coriolis(q, v)).ravel() \
+            + np.array(model.drag_tensor(q)).reshape(n, n) @ v
+        if effects.get('gravity', True):
+            forces = forces + np.array(model.gravity_torque(q)).ravel()
+        forces = s * forces
+        np.testing.assert_allclose(u, a + np.linalg.solve(Ms, forces), rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(tau, Ms @ u, rtol=1e-9, atol=1e-9)
+        assert L[0] == pytest.approx(tau @ sysm.cometric @ tau, rel=1e-12)
+
+
 def test_bad_settings_are_refused(two_link):
     with pytest.raises(ValueError, match='unknown cost'):
         OptimalControlSystem(two_link, cost='jerk')
