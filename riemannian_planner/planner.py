@@ -340,13 +340,19 @@ class _Problem:
             self._optimiser.join(timeout)
         return self.install_compiled()
 
-    def direct(self, control_points: int) -> DirectNewton:
-        """The direct solver with this many control points (built on first use)."""
-        if control_points not in self._direct:
-            self._direct[control_points] = DirectNewton(
+    def direct(self, control_points: int, slot: Optional[int] = None) -> DirectNewton:
+        """The direct solver with this many control points (built on first use).
+
+        ``slot``: one of the single-threaded instances that parallel exploration solves use,
+        one per worker thread (an instance is not thread-safe); default: the instance that
+        splits its large maps over the planner's threads.
+        """
+        key = (control_points, slot)
+        if key not in self._direct:
+            self._direct[key] = DirectNewton(
                 self.system, control_points, point_functions=self.point_functions,
-                threads=self.threads)
-        return self._direct[control_points]
+                threads=self.threads if slot is None else 1)
+        return self._direct[key]
 
 
 class Planner:
@@ -602,6 +608,17 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
     return best
 
 
+class _Known:
+    """The optima reached by the starts before start ``i``, read afresh at every look (the
+    other threads' starts finish while this one runs)."""
+
+    def __init__(self, known, i):
+        self._known, self._i = known, i
+
+    def __iter__(self):
+        return iter(self._known(self._i))
+
+
 def _lowest(a: float, b: float) -> float:
     """min(a, b) for a running minimum a that starts as nan ('none yet'); a nan b replaces
     it too."""
@@ -806,6 +823,63 @@ class _Context:
     # an earlier start found, with its steps as short, stops there: it would converge to it.
     KNOWN_RADIUS = 1e-2
 
+    def explore(self, mu: float):
+        """The coarse direct solve of every initial path, in the paths' order.
+
+        With more than one planner thread the starts run on that many threads (CasADi releases
+        the GIL while it evaluates), each with its own solver instance. A start stops at an
+        optimum an earlier start (in the paths' order) already reached, so which start names
+        an optimum does not depend on the threads' timing.
+        """
+        paths = self.initial_paths()
+        points = self.prob.coarse_points
+        found = [None] * len(paths)
+
+        def known(i):
+            return [found[j].control_points for j in range(i)
+                    if found[j] is not None and found[j].success]
+
+        def run(i, solver):
+            if self.stop():
+                return None
+            found[i] = solver.solve(self.start, self.goal, self.T, guess=paths[i][1], s=1.0,
+                                    mu=mu, should_stop=self.stop, known=_Known(known, i),
+                                    known_radius=self.KNOWN_RADIUS)
+            return found[i]
+
+        workers = min(self.prob.threads, len(paths))
+        if workers <= 1:
+            for i in range(len(paths)):
+                run(i, self.prob.direct(points))
+        else:
+            queue = iter(range(len(paths)))
+            lock = threading.Lock()
+            errors = []
+
+            def worker(slot):
+                try:
+                    solver = self.prob.direct(points, slot)
+                    while not errors:
+                        with lock:
+                            i = next(queue, None)
+                        if i is None:
+                            return
+                        run(i, solver)
+                except Exception as exc:  # re-raised in the planning thread
+                    errors.append(exc)
+
+            threads = [threading.Thread(target=worker, args=(k,), daemon=True,
+                                        name=f'riemannian_planner-explore-{k}')
+                       for k in range(1, workers)]
+            for t in threads:
+                t.start()
+            worker(0)
+            for t in threads:
+                t.join()
+            if errors:
+                raise errors[0]
+        return [(name, d) for (name, _), d in zip(paths, found) if d is not None]
+
     def global_candidates(self, refinements: int = 3):
         """Direct solutions from several initial paths, refined by the indirect solver.
 
@@ -817,13 +891,7 @@ class _Context:
         mu = self.penalty_scale()
         direct = []
         best_direct = float('nan')
-        for name, guess in self.initial_paths():
-            if self.stop():
-                break
-            d = self.prob.direct(self.prob.coarse_points).solve(
-                self.start, self.goal, self.T, guess=guess, s=1.0, mu=mu,
-                should_stop=self.stop, known=[other.control_points for _, other in direct],
-                known_radius=self.KNOWN_RADIUS)
+        for name, d in self.explore(mu):
             self.state['iterations'] += d.iterations
             if not d.success:
                 continue
