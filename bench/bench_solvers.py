@@ -9,7 +9,8 @@ functions, or loading them from the on-disk cache), the median of several warm s
 ``local`` and ``global`` search mode, and crocoddyl FDDP with 100 knots (RK4 integration,
 control-regularisation cost, terminal state cost of weight 1e6, warm-started from gravity
 compensation), with each solution's effort evaluated by the same quadrature of the inverse
-dynamics. Ratios are crocoddyl's time over ours (> 1: we are faster).
+dynamics. Ratios are crocoddyl's time over ours (> 1: we are faster). The planner runs on its
+default two threads; the global search is also timed on one thread, as crocoddyl runs.
 
     .venv/bin/python bench/bench_solvers.py [--repeats 5] [--json out.json]
 
@@ -154,6 +155,11 @@ def main(argv=None):
                 row[search] = dict(time=t, cost=r.cost, certified=r.certified,
                                    strategy=r.strategy,
                                    check=effort(model, tr.q, tr.v, tr.a, tr.t))
+            # The same global search on one thread (crocoddyl runs on one).
+            single = Planner(model, PlannerSettings(compile='sync', threads=1))
+            single.problem('torque').wait_compiled(optimised=True)
+            t, r = median_time(lambda: _plan(single, req, 'global'), args.repeats)
+            row['global_1_thread'] = dict(time=t, cost=float('nan') if r is None else r.cost)
             t, c = median_time(lambda: crocoddyl_solve(model, q0, qT, T), args.repeats)
             c['time'] = t
             row['crocoddyl'] = c
@@ -173,7 +179,8 @@ def print_row(r):
     print(f"{r['problem']}: build {r['build']:.2f} s (cached {r['build_cached']:.2f} s), "
           f"first plan incl. build {r['first_plan_cold']:.2f} s; local {r['local']['time'] * 1e3:.0f} ms cost "
           f"{r['local']['cost']:.2f}; global {r['global']['time'] * 1e3:.0f} ms cost "
-          f"{r['global']['cost']:.2f}; crocoddyl {r['crocoddyl']['time'] * 1e3:.0f} ms cost "
+          f"{r['global']['cost']:.2f} (1 thread: {r['global_1_thread']['time'] * 1e3:.0f} ms); "
+          f"crocoddyl {r['crocoddyl']['time'] * 1e3:.0f} ms cost "
           f"{r['crocoddyl']['cost']:.2f} (terminal error {r['crocoddyl']['terminal_error']:.1e})",
           flush=True)
 
@@ -181,16 +188,19 @@ def print_row(r):
 def print_table(rows):
     print('| problem | n | build, cold / cached [s] | first plan incl. build [s] | '
           'local: time [ms], cost | '
-          'global: time [ms], cost | crocoddyl FDDP 100 knots: time [ms], cost | '
-          'time ratio croc/local | croc/global |')
-    print('|---|---|---|---|---|---|---|---|---|')
+          'global: time [ms], cost | global, 1 thread [ms] | '
+          'crocoddyl FDDP 100 knots: time [ms], cost | '
+          'time ratio croc/local | croc/global | croc/global 1 thread |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|')
     for r in rows:
         c = r['crocoddyl']
         print(f"| {r['problem']} | {r['n']} | {r['build']:.2f} / {r['build_cached']:.2f} | "
               f"{r['first_plan_cold']:.2f} | {r['local']['time'] * 1e3:.0f}, "
               f"{r['local']['cost']:.2f} | {r['global']['time'] * 1e3:.0f}, "
-              f"{r['global']['cost']:.2f} | {c['time'] * 1e3:.0f}, {c['cost']:.2f} | "
-              f"{c['time'] / r['local']['time']:.2f} | {c['time'] / r['global']['time']:.2f} |")
+              f"{r['global']['cost']:.2f} | {r['global_1_thread']['time'] * 1e3:.0f} | "
+              f"{c['time'] * 1e3:.0f}, {c['cost']:.2f} | "
+              f"{c['time'] / r['local']['time']:.2f} | {c['time'] / r['global']['time']:.2f} | "
+              f"{c['time'] / r['global_1_thread']['time']:.2f} |")
 
 
 if __name__ == '__main__':

@@ -28,6 +28,7 @@ riemannian_planner:
     samples: 101
     segments: 20
     starts: 8
+    threads: 2
     publish_effort: false
     joint_states_timeout: 1.0
     max_queue: 16

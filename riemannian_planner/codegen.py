@@ -197,7 +197,16 @@ class BufferedCall:
                 self._scatter.append(np.asarray(rows) + np.asarray(cols) * sp.size1())
         self._shapes = [function.size_out(i) for i in range(function.n_out())]
 
-    def __call__(self, *args):
+    def raw(self, *args):
+        """Evaluate, and return the output buffers themselves: flat, column-major, only
+        valid until the next call (no copies; dense outputs only). For a function mapped over
+        P points with a (r, c) output, the buffer is P blocks of c columns of r rows."""
+        if any(where is not None for where in self._scatter):
+            raise ValueError(f'{self.function.name()}: raw() needs dense outputs')
+        self._evaluate(args)
+        return self._out
+
+    def _evaluate(self, args):
         for i, (buf, x) in enumerate(zip(self._in, args)):
             x = np.asarray(x, dtype=float)
             if x.size == buf.size:
@@ -210,6 +219,9 @@ class BufferedCall:
         self._eval()
         if self._buf.ret() != 0:
             raise RuntimeError(f'{self.function.name()} failed to evaluate')
+
+    def __call__(self, *args):
+        self._evaluate(args)
         results = []
         for out, shape, where in zip(self._out, self._shapes, self._scatter):
             if where is None:
@@ -272,6 +284,18 @@ class ParallelMap:
                                      f'columns, expected {cols * self.count}')
                 out.append(x[:, a * cols:b * cols])
         return out
+
+    def raw(self, *args):
+        """As :meth:`BufferedCall.raw` (the blocks' buffers joined, point after point)."""
+        if self._pool is None:
+            return self._calls[0].raw(*self._slice(args, 0, self.count))
+        futures = [self._pool.submit(lambda c, x: [o.copy() for o in c.raw(*x)], call,
+                                     self._slice(args, a, b))
+                   for call, (a, b) in zip(self._calls[1:], self._blocks[1:])]
+        a, b = self._blocks[0]
+        first = self._calls[0].raw(*self._slice(args, a, b))
+        parts = [first] + [f.result() for f in futures]
+        return [np.concatenate(out) for out in zip(*parts)]
 
     def __call__(self, *args):
         if self._pool is None:

@@ -53,6 +53,8 @@ PARAMETERS = {
     'segments': (20, 'multiple-shooting segments (at least; more for long durations)', True,
                  (1, 1000)),
     'starts': (8, 'initial paths tried by the global search', False, (0, 64)),
+    'threads': (2, 'threads a plan runs on (exploration starts, large CasADi maps)', True,
+                (1, 64)),
     'publish_effort': (False, 'fill effort in trajectories published on ~/trajectory', False,
                        None),
     'joint_states_timeout': (1.0, 'an empty start uses /joint_states no older than this [s]',
@@ -95,6 +97,7 @@ class NodeConfig:
     samples: int = 101
     segments: int = 20
     starts: int = 8
+    threads: int = 2
     publish_effort: bool = False
     joint_states_timeout: float = 1.0
     max_queue: int = 16
@@ -143,7 +146,7 @@ class NodeConfig:
             default_duration=float(p['default_duration']),
             duration_tolerance=float(p['duration_tolerance']),
             time_limit=float(p['time_limit']), samples=int(p['samples']),
-            segments=int(p['segments']), starts=int(p['starts']),
+            segments=int(p['segments']), starts=int(p['starts']), threads=int(p['threads']),
             publish_effort=bool(p['publish_effort']),
             joint_states_timeout=float(p['joint_states_timeout']),
             max_queue=int(p['max_queue']), log_dir=p['log_dir'],
@@ -182,4 +185,5 @@ class NodeConfig:
                                joint_friction=self.joint_friction,
                                frame_drag=self.frame_drag is not None,
                                segments=self.segments, time_limit=self.time_limit,
-                               samples=self.samples, starts=self.starts)
+                               samples=self.samples, starts=self.starts,
+                               threads=self.threads)

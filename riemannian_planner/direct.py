@@ -238,8 +238,10 @@ class DirectNewton:
         threads: threads that share the per-point Hessians when they are large (ParallelMap).
     """
 
-    # Per-point Hessian entries (points x (3n)^2) from which splitting them over threads pays.
-    PARALLEL_ENTRIES = 10_000
+    # Work (points x (3n)^2 Hessian entries x n) from which splitting the per-point Hessians
+    # over threads pays: measured, the hand-over costs 0.1-0.3 ms; UR5 joints 1-3 at 60
+    # control points (53 000) ran slower split, the 6-joint UR5 at 16 (85 000) faster.
+    PARALLEL_WORK = 80_000
 
     def __init__(self, system: OptimalControlSystem, control_points: int = 60,
                  quadrature_points: int = 4, max_iterations: int = 100,
@@ -285,14 +287,24 @@ class DirectNewton:
             keep = ok[:, None] & ok[None, :] & (R <= Cc)
             src.append(np.flatnonzero(keep.ravel()) + I * (support * n) ** 2)
             dst.append((bw + R - Cc)[keep] * m + Cc[keep])
-        self._band_src, self._band_dst = np.concatenate(src), np.concatenate(dst)
+        # _derivatives leaves each interval's block in (k, j, l, m) order (control point k,
+        # joint j) x (joint l, control point m): renumber the (k, j) x (m, l) indices.
+        src = np.concatenate(src)
+        block, o = np.divmod(src, (support * n) ** 2)
+        (k, j), (mm, ll) = np.divmod(o // (support * n), n), np.divmod(o % (support * n), n)
+        self._band_src = block * (support * n) ** 2 + ((k * n + j) * n + ll) * support + mm
+        self._band_dst = np.concatenate(dst)
         self._band_shape = (bw + 1, m)
         point, value = point_functions or direct_point_functions(system)
-        if threads > 1 and P * (3 * n) ** 2 >= self.PARALLEL_ENTRIES:
+        if threads > 1 and self.parallel_worthwhile():
             self._point = ParallelMap(point, P, threads)
         else:
             self._point = BufferedCall(point.map(P))
         self._value = BufferedCall(value.map(P))
+
+    def parallel_worthwhile(self) -> bool:
+        """Whether one evaluation of the per-point Hessians is work enough for two threads."""
+        return self._P * (3 * self.n) ** 2 * self.n >= self.PARALLEL_WORK
 
     def _qva(self, C, T):
         P = self._P
@@ -310,20 +322,19 @@ class DirectNewton:
         n, P = self.n, self._P
         S = self._Bl.shape[2]
         q, v, a = self._qva(C, T)
-        L, g, H = self._point(q.T, v.T, a.T, s, mu)
+        # Raw buffers: per point, g_i over (derivative, joint) and the symmetric H_i.
+        L, g, H = self._point.raw(q.T, v.T, a.T, s, mu)
         wT = self.w_unit * T
         scale = np.array([1.0, 1.0 / T, 1.0 / T ** 2])            # d/dC of (q, q', q'')
-        g = g.reshape(3, n, P) * (scale[:, None, None] * wT)
-        grad = self._B_stack.T @ g.transpose(0, 2, 1).reshape(3 * P, n)
-        H = H.reshape(3, n, P, 3, n).transpose(2, 0, 1, 3, 4) * (
-            wT[:, None, None, None, None] * scale[:, None, None, None]
-            * scale[None, None, :, None])                           # (P, 3, n, 3, n)
-        # Per point Bl^T H Bl over (derivative, joint) x (derivative, joint), as two batched
-        # products: local[k, j, m, l] = sum_ab Bl[a, k] H[a, j, b, l] Bl[b, m].
-        left = (self._BlT @ H.reshape(P, 3, 3 * n * n)).reshape(P, S * n, 3, n)
-        right = left.transpose(0, 1, 3, 2).reshape(P, S * n * n, 3) @ self._Bl
-        local = right.reshape(P, S * n, n, S).transpose(0, 1, 3, 2).reshape(
-            P // self._per_interval, self._per_interval, (S * n) ** 2).sum(axis=1)
+        g = g.reshape(P, 3, n) * (wT[:, None, None] * scale[None, :, None])
+        grad = self._B_stack.T @ g.transpose(1, 0, 2).reshape(3 * P, n)
+        # Weights and derivative scales go into the basis: Bs[i, a, k] = sqrt(w_i T) s_a
+        # Bl[i, a, k], so that each point adds Bs^T H_i Bs, as two batched products:
+        # local[k, j, l, m] = sum_ab Bs[a, k] H[a, j, b, l] Bs[b, m].
+        Bs = self._Bl * (np.sqrt(wT)[:, None, None] * scale[None, :, None])
+        left = (Bs.transpose(0, 2, 1) @ H.reshape(P, 3, 3 * n * n)).reshape(P, S * n, 3, n)
+        right = np.matmul(left.transpose(0, 1, 3, 2), Bs[:, None])   # (P, S n, n, S)
+        local = right.reshape(P // self._per_interval, self._per_interval, -1).sum(axis=1)
         band = np.bincount(self._band_dst, weights=local.reshape(-1)[self._band_src],
                            minlength=self._band_shape[0] * self._band_shape[1])
         return T * float(L.ravel() @ self.w_unit), grad, band.reshape(self._band_shape)
@@ -417,7 +428,8 @@ def direct_point_functions(system: OptimalControlSystem):
     s, mu = ca.SX.sym('s'), ca.SX.sym('mu')
     L = system.motion_cost(q, v, a, s)[0] + mu * system.penalty(q)
     H, g = ca.hessian(L, ca.vertcat(q, v, a))
-    point = ca.Function('direct_point', [q, v, a, s, mu], [L, g, H])
+    # Dense outputs: DirectNewton reads them straight from the evaluation buffers.
+    point = ca.Function('direct_point', [q, v, a, s, mu], [L, ca.densify(g), ca.densify(H)])
     value = ca.Function('direct_value', [q, v, a, s, mu], [L])
     return point, value
 

@@ -826,8 +826,9 @@ class _Context:
     def explore(self, mu: float):
         """The coarse direct solve of every initial path, in the paths' order.
 
-        With more than one planner thread the starts run on that many threads (CasADi releases
-        the GIL while it evaluates), each with its own solver instance. A start stops at an
+        With more than one planner thread, and iterations expensive enough
+        (:meth:`DirectNewton.parallel_worthwhile`), the starts run on that many threads (CasADi
+        releases the GIL while it evaluates), each with its own solver instance. A start stops at an
         optimum an earlier start (in the paths' order) already reached, so which start names
         an optimum does not depend on the threads' timing.
         """
@@ -847,7 +848,11 @@ class _Context:
                                     known_radius=self.KNOWN_RADIUS)
             return found[i]
 
+        # Threads only pay for starts with expensive iterations: on the two-link arm and the
+        # paper's UR5 two threads were no faster, and slower when the machine was busy.
         workers = min(self.prob.threads, len(paths))
+        if not self.prob.direct(points).parallel_worthwhile():
+            workers = 1
         if workers <= 1:
             for i in range(len(paths)):
                 run(i, self.prob.direct(points))
