@@ -80,6 +80,13 @@ def test_parallel_map_equals_one_mapped_call(parts):
         for a, b in zip(out, plain):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-15)
     assert np.allclose(split(X, 0.5, W)[0], np.array(f.map(11)(X, 0.5, W)[0]))
+    # raw(): the flat column-major buffers, blocks of points joined in order (dense outputs
+    # only: a sparse one is refused).
+    with pytest.raises(ValueError, match='dense'):
+        split.raw(X, Y, W)
+    dense = ca.Function('d', [x, y, w], [ca.densify(o) for o in f(x, y, w)])
+    for a, b in zip(ParallelMap(dense, 11, parts).raw(X, Y, W), plain):
+        np.testing.assert_allclose(a, b.reshape(-1, order='F'), rtol=0, atol=1e-15)
     with pytest.raises(ValueError, match='columns'):
         split(X[:, :10], Y, W)
 
