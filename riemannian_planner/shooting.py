@@ -65,6 +65,9 @@ class ShootingKernels:
     MX virtual machine.
     """
 
+    # Segments x RK4 steps x (4n)^3 from which segments are split over threads.
+    PARALLEL_WORK = 100_000
+
     def __init__(self, system: OptimalControlSystem, field=None, field_jac=None,
                  segments=None, threads: int = 1):
         self.system = system
@@ -126,7 +129,11 @@ class ShootingKernels:
         their variational equation are split over ``threads`` threads (ParallelMap)."""
         key = ('call', substeps, count, jacobian)
         if key not in self._cache:
-            if jacobian and self.threads > 1 and count >= 2 * self.threads:
+            # Split only where it pays: handing half the segments to another thread costs
+            # 0.3-0.4 ms (two-link arm, 20 segments: 0.6 ms in one thread, 0.9 ms split;
+            # UR5 joints 1-3 with 4 RK4 steps: 2.4 ms against 2.0 ms; 6-joint UR5: 1.7x).
+            work = count * substeps * (4 * self.n) ** 3
+            if jacobian and self.threads > 1 and work >= self.PARALLEL_WORK:
                 self._cache[key] = ParallelMap(self.segment(substeps, jacobian), count,
                                                self.threads)
             else:
