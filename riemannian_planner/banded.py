@@ -2,7 +2,8 @@
 
 The shooting Jacobian is block bidiagonal (segment k couples z_k and z_k+1), the direct method's
 Hessian couples each B-spline control point with its degree neighbours on either side; both are
-solved in banded form (LU with partial pivoting, and Cholesky) instead of as dense matrices.
+assembled and solved in banded form (LU with partial pivoting, and Cholesky), never as dense
+matrices.
 """
 from __future__ import annotations
 
@@ -30,15 +31,18 @@ def band_storage(A: np.ndarray, lower: int, upper: int) -> np.ndarray:
     return band
 
 
-def solve_banded(A: np.ndarray, b: np.ndarray, lower: int, upper: int) -> np.ndarray:
-    """Solve A x = b for A with ``lower`` and ``upper`` bandwidths (LAPACK gbsv, pivoting).
+def solve_banded(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, b: np.ndarray,
+                 lower: int, upper: int) -> np.ndarray:
+    """Solve A x = b for A given by its entries A[rows, cols] = vals, with ``lower`` and
+    ``upper`` bandwidths (LAPACK gbsv, partial pivoting); A is never formed densely.
 
     Raises np.linalg.LinAlgError when A is singular.
     """
-    size = A.shape[0]
+    size = b.shape[0]
     lower, upper = min(lower, size - 1), min(upper, size - 1)
-    x = scipy.linalg.solve_banded((lower, upper), band_storage(A, lower, upper), b,
-                                  check_finite=False)
+    band = np.zeros((lower + upper + 1, size))
+    band[upper + rows - cols, cols] = vals
+    x = scipy.linalg.solve_banded((lower, upper), band, b, check_finite=False)
     if not np.all(np.isfinite(x)):
         raise np.linalg.LinAlgError('singular')
     return x

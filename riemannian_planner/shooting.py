@@ -20,10 +20,13 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from typing import Callable, Optional
 
 import casadi as ca
 import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
 
 from .banded import solve_banded
 from .codegen import BufferedCall, ParallelMap
@@ -190,6 +193,41 @@ def _evaluate(kernels, settings, Z, h, s, mu, jacobian):
     return z_end, Phi, cost
 
 
+_JACOBIAN_PATTERN = {}
+# Unknowns up to which a singular Newton system is solved by dense least squares (18 MB).
+DENSE_FALLBACK = 1500
+
+
+def shooting_jacobian(Phi: np.ndarray, n: int):
+    """The multiple-shooting Jacobian in coordinates (rows, cols, values), never dense.
+
+    Unknowns: the start costates, then z_1..z_{N-1}; residuals: z_end,k - z_k+1 for k < N - 1,
+    then the goal's (q, v). So row block k holds Phi_k at z_k's columns (only the costate
+    columns for k = 0, only the (q, v) rows for the last block) and -I at z_k+1's: block
+    bidiagonal, banded. Phi: the segments' state transition matrices, shape (N, 4n, 4n).
+    """
+    N, m = Phi.shape[0], 4 * n
+    key = (N, n)
+    if key not in _JACOBIAN_PATTERN:
+        ks, a_s, bs, rows, cols = [], [], [], [], []
+        for k in range(N):
+            height = m if k < N - 1 else 2 * n
+            first = 2 * n if k == 0 else 0
+            a, b = np.meshgrid(np.arange(height), np.arange(first, m), indexing='ij')
+            ks.append(np.full(a.size, k))
+            a_s.append(a.ravel())
+            bs.append(b.ravel())
+            rows.append(m * k + a.ravel())
+            cols.append(b.ravel() - 2 * n if k == 0 else 2 * n + m * (k - 1) + b.ravel())
+        gather = (np.concatenate(ks), np.concatenate(a_s), np.concatenate(bs))
+        eye = np.arange(m * (N - 1))  # -I at z_k+1, k < N - 1
+        _JACOBIAN_PATTERN[key] = (gather, np.concatenate(rows + [eye]),
+                                  np.concatenate(cols + [2 * n + eye]))
+    gather, rows, cols = _JACOBIAN_PATTERN[key]
+    vals = np.concatenate([Phi[gather], -np.ones(m * (N - 1))])
+    return rows, cols, vals
+
+
 # A Levenberg-Marquardt solve that has not cut its residual tenfold in this many iterations has
 # stalled (on a spurious minimum of ||r||); the caller then tries a better guess.
 STALL_WINDOW = 8
@@ -258,22 +296,16 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
         if not np.isfinite(res):
             message = 'non-finite residual at the initial guess'
             break
-        J = np.zeros((nu, nu))
-        for k in range(N):
-            rows = slice(m * k, m * (k + 1)) if k < N - 1 else slice(m * k, m * k + 2 * n)
-            P = Phi[k] if k < N - 1 else Phi[k][:2 * n]
-            if k == 0:
-                J[rows, :2 * n] = P[:, 2 * n:]
-            else:
-                c0 = 2 * n + m * (k - 1)
-                J[rows, c0:c0 + m] = P
-            if k < N - 1:
-                c1 = 2 * n + m * k
-                J[rows, c1:c1 + m] -= np.eye(m)
+        rows, cols, vals = shooting_jacobian(Phi, n)
         try:
-            dx = solve_banded(J, -r, lower, upper)
+            dx = solve_banded(rows, cols, vals, -r, lower, upper)
         except (np.linalg.LinAlgError, ValueError):
-            dx = np.linalg.lstsq(J, -r, rcond=None)[0]
+            # Singular: the least-squares step (dense while small, as it is exact).
+            J = scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(nu, nu))
+            if nu <= DENSE_FALLBACK:
+                dx = np.linalg.lstsq(J.toarray(), -r, rcond=None)[0]
+            else:
+                dx = scipy.sparse.linalg.lsqr(J, -r, atol=1e-14, btol=1e-14)[0]
         norm0 = np.linalg.norm(r)
         alpha = 1.0
         accepted = False
@@ -290,13 +322,21 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
             # Far from a solution the Newton direction may not decrease ||r||: take
             # Levenberg-Marquardt steps (J'J + lam diag(J'J)) dx = -J'r instead, which do for
             # a large enough lam (a scaled gradient step), and retry Newton next iteration.
-            JtJ = J.T @ J
+            J = scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(nu, nu))
+            JtJ = (J.T @ J).tocsc()
             g = J.T @ r
-            scale = np.maximum(np.diag(JtJ), 1e-12 * max(1.0, np.max(np.diag(JtJ))))
+            diag = JtJ.diagonal()
+            scale = np.maximum(diag, 1e-12 * max(1.0, np.max(diag)))
             while lm_lambda < 1e12 and not accepted:
                 try:
-                    dx = np.linalg.solve(JtJ + lm_lambda * np.diag(scale), -g)
-                except np.linalg.LinAlgError:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter('error', scipy.sparse.linalg.MatrixRankWarning)
+                        dx = scipy.sparse.linalg.spsolve(
+                            (JtJ + scipy.sparse.diags(lm_lambda * scale)).tocsc(), -g)
+                    if not np.all(np.isfinite(dx)):
+                        raise np.linalg.LinAlgError('singular')
+                except (np.linalg.LinAlgError, scipy.sparse.linalg.MatrixRankWarning,
+                        RuntimeError):
                     lm_lambda *= 10.0
                     continue
                 x_new = x + dx

@@ -1,0 +1,52 @@
+"""The multiple-shooting Newton system: its Jacobian against finite differences, and long
+durations without dense matrices."""
+import tracemalloc
+
+import numpy as np
+import pytest
+import scipy.sparse
+
+from riemannian_planner.pmp import OptimalControlSystem
+from riemannian_planner.planner import Planner, PlannerSettings, PlanRequest
+from riemannian_planner.shooting import (ShootingKernels, ShootingSettings, _evaluate,
+                                         _residual, shooting_jacobian)
+
+
+def test_jacobian_equals_finite_differences_of_the_residual(two_link, rng):
+    kernels = ShootingKernels(OptimalControlSystem(two_link))
+    settings = ShootingSettings(substeps=2)
+    n, N, m, T = 2, 4, 8, 1.2
+    goal = rng.normal(size=2 * n)
+    Z = rng.normal(scale=0.3, size=(N, m))
+    h = T / N
+
+    def residual(x):
+        Zx = Z.copy()
+        Zx[0, 2 * n:] = x[:2 * n]
+        Zx[1:] = x[2 * n:].reshape(N - 1, m)
+        z_end, _, _ = _evaluate(kernels, settings, Zx, h, 1.0, 0.0, False)
+        return _residual(Zx, z_end, goal, n)
+
+    x = np.concatenate([Z[0, 2 * n:], Z[1:].ravel()])
+    _, Phi, _ = _evaluate(kernels, settings, Z, h, 1.0, 0.0, True)
+    rows, cols, vals = shooting_jacobian(Phi, n)
+    nu = x.size
+    J = scipy.sparse.coo_matrix((vals, (rows, cols)), shape=(nu, nu)).toarray()
+    eps = 1e-6
+    fd = np.column_stack([(residual(x + eps * e) - residual(x - eps * e)) / (2 * eps)
+                          for e in np.eye(nu)])
+    np.testing.assert_allclose(J, fd, atol=1e-6 * np.abs(fd).max())
+    assert len(set(zip(rows, cols))) == len(rows)  # no entry given twice
+
+
+def test_many_segments_are_solved_without_dense_jacobians(two_link):
+    # 600 segments: 4796 unknowns, a 184 MB dense Jacobian per Newton iteration.
+    planner = Planner(two_link, PlannerSettings(segments=600, substeps=1))
+    tracemalloc.start()
+    try:
+        r = planner.plan(PlanRequest(q0=[0.3, -0.5], qT=[0.9, -0.2], duration=10.0))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert r.converged and r.boundary_error < 1e-8
+    assert peak < 60e6, f'peak {peak / 1e6:.0f} MB'
