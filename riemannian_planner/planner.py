@@ -628,6 +628,9 @@ def _lowest(a: float, b: float) -> float:
 class _Context:
     """One request's solve: the pieces the strategies share."""
 
+    COARSE_PER_SECOND = 2.0
+    FINE_PER_SECOND = 6.0
+
     def __init__(self, planner, prob, start, goal, T, shooting, stop, report, state):
         self.planner, self.prob = planner, prob
         self.model = planner.model
@@ -636,6 +639,12 @@ class _Context:
         self.shooting, self.stop, self.report, self.state = shooting, stop, report, state
         self.N = shooting.segments
         self.node_times = np.linspace(0.0, T, self.N + 1)[:-1]
+        # The direct method's control points grow with the duration beyond the settings'
+        # (chosen for motions of a few seconds): a long motion still has the arm's
+        # second-scale dynamics at its ends (two-link arm: at 30 s, 16 and 60 points found
+        # nothing; 60 and 180 solved it).
+        self.coarse_points = max(prob.coarse_points, int(np.ceil(self.COARSE_PER_SECOND * T)))
+        self.fine_points = max(prob.fine_points, int(np.ceil(self.FINE_PER_SECOND * T)))
 
     # --- building blocks -------------------------------------------------------------------
 
@@ -774,7 +783,7 @@ class _Context:
         best_direct = float('nan')
         cand = None
         d_used = fallback
-        for level, points in enumerate((self.prob.fine_points, 2 * self.prob.fine_points)):
+        for level, points in enumerate((self.fine_points, 2 * self.fine_points)):
             if self.stop():
                 break
             fine = self.prob.direct(points)
@@ -801,8 +810,8 @@ class _Context:
     def initial_paths(self):
         """Initial control points for the direct method: the cubic, then bumped cubics."""
         n, T = self.n, self.T
-        spline = BSpline(self.prob.coarse_points, T)
-        tt = np.linspace(0, T, 4 * self.prob.coarse_points)
+        spline = BSpline(self.coarse_points, T)
+        tt = np.linspace(0, T, 4 * self.coarse_points)
         base = cubic_interpolation(self.start, self.goal, T, tt)[0]
         bump = np.sin(np.pi * tt / T)[:, None] ** 2
         paths = [('cubic', base)]
@@ -833,7 +842,7 @@ class _Context:
         an optimum does not depend on the threads' timing.
         """
         paths = self.initial_paths()
-        points = self.prob.coarse_points
+        points = self.coarse_points
         found = [None] * len(paths)
 
         def known(i):

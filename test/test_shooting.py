@@ -50,3 +50,16 @@ def test_many_segments_are_solved_without_dense_jacobians(two_link):
         tracemalloc.stop()
     assert r.converged and r.boundary_error < 1e-8
     assert peak < 60e6, f'peak {peak / 1e6:.0f} MB'
+
+
+def test_a_long_motion_is_planned(two_link):
+    # 30 s: the direct method's 16 and 60 control points (for motions of seconds) found no
+    # solution; they now grow with the duration.
+    r = Planner(two_link, PlannerSettings()).plan(
+        PlanRequest(q0=[0.3, -0.5], qT=[0.9, -0.2], duration=30.0))
+    assert r.converged and r.certified and r.boundary_error < 1e-8
+    tr = r.trajectory
+    # The middle of the motion is spent near rest where gravity needs no torque (hanging):
+    # the effort of a long motion goes into its start and end.
+    middle = (tr.t > 10) & (tr.t < 20)
+    assert np.abs(tr.tau[middle]).max() < 1e-2 * np.abs(tr.tau).max()
