@@ -620,8 +620,10 @@ class _Known:
 
 
 def _lowest(a: float, b: float) -> float:
-    """min(a, b) for a running minimum a that starts as nan ('none yet'); a nan b replaces
-    it too."""
+    """min(a, b) for a running minimum a that starts as nan ('none yet'); a nan b (a solve
+    that reached nothing) leaves it unchanged."""
+    if math.isnan(b):
+        return a
     return b if not b >= a else a
 
 

@@ -1,5 +1,6 @@
 """The solver's answers, proved by independent recomputation, perturbation and other solvers."""
 import dataclasses
+import math
 import os
 
 import casadi as ca
@@ -236,6 +237,14 @@ def test_global_search_beats_the_local_optimum_on_the_paper_ur5(ur5_planner):
         assert r.within_limits
         assert np.all(r.trajectory.q >= ur5_planner.model.lower - 1e-9)
         assert np.all(r.trajectory.q <= ur5_planner.model.upper + 1e-9)
+
+
+def test_running_minimum_of_the_direct_cost_ignores_failed_solves():
+    from riemannian_planner.planner import _lowest
+    nan = float('nan')
+    assert _lowest(nan, 3.0) == 3.0 and _lowest(3.0, 2.0) == 2.0 and _lowest(2.0, 3.0) == 2.0
+    assert _lowest(3.0, nan) == 3.0  # a failed refinement no longer erases a coarse optimum
+    assert math.isnan(_lowest(nan, nan))
 
 
 def test_time_limit_and_invalid_requests(two_link):
