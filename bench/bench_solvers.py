@@ -9,8 +9,11 @@ functions, or loading them from the on-disk cache), the median of several warm s
 ``local`` and ``global`` search mode, and crocoddyl FDDP with 100 knots (RK4 integration,
 control-regularisation cost, terminal state cost of weight 1e6, warm-started from gravity
 compensation), with each solution's effort evaluated by the same quadrature of the inverse
-dynamics. Ratios are crocoddyl's time over ours (> 1: we are faster). The planner runs on its
-default two threads; the global search is also timed on one thread, as crocoddyl runs.
+dynamics. Ratios are crocoddyl's time over ours (> 1: we are faster). Both run on their default
+two threads (crocoddyl: OpenMP over the knots, ``ShootingProblem.nthreads``; the planner:
+``PlannerSettings.threads``), and the global search and crocoddyl are also timed on one thread
+each. The timings run in turn, repeat after repeat, so the shared machine's load hits them
+alike.
 
     .venv/bin/python bench/bench_solvers.py [--repeats 5] [--json out.json]
 
@@ -61,7 +64,7 @@ def effort(model: RobotModel, q, v, a, t):
     return float(np.trapezoid(np.sum(tau ** 2, axis=1), t))
 
 
-def crocoddyl_solve(model: RobotModel, q0, qT, T, knots=100, maxiter=200):
+def crocoddyl_solve(model: RobotModel, q0, qT, T, knots=100, maxiter=200, threads=None):
     import crocoddyl
     pm = model.model.copy()
     pm.gravity.linear = model.gravity
@@ -85,6 +88,8 @@ def crocoddyl_solve(model: RobotModel, q0, qT, T, knots=100, maxiter=200):
         crocoddyl.DifferentialActionModelFreeFwdDynamics(state, actuation, terminal),
         crocoddyl.RKType.four, 0.0)
     problem = crocoddyl.ShootingProblem(x0, [run] * knots, term)
+    if threads is not None:  # its default: 2 OpenMP threads on this machine
+        problem.nthreads = threads
     solver = crocoddyl.SolverFDDP(problem)
     data = pm.createData()
     u_g = pin.computeGeneralizedGravity(pm, data, x0[:nq])
@@ -107,12 +112,20 @@ def _plan(planner, req, search):
 
 
 def median_time(fn, repeats):
-    times, out = [], None
+    return interleaved([fn], repeats)[0]
+
+
+def interleaved(fns, repeats):
+    """(median time, last result) of each function, run in turn ``repeats`` times, so that
+    the machine's load changes hit all of them alike."""
+    times = [[] for _ in fns]
+    outs = [None] * len(fns)
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            outs[i] = fn()
+            times[i].append(time.perf_counter() - t0)
+    return [(statistics.median(t), out) for t, out in zip(times, outs)]
 
 
 def main(argv=None):
@@ -145,8 +158,16 @@ def main(argv=None):
             planner.problem('torque').wait_compiled(optimised=True)
             row = dict(problem=name, n=model.n, build=build, first_plan_cold=cold,
                        build_cached=build_cached)
-            for search in ('local', 'global'):
-                t, r = median_time(lambda: _plan(planner, req, search), args.repeats)
+            # The same global search on one thread (crocoddyl runs on one).
+            single = Planner(model, PlannerSettings(compile='sync', threads=1))
+            single.problem('torque').wait_compiled(optimised=True)
+            timed = interleaved([lambda: _plan(planner, req, 'local'),
+                                 lambda: _plan(planner, req, 'global'),
+                                 lambda: _plan(single, req, 'global'),
+                                 lambda: crocoddyl_solve(model, q0, qT, T),
+                                 lambda: crocoddyl_solve(model, q0, qT, T, threads=1)],
+                                args.repeats)
+            for search, (t, r) in zip(('local', 'global'), timed[:2]):
                 if r is None:
                     row[search] = dict(time=t, cost=float('nan'), certified=False,
                                        strategy='failed', check=float('nan'))
@@ -155,13 +176,11 @@ def main(argv=None):
                 row[search] = dict(time=t, cost=r.cost, certified=r.certified,
                                    strategy=r.strategy,
                                    check=effort(model, tr.q, tr.v, tr.a, tr.t))
-            # The same global search on one thread (crocoddyl runs on one).
-            single = Planner(model, PlannerSettings(compile='sync', threads=1))
-            single.problem('torque').wait_compiled(optimised=True)
-            t, r = median_time(lambda: _plan(single, req, 'global'), args.repeats)
+            t, r = timed[2]
             row['global_1_thread'] = dict(time=t, cost=float('nan') if r is None else r.cost)
-            t, c = median_time(lambda: crocoddyl_solve(model, q0, qT, T), args.repeats)
+            t, c = timed[3]
             c['time'] = t
+            c['time_1_thread'] = timed[4][0]
             row['crocoddyl'] = c
             rows.append(row)
             del first
@@ -180,7 +199,8 @@ def print_row(r):
           f"first plan incl. build {r['first_plan_cold']:.2f} s; local {r['local']['time'] * 1e3:.0f} ms cost "
           f"{r['local']['cost']:.2f}; global {r['global']['time'] * 1e3:.0f} ms cost "
           f"{r['global']['cost']:.2f} (1 thread: {r['global_1_thread']['time'] * 1e3:.0f} ms); "
-          f"crocoddyl {r['crocoddyl']['time'] * 1e3:.0f} ms cost "
+          f"crocoddyl {r['crocoddyl']['time'] * 1e3:.0f} ms "
+          f"(1 thread: {r['crocoddyl']['time_1_thread'] * 1e3:.0f} ms) cost "
           f"{r['crocoddyl']['cost']:.2f} (terminal error {r['crocoddyl']['terminal_error']:.1e})",
           flush=True)
 
@@ -189,18 +209,18 @@ def print_table(rows):
     print('| problem | n | build, cold / cached [s] | first plan incl. build [s] | '
           'local: time [ms], cost | '
           'global: time [ms], cost | global, 1 thread [ms] | '
-          'crocoddyl FDDP 100 knots: time [ms], cost | '
-          'time ratio croc/local | croc/global | croc/global 1 thread |')
-    print('|---|---|---|---|---|---|---|---|---|---|---|')
+          'crocoddyl FDDP 100 knots: time [ms], cost | crocoddyl, 1 thread [ms] | '
+          'time ratio croc/local | croc/global | same, both 1 thread |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|')
     for r in rows:
         c = r['crocoddyl']
         print(f"| {r['problem']} | {r['n']} | {r['build']:.2f} / {r['build_cached']:.2f} | "
               f"{r['first_plan_cold']:.2f} | {r['local']['time'] * 1e3:.0f}, "
               f"{r['local']['cost']:.2f} | {r['global']['time'] * 1e3:.0f}, "
               f"{r['global']['cost']:.2f} | {r['global_1_thread']['time'] * 1e3:.0f} | "
-              f"{c['time'] * 1e3:.0f}, {c['cost']:.2f} | "
+              f"{c['time'] * 1e3:.0f}, {c['cost']:.2f} | {c['time_1_thread'] * 1e3:.0f} | "
               f"{c['time'] / r['local']['time']:.2f} | {c['time'] / r['global']['time']:.2f} | "
-              f"{c['time'] / r['global_1_thread']['time']:.2f} |")
+              f"{c['time_1_thread'] / r['global_1_thread']['time']:.2f} |")
 
 
 if __name__ == '__main__':

@@ -157,12 +157,35 @@ def is_large(functions: Dict[str, ca.Function]) -> bool:
 
 def compile_groups(groups, folder: str | None = None, quick: bool = True
                    ) -> Dict[str, ca.Function]:
-    """Compile several groups of functions into one library each, in parallel processes."""
-    from concurrent.futures import ThreadPoolExecutor
-    with ThreadPoolExecutor(max_workers=max(1, min(len(groups), os.cpu_count() or 1))) as ex:
-        parts = list(ex.map(lambda g: compile_functions(g, folder, quick=quick), groups))
+    """Compile several groups of functions into one library each, in parallel processes.
+
+    The waiting threads are daemons: a program that exits mid-build must not wait for the
+    compiler (a thread pool's workers are joined at exit, which kept a stopping node alive for
+    the minute of its optimised build, until it was killed and its compilers were orphaned);
+    the exit handler stops the compilers instead.
+    """
+    results = [None] * len(groups)
+    errors = []
+
+    def build(i, group):
+        try:
+            results[i] = compile_functions(group, folder, quick=quick)
+        except BaseException as exc:  # re-raised in the calling thread
+            errors.append(exc)
+
+    width = max(1, min(len(groups), os.cpu_count() or 1))
+    for first in range(0, len(groups), width):
+        threads = [threading.Thread(target=build, args=(i, groups[i]), daemon=True,
+                                    name='riemannian_planner-compile')
+                   for i in range(first, min(first + width, len(groups)))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        if errors:
+            raise errors[0]
     out = {}
-    for part in parts:
+    for part in results:
         out.update(part)
     return out
 

@@ -103,29 +103,37 @@ def test_stale_build_folders_are_removed_and_fresh_ones_kept(tmp_path):
     assert not stale.exists() and fresh.exists() and other.exists()
 
 
-def test_a_program_that_exits_mid_build_leaves_no_compiler_behind(tmp_path):
-    """The command line exits while its optimised build runs in a daemon thread: gcc and its
-    cc1 are killed with their process group, and the build folder is removed."""
+@pytest.mark.parametrize('entry', ['compile_functions', 'compile_groups'])
+def test_a_program_that_exits_mid_build_leaves_no_compiler_behind(tmp_path, entry):
+    """The command line (or a stopping node) exits while its optimised build runs in a daemon
+    thread: it exits at once, gcc and its cc1 are killed with their process group, and the
+    build folder is removed. Through compile_groups, which the planner uses, the exit used to
+    wait for the compiler (its thread pool was joined at exit)."""
     import subprocess
     import sys
+    call = ("compile_functions, args=({{'big': f}}, {folder!r})" if entry == 'compile_functions'
+            else "compile_groups, args=([{{'big': f}}, {{'big2': g}}], {folder!r})")
     script = f'''
 import threading, time, casadi as ca
-from riemannian_planner.codegen import compile_functions, _RUNNING
+from riemannian_planner.codegen import compile_functions, compile_groups, _RUNNING
 x = ca.SX.sym('x', 40)
 e = x
 for _ in range(60):
     e = ca.sin(e) * ca.cos(ca.dot(e, e)) + e
 f = ca.Function('big', [x], [ca.jacobian(e, x)])
-threading.Thread(target=compile_functions, args=({{'big': f}}, {str(tmp_path)!r}),
+g = ca.Function('big2', [x], [ca.jacobian(ca.sin(e), x)])
+threading.Thread(target={call.format(folder=str(tmp_path))},
                  kwargs=dict(quick=False), daemon=True).start()
 while not _RUNNING:
     time.sleep(0.05)
 time.sleep(1.0)
 print('exiting with a build running', flush=True)
 '''
+    t0 = time.monotonic()
     out = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
                          timeout=120)
     assert 'exiting with a build running' in out.stdout, out.stderr
+    assert time.monotonic() - t0 < 20, 'the exit waited for the compiler'
     time.sleep(0.5)
     ps = subprocess.run(['ps', '-eww', '-o', 'args'], capture_output=True, text=True).stdout
     assert str(tmp_path) not in ps, [line for line in ps.splitlines() if str(tmp_path) in line]
