@@ -508,8 +508,13 @@ class Planner:
             if state['timed_out']:
                 raise TimedOut(self.settings.time_limit, iterations=state['iterations'])
             best_res = min([c.solution.residual for c in candidates], default=float('inf'))
-            raise SolverFailed('no candidate trajectory converged inside the joint limits',
-                               best_res, state['iterations'])
+            why = 'no candidate trajectory converged inside the joint limits'
+            if 'fold' in state:
+                why += (f"; the homotopy from the interpolation folds at s = {state['fold']:.3f}"
+                        " and the direct finish from there did not converge"
+                        + (" (global search explores other starts)" if search == 'local'
+                           else ''))
+            raise SolverFailed(why, best_res, state['iterations'])
         good.sort(key=lambda c: (not c.certified, c.cost))
         best = good[0]
         traj = ctx.sample(best.solution, samples)
@@ -748,6 +753,7 @@ class _Context:
             if step < 1e-3:
                 # The homotopy path folds before s = 1 (no continuation-connected optimum):
                 # finish from the last solution's path with the direct method at s = 1.
+                self.state['fold'] = s
                 return self.finish_from_path(sol, 'continuation', mu)
             s1 = min(1.0, s + step)
             k += 1

@@ -63,3 +63,15 @@ def test_a_long_motion_is_planned(two_link):
     # the effort of a long motion goes into its start and end.
     middle = (tr.t > 10) & (tr.t < 20)
     assert np.abs(tr.tau[middle]).max() < 1e-2 * np.abs(tr.tau).max()
+
+
+def test_a_folding_homotopy_is_reported_by_local_search(two_link):
+    # Local search's continuation from the interpolation folds on this 10 s motion (at
+    # s = 0.42) and the finish from the fold does not converge: the failure says so, and
+    # global search solves the same request.
+    from riemannian_planner.exceptions import SolverFailed
+    request = dict(q0=[0.3, -0.5], qT=[0.9, -0.2], duration=10.0)
+    planner = Planner(two_link, PlannerSettings())
+    with pytest.raises(SolverFailed, match=r'homotopy from the interpolation folds at s = 0\.4'):
+        planner.plan(PlanRequest(**request, search='local'))
+    assert planner.plan(PlanRequest(**request, search='global')).converged
