@@ -112,9 +112,10 @@ class PlannerSettings:
             'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'sync'.
         samples: samples of the returned trajectory.
         max_duration: longest duration accepted [s].
-        threads: threads a plan evaluates its large CasADi maps on (the direct method's
-            per-point Hessians, the shooting segments with their variational equation).
-            Default: 2, or 1 on a single-core machine.
+        threads: threads a plan runs on where the work pays (see
+            DirectNewton.parallel_worthwhile): the global search's exploration starts, and
+            large CasADi maps (the direct method's per-point Hessians, the shooting segments
+            with their variational equation). Default: 2, or 1 on a single-core machine.
     """
 
     cost: str = 'torque'
