@@ -360,12 +360,16 @@ class Planner:
     """Plans optimal trajectories for one robot model.
 
     The symbolic functions are built once per model and cost and reused by every request.
+    Plans run one at a time: calls of :meth:`plan` from several threads wait for each other
+    (the solvers evaluate into buffers of their own; use one Planner per thread to plan in
+    parallel).
     """
 
     def __init__(self, model: RobotModel, settings: PlannerSettings = PlannerSettings()):
         self.model = model
         self.settings = settings
         self._problems = {}
+        self._plan_lock = threading.Lock()
 
     def problem(self, cost: str) -> _Problem:
         if cost not in self._problems:
@@ -458,7 +462,7 @@ class Planner:
             Cancelled: ``should_stop`` returned True.
         """
         try:
-            with _single_threaded_blas:
+            with self._plan_lock, _single_threaded_blas:
                 return self._plan(request, should_stop, feedback)
         finally:
             for prob in self._problems.values():

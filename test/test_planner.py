@@ -247,6 +247,25 @@ def test_running_minimum_of_the_direct_cost_ignores_failed_solves():
     assert math.isnan(_lowest(nan, nan))
 
 
+def test_plans_from_several_threads_equal_the_same_plans_in_turn(two_link):
+    import threading
+    planner = Planner(two_link, PlannerSettings(threads=2))
+    requests = [PlanRequest(q0=[0.2 * k, -0.5], qT=[1.0, -0.2 * k], duration=1.5)
+                for k in range(4)]
+    alone = [planner.plan(r).cost for r in requests]
+    together = [None] * len(requests)
+
+    def plan(k):
+        together[k] = planner.plan(requests[k]).cost
+
+    threads = [threading.Thread(target=plan, args=(k,)) for k in range(len(requests))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert together == alone
+
+
 def test_time_limit_and_invalid_requests(two_link):
     q0, qT = PAPER_TWO_LINK
     p = Planner(two_link, PlannerSettings(time_limit=1e-3))
