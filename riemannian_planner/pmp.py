@@ -209,12 +209,10 @@ class OptimalControlSystem:
             rnea = m.inverse_dynamics(q, v, a)
             if not self.effects['gravity']:
                 rnea = rnea - m.gravity_torque(q)
-            tau_m = (1 - s) * a + s * (rnea + self._forces(q, ca.SX.zeros(n))[1] @ v)
-        else:
-            tau_m = Ms @ u_m
-        if self.cost == 'torque':
+            tau_m = (1 - s) * a + s * (rnea + self.drag(q) @ v)
             L_m = tau_m.T @ self.cometric @ tau_m
         else:
+            tau_m = Ms @ u_m
             L_m = u_m.T @ Ms @ u_m
         self.motion_cost = ca.Function('motion_cost', [q, v, a, s], [L_m, u_m, tau_m],
                                        ['q', 'v', 'a', 's'], ['L', 'u', 'tau'])
