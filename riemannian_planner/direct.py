@@ -266,7 +266,7 @@ class DirectNewton:
         first = np.minimum(first, control_points - support)
         Bl = np.stack([np.stack([B[d][i, f:f + support] for d in range(3)])
                        for i, f in zip(range(P), np.repeat(first, quadrature_points))])
-        self._Bl, self._BlT = Bl, Bl.transpose(0, 2, 1).copy()     # (P, 3, S), (P, S, 3)
+        self._Bl = Bl                                               # (P, 3, S)
         ends = np.vstack([unit.basis(0.0, 0), unit.basis(0.0, 1),
                           unit.basis(1.0, 0), unit.basis(1.0, 1)])
         self._fixed = np.array([0, 1, control_points - 2, control_points - 1])
@@ -296,15 +296,19 @@ class DirectNewton:
         self._band_dst = np.concatenate(dst)
         self._band_shape = (bw + 1, m)
         point, value = point_functions or direct_point_functions(system)
-        if threads > 1 and self.parallel_worthwhile():
+        if threads > 1 and self.parallel_worthwhile(control_points, n, quadrature_points):
             self._point = ParallelMap(point, P, threads)
         else:
             self._point = BufferedCall(point.map(P))
         self._value = BufferedCall(value.map(P))
 
-    def parallel_worthwhile(self) -> bool:
-        """Whether one evaluation of the per-point Hessians is work enough for two threads."""
-        return self._P * (3 * self.n) ** 2 * self.n >= self.PARALLEL_WORK
+    @classmethod
+    def parallel_worthwhile(cls, control_points: int, n: int, quadrature_points: int = 4
+                            ) -> bool:
+        """Whether one evaluation of the per-point Hessians of a solver with these sizes is
+        work enough for two threads."""
+        points = len(BSpline(control_points, 1.0).quadrature(quadrature_points)[0])
+        return points * (3 * n) ** 2 * n >= cls.PARALLEL_WORK
 
     def _qva(self, C, T):
         P = self._P

@@ -873,7 +873,7 @@ class _Context:
         # Threads only pay for starts with expensive iterations: on the two-link arm and the
         # paper's UR5 two threads were no faster, and slower when the machine was busy.
         workers = min(self.prob.threads, len(paths))
-        if not self.prob.direct(points).parallel_worthwhile():
+        if not DirectNewton.parallel_worthwhile(points, self.n):
             workers = 1
         if workers <= 1:
             for i in range(len(paths)):
