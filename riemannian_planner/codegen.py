@@ -308,23 +308,24 @@ class ParallelMap:
                 out.append(x[:, a * cols:b * cols])
         return out
 
+    def _blockwise(self, evaluate, args):
+        """evaluate(call, *block_args) on every block (the first in this thread); the blocks'
+        outputs, in order."""
+        futures = [self._pool.submit(evaluate, call, *self._slice(args, a, b))
+                   for call, (a, b) in zip(self._calls[1:], self._blocks[1:])]
+        a, b = self._blocks[0]
+        return [evaluate(self._calls[0], *self._slice(args, a, b))] + \
+            [f.result() for f in futures]
+
     def raw(self, *args):
         """As :meth:`BufferedCall.raw` (the blocks' buffers joined, point after point)."""
         if self._pool is None:
             return self._calls[0].raw(*self._slice(args, 0, self.count))
-        futures = [self._pool.submit(lambda c, x: [o.copy() for o in c.raw(*x)], call,
-                                     self._slice(args, a, b))
-                   for call, (a, b) in zip(self._calls[1:], self._blocks[1:])]
-        a, b = self._blocks[0]
-        first = self._calls[0].raw(*self._slice(args, a, b))
-        parts = [first] + [f.result() for f in futures]
+        parts = self._blockwise(BufferedCall.raw, args)
         return [np.concatenate(out) for out in zip(*parts)]
 
     def __call__(self, *args):
         if self._pool is None:
             return self._calls[0](*self._slice(args, 0, self.count))
-        futures = [self._pool.submit(call, *self._slice(args, a, b))
-                   for call, (a, b) in zip(self._calls[1:], self._blocks[1:])]
-        a, b = self._blocks[0]
-        parts = [self._calls[0](*self._slice(args, a, b))] + [f.result() for f in futures]
+        parts = self._blockwise(BufferedCall.__call__, args)
         return [np.concatenate(out, axis=1) for out in zip(*parts)]
