@@ -11,24 +11,7 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dpbtrf, dpbtrs
 
-__all__ = ['band_storage', 'solve_banded', 'cholesky_banded_solve']
-
-
-def band_storage(A: np.ndarray, lower: int, upper: int) -> np.ndarray:
-    """A square matrix in LAPACK band storage: ``ab[upper + i - j, j] = A[i, j]``.
-
-    With ``lower = 0`` this is the upper form ``scipy.linalg.cholesky_banded`` takes.
-    """
-    size = A.shape[0]
-    lower, upper = min(lower, size - 1), min(upper, size - 1)
-    band = np.zeros((lower + upper + 1, size))
-    for d in range(-lower, upper + 1):
-        diag = np.diagonal(A, d)
-        if d >= 0:
-            band[upper - d, d:] = diag
-        else:
-            band[upper - d, :size + d] = diag
-    return band
+__all__ = ['solve_banded', 'cholesky_banded_solve']
 
 
 def solve_banded(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, b: np.ndarray,

@@ -3,11 +3,18 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from riemannian_planner.banded import band_storage
 from riemannian_planner.direct import BSpline, DirectNewton, DirectSolver
 from riemannian_planner.pmp import OptimalControlSystem
 
 from conftest import PAPER_UR5
+
+
+def _band_storage(A, upper):
+    """Upper LAPACK band storage of a dense symmetric matrix: ab[upper + i - j, j] = A[i, j]."""
+    band = np.zeros((upper + 1, A.shape[0]))
+    for d in range(upper + 1):
+        band[upper - d, d:] = np.diagonal(A, d)
+    return band
 
 
 def _expanded_cost(system, K, T, s, mu, points=4):
@@ -41,7 +48,7 @@ def test_banded_hessian_and_gradient_equal_the_expanded_transcription(ur5_arm, r
     free = slice(2 * n, (K - 2) * n)
     HY = He[free, free]
     bw = band.shape[0] - 1
-    assert np.allclose(band, band_storage(HY, 0, bw), rtol=1e-10,
+    assert np.allclose(band, _band_storage(HY, bw), rtol=1e-10,
                        atol=1e-10 * np.abs(HY).max())
     # Nothing of the Hessian lies outside the band.
     assert np.allclose(np.triu(HY, bw + 1), 0.0)
