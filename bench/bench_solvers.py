@@ -111,10 +111,6 @@ def _plan(planner, req, search):
         return None
 
 
-def median_time(fn, repeats):
-    return interleaved([fn], repeats)[0]
-
-
 def interleaved(fns, repeats):
     """(median time, last result) of each function, run in turn ``repeats`` times, so that
     the machine's load changes hit all of them alike."""
