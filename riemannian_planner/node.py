@@ -411,6 +411,7 @@ class PlannerNode(Node):
 
     def _plan(self, job: _Job):
         job.started_ns = self._now_ns()
+        t_plan = time.monotonic()
         planner = self.planner  # a model swap between plans does not affect this one
         model = planner.model
         start_msg = job.start
@@ -474,7 +475,10 @@ class PlannerNode(Node):
                            residual=result.residual,
                            limits_exceeded=bool(exceeded)), start_msg
         except (PlannerError, ModelError) as exc:
-            return _Answer(False, _error_code(exc), str(exc), JointTrajectory()), start_msg
+            # A failure's solve time is the time spent before it (a time-out's is the limit
+            # plus the step that was running when the limit passed).
+            return _Answer(False, _error_code(exc), str(exc), JointTrajectory(),
+                           solve_time=time.monotonic() - t_plan), start_msg
 
     def _publish_and_log(self, job: _Job, answer: _Answer, start_used):
         now = self._now_ns()

@@ -221,7 +221,12 @@ def test_time_limit_answers_timed_out_and_the_node_stays_free(node, ros):
         elapsed = time.monotonic() - t0
         node['plans'] += 1
         assert not r.success and r.error_code == E.TIMED_OUT, r.message
-        assert elapsed < 0.2 + 1.0, elapsed
+        # The planner stops within one uninterruptible step (measured up to 0.14 s) of its
+        # limit: the node's solve time says so. The round trip adds the transport and the
+        # plan's fsync'ed log (the answer waits for it); in one CI run it took 2.0 s, cause not
+        # found (not reproduced with two CPU hogs or a cold cache), so it has a looser bound.
+        assert 0.2 <= r.solve_time < 0.2 + 1.0, (r.solve_time, elapsed)
+        assert elapsed < 0.2 + 5.0, (r.solve_time, elapsed)
     finally:
         set_param('time_limit', 30.0)
     r = call(node['client'], request())
