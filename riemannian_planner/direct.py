@@ -273,75 +273,124 @@ class DirectNewton:
         assert np.allclose(np.delete(ends, self._fixed, axis=1), 0.0)
         self._ends = ends
         self._free = np.arange(2, control_points - 2)
-        # Where each interval block's upper-triangle entries go in the band storage of the
-        # Hessian in the free variables Y (ordered control point-major, joint-minor).
+        # The Hessian is sum_i W_i^T H_i W_i over the quadrature points, W_i = Bs_i (x) I_n
+        # (Bs_i: point i's 3 x S basis values, scaled). On knot interval I, entry (k, j; m, l)
+        # (control points k, m of its support, joints j, l) is
+        #     sum_{i in I} sum_ab Bs_i[a, k] Bs_i[b, m] H_i[a j, b l],
+        # one matrix product per interval: Phi_I (S^2 x 9Q) times the points' Hessians
+        # stacked as (i, a, b) x (j, l), with every start's Hessians side by side in columns.
+        Q = quadrature_points
+        self._Phi = np.einsum('iak,ibm->ikmab', Bl, Bl).reshape(
+            len(first), Q, support ** 2, 9).transpose(0, 2, 1, 3).reshape(
+                len(first), support ** 2, 9 * Q)                    # (I, S^2, 9Q), unscaled
+        # Where each entry of an interval's product goes in the band storage of the Hessian in
+        # the free variables Y (ordered control point-major, joint-minor), upper triangle.
         m = (control_points - 4) * n
         self._bandwidth = bw = min(m - 1, support * n - 1)
-        local = np.arange(support * n)
-        src, dst = [], []
-        for I, f in enumerate(first):
-            point = f + local // n - 2
-            var = point * n + local % n
-            ok = (point >= 0) & (point < control_points - 4)
-            R, Cc = np.meshgrid(var, var, indexing='ij')
-            keep = ok[:, None] & ok[None, :] & (R <= Cc)
-            src.append(np.flatnonzero(keep.ravel()) + I * (support * n) ** 2)
-            dst.append((bw + R - Cc)[keep] * m + Cc[keep])
-        # _derivatives leaves each interval's block in (k, j, l, m) order (control point k,
-        # joint j) x (joint l, control point m): renumber the (k, j) x (m, l) indices.
-        src = np.concatenate(src)
-        block, o = np.divmod(src, (support * n) ** 2)
-        (k, j), (mm, ll) = np.divmod(o // (support * n), n), np.divmod(o % (support * n), n)
-        self._band_src = block * (support * n) ** 2 + ((k * n + j) * n + ll) * support + mm
-        self._band_dst = np.concatenate(dst)
+        I_, k, mm, j, l = np.meshgrid(np.arange(len(first)), np.arange(support),
+                                      np.arange(support), np.arange(n), np.arange(n),
+                                      indexing='ij')
+        row = (first[I_] + k - 2) * n + j
+        col = (first[I_] + mm - 2) * n + l
+        keep = (row >= 0) & (col >= 0) & (row < m) & (col < m) & (row <= col)
+        self._band_block = ((I_ * support + k) * support + mm)[keep]   # row of the product
+        self._band_jl = (j * n + l)[keep]                               # column, per start
+        self._band_dst = ((bw + row - col) * m + col)[keep]
         self._band_shape = (bw + 1, m)
-        point, value = point_functions or direct_point_functions(system)
-        if threads > 1 and self.parallel_worthwhile(control_points, n, quadrature_points):
-            self._point = ParallelMap(point, P, threads)
-        else:
-            self._point = BufferedCall(point.map(P))
-        self._value = BufferedCall(value.map(P))
+        self._intervals = len(first)
+        self._functions = point_functions or direct_point_functions(system)
+        self._threads = threads
+        self._maps = {}
+        self._scaled_cache = {}
 
     @classmethod
-    def parallel_worthwhile(cls, control_points: int, n: int, quadrature_points: int = 4
-                            ) -> bool:
-        """Whether one evaluation of the per-point Hessians of a solver with these sizes is
-        work enough for two threads."""
+    def parallel_worthwhile(cls, control_points: int, n: int, quadrature_points: int = 4,
+                            starts: int = 1) -> bool:
+        """Whether one evaluation of the per-point Hessians of ``starts`` iterates of a solver
+        with these sizes is work enough for two threads."""
         points = len(BSpline(control_points, 1.0).quadrature(quadrature_points)[0])
-        return points * (3 * n) ** 2 * n >= cls.PARALLEL_WORK
+        return starts * points * (3 * n) ** 2 * n >= cls.PARALLEL_WORK
+
+    def _calls(self, starts: int):
+        """(Hessians, values): the per-point functions mapped over ``starts`` iterates' points
+        (built on first use: a multi-start solve's batch shrinks as its starts finish)."""
+        calls = self._maps.get(starts)
+        if calls is None:
+            point, value = self._functions
+            count = starts * self._P
+            if self._threads > 1 and self.parallel_worthwhile(self.count, self.n,
+                                                                self._per_interval, starts):
+                hessians = ParallelMap(point, count, self._threads)
+            else:
+                hessians = BufferedCall(point.map(count))
+            n2, size = self.n ** 2, self._band_shape[0] * self._band_shape[1]
+            st = np.arange(starts)[:, None]
+            calls = self._maps[starts] = (
+                hessians, BufferedCall(value.map(count)),
+                ((self._band_block[None] * starts + st) * n2 + self._band_jl[None]).ravel(),
+                (self._band_dst[None] + size * st).ravel())
+        return calls
+
+    def _scaled(self, T: float):
+        """Phi with the weights and time scales of duration T: w_i T s_a s_b, s_a = T^-a for
+        (q, q', q''); and the gradient's (3P, K) basis, likewise scaled."""
+        if T not in self._scaled_cache:
+            if len(self._scaled_cache) > 8:
+                self._scaled_cache.clear()
+            P, Q = self._P, self._per_interval
+            scale = np.array([1.0, 1.0 / T, 1.0 / T ** 2])
+            w = (self.w_unit * T).reshape(self._intervals, Q)
+            factor = w[:, :, None, None] * scale[None, None, :, None] * scale[None, None, None, :]
+            Phi = self._Phi * factor.reshape(self._intervals, 1, 9 * Q)
+            Bg = self._B_stack * np.repeat(scale, P)[:, None] * np.tile(self.w_unit * T, 3)[:, None]
+            self._scaled_cache[T] = (Phi, np.ascontiguousarray(Bg.T))
+        return self._scaled_cache[T]
 
     def _qva(self, C, T):
-        P = self._P
-        qva = self._B_stack @ C
-        return qva[:P], qva[P:2 * P] / T, qva[2 * P:] / T ** 2
+        """q, q', q'' at the quadrature points of control points C (S, K, n): (S P, n) each,
+        iterate after iterate."""
+        P, n = self._P, self.n
+        qva = np.matmul(self._B_stack, C)                          # (S, 3P, n)
+        return (qva[:, :P].reshape(-1, n), qva[:, P:2 * P].reshape(-1, n) / T,
+                qva[:, 2 * P:].reshape(-1, n) / T ** 2)
 
-    def cost(self, C, T, s, mu):
+    def _costs(self, C, T, s, mu) -> np.ndarray:
+        """The cost of every iterate of C (S, K, n)."""
         q, v, a = self._qva(C, T)
-        L = self._value(q.T, v.T, a.T, s, mu)[0].ravel()
-        return T * float(L @ self.w_unit)
+        L = self._calls(len(C))[1](q.T, v.T, a.T, s, mu)[0]
+        return T * (L.reshape(len(C), self._P) @ self.w_unit)
+
+    def cost(self, C, T, s, mu) -> float:
+        return float(self._costs(np.asarray(C, float)[None], T, s, mu)[0])
+
+    def _derivatives_many(self, C, T, s, mu):
+        """Costs (S,), gradients in all control points (S, K, n), and the Hessians in the free
+        control points in upper band storage (S, bandwidth + 1, free variables), of every
+        iterate of C (S, K, n)."""
+        starts, (K, n) = len(C), C.shape[1:]
+        P, Q, I = self._P, self._per_interval, self._intervals
+        q, v, a = self._qva(C, T)
+        hessians, _, src, dst = self._calls(starts)
+        # Raw buffers: per point L_i, g_i over (derivative, joint), H_i column-major.
+        L, g, H = hessians.raw(q.T, v.T, a.T, s, mu)
+        Phi, Bg = self._scaled(T)
+        # (start, I, i, b, l, a, j) -> (I, (i, a, b), (start, j, l))
+        Hr = H.reshape(starts, I, Q, 3, n, 3, n).transpose(1, 2, 5, 3, 0, 6, 4).reshape(
+            I, 9 * Q, starts * n * n)
+        local = np.matmul(Phi, Hr)                                  # (I, S^2, starts n^2)
+        band = np.bincount(dst, weights=local.reshape(-1)[src],
+                           minlength=starts * self._band_shape[0] * self._band_shape[1])
+        # Gradient: (K, 3P) @ (3P, starts n), g ordered (derivative, point).
+        gs = g.reshape(starts, P, 3, n).transpose(2, 1, 0, 3).reshape(3 * P, starts * n)
+        grad = (Bg @ gs).reshape(K, starts, n).transpose(1, 0, 2)
+        J = T * (L.reshape(starts, P) @ self.w_unit)
+        return J, np.ascontiguousarray(grad), band.reshape((starts,) + self._band_shape)
 
     def _derivatives(self, C, T, s, mu):
         """Cost, gradient in all control points (K, n), and the Hessian in the free control
-        points in upper band storage."""
-        n, P = self.n, self._P
-        S = self._Bl.shape[2]
-        q, v, a = self._qva(C, T)
-        # Raw buffers: per point, g_i over (derivative, joint) and the symmetric H_i.
-        L, g, H = self._point.raw(q.T, v.T, a.T, s, mu)
-        wT = self.w_unit * T
-        scale = np.array([1.0, 1.0 / T, 1.0 / T ** 2])            # d/dC of (q, q', q'')
-        g = g.reshape(P, 3, n) * (wT[:, None, None] * scale[None, :, None])
-        grad = self._B_stack.T @ g.transpose(1, 0, 2).reshape(3 * P, n)
-        # Weights and derivative scales go into the basis: Bs[i, a, k] = sqrt(w_i T) s_a
-        # Bl[i, a, k], so that each point adds Bs^T H_i Bs, as two batched products:
-        # local[k, j, l, m] = sum_ab Bs[a, k] H[a, j, b, l] Bs[b, m].
-        Bs = self._Bl * (np.sqrt(wT)[:, None, None] * scale[None, :, None])
-        left = (Bs.transpose(0, 2, 1) @ H.reshape(P, 3, 3 * n * n)).reshape(P, S * n, 3, n)
-        right = np.matmul(left.transpose(0, 1, 3, 2), Bs[:, None])   # (P, S n, n, S)
-        local = right.reshape(P // self._per_interval, self._per_interval, -1).sum(axis=1)
-        band = np.bincount(self._band_dst, weights=local.reshape(-1)[self._band_src],
-                           minlength=self._band_shape[0] * self._band_shape[1])
-        return T * float(L.ravel() @ self.w_unit), grad, band.reshape(self._band_shape)
+        points in upper band storage, of one iterate."""
+        J, grad, band = self._derivatives_many(np.asarray(C, float)[None], T, s, mu)
+        return float(J[0]), grad[0], band[0]
 
     def solve(self, start: np.ndarray, goal: np.ndarray, duration: float,
               guess: Optional[np.ndarray] = None, s: float = 1.0, mu: float = 0.0,
@@ -356,77 +405,142 @@ class DirectNewton:
         than ``known_radius`` [rad] and the iterate lies within ``known_radius`` of one of
         them (a multi-start search does not need to converge to the same optimum twice).
         """
+        return self.solve_many(start, goal, duration, [guess], s=s, mu=mu,
+                               should_stop=should_stop, tol=tol, known=known,
+                               known_radius=known_radius)[0]
+
+    def solve_many(self, start: np.ndarray, goal: np.ndarray, duration: float,
+                   guesses: Sequence[Optional[np.ndarray]], s: float = 1.0, mu: float = 0.0,
+                   should_stop: Optional[Callable[[], bool]] = None,
+                   tol: float = 1e-10, known: Sequence[np.ndarray] = (),
+                   known_radius: float = 0.0) -> list:
+        """:meth:`solve` from several initial guesses at once, in lockstep.
+
+        Every iteration evaluates the per-point Hessians of all unfinished iterates in one
+        call (split over the solver's threads when that pays), and their trial steps' costs
+        in another, so the Python work per iteration is shared by the starts (on the paper's
+        UR5 it was more than half of a single start's iteration). Each start follows exactly
+        the iterations it would follow alone, except that with ``known_radius`` an iterate
+        also stops at the optimum another start of this call has converged to by then
+        (``duplicate_of`` is then ``len(known)`` + that start's index).
+        """
         n, K, T = self.n, self.count, float(duration)
         spline = BSpline(K, T)
         R = np.vstack([start[:n], T * start[n:], goal[:n], T * goal[n:]])
-        free = self._free
-        C = np.zeros((K, n))
-        C[self._fixed] = np.linalg.solve(self._ends[:, self._fixed], R)
-        if guess is None:
-            tt = np.linspace(0, T, 4 * K)
-            guess = spline.fit(tt, cubic_interpolation(start, goal, T, tt)[0])
-        C[free] = np.asarray(guess, dtype=float)[free]
-        J, G, band = self._derivatives(C, T, s, mu)
-        bw = self._bandwidth
-        lam, grow, status, it = 1e-6, 2.0, 'maximum iterations reached', 0
-        duplicate_of = None
+        free, bw = self._free, self._bandwidth
+        count = len(guesses)
+        C = np.zeros((count, K, n))
+        C[:, self._fixed] = np.linalg.solve(self._ends[:, self._fixed], R)
+        for i, guess in enumerate(guesses):
+            if guess is None:
+                tt = np.linspace(0, T, 4 * K)
+                guess = spline.fit(tt, cubic_interpolation(start, goal, T, tt)[0])
+            C[i, free] = np.asarray(guess, dtype=float)[free]
+        known = [np.asarray(k, float) for k in known]
+        J, G, band = self._derivatives_many(C, T, s, mu)
+        lam, grow = np.full(count, 1e-6), np.full(count, 2.0)
+        status = ['maximum iterations reached'] * count
+        iterations = np.zeros(count, dtype=int)
+        duplicate_of = [None] * count
+        active = list(range(count))   # unfinished starts; J, G, band hold their iterates
         for it in range(1, self.max_iterations + 1):
+            if not active:
+                break
+            iterations[active] = it
             if should_stop is not None and should_stop():
-                status = 'User_Requested_Stop'
+                for i in active:
+                    status[i] = 'User_Requested_Stop'
                 break
-            gY = G[free].reshape(-1)
-            gnorm = np.linalg.norm(gY, np.inf)
-            if gnorm <= tol * max(1.0, abs(J)):
-                status = 'Solve_Succeeded'
-                break
-            shift = max(1.0, np.abs(band).max())
-            accepted = False
-            while lam < 1e12:
-                shifted = band.copy()
-                shifted[bw] += lam * shift
-                try:
-                    d = -cholesky_banded_solve(shifted, gY)
-                except np.linalg.LinAlgError:
-                    lam *= 10.0
-                    continue
-                Cn = C.copy()
-                Cn[free] += d.reshape(-1, n)
-                Jn = self.cost(Cn, T, s, mu)
-                # Decrease predicted by the quadratic model: -g.d - d.H.d / 2, where
-                # d.H.d = -g.d - lam shift |d|^2.
-                predicted = 0.5 * (lam * shift * (d @ d) - gY @ d)
-                rho = (J - Jn) / predicted if predicted > 0 else -1.0
-                if np.isfinite(Jn) and rho > 1e-4:
-                    accepted = True
-                    lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
-                    grow = 2.0
+            running, steps = [], {}
+            for r, i in enumerate(active):
+                gY = G[r, free].reshape(-1)
+                gnorm = np.linalg.norm(gY, np.inf)
+                if gnorm <= tol * max(1.0, abs(J[r])):
+                    status[i] = 'Solve_Succeeded'
+                else:
+                    running.append(r)
+                    steps[r] = (gY, gnorm, max(1.0, np.abs(band[r]).max()))
+            # Levenberg-Marquardt trials: every start still looking for a step tries one; the
+            # trials' costs are evaluated together.
+            pending, accepted, failed = list(running), {}, []
+            while pending:
+                trial = []
+                for r in pending:
+                    i = active[r]
+                    gY, _, shift = steps[r]
+                    while lam[i] < 1e12:
+                        shifted = band[r].copy()
+                        shifted[bw] += lam[i] * shift
+                        try:
+                            d = -cholesky_banded_solve(shifted, gY)
+                        except np.linalg.LinAlgError:
+                            lam[i] *= 10.0
+                            continue
+                        trial.append((r, d))
+                        break
+                    else:
+                        failed.append(r)
+                if not trial:
                     break
-                lam *= grow
-                grow *= 2.0
-            if not accepted:
-                status = 'Solve_Succeeded' if gnorm <= 1e-6 * max(1.0, abs(J)) \
+                Cn = C[[active[r] for r, _ in trial]]
+                for k, (r, d) in enumerate(trial):
+                    Cn[k, free] += d.reshape(-1, n)
+                Jn = self._costs(Cn, T, s, mu)
+                pending = []
+                for k, (r, d) in enumerate(trial):
+                    i = active[r]
+                    gY, _, shift = steps[r]
+                    # Decrease predicted by the quadratic model: -g.d - d.H.d / 2, where
+                    # d.H.d = -g.d - lam shift |d|^2.
+                    predicted = 0.5 * (lam[i] * shift * (d @ d) - gY @ d)
+                    rho = (J[r] - Jn[k]) / predicted if predicted > 0 else -1.0
+                    if np.isfinite(Jn[k]) and rho > 1e-4:
+                        lam[i] = max(lam[i] * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
+                                     1e-12)
+                        grow[i] = 2.0
+                        accepted[r] = (Cn[k], Jn[k], d)
+                    else:
+                        lam[i] *= grow[i]
+                        grow[i] *= 2.0
+                        pending.append(r)
+            for r in failed:
+                i = active[r]
+                status[i] = 'Solve_Succeeded' if steps[r][1] <= 1e-6 * max(1.0, abs(J[r])) \
                     else 'no descent direction'
-                break
-            converged_step = abs(J - Jn) <= 1e-14 * max(1.0, abs(J))
-            C = Cn
-            if known_radius > 0 and np.abs(d).max() < known_radius:
-                near = [i for i, Ck in enumerate(known)
-                        if np.abs(C - Ck).max() < known_radius]
-                if near:
-                    status, duplicate_of = 'Known_Optimum', near[0]
-                    break
-            J, G, band = self._derivatives(C, T, s, mu)
-            if converged_step:
-                status = 'Solve_Succeeded'
-                break
-        effort = self.cost(C, T, s, 0.0)
-        return DirectSolution(spline=spline, control_points=C, cost=effort,
-                              success=status == 'Solve_Succeeded', status=status,
-                              iterations=it, duplicate_of=duplicate_of)
+            following, converged_step = [], []
+            for r in sorted(accepted):
+                i = active[r]
+                Cn, Jn, d = accepted[r]
+                C[i] = Cn
+                if known_radius > 0 and np.abs(d).max() < known_radius:
+                    optima = list(enumerate(known)) + [
+                        (len(known) + j, C[j]) for j in range(count)
+                        if status[j] == 'Solve_Succeeded']
+                    near = [k for k, Ck in optima if np.abs(Cn - Ck).max() < known_radius]
+                    if near:
+                        status[i], duplicate_of[i] = 'Known_Optimum', near[0]
+                        continue
+                following.append(i)
+                converged_step.append(abs(J[r] - Jn) <= 1e-14 * max(1.0, abs(J[r])))
+            active = following
+            if active:
+                J, G, band = self._derivatives_many(C[active], T, s, mu)
+            for i, done in zip(list(active), converged_step):
+                if done:
+                    status[i] = 'Solve_Succeeded'
+            keep = [r for r, i in enumerate(active) if status[i] != 'Solve_Succeeded']
+            active = [active[r] for r in keep]
+            J, G, band = J[keep], G[keep], band[keep]
+        efforts = self._costs(C, T, s, 0.0)
+        return [DirectSolution(spline=spline, control_points=C[i], cost=float(efforts[i]),
+                               success=status[i] == 'Solve_Succeeded', status=status[i],
+                               iterations=int(iterations[i]), duplicate_of=duplicate_of[i])
+                for i in range(count)]
 
 
 def direct_point_functions(system: OptimalControlSystem):
-    """(point, value): the running cost with its gradient and Hessian in (q, q', q'')."""
+    """(point, value): the running cost with its gradient and Hessian in (q, q', q''), and the
+    running cost alone."""
     n = system.n
     q, v, a = (ca.SX.sym(x, n) for x in ('q', 'v', 'a'))
     s, mu = ca.SX.sym('s'), ca.SX.sym('mu')

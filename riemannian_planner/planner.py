@@ -112,10 +112,10 @@ class PlannerSettings:
             'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'sync'.
         samples: samples of the returned trajectory.
         max_duration: longest duration accepted [s].
-        threads: threads a plan runs on where the work pays (see
-            DirectNewton.parallel_worthwhile): the global search's exploration starts, and
-            large CasADi maps (the direct method's per-point Hessians, the shooting segments
-            with their variational equation). Default: 2, or 1 on a single-core machine.
+        threads: threads a plan's large CasADi maps are split over where the work pays
+            (see DirectNewton.parallel_worthwhile): the direct method's per-point Hessians
+            (of all exploration starts at once), the shooting segments with their
+            variational equation. Default: 2, or 1 on a single-core machine.
     """
 
     cost: str = 'torque'
@@ -341,19 +341,13 @@ class _Problem:
             self._optimiser.join(timeout)
         return self.install_compiled()
 
-    def direct(self, control_points: int, slot: Optional[int] = None) -> DirectNewton:
-        """The direct solver with this many control points (built on first use).
-
-        ``slot``: one of the single-threaded instances that parallel exploration solves use,
-        one per worker thread (an instance is not thread-safe); default: the instance that
-        splits its large maps over the planner's threads.
-        """
-        key = (control_points, slot)
-        if key not in self._direct:
-            self._direct[key] = DirectNewton(
+    def direct(self, control_points: int) -> DirectNewton:
+        """The direct solver with this many control points (built on first use)."""
+        if control_points not in self._direct:
+            self._direct[control_points] = DirectNewton(
                 self.system, control_points, point_functions=self.point_functions,
-                threads=self.threads if slot is None else 1)
-        return self._direct[key]
+                threads=self.threads)
+        return self._direct[control_points]
 
 
 class Planner:
@@ -618,17 +612,6 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
     return best
 
 
-class _Known:
-    """The optima reached by the starts before start ``i``, read afresh at every look (the
-    other threads' starts finish while this one runs)."""
-
-    def __init__(self, known, i):
-        self._known, self._i = known, i
-
-    def __iter__(self):
-        return iter(self._known(self._i))
-
-
 def _lowest(a: float, b: float) -> float:
     """min(a, b) for a running minimum a that starts as nan ('none yet'); a nan b (a solve
     that reached nothing) leaves it unchanged."""
@@ -842,70 +825,20 @@ class _Context:
         return [(name, spline.fit(tt, path)) for name, path in paths]
 
     # An exploration solve that comes this close [rad, in every control point] to an optimum
-    # an earlier start found, with its steps as short, stops there: it would converge to it.
+    # another start converged to, with its steps as short, stops there: it would converge to
+    # it.
     KNOWN_RADIUS = 1e-2
 
     def explore(self, mu: float):
-        """The coarse direct solve of every initial path, in the paths' order.
-
-        With more than one planner thread, and iterations expensive enough
-        (:meth:`DirectNewton.parallel_worthwhile`), the starts run on that many threads (CasADi
-        releases the GIL while it evaluates), each with its own solver instance. A start stops at an
-        optimum an earlier start (in the paths' order) already reached, so which start names
-        an optimum does not depend on the threads' timing.
-        """
+        """The coarse direct solve of every initial path, all in lockstep
+        (:meth:`DirectNewton.solve_many`). A start stops at an optimum another start has
+        already converged to."""
         paths = self.initial_paths()
-        points = self.coarse_points
-        found = [None] * len(paths)
-
-        def known(i):
-            return [found[j].control_points for j in range(i)
-                    if found[j] is not None and found[j].success]
-
-        def run(i, solver):
-            if self.stop():
-                return None
-            found[i] = solver.solve(self.start, self.goal, self.T, guess=paths[i][1], s=1.0,
-                                    mu=mu, should_stop=self.stop, known=_Known(known, i),
-                                    known_radius=self.KNOWN_RADIUS)
-            return found[i]
-
-        # Threads only pay for starts with expensive iterations: on the two-link arm and the
-        # paper's UR5 two threads were no faster, and slower when the machine was busy.
-        workers = min(self.prob.threads, len(paths))
-        if not DirectNewton.parallel_worthwhile(points, self.n):
-            workers = 1
-        if workers <= 1:
-            for i in range(len(paths)):
-                run(i, self.prob.direct(points))
-        else:
-            queue = iter(range(len(paths)))
-            lock = threading.Lock()
-            errors = []
-
-            def worker(slot):
-                try:
-                    solver = self.prob.direct(points, slot)
-                    while not errors:
-                        with lock:
-                            i = next(queue, None)
-                        if i is None:
-                            return
-                        run(i, solver)
-                except Exception as exc:  # re-raised in the planning thread
-                    errors.append(exc)
-
-            threads = [threading.Thread(target=worker, args=(k,), daemon=True,
-                                        name=f'riemannian_planner-explore-{k}')
-                       for k in range(1, workers)]
-            for t in threads:
-                t.start()
-            worker(0)
-            for t in threads:
-                t.join()
-            if errors:
-                raise errors[0]
-        return [(name, d) for (name, _), d in zip(paths, found) if d is not None]
+        solver = self.prob.direct(self.coarse_points)
+        found = solver.solve_many(self.start, self.goal, self.T, [guess for _, guess in paths],
+                                  s=1.0, mu=mu, should_stop=self.stop,
+                                  known_radius=self.KNOWN_RADIUS)
+        return [(name, d) for (name, _), d in zip(paths, found)]
 
     def global_candidates(self, refinements: int = 3):
         """Direct solutions from several initial paths, refined by the indirect solver.

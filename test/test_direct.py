@@ -3,7 +3,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from riemannian_planner.direct import BSpline, DirectNewton, DirectSolver
+from riemannian_planner.direct import BSpline, DirectNewton, DirectSolver, cubic_interpolation
 from riemannian_planner.pmp import OptimalControlSystem
 
 from conftest import PAPER_UR5
@@ -97,3 +97,40 @@ def test_a_start_near_a_known_optimum_stops_there(ur5_arm):
     full = newton.solve(start, goal, 2.0, guess=nudged)
     assert full.success and full.iterations > again.iterations
     assert full.cost == pytest.approx(first.cost, rel=1e-9)
+
+
+def test_lockstep_starts_follow_their_own_solves(ur5_arm):
+    """solve_many runs each start through the iterations it would follow alone (the batched
+    Hessians, trial costs and band assembly must not mix the starts), and a start that
+    reaches an optimum another start converged to stops there."""
+    system = OptimalControlSystem(ur5_arm)
+    q0, qT = PAPER_UR5
+    start, goal = np.r_[q0, 0, 0, 0], np.r_[qT, 0, 0, 0]
+    K, T = 16, 2.0
+    newton = DirectNewton(system, K)
+    spline = BSpline(K, T)
+    tt = np.linspace(0, T, 4 * K)
+    cubic = cubic_interpolation(start, goal, T, tt)[0]
+    bump = np.sin(np.pi * tt / T)[:, None] ** 2
+    guesses = [spline.fit(tt, cubic + bump * np.pi / 2 * np.array(d))
+               for d in ([0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0])]
+    alone = [newton.solve(start, goal, T, guess=g, mu=2.0) for g in guesses]
+    together = newton.solve_many(start, goal, T, guesses, mu=2.0)
+    for a, b in zip(alone, together):
+        assert (a.status, a.iterations) == (b.status, b.iterations)
+        # Not bit for bit (the batched products round differently), and a solve stops once
+        # the cost changes by 1e-14 relative: the control points agree to about its root.
+        np.testing.assert_allclose(b.control_points, a.control_points, atol=1e-6)
+        assert b.cost == pytest.approx(a.cost, rel=1e-12)
+    assert len({round(a.cost, 6) for a in alone}) >= 2  # the starts reach different optima
+    # Starts 0 and 2 reach the same optimum, start 2 in about half the iterations: with a
+    # radius, start 0 stops there once start 2 has converged; the others are unchanged.
+    assert alone[0].cost == pytest.approx(alone[2].cost, rel=1e-9)
+    assert alone[2].iterations < alone[0].iterations
+    found = newton.solve_many(start, goal, T, guesses, mu=2.0, known_radius=1e-2)
+    first = found[0]
+    assert first.status == 'Known_Optimum' and first.duplicate_of == 2 and not first.success
+    assert alone[2].iterations < first.iterations < alone[0].iterations
+    assert np.abs(first.control_points - alone[2].control_points).max() < 1e-2
+    assert [(f.status, f.iterations) for f in found[1:]] == [
+        (a.status, a.iterations) for a in alone[1:]]
