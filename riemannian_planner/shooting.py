@@ -427,10 +427,13 @@ def fit_costates(kernels: ShootingKernels, guess: np.ndarray, goal: np.ndarray,
             break
         if np.max(np.abs(r)) < settings.tol:
             break
-        for k in range(N):
-            Jk = Phi[k][:2 * n, 2 * n:]
-            try:
-                Z[k, 2 * n:] -= np.linalg.solve(Jk, r[k])
-            except np.linalg.LinAlgError:
-                Z[k, 2 * n:] -= np.linalg.lstsq(Jk, r[k], rcond=None)[0]
+        Jk = np.asarray(Phi)[:, :2 * n, 2 * n:]
+        try:
+            Z[:, 2 * n:] -= np.linalg.solve(Jk, r[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:  # a singular segment: least squares for that one
+            for k in range(N):
+                try:
+                    Z[k, 2 * n:] -= np.linalg.solve(Jk[k], r[k])
+                except np.linalg.LinAlgError:
+                    Z[k, 2 * n:] -= np.linalg.lstsq(Jk[k], r[k], rcond=None)[0]
     return Z
