@@ -16,6 +16,7 @@ import atexit
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import signal
 import subprocess
@@ -34,9 +35,14 @@ __all__ = ['cache_dir', 'compile_functions', 'compile_groups', 'CompileError', '
 _log = logging.getLogger(__name__)
 _log.addHandler(logging.NullHandler())
 
-FLAGS = ('-O1', '-fPIC', '-shared')
-# gcc's optimiser is superlinear in function size: above this much generated C, compile at -O0
-# (about 5x faster to build, about 2x slower to run), so the first plan does not wait a minute.
+# -O2 -march=native (the machine's vector units, AVX2 and FMA here): the direct method's
+# per-point Hessians ran 1.5x (UR5 joints 1-3) to 1.7x (6-joint UR5) faster than at -O1; the
+# 6-joint one took 9 s to build instead of 6 s. The cache key includes the processor (see
+# machine_fingerprint).
+FLAGS = ('-O2', '-march=native', '-fPIC', '-shared')
+# gcc's optimiser is superlinear in function size: above this much generated C the quick build
+# (before the first plan) compiles at -O0 (about 5x faster to build, about 2x slower to run), so
+# that the first plan does not wait a minute.
 LARGE_SOURCE = 400_000
 
 
@@ -51,10 +57,29 @@ def cache_dir() -> str:
     return os.path.join(base, 'riemannian_planner')
 
 
+def machine_fingerprint() -> str:
+    """The processor's model and instruction-set extensions (what -march=native compiles
+    for), so that a cache folder shared by different machines never loads code built for
+    another processor."""
+    fields = {}
+    try:
+        with open('/proc/cpuinfo') as f:
+            for line in f:
+                key, _, value = line.partition(':')
+                key = key.strip()
+                if key in ('model name', 'flags', 'Features', 'CPU part') and key not in fields:
+                    fields[key] = value.strip()
+    except OSError:
+        pass
+    return '|'.join([platform.machine()] + [fields[k] for k in sorted(fields)])
+
+
 def library_key(functions: Dict[str, ca.Function], flags=FLAGS) -> str:
     h = hashlib.sha256()
     h.update(ca.__version__.encode())
     h.update(' '.join(flags).encode())
+    if '-march=native' in flags:
+        h.update(machine_fingerprint().encode())
     for name in sorted(functions):
         h.update(name.encode())
         h.update(functions[name].serialize().encode())

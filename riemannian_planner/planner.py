@@ -105,7 +105,7 @@ class PlannerSettings:
             [rad or m].
         time_limit: wall-clock limit of one plan [s].
         compile: 'sync' (before the first plan, a quick build: large functions at -O0, a few
-            seconds; the optimised -O1 build then runs at the lowest CPU priority and is
+            seconds; the optimised -O2 -march=native build then runs at the lowest CPU priority and is
             installed between plans; both cached on disk), 'background' (the first plans run
             interpreted while the quick build compiles: better for small models only; the
             6-joint UR5's first global plan took 39 s this way, against 9-10 s with 'sync') or
