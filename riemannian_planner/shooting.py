@@ -399,7 +399,7 @@ def dense_samples(kernels: ShootingKernels, sol: BVPSolution, t: np.ndarray,
 
 def fit_costates(kernels: ShootingKernels, guess: np.ndarray, goal: np.ndarray,
                  duration: float, s: float = 1.0, mu: float = 0.0,
-                 settings: ShootingSettings = ShootingSettings(), iterations: int = 8,
+                 settings: ShootingSettings = ShootingSettings(), iterations: int = 2,
                  ) -> np.ndarray:
     """Costates consistent with given node states: segment-wise two-point problems.
 
@@ -412,6 +412,9 @@ def fit_costates(kernels: ShootingKernels, guess: np.ndarray, goal: np.ndarray,
     Args:
         guess: (N, 4n) node values; the costates are the initial guess.
         goal: (q, v) at T, the state the last segment must reach.
+        iterations: Newton iterations at most. Two are enough to seed :func:`solve_bvp`: with
+            8 instead, the bench problems and 10 random 6-joint UR5 problems needed the same
+            Newton iterations afterwards and reached the same costs.
     Returns:
         The (N, 4n) node values with fitted costates.
     """

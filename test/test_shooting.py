@@ -75,3 +75,41 @@ def test_a_folding_homotopy_is_reported_by_local_search(two_link):
     with pytest.raises(SolverFailed, match=r'homotopy from the interpolation folds at s = 0\.4'):
         planner.plan(PlanRequest(**request, search='local'))
     assert planner.plan(PlanRequest(**request, search='global')).converged
+
+
+def test_fit_costates_recovers_the_costates_of_a_flow(two_link, rng):
+    """Node states cut from one integrated trajectory, its costates perturbed: the segment-wise
+    fit (states held) gives back the trajectory's costates, converging quadratically."""
+    from riemannian_planner.shooting import fit_costates
+    kernels = ShootingKernels(OptimalControlSystem(two_link))
+    settings = ShootingSettings(substeps=4)
+    n, N, T = 2, 10, 1.0
+    h = T / N
+    Z = np.empty((N, 4 * n))
+    Z[0] = np.r_[0.3, -0.8, 0.1, 0.2, 1.0, -0.5, 0.3, 0.2]
+    for k in range(N - 1):  # chain the segments: one trajectory of the Hamiltonian flow
+        z_end, _, _ = _evaluate(kernels, settings, Z[k:k + 1], h, 1.0, 0.0, False)
+        Z[k + 1] = z_end[0]
+    z_end, _, _ = _evaluate(kernels, settings, Z[N - 1:], h, 1.0, 0.0, False)
+    goal = z_end[0, :2 * n]
+    assert np.all(np.isfinite(Z)) and np.all(np.isfinite(goal))
+    guess = Z.copy()
+    guess[:, 2 * n:] *= 1 + 0.02 * rng.normal(size=(N, 2 * n))
+    targets = np.vstack([Z[1:, :2 * n], goal[None]])
+
+    def fitted(iterations):
+        F = fit_costates(kernels, guess, goal, T, 1.0, 0.0, settings, iterations=iterations)
+        ends, _, _ = _evaluate(kernels, settings, F, h, 1.0, 0.0, False)
+        return F, np.abs(ends[:, :2 * n] - targets).max()
+
+    # Newton on each segment: the defect at the next node falls quadratically (seen: 0.22,
+    # 2e-3, 1.4e-7, 2e-15). The costates are ill-determined by the states over 0.1 s (the
+    # segment's d(state)/d(costate) has condition number ~6e5), so they settle only with
+    # the defect.
+    defects = [fitted(i)[1] for i in range(4)]
+    assert defects[0] > 0.05
+    for a, b in zip(defects[:-1], defects[1:]):
+        assert b < max(10 * a ** 2, 1e-13)
+    F, _ = fitted(4)
+    np.testing.assert_allclose(F[:, 2 * n:], Z[:, 2 * n:], atol=1e-8 * np.abs(Z).max())
+    np.testing.assert_array_equal(F[:, :2 * n], Z[:, :2 * n])  # the states are held
