@@ -640,6 +640,7 @@ class _Context:
         # nothing; 60 and 180 solved it).
         self.coarse_points = max(prob.coarse_points, int(np.ceil(self.COARSE_PER_SECOND * T)))
         self.fine_points = max(prob.fine_points, int(np.ceil(self.FINE_PER_SECOND * T)))
+        self._interpolation_cost = None
 
     # --- building blocks -------------------------------------------------------------------
 
@@ -887,10 +888,19 @@ class _Context:
         return Trajectory(t=t, q=q, v=v, a=a, tau=np.array(tau).T, u=np.array(u).T,
                           p_q=z[:, 2 * n:3 * n], p_v=z[:, 3 * n:], cost=cum)
 
-    def interpolation_cost(self, points: int = 8) -> float:
-        """Effort of the cubic interpolation under this system's functional (Gauss quadrature)."""
+    def interpolation_cost(self) -> float:
+        """Effort of the cubic interpolation under this system's functional (Gauss quadrature,
+        8 points per interval; computed once per request)."""
+        if self._interpolation_cost is None:
+            spline = BSpline(6, self.T, degree=3)
+            tq, wq = spline.quadrature(8)
+            q, v, a, _ = cubic_interpolation(self.start, self.goal, self.T, tq)
+            L = self.prob.system.motion_cost.map(len(tq))(q.T, v.T, a.T, 1.0)[0]
+            self._interpolation_cost = float(np.array(L).ravel() @ wq)
+        return self._interpolation_cost
         spline = BSpline(6, self.T, degree=3)
         tq, wq = spline.quadrature(points)
         q, v, a, _ = cubic_interpolation(self.start, self.goal, self.T, tq)
         L = self.prob.system.motion_cost.map(len(tq))(q.T, v.T, a.T, 1.0)[0]
-        return float(np.array(L).ravel() @ wq)
+        self._interpolation_cost = (points, float(np.array(L).ravel() @ wq))
+        return self._interpolation_cost[1]
