@@ -396,24 +396,26 @@ class DirectNewton:
               guess: Optional[np.ndarray] = None, s: float = 1.0, mu: float = 0.0,
               should_stop: Optional[Callable[[], bool]] = None,
               tol: float = 1e-10, known: Sequence[np.ndarray] = (),
-              known_radius: float = 0.0) -> DirectSolution:
+              known_radius: float = 0.0, cost_tol: float = 1e-14) -> DirectSolution:
         """Minimise the cost over B-spline trajectories with the boundary states fixed.
 
         Arguments as :meth:`DirectSolver.solve` (there are no hard position bounds here), and
         ``known``: control points of optima already found; the solve stops with status
         ``'Known_Optimum'`` (and ``duplicate_of`` its index) once an accepted step is shorter
         than ``known_radius`` [rad] and the iterate lies within ``known_radius`` of one of
-        them (a multi-start search does not need to converge to the same optimum twice).
+        them (a multi-start search does not need to converge to the same optimum twice);
+        ``cost_tol``: the solve also stops (converged) once an accepted step changes the cost
+        by less than this, relative.
         """
         return self.solve_many(start, goal, duration, [guess], s=s, mu=mu,
                                should_stop=should_stop, tol=tol, known=known,
-                               known_radius=known_radius)[0]
+                               known_radius=known_radius, cost_tol=cost_tol)[0]
 
     def solve_many(self, start: np.ndarray, goal: np.ndarray, duration: float,
                    guesses: Sequence[Optional[np.ndarray]], s: float = 1.0, mu: float = 0.0,
                    should_stop: Optional[Callable[[], bool]] = None,
                    tol: float = 1e-10, known: Sequence[np.ndarray] = (),
-                   known_radius: float = 0.0) -> list:
+                   known_radius: float = 0.0, cost_tol: float = 1e-14) -> list:
         """:meth:`solve` from several initial guesses at once, in lockstep.
 
         Every iteration evaluates the per-point Hessians of all unfinished iterates in one
@@ -521,7 +523,7 @@ class DirectNewton:
                         status[i], duplicate_of[i] = 'Known_Optimum', near[0]
                         continue
                 following.append(i)
-                converged_step.append(abs(J[r] - Jn) <= 1e-14 * max(1.0, abs(J[r])))
+                converged_step.append(abs(J[r] - Jn) <= cost_tol * max(1.0, abs(J[r])))
             active = following
             if active:
                 J, G, band = self._derivatives_many(C[active], T, s, mu)

@@ -787,7 +787,7 @@ class _Context:
             tt = np.linspace(0.0, self.T, 4 * points)
             d = fine.solve(self.start, self.goal, self.T,
                            guess=BSpline(points, self.T).fit(tt, path(tt)), s=1.0, mu=mu,
-                           should_stop=self.stop)
+                           should_stop=self.stop, cost_tol=self.DIRECT_COST_TOL)
             self.state['iterations'] += d.iterations
             if d.success:
                 d_used = d
@@ -825,6 +825,11 @@ class _Context:
         paths = paths[:max(self.planner.settings.starts, 1)]
         return [(name, spline.fit(tt, path)) for name, path in paths]
 
+    # The direct solves stop once a step changes the cost by less than this (relative): their
+    # optima only seed the indirect solver, which converges to its own tolerance. 1e-14 took
+    # 2-7 % more iterations on the bench problems for the same final costs.
+    DIRECT_COST_TOL = 1e-10
+
     # An exploration solve that comes this close [rad, in every control point] to an optimum
     # another start converged to, with its steps as short, stops there: it would converge to
     # it.
@@ -838,7 +843,7 @@ class _Context:
         solver = self.prob.direct(self.coarse_points)
         found = solver.solve_many(self.start, self.goal, self.T, [guess for _, guess in paths],
                                   s=1.0, mu=mu, should_stop=self.stop,
-                                  known_radius=self.KNOWN_RADIUS)
+                                  known_radius=self.KNOWN_RADIUS, cost_tol=self.DIRECT_COST_TOL)
         return [(name, d) for (name, _), d in zip(paths, found)]
 
     def global_candidates(self, refinements: int = 3):
