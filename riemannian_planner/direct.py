@@ -239,9 +239,10 @@ class DirectNewton:
     """
 
     # Work (points x (3n)^2 Hessian entries x n) from which splitting the per-point Hessians
-    # over threads pays: measured, the hand-over costs 0.1-0.3 ms; UR5 joints 1-3 at 60
-    # control points (53 000) ran slower split, the 6-joint UR5 at 16 (85 000) faster.
-    PARALLEL_WORK = 80_000
+    # over threads pays: measured, the hand-over costs 0.1-0.3 ms. UR5 joints 1-3, all 8
+    # exploration starts at once (85 000), ran 5 % slower split (with the -O2 -march=native
+    # build); the 6-joint UR5 (430 000 and up) runs faster split.
+    PARALLEL_WORK = 200_000
 
     def __init__(self, system: OptimalControlSystem, control_points: int = 60,
                  quadrature_points: int = 4, max_iterations: int = 100,
