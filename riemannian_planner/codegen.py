@@ -287,14 +287,31 @@ _pool_workers = 0
 
 
 def _evaluation_pool(workers: int) -> ThreadPoolExecutor:
-    """The process's threads for :class:`ParallelMap` (at least ``workers``)."""
-    global _pool, _pool_workers
+    """The process's threads for :class:`ParallelMap` (at least ``workers``). A pool too small
+    for a new request is replaced, and shut down once its queued evaluations are done
+    (ParallelMap submits through :func:`_submit`, so none keeps the old one)."""
     with _pool_lock:
-        if _pool is None or _pool_workers < workers:
-            _pool = ThreadPoolExecutor(max_workers=workers,
-                                       thread_name_prefix='riemannian_planner-eval')
-            _pool_workers = workers
-        return _pool
+        return _pool_locked(workers)
+
+
+def _pool_locked(workers: int) -> ThreadPoolExecutor:
+    global _pool, _pool_workers
+    if _pool is None or _pool_workers < workers:
+        old = _pool
+        _pool = ThreadPoolExecutor(max_workers=workers,
+                                   thread_name_prefix='riemannian_planner-eval')
+        _pool_workers = workers
+        if old is not None:
+            old.shutdown(wait=False)
+    return _pool
+
+
+def _submit(workers: int, jobs) -> list:
+    """Futures of the calls ``jobs`` [(fn, args)] on the pool (under its lock, so that another
+    thread cannot shut that pool down in between)."""
+    with _pool_lock:
+        pool = _pool_locked(workers)
+        return [pool.submit(fn, *args) for fn, args in jobs]
 
 
 class ParallelMap:
@@ -317,7 +334,7 @@ class ParallelMap:
         self._calls = [BufferedCall(function.map(int(b - a))) for a, b in self._blocks]
         self._cols = [function.size2_in(i) for i in range(function.n_in())]
         self._rows = [function.size1_in(i) for i in range(function.n_in())]
-        self._pool = _evaluation_pool(parts - 1) if parts > 1 else None
+        self._parts = parts
 
     def _slice(self, args, a, b):
         out = []
@@ -336,21 +353,22 @@ class ParallelMap:
     def _blockwise(self, evaluate, args):
         """evaluate(call, *block_args) on every block (the first in this thread); the blocks'
         outputs, in order."""
-        futures = [self._pool.submit(evaluate, call, *self._slice(args, a, b))
-                   for call, (a, b) in zip(self._calls[1:], self._blocks[1:])]
+        futures = _submit(self._parts - 1, [(evaluate, (call, *self._slice(args, a, b)))
+                                            for call, (a, b) in zip(self._calls[1:],
+                                                                    self._blocks[1:])])
         a, b = self._blocks[0]
         return [evaluate(self._calls[0], *self._slice(args, a, b))] + \
             [f.result() for f in futures]
 
     def raw(self, *args):
         """As :meth:`BufferedCall.raw` (the blocks' buffers joined, point after point)."""
-        if self._pool is None:
+        if self._parts == 1:
             return self._calls[0].raw(*self._slice(args, 0, self.count))
         parts = self._blockwise(BufferedCall.raw, args)
         return [np.concatenate(out) for out in zip(*parts)]
 
     def __call__(self, *args):
-        if self._pool is None:
+        if self._parts == 1:
             return self._calls[0](*self._slice(args, 0, self.count))
         parts = self._blockwise(BufferedCall.__call__, args)
         return [np.concatenate(out, axis=1) for out in zip(*parts)]

@@ -91,6 +91,32 @@ def test_parallel_map_equals_one_mapped_call(parts):
         split(X[:, :10], Y, W)
 
 
+def test_a_larger_split_replaces_the_pool_and_the_smaller_one_still_works():
+    """A ParallelMap with more parts than the pool has threads gets a larger pool; the old pool
+    is shut down (its threads end), and maps built before keep evaluating on the new one."""
+    import threading
+    import casadi as ca
+    from riemannian_planner import codegen
+    x = ca.SX.sym('x', 2)
+    f = ca.Function('g', [x], [ca.sin(x) * x[0]])
+    X = np.random.default_rng(3).random((2, 12))
+    plain = np.array(f.map(12)(X))
+    two = codegen.ParallelMap(f, 12, 2)
+    np.testing.assert_allclose(two(X)[0], plain, atol=1e-15)
+    before = codegen._evaluation_pool(1)
+    workers = before._max_workers
+    more = codegen.ParallelMap(f, 12, workers + 2)
+    np.testing.assert_allclose(more(X)[0], plain, atol=1e-15)
+    after = codegen._evaluation_pool(1)
+    assert after is not before and after._max_workers >= workers + 1
+    np.testing.assert_allclose(two(X)[0], plain, atol=1e-15)  # on the new pool
+    assert before._shutdown
+    for t in list(before._threads):
+        t.join(timeout=10)
+        assert not t.is_alive()
+    assert threading.active_count() < 50
+
+
 def test_stale_build_folders_are_removed_and_fresh_ones_kept(tmp_path):
     from riemannian_planner.codegen import BUILD_PREFIX, _remove_stale_builds
     stale, fresh, other = (tmp_path / f'{BUILD_PREFIX}old', tmp_path / f'{BUILD_PREFIX}new',
