@@ -242,6 +242,12 @@ def _residual(Z, z_end, goal, n):
     return r
 
 
+def _norm(r: np.ndarray) -> float:
+    """|r|, inf (without an overflow warning) for a trial step that diverged to huge values."""
+    with np.errstate(over='ignore'):
+        return float(np.linalg.norm(r))
+
+
 def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, duration: float,
               guess: np.ndarray, s: float = 1.0, mu: float = 0.0,
               settings: ShootingSettings = ShootingSettings(),
@@ -314,7 +320,7 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
             z_new, _, _ = _evaluate(kernels, settings, unpack(x_new), h, s, mu, False)
             r_new = _residual(unpack(x_new), z_new, goal, n)
             if np.all(np.isfinite(r_new)) and \
-                    np.linalg.norm(r_new) <= (1 - 1e-4 * alpha) * norm0:
+                    _norm(r_new) <= (1 - 1e-4 * alpha) * norm0:
                 accepted = True
                 break
             alpha *= 0.5
@@ -342,7 +348,7 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
                 x_new = x + dx
                 z_new, _, _ = _evaluate(kernels, settings, unpack(x_new), h, s, mu, False)
                 r_new = _residual(unpack(x_new), z_new, goal, n)
-                if np.all(np.isfinite(r_new)) and np.linalg.norm(r_new) < norm0:
+                if np.all(np.isfinite(r_new)) and _norm(r_new) < norm0:
                     accepted = True
                     lm_lambda = max(lm_lambda / 10.0, 1e-9)
                 else:
