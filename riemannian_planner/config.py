@@ -53,7 +53,7 @@ PARAMETERS = {
     'segments': (20, 'multiple-shooting segments (at least; more for long durations)', True,
                  (1, 1000)),
     'starts': (8, 'initial paths tried by the global search', False, (0, 64)),
-    'threads': (2, 'threads a plan runs on (exploration starts, large CasADi maps)', True,
+    'threads': (2, 'threads a plan splits its large CasADi maps over', True,
                 (1, 64)),
     'publish_effort': (False, 'fill effort in trajectories published on ~/trajectory', False,
                        None),
