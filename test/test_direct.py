@@ -134,3 +134,16 @@ def test_lockstep_starts_follow_their_own_solves(ur5_arm):
     assert np.abs(first.control_points - alone[2].control_points).max() < 1e-2
     assert [(f.status, f.iterations) for f in found[1:]] == [
         (a.status, a.iterations) for a in alone[1:]]
+
+
+@pytest.mark.parametrize('K, T', [(16, 2.0), (200, 50.0)])
+def test_bspline_fit_is_the_least_squares_fit(K, T, rng):
+    """The banded fit gives the dense least-squares control points (and reproduces a spline
+    of its own space exactly)."""
+    spline = BSpline(K, T)
+    tt = np.linspace(0, T, 4 * K)
+    q = np.column_stack([np.sin(tt), tt ** 2 / T]) + 0.01 * rng.normal(size=(tt.size, 2))
+    dense = np.linalg.lstsq(spline.basis(tt), q, rcond=None)[0]
+    np.testing.assert_allclose(spline.fit(tt, q), dense, atol=1e-10 * np.abs(dense).max())
+    C = rng.normal(size=(K, 3))
+    np.testing.assert_allclose(spline.fit(tt, spline.basis(tt) @ C), C, atol=1e-9)

@@ -49,9 +49,15 @@ def node(tmp_path_factory, ros):
 
 
 def _slow_request():
-    # A long duration needs many shooting segments (600), and global search explores: about
-    # 1.3 s interpreted on this machine.
+    # A long duration needs many shooting segments (600), and global search explores: 0.2-0.4 s
+    # on this machine.
     return request(duration=60.0, search='global')
+
+
+def _long_request():
+    # 300 s: 3000 segments, about 4 s of planning; a cancellation or a time limit that were
+    # not honoured could not hide in it.
+    return request(duration=300.0, search='global')
 
 
 def test_action_gives_feedback_and_result(node, ros):
@@ -78,23 +84,29 @@ def test_action_gives_feedback_and_result(node, ros):
 def test_action_cancel_stops_the_solver_quickly(node, ros):
     client = ActionClient(ros, PlanAction, '/riemannian_planner/plan_trajectory')
     assert client.wait_for_server(timeout_sec=30)
-    r = _slow_request()
+    r = _long_request()
     goal = PlanAction.Goal(start=r.start, goal=r.goal, duration=r.duration, search=r.search)
     feedback = []
     fut = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f))
     assert wait_for(fut.done, 30)
+    accepted = time.monotonic()
     handle = fut.result()
     assert wait_for(lambda: len(feedback) > 0, 30)  # the solver is running
     t0 = time.monotonic()
     cancel = handle.cancel_goal_async()
     res_fut = handle.get_result_async()
-    assert wait_for(res_fut.done, 10)
+    assert wait_for(res_fut.done, 30)
     elapsed = time.monotonic() - t0
     node['plans'] += 1
     result = res_fut.result().result
     assert cancel.done()
     assert not result.success and result.error_code == E.PREEMPTED, result.message
-    assert elapsed < 1.0, f'cancellation took {elapsed:.2f} s'
+    # The plan (its solve time: from its start, about when the goal was accepted) stopped
+    # within a second of the cancel; the round trip adds the transport and the plan's log (the
+    # result waits for its fsync), with a looser bound (see the time-limit test).
+    latency = result.solve_time - (t0 - accepted)
+    assert latency < 1.0, f'the plan ran {latency:.2f} s past the cancel'
+    assert elapsed < 5.0, f'cancellation answered after {elapsed:.2f} s'
 
 
 def test_a_second_request_during_a_plan_waits_and_is_answered(node):
@@ -217,7 +229,7 @@ def test_time_limit_answers_timed_out_and_the_node_stays_free(node, ros):
     set_param('time_limit', 0.2)
     try:
         t0 = time.monotonic()
-        r = call(node['client'], _slow_request())
+        r = call(node['client'], _long_request())
         elapsed = time.monotonic() - t0
         node['plans'] += 1
         assert not r.success and r.error_code == E.TIMED_OUT, r.message
