@@ -19,6 +19,7 @@ from typing import Callable, Optional, Sequence
 import casadi as ca
 import numpy as np
 import scipy.interpolate
+import scipy.sparse
 
 from .banded import cholesky_banded_solve
 from .codegen import BufferedCall, ParallelMap
@@ -45,17 +46,28 @@ class BSpline:
         self._cache = {}
 
     def basis(self, t, d: int = 0) -> np.ndarray:
+        """The dense (len(t), count) matrix of :meth:`sparse_basis` (for small splines)."""
+        return self.sparse_basis(t, d).toarray()
+
+    def sparse_basis(self, t, d: int = 0) -> scipy.sparse.csr_matrix:
+        """The d-th derivative basis matrix as a sparse matrix: each row has at most degree + 1
+        non-zeros, so a long motion's thousands of control points cost O(len(t)), where the
+        dense matrix took O(len(t) count) (1.2 GB for a 600 s motion's refinement).
+
+        scipy's design matrix of the degree - d spline on the inner knots, times the
+        difference matrices that map control points to the derivative's (as scipy's
+        ``splder`` does to coefficients); at t = T it gives the left limit.
+        """
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        key = (d, t.tobytes())
-        B = self._cache.get(key)
-        if B is None:
-            # scipy's de Boor evaluation of all basis functions at once (each column is the
-            # spline of one unit control point); at t = T it gives the left limit.
-            spline = scipy.interpolate.BSpline(self.knots, np.eye(self.count), self.degree)
-            B = (spline.derivative(d) if d else spline)(t)
-            if len(self._cache) < 64:
-                self._cache[key] = B
-        return B.copy()
+        k, knots = self.degree, self.knots
+        M = scipy.sparse.identity(self.count, format='csr')
+        for j in range(d):
+            kk, tk, m = k - j, knots[j:len(knots) - j], self.count - j
+            w = kk / (tk[kk + 1:kk + m] - tk[1:m])
+            M = scipy.sparse.diags([-w, w], [0, 1], shape=(m - 1, m), format='csr') @ M
+        inner = knots[d:len(knots) - d]
+        x = np.clip(t, inner[k - d], inner[-(k - d) - 1])
+        return (scipy.interpolate.BSpline.design_matrix(x, inner, k - d) @ M).tocsr()
 
     def quadrature(self, points: int = 4):
         """Gauss-Legendre nodes and weights on every non-empty knot interval."""
@@ -90,7 +102,7 @@ class DirectSolution:
     def motion(self, t):
         """(q, v, a, jerk) at the times t, each shape (len(t), n)."""
         C = self.control_points
-        return tuple(self.spline.basis(t, d) @ C for d in range(4))
+        return tuple(self.spline.sparse_basis(t, d) @ C for d in range(4))
 
 
 class _StopCallback(ca.Callback):
@@ -260,17 +272,25 @@ class DirectNewton:
         self.t_unit, self.w_unit = tq, wq
         P = len(tq)
         self._P, self._per_interval = P, quadrature_points
-        B = [unit.basis(tq, d) for d in range(3)]
-        self._B_stack = np.concatenate(B, axis=0)                  # (3P, K): q, q', q''
+        B = [unit.sparse_basis(tq, d).tocoo() for d in range(3)]
         support = unit.degree + 1
         # Quadrature points come interval by interval; each interval's support starts at
-        # `first` (its degree + 1 non-zero basis functions).
-        first = np.array([np.flatnonzero(np.abs(B[0][i]) + np.abs(B[2][i]) > 0)[0]
-                          for i in range(0, P, quadrature_points)])
-        first = np.minimum(first, control_points - support)
-        Bl = np.stack([np.stack([B[d][i, f:f + support] for d in range(3)])
-                       for i, f in zip(range(P), np.repeat(first, quadrature_points))])
+        # `first` (its degree + 1 non-zero basis functions). Only those are evaluated: the
+        # basis is local (sparse), never a dense points x control points matrix.
+        start = np.full(P, control_points)
+        for b in B[0], B[2]:
+            nz = b.data != 0
+            np.minimum.at(start, b.row[nz], b.col[nz])
+        first = np.minimum(start[::quadrature_points], control_points - support)
+        self._point_first = np.repeat(first, quadrature_points)
+        Bl = np.zeros((P, 3, support))
+        for d, b in enumerate(B):
+            local = b.col - self._point_first[b.row]
+            inside = (local >= 0) & (local < support)
+            assert np.all(b.data[~inside] == 0), 'a basis function outside its support'
+            Bl[b.row[inside], d, local[inside]] = b.data[inside]
         self._Bl = Bl                                               # (P, 3, S)
+        self._support_index = self._point_first[:, None] + np.arange(support)   # (P, S)
         ends = np.vstack([unit.basis(0.0, 0), unit.basis(0.0, 1),
                           unit.basis(1.0, 0), unit.basis(1.0, 1)])
         self._fixed = np.array([0, 1, control_points - 2, control_points - 1])
@@ -332,31 +352,33 @@ class DirectNewton:
             calls = self._maps[starts] = (
                 hessians, BufferedCall(value.map(count)),
                 ((self._band_block[None] * starts + st) * n2 + self._band_jl[None]).ravel(),
-                (self._band_dst[None] + size * st).ravel())
+                (self._band_dst[None] + size * st).ravel(),
+                ((self._support_index[None, :, :, None] + self.count * st[:, :, None, None])
+                 * self.n + np.arange(self.n)).ravel())
         return calls
 
     def _scaled(self, T: float):
         """Phi with the weights and time scales of duration T: w_i T s_a s_b, s_a = T^-a for
-        (q, q', q''); and the gradient's (3P, K) basis, likewise scaled."""
+        (q, q', q''); and the local basis likewise scaled for the gradient, w_i T s_a Bl."""
         if T not in self._scaled_cache:
             if len(self._scaled_cache) > 8:
                 self._scaled_cache.clear()
-            P, Q = self._P, self._per_interval
+            Q = self._per_interval
             scale = np.array([1.0, 1.0 / T, 1.0 / T ** 2])
             w = (self.w_unit * T).reshape(self._intervals, Q)
             factor = w[:, :, None, None] * scale[None, None, :, None] * scale[None, None, None, :]
             Phi = self._Phi * factor.reshape(self._intervals, 1, 9 * Q)
-            Bg = self._B_stack * np.repeat(scale, P)[:, None] * np.tile(self.w_unit * T, 3)[:, None]
-            self._scaled_cache[T] = (Phi, np.ascontiguousarray(Bg.T))
+            Bg = self._Bl * (self.w_unit * T)[:, None, None] * scale[None, :, None]
+            self._scaled_cache[T] = (Phi, np.ascontiguousarray(Bg.transpose(0, 2, 1)))
         return self._scaled_cache[T]
 
     def _qva(self, C, T):
         """q, q', q'' at the quadrature points of control points C (S, K, n): (S P, n) each,
-        iterate after iterate."""
-        P, n = self._P, self.n
-        qva = np.matmul(self._B_stack, C)                          # (S, 3P, n)
-        return (qva[:, :P].reshape(-1, n), qva[:, P:2 * P].reshape(-1, n) / T,
-                qva[:, 2 * P:].reshape(-1, n) / T ** 2)
+        iterate after iterate (each point from its degree + 1 control points)."""
+        n = self.n
+        qva = np.matmul(self._Bl, C[:, self._support_index])      # (S, P, 3, n)
+        return (qva[:, :, 0].reshape(-1, n), qva[:, :, 1].reshape(-1, n) / T,
+                qva[:, :, 2].reshape(-1, n) / T ** 2)
 
     def _costs(self, C, T, s, mu) -> np.ndarray:
         """The cost of every iterate of C (S, K, n)."""
@@ -374,7 +396,7 @@ class DirectNewton:
         starts, (K, n) = len(C), C.shape[1:]
         P, Q, I = self._P, self._per_interval, self._intervals
         q, v, a = self._qva(C, T)
-        hessians, _, src, dst = self._calls(starts)
+        hessians, _, src, dst, grad_dst = self._calls(starts)
         # Raw buffers: per point L_i, g_i over (derivative, joint), H_i column-major.
         L, g, H = hessians.raw(q.T, v.T, a.T, s, mu)
         Phi, Bg = self._scaled(T)
@@ -384,11 +406,13 @@ class DirectNewton:
         local = np.matmul(Phi, Hr)                                  # (I, S^2, starts n^2)
         band = np.bincount(dst, weights=local.reshape(-1)[src],
                            minlength=starts * self._band_shape[0] * self._band_shape[1])
-        # Gradient: (K, 3P) @ (3P, starts n), g ordered (derivative, point).
-        gs = g.reshape(starts, P, 3, n).transpose(2, 1, 0, 3).reshape(3 * P, starts * n)
-        grad = (Bg @ gs).reshape(K, starts, n).transpose(1, 0, 2)
+        # Gradient: per point its (S, 3) scaled basis times g_i (3, n), added into the
+        # point's degree + 1 control points.
+        local_grad = np.matmul(Bg, g.reshape(starts, P, 3, n))     # (starts, P, S, n)
+        grad = np.bincount(grad_dst, weights=local_grad.reshape(-1),
+                           minlength=starts * K * n).reshape(starts, K, n)
         J = T * (L.reshape(starts, P) @ self.w_unit)
-        return J, np.ascontiguousarray(grad), band.reshape((starts,) + self._band_shape)
+        return J, grad, band.reshape((starts,) + self._band_shape)
 
     def _derivatives(self, C, T, s, mu):
         """Cost, gradient in all control points (K, n), and the Hessian in the free control

@@ -147,3 +147,22 @@ def test_bspline_fit_is_the_least_squares_fit(K, T, rng):
     np.testing.assert_allclose(spline.fit(tt, q), dense, atol=1e-10 * np.abs(dense).max())
     C = rng.normal(size=(K, 3))
     np.testing.assert_allclose(spline.fit(tt, spline.basis(tt) @ C), C, atol=1e-9)
+
+
+def test_a_long_motion_s_direct_method_stays_small(two_link):
+    """1200 control points (a 600 s motion's exploration): the local basis keeps the solver's
+    memory linear in the control points. The dense basis alone was 3 x 4780 x 1200 doubles
+    (138 MB), and a 600 s plan peaked at 4.8 GB RSS."""
+    import tracemalloc
+    system = OptimalControlSystem(two_link)
+    C = np.random.default_rng(0).normal(size=(1200, 2))
+    tracemalloc.start()
+    try:
+        newton = DirectNewton(system, 1200)
+        J, G, band = newton._derivatives(C, 600.0, 1.0, 0.0)
+        BSpline(1200, 600.0).sparse_basis(np.linspace(0, 600, 4800), 2) @ C
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 80e6, peak
+    assert np.isfinite(J) and G.shape == (1200, 2) and band.shape == (12, 2392)
