@@ -234,10 +234,12 @@ class DirectNewton:
     through the penalty :math:`\mu B(q)` only (no bounds). Gradient and exact Hessian are
     assembled from one small SX function per quadrature point (value, gradient and Hessian of
     the running cost in :math:`(q, \dot q, \ddot q)`), using the B-spline basis' local support:
-    on each knot interval the same degree + 1 basis functions are non-zero, so every interval
-    adds one dense block to a banded Hessian, which is assembled directly in LAPACK's band
-    storage. Building costs milliseconds where an SX-expanded IPOPT problem with 60 control
-    points takes seconds.
+    on each knot interval the same degree + 1 basis functions are non-zero, so each point is
+    evaluated from those control points only, and every interval adds one dense block (one
+    matrix product of its basis products and its points' Hessians) to a banded Hessian, which
+    is assembled directly in LAPACK's band storage. Nothing grows faster than the number of
+    control points. Building costs milliseconds where an SX-expanded IPOPT problem with 60
+    control points takes seconds. :meth:`solve_many` runs several starts in lockstep.
 
     Each step solves :math:`(H + \lambda s I)\delta = -g` (:math:`s` the largest Hessian entry)
     by banded Cholesky, with the Levenberg-Marquardt :math:`\lambda` raised until the matrix is
@@ -336,8 +338,11 @@ class DirectNewton:
         return starts * points * (3 * n) ** 2 * n >= cls.PARALLEL_WORK
 
     def _calls(self, starts: int):
-        """(Hessians, values): the per-point functions mapped over ``starts`` iterates' points
-        (built on first use: a multi-start solve's batch shrinks as its starts finish)."""
+        """For ``starts`` iterates at once (built on first use: a multi-start solve's batch
+        shrinks as its starts finish): the per-point Hessians and values mapped over all their
+        points, and the index arrays of the band and gradient assembly (where each entry of the
+        interval products goes in the band storage, and each point's gradient among the
+        control points)."""
         calls = self._maps.get(starts)
         if calls is None:
             point, value = self._functions

@@ -105,11 +105,11 @@ class PlannerSettings:
             [rad or m].
         time_limit: wall-clock limit of one plan [s].
         compile: 'sync' (before the first plan, a quick build: large functions at -O0, a few
-            seconds; the optimised -O2 -march=native build then runs at the lowest CPU priority and is
-            installed between plans; both cached on disk), 'background' (the first plans run
-            interpreted while the quick build compiles: better for small models only; the
-            6-joint UR5's first global plan took 39 s this way, against 9-10 s with 'sync') or
-            'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'sync'.
+            seconds; the optimised -O2 -march=native build then runs at the lowest CPU
+            priority and is installed between plans; both cached on disk), 'background' (the
+            first plans run interpreted while the quick build compiles: better for small
+            models only; the 6-joint UR5's first global plan took 39 s this way, against
+            9-10 s with 'sync') or 'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'sync'.
         samples: samples of the returned trajectory.
         max_duration: longest duration accepted [s].
         threads: threads a plan's large CasADi maps are split over where the work pays
