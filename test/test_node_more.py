@@ -111,21 +111,25 @@ def test_action_cancel_stops_the_solver_quickly(node, ros):
 
 def test_a_second_request_during_a_plan_waits_and_is_answered(node):
     client = node['client']
-    slow = client.call_async(_slow_request())
+    order = []
+    slow = client.call_async(_long_request())  # about 4 s: still planning when the others come
+    slow.add_done_callback(lambda f: order.append('slow'))
     time.sleep(0.3)
     other_goal = [2.0, -2.0]
     t0 = time.monotonic()
     fast = client.call_async(request(goal=JointState(name=NAMES, position=other_goal)))
+    fast.add_done_callback(lambda f: order.append('fast'))
     # The node keeps serving meanwhile: a third, invalid request is queued, not lost.
     bad = client.call_async(request(duration=-1.0))
     assert wait_for(lambda: slow.done() and fast.done() and bad.done(), 120)
     node['plans'] += 3
+    assert order == ['slow', 'fast']  # the second waited for the first
     assert slow.result().success, slow.result().message
     assert fast.result().success
     np.testing.assert_allclose(fast.result().trajectory.points[-1].positions, other_goal,
                                atol=1e-8)
     np.testing.assert_allclose(slow.result().trajectory.points[-1].positions, QT, atol=1e-8)
-    assert abs(slow.result().duration - 60.0) < 1e-9 and fast.result().duration == 2.0
+    assert abs(slow.result().duration - 300.0) < 1e-9 and fast.result().duration == 2.0
     assert bad.result().error_code == E.INVALID_REQUEST
     del t0
 
