@@ -59,6 +59,10 @@ class BSpline:
         ``splder`` does to coefficients); at t = T it gives the left limit.
         """
         t = np.atleast_1d(np.asarray(t, dtype=float))
+        key = (d, t.tobytes())
+        cached = self._cache.get(key)
+        if cached is not None:  # the same times recur: quadrature points, node times
+            return cached
         k, knots = self.degree, self.knots
         M = scipy.sparse.identity(self.count, format='csr')
         for j in range(d):
@@ -67,7 +71,10 @@ class BSpline:
             M = scipy.sparse.diags([-w, w], [0, 1], shape=(m - 1, m), format='csr') @ M
         inner = knots[d:len(knots) - d]
         x = np.clip(t, inner[k - d], inner[-(k - d) - 1])
-        return (scipy.interpolate.BSpline.design_matrix(x, inner, k - d) @ M).tocsr()
+        B = (scipy.interpolate.BSpline.design_matrix(x, inner, k - d) @ M).tocsr()
+        if len(self._cache) < 64:
+            self._cache[key] = B
+        return B
 
     def quadrature(self, points: int = 4):
         """Gauss-Legendre nodes and weights on every non-empty knot interval."""
@@ -284,15 +291,17 @@ class DirectNewton:
             nz = b.data != 0
             np.minimum.at(start, b.row[nz], b.col[nz])
         first = np.minimum(start[::quadrature_points], control_points - support)
-        self._point_first = np.repeat(first, quadrature_points)
+        point_first = np.repeat(first, quadrature_points)
         Bl = np.zeros((P, 3, support))
         for d, b in enumerate(B):
-            local = b.col - self._point_first[b.row]
+            local = b.col - point_first[b.row]
             inside = (local >= 0) & (local < support)
             assert np.all(b.data[~inside] == 0), 'a basis function outside its support'
             Bl[b.row[inside], d, local[inside]] = b.data[inside]
         self._Bl = Bl                                               # (P, 3, S)
-        self._support_index = self._point_first[:, None] + np.arange(support)   # (P, S)
+        # (3P, K), sparse: q, q', q'' at the points are one sparse product with the control
+        # points of all starts side by side (one call, where per-point products were many).
+        self._B_stack = scipy.sparse.vstack(B).tocsr()
         ends = np.vstack([unit.basis(0.0, 0), unit.basis(0.0, 1),
                           unit.basis(1.0, 0), unit.basis(1.0, 1)])
         self._fixed = np.array([0, 1, control_points - 2, control_points - 1])
@@ -357,14 +366,12 @@ class DirectNewton:
             calls = self._maps[starts] = (
                 hessians, BufferedCall(value.map(count)),
                 ((self._band_block[None] * starts + st) * n2 + self._band_jl[None]).ravel(),
-                (self._band_dst[None] + size * st).ravel(),
-                ((self._support_index[None, :, :, None] + self.count * st[:, :, None, None])
-                 * self.n + np.arange(self.n)).ravel())
+                (self._band_dst[None] + size * st).ravel())
         return calls
 
     def _scaled(self, T: float):
         """Phi with the weights and time scales of duration T: w_i T s_a s_b, s_a = T^-a for
-        (q, q', q''); and the local basis likewise scaled for the gradient, w_i T s_a Bl."""
+        (q, q', q''); and the gradient's (K, 3P) basis, likewise scaled (sparse)."""
         if T not in self._scaled_cache:
             if len(self._scaled_cache) > 8:
                 self._scaled_cache.clear()
@@ -373,17 +380,20 @@ class DirectNewton:
             w = (self.w_unit * T).reshape(self._intervals, Q)
             factor = w[:, :, None, None] * scale[None, None, :, None] * scale[None, None, None, :]
             Phi = self._Phi * factor.reshape(self._intervals, 1, 9 * Q)
-            Bg = self._Bl * (self.w_unit * T)[:, None, None] * scale[None, :, None]
-            self._scaled_cache[T] = (Phi, np.ascontiguousarray(Bg.transpose(0, 2, 1)))
+            weights = np.repeat(scale, self._P) * np.tile(self.w_unit * T, 3)
+            Bg = (self._B_stack.T @ scipy.sparse.diags(weights)).tocsr()   # (K, 3P)
+            self._scaled_cache[T] = (Phi, Bg)
         return self._scaled_cache[T]
 
     def _qva(self, C, T):
         """q, q', q'' at the quadrature points of control points C (S, K, n): (S P, n) each,
-        iterate after iterate (each point from its degree + 1 control points)."""
-        n = self.n
-        qva = np.matmul(self._Bl, C[:, self._support_index])      # (S, P, 3, n)
-        return (qva[:, :, 0].reshape(-1, n), qva[:, :, 1].reshape(-1, n) / T,
-                qva[:, :, 2].reshape(-1, n) / T ** 2)
+        iterate after iterate."""
+        starts, K, n = C.shape
+        P = self._P
+        qva = (self._B_stack @ C.transpose(1, 0, 2).reshape(K, starts * n)).reshape(
+            3, P, starts, n).transpose(0, 2, 1, 3)                  # (3, S, P, n)
+        return (qva[0].reshape(-1, n), qva[1].reshape(-1, n) / T,
+                qva[2].reshape(-1, n) / T ** 2)
 
     def _costs(self, C, T, s, mu) -> np.ndarray:
         """The cost of every iterate of C (S, K, n)."""
@@ -401,7 +411,7 @@ class DirectNewton:
         starts, (K, n) = len(C), C.shape[1:]
         P, Q, I = self._P, self._per_interval, self._intervals
         q, v, a = self._qva(C, T)
-        hessians, _, src, dst, grad_dst = self._calls(starts)
+        hessians, _, src, dst = self._calls(starts)
         # Raw buffers: per point L_i, g_i over (derivative, joint), H_i column-major.
         L, g, H = hessians.raw(q.T, v.T, a.T, s, mu)
         Phi, Bg = self._scaled(T)
@@ -411,11 +421,9 @@ class DirectNewton:
         local = np.matmul(Phi, Hr)                                  # (I, S^2, starts n^2)
         band = np.bincount(dst, weights=local.reshape(-1)[src],
                            minlength=starts * self._band_shape[0] * self._band_shape[1])
-        # Gradient: per point its (S, 3) scaled basis times g_i (3, n), added into the
-        # point's degree + 1 control points.
-        local_grad = np.matmul(Bg, g.reshape(starts, P, 3, n))     # (starts, P, S, n)
-        grad = np.bincount(grad_dst, weights=local_grad.reshape(-1),
-                           minlength=starts * K * n).reshape(starts, K, n)
+        # Gradient: (K, 3P) @ (3P, starts n), g ordered (derivative, point).
+        gs = g.reshape(starts, P, 3, n).transpose(2, 1, 0, 3).reshape(3 * P, starts * n)
+        grad = np.ascontiguousarray((Bg @ gs).reshape(K, starts, n).transpose(1, 0, 2))
         J = T * (L.reshape(starts, P) @ self.w_unit)
         return J, grad, band.reshape((starts,) + self._band_shape)
 
