@@ -303,6 +303,7 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
             message = 'non-finite residual at the initial guess'
             break
         rows, cols, vals = shooting_jacobian(Phi, n)
+        J = None  # as a sparse matrix, built only for the fallbacks
         try:
             dx = solve_banded(rows, cols, vals, -r, lower, upper)
         except (np.linalg.LinAlgError, ValueError):
@@ -328,7 +329,8 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
             # Far from a solution the Newton direction may not decrease ||r||: take
             # Levenberg-Marquardt steps (J'J + lam diag(J'J)) dx = -J'r instead, which do for
             # a large enough lam (a scaled gradient step), and retry Newton next iteration.
-            J = scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(nu, nu))
+            if J is None:
+                J = scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(nu, nu))
             JtJ = (J.T @ J).tocsc()
             g = J.T @ r
             diag = JtJ.diagonal()
