@@ -286,15 +286,11 @@ _pool = None
 _pool_workers = 0
 
 
-def _evaluation_pool(workers: int) -> ThreadPoolExecutor:
-    """The process's threads for :class:`ParallelMap` (at least ``workers``). A pool too small
-    for a new request is replaced, and shut down once its queued evaluations are done
-    (ParallelMap submits through :func:`_submit`, so none keeps the old one)."""
-    with _pool_lock:
-        return _pool_locked(workers)
-
-
 def _pool_locked(workers: int) -> ThreadPoolExecutor:
+    """The process's threads for :class:`ParallelMap` (at least ``workers``; the caller holds
+    ``_pool_lock``). A pool too small for a new request is replaced, and shut down once its
+    queued evaluations are done (ParallelMap submits through :func:`_submit`, so none keeps
+    the old one)."""
     global _pool, _pool_workers
     if _pool is None or _pool_workers < workers:
         old = _pool

@@ -103,11 +103,11 @@ def test_a_larger_split_replaces_the_pool_and_the_smaller_one_still_works():
     plain = np.array(f.map(12)(X))
     two = codegen.ParallelMap(f, 12, 2)
     np.testing.assert_allclose(two(X)[0], plain, atol=1e-15)
-    before = codegen._evaluation_pool(1)
+    before = codegen._pool
     workers = before._max_workers
     more = codegen.ParallelMap(f, 12, workers + 2)
     np.testing.assert_allclose(more(X)[0], plain, atol=1e-15)
-    after = codegen._evaluation_pool(1)
+    after = codegen._pool
     assert after is not before and after._max_workers >= workers + 1
     np.testing.assert_allclose(two(X)[0], plain, atol=1e-15)  # on the new pool
     assert before._shutdown
