@@ -298,7 +298,6 @@ class DirectNewton:
             inside = (local >= 0) & (local < support)
             assert np.all(b.data[~inside] == 0), 'a basis function outside its support'
             Bl[b.row[inside], d, local[inside]] = b.data[inside]
-        self._Bl = Bl                                               # (P, 3, S)
         # (3P, K), sparse: q, q', q'' at the points are one sparse product with the control
         # points of all starts side by side (one call, where per-point products were many).
         self._B_stack = scipy.sparse.vstack(B).tocsr()
@@ -338,26 +337,21 @@ class DirectNewton:
         self._maps = {}
         self._scaled_cache = {}
 
-    @classmethod
-    def parallel_worthwhile(cls, control_points: int, n: int, quadrature_points: int = 4,
-                            starts: int = 1) -> bool:
-        """Whether one evaluation of the per-point Hessians of ``starts`` iterates of a solver
-        with these sizes is work enough for two threads."""
-        points = len(BSpline(control_points, 1.0).quadrature(quadrature_points)[0])
-        return starts * points * (3 * n) ** 2 * n >= cls.PARALLEL_WORK
+    def parallel_worthwhile(self, starts: int = 1) -> bool:
+        """Whether one evaluation of the per-point Hessians of ``starts`` iterates is work
+        enough for two threads."""
+        return starts * self._P * (3 * self.n) ** 2 * self.n >= self.PARALLEL_WORK
 
     def _calls(self, starts: int):
         """For ``starts`` iterates at once (built on first use: a multi-start solve's batch
         shrinks as its starts finish): the per-point Hessians and values mapped over all their
-        points, and the index arrays of the band and gradient assembly (where each entry of the
-        interval products goes in the band storage, and each point's gradient among the
-        control points)."""
+        points, and the index arrays of the band assembly (which entries of the interval
+        products go where in the band storage)."""
         calls = self._maps.get(starts)
         if calls is None:
             point, value = self._functions
             count = starts * self._P
-            if self._threads > 1 and self.parallel_worthwhile(self.count, self.n,
-                                                                self._per_interval, starts):
+            if self._threads > 1 and self.parallel_worthwhile(starts):
                 hessians = ParallelMap(point, count, self._threads)
             else:
                 hessians = BufferedCall(point.map(count))
@@ -550,7 +544,7 @@ class DirectNewton:
                 i = active[r]
                 status[i] = 'Solve_Succeeded' if steps[r][1] <= 1e-6 * max(1.0, abs(J[r])) \
                     else 'no descent direction'
-            following, converged_step = [], []
+            following, converged = [], []
             for r in sorted(accepted):
                 i = active[r]
                 Cn, Jn, d = accepted[r]
@@ -563,17 +557,15 @@ class DirectNewton:
                     if near:
                         status[i], duplicate_of[i] = 'Known_Optimum', near[0]
                         continue
-                following.append(i)
-                converged_step.append(abs(J[r] - Jn) <= cost_tol * max(1.0, abs(J[r])))
+                # A step that changes the cost by less than cost_tol ends the solve (marked
+                # after this loop: the other starts' look for known optima does not see it).
+                (converged if abs(J[r] - Jn) <= cost_tol * max(1.0, abs(J[r]))
+                 else following).append(i)
+            for i in converged:
+                status[i] = 'Solve_Succeeded'
             active = following
             if active:
                 J, G, band = self._derivatives_many(C[active], T, s, mu)
-            for i, done in zip(list(active), converged_step):
-                if done:
-                    status[i] = 'Solve_Succeeded'
-            keep = [r for r, i in enumerate(active) if status[i] != 'Solve_Succeeded']
-            active = [active[r] for r in keep]
-            J, G, band = J[keep], G[keep], band[keep]
         efforts = self._costs(C, T, s, 0.0)
         return [DirectSolution(spline=spline, control_points=C[i], cost=float(efforts[i]),
                                success=status[i] == 'Solve_Succeeded', status=status[i],
