@@ -154,7 +154,7 @@ def main(argv=None):
             planner.problem('torque').wait_compiled(optimised=True)
             row = dict(problem=name, n=model.n, build=build, first_plan_cold=cold,
                        build_cached=build_cached)
-            # The same global search on one thread (crocoddyl runs on one).
+            # The same global search on one thread (crocoddyl is timed on one as well).
             single = Planner(model, PlannerSettings(compile='sync', threads=1))
             single.problem('torque').wait_compiled(optimised=True)
             timed = interleaved([lambda: _plan(planner, req, 'local'),

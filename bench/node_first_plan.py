@@ -4,14 +4,13 @@ building and compiling included, under 10 s; the next start under 1 s).
 
 The request is the 6-joint benchmark motion of ``bench_solvers.py`` (no joint friction). Each run
 starts the node twice on the same, initially empty, cache folder: a cold start (code generation and
-the quick -O0 build) and a cached one.
+the quick build, large functions at -O0) and a cached one.
 
     .venv/bin/python bench/node_first_plan.py [--runs 2]
 """
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import shutil
 import sys
@@ -21,10 +20,12 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(HERE), 'test'))
 
+from bench_solvers import problems  # noqa: E402  (this folder is on the path)
+
 JOINTS = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint', 'wrist_1_joint',
           'wrist_2_joint', 'wrist_3_joint']
-Q0 = [0.1, 0.1, math.pi / 2, 0.1, 0.1, 0.1]
-QT = [math.pi / 2, -1.0, 1.0, -0.5, 0.8, 0.3]
+# The 6-joint benchmark motion.
+_, _, Q0, QT, _ = next(p for p in problems() if p[0] == 'UR5 6 joints')
 
 
 def start_and_plan(ros, folder, label):
