@@ -99,38 +99,60 @@ def compile_functions(functions: Dict[str, ca.Function], folder: str | None = No
     """
     folder = folder or cache_dir()
     key = library_key(functions, tuple(flags) + (('quick',) if quick else ()))
-    lib = os.path.join(folder, f'rp_{key}.so')
-    if not os.path.isfile(lib):
-        if shutil.which(compiler) is None:
-            raise CompileError(f'no C compiler {compiler!r} on the PATH')
-        os.makedirs(folder, exist_ok=True)
-        _remove_stale_builds(folder)
-        with tempfile.TemporaryDirectory(dir=folder, prefix=BUILD_PREFIX) as tmp:
-            src = os.path.join(tmp, f'rp_{key}.c')
-            gen = ca.CodeGenerator(os.path.basename(src), {'with_header': False})
-            for f in functions.values():
-                gen.add(f)
-            gen.generate(tmp + os.sep)
-            build_flags = list(flags)
-            if quick and os.path.getsize(src) > LARGE_SOURCE:
-                build_flags = ['-O0' if f.startswith('-O') else f for f in build_flags]
-            out = os.path.join(tmp, f'rp_{key}.so')
-            # The optimised build runs while plans are served with the quick one: at the lowest
-            # CPU priority, so that it takes idle cores and not the planner's.
-            proc = subprocess.Popen([compiler, *build_flags, src, '-o', out, '-lm'],
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    preexec_fn=None if quick else _lowest_priority,
-                                    start_new_session=True)  # its own group: see _stop_builds
-            _RUNNING[proc] = tmp
-            try:
-                _, stderr = proc.communicate()
-            finally:
-                _RUNNING.pop(proc, None)
-            if proc.returncode != 0:
-                raise CompileError(f'{compiler} failed: {stderr[-2000:]}')
-            os.replace(out, lib)  # atomic: concurrent builders never see a partial file
-        _log.info('compiled %s', lib)
+
+    def write_source(src):
+        gen = ca.CodeGenerator(os.path.basename(src), {'with_header': False})
+        for f in functions.values():
+            gen.add(f)
+        gen.generate(os.path.dirname(src) + os.sep)
+        return os.path.getsize(src) > LARGE_SOURCE
+
+    lib = build_library(f'rp_{key}', write_source, folder, flags, compiler, quick)
     return {name: ca.external(f.name(), lib) for name, f in functions.items()}
+
+
+def build_library(name: str, write_source, folder: str, flags, compiler: str = 'gcc',
+                  quick: bool = True) -> str:
+    """The path of the shared library ``name``.so in ``folder``, built if it is not there.
+
+    ``write_source(path)`` writes the C source to ``path`` and returns whether it is large
+    (``quick`` builds of large sources are at -O0). The build runs in a temporary folder and
+    the library is moved into place atomically, so concurrent builders never see a partial
+    file; optimised (not ``quick``) builds run at the lowest CPU priority.
+
+    Raises:
+        CompileError: no compiler, or it failed.
+    """
+    lib = os.path.join(folder, f'{name}.so')
+    if os.path.isfile(lib):
+        return lib
+    if shutil.which(compiler) is None:
+        raise CompileError(f'no C compiler {compiler!r} on the PATH')
+    os.makedirs(folder, exist_ok=True)
+    _remove_stale_builds(folder)
+    with tempfile.TemporaryDirectory(dir=folder, prefix=BUILD_PREFIX) as tmp:
+        src = os.path.join(tmp, f'{name}.c')
+        large = write_source(src)
+        build_flags = list(flags)
+        if quick and large:
+            build_flags = ['-O0' if f.startswith('-O') else f for f in build_flags]
+        out = os.path.join(tmp, f'{name}.so')
+        # The optimised build runs while plans are served with the quick one: at the lowest
+        # CPU priority, so that it takes idle cores and not the planner's.
+        proc = subprocess.Popen([compiler, *build_flags, src, '-o', out, '-lm'],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=None if quick else _lowest_priority,
+                                start_new_session=True)  # its own group: see _stop_builds
+        _RUNNING[proc] = tmp
+        try:
+            _, stderr = proc.communicate()
+        finally:
+            _RUNNING.pop(proc, None)
+        if proc.returncode != 0:
+            raise CompileError(f'{compiler} failed: {stderr[-2000:]}')
+        os.replace(out, lib)  # atomic: concurrent builders never see a partial file
+    _log.info('compiled %s', lib)
+    return lib
 
 
 # Compiler processes in flight and their build folders. A short-lived program (the command line,

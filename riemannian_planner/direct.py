@@ -23,6 +23,7 @@ import scipy.sparse
 
 from .banded import cholesky_banded_solve
 from .codegen import BufferedCall, ParallelMap
+from .vectorised import VectorFunction
 from .pmp import OptimalControlSystem
 
 __all__ = ['BSpline', 'DirectSolution', 'DirectSolver', 'DirectNewton',
@@ -110,6 +111,10 @@ class DirectSolution:
         """(q, v, a, jerk) at the times t, each shape (len(t), n)."""
         C = self.control_points
         return tuple(self.spline.sparse_basis(t, d) @ C for d in range(4))
+
+    def positions(self, t):
+        """q at the times t, shape (len(t), n)."""
+        return self.spline.sparse_basis(t, 0) @ self.control_points
 
 
 class _StopCallback(ca.Callback):
@@ -336,6 +341,18 @@ class DirectNewton:
         self._threads = threads
         self._maps = {}
         self._scaled_cache = {}
+        self._splines = {}
+
+    def spline(self, duration: float) -> BSpline:
+        """The B-spline of this solver on [0, duration], one per duration (its basis matrices
+        at the times a plan asks for recur from plan to plan)."""
+        T = float(duration)
+        spline = self._splines.get(T)
+        if spline is None:
+            if len(self._splines) > 8:
+                self._splines.clear()
+            spline = self._splines[T] = BSpline(self.count, T)
+        return spline
 
     def parallel_worthwhile(self, starts: int = 1) -> bool:
         """Whether one evaluation of the per-point Hessians of ``starts`` iterates is work
@@ -351,14 +368,18 @@ class DirectNewton:
         if calls is None:
             point, value = self._functions
             count = starts * self._P
-            if self._threads > 1 and self.parallel_worthwhile(starts):
-                hessians = ParallelMap(point, count, self._threads)
+            split = self._threads > 1 and self.parallel_worthwhile(starts)
+            if isinstance(point, VectorFunction):
+                hessians = point.map(count, self._threads if split else 1)
+                values = value.map(count)
             else:
-                hessians = BufferedCall(point.map(count))
+                hessians = ParallelMap(point, count, self._threads) if split \
+                    else BufferedCall(point.map(count))
+                values = BufferedCall(value.map(count))
             n2, size = self.n ** 2, self._band_shape[0] * self._band_shape[1]
             st = np.arange(starts)[:, None]
             calls = self._maps[starts] = (
-                hessians, BufferedCall(value.map(count)),
+                hessians, values,
                 ((self._band_block[None] * starts + st) * n2 + self._band_jl[None]).ravel(),
                 (self._band_dst[None] + size * st).ravel())
         return calls
@@ -462,7 +483,7 @@ class DirectNewton:
         (``duplicate_of`` is then ``len(known)`` + that start's index).
         """
         n, K, T = self.n, self.count, float(duration)
-        spline = BSpline(K, T)
+        spline = self.spline(T)
         R = np.vstack([start[:n], T * start[n:], goal[:n], T * goal[n:]])
         free, bw = self._free, self._bandwidth
         count = len(guesses)

@@ -36,6 +36,7 @@ import numpy as np
 import threadpoolctl
 
 from .codegen import CompileError, compile_groups, is_large
+from .vectorised import compile_vectorised
 from .direct import BSpline, DirectNewton, cubic_interpolation, direct_point_functions
 from .exceptions import Cancelled, InvalidRequest, NotWithinLimits, SolverFailed, TimedOut
 from .model import RobotModel
@@ -247,7 +248,7 @@ class _Problem:
         self.substeps = settings.substeps
         q = ca.SX.sym('q', model.n)
         self.system_drag = ca.Function('drag', [q], [self.system.drag(q)])
-        self.point_functions = direct_point_functions(self.system)
+        self.point_functions = self._sx_point_functions = direct_point_functions(self.system)
         self._direct = {}
         self.coarse_points = settings.control_points
         self.fine_points = settings.refine_control_points
@@ -295,13 +296,21 @@ class _Problem:
             self.compile_error = str(exc)
             _log.warning('keeping interpreted functions: %s', exc)
             return
-        if optimise_later and any(is_large(g) for g in groups):
+        if optimise_later:
             def optimise():
+                ready = dict(self._ready)
                 try:
-                    self._ready = compile_groups(groups, quick=False)
-                    self.optimised = True
+                    if any(is_large(g) for g in groups):
+                        ready.update(compile_groups(groups, quick=False))
                 except (CompileError, OSError, RuntimeError) as exc:
                     _log.warning('keeping the quick build: %s', exc)
+                try:
+                    point, value = self._sx_point_functions
+                    ready.update(compile_vectorised({'point': point, 'value': value}))
+                except (ValueError, CompileError, OSError, RuntimeError) as exc:
+                    _log.warning('keeping CasADi\'s code for the direct method: %s', exc)
+                self._ready = ready
+                self.optimised = True
             # Started after the first plan (start_optimiser): a minute of gcc beside the
             # first plan slowed it by up to 40 % on two cores, even at the lowest priority.
             self._optimiser = threading.Thread(target=optimise, daemon=True,
@@ -786,7 +795,7 @@ class _Context:
             fine = self.prob.direct(points)
             tt = np.linspace(0.0, self.T, 4 * points)
             d = fine.solve(self.start, self.goal, self.T,
-                           guess=BSpline(points, self.T).fit(tt, path(tt)), s=1.0, mu=mu,
+                           guess=fine.spline(self.T).fit(tt, path(tt)), s=1.0, mu=mu,
                            should_stop=self.stop, cost_tol=self.DIRECT_COST_TOL)
             self.state['iterations'] += d.iterations
             if d.success:
@@ -801,7 +810,7 @@ class _Context:
             cand = self.candidate(name, self.newton(guess_z, 1.0, mu, name, seeded=True))
             if cand.solution.converged or not d.success:
                 break
-            path = (lambda t, d=d: d.motion(t)[0])
+            path = d.positions
         return (self.enforce_limits(cand) if cand is not None else None), best_direct
 
     def initial_paths(self):
@@ -823,7 +832,9 @@ class _Context:
             d = rng.uniform(-np.pi / 2, np.pi / 2, n)
             paths.append((f'random bump {len(paths)}', base + bump * d))
         paths = paths[:max(self.planner.settings.starts, 1)]
-        return [(name, spline.fit(tt, path)) for name, path in paths]
+        # One least-squares fit of all the paths side by side.
+        fitted = spline.fit(tt, np.hstack([path for _, path in paths]))
+        return [(name, fitted[:, i * n:(i + 1) * n]) for i, (name, _) in enumerate(paths)]
 
     # The direct solves stop once a step changes the cost by less than this (relative): their
     # optima only seed the indirect solver, which converges to its own tolerance. 1e-14 took
@@ -873,7 +884,7 @@ class _Context:
             if any(c.certified and c.within_limits and c.cost <= d.cost * (1 - 1e-3)
                    for c in found):
                 break
-            cand, reached = self.refine(lambda t, d=d: d.motion(t)[0], f'direct[{name}]+newton',
+            cand, reached = self.refine(d.positions, f'direct[{name}]+newton',
                                         mu, fallback=d)
             best_direct = _lowest(best_direct, reached)
             if cand is not None:
@@ -903,9 +914,3 @@ class _Context:
             L = self.prob.system.motion_cost.map(len(tq))(q.T, v.T, a.T, 1.0)[0]
             self._interpolation_cost = float(np.array(L).ravel() @ wq)
         return self._interpolation_cost
-        spline = BSpline(6, self.T, degree=3)
-        tq, wq = spline.quadrature(points)
-        q, v, a, _ = cubic_interpolation(self.start, self.goal, self.T, tq)
-        L = self.prob.system.motion_cost.map(len(tq))(q.T, v.T, a.T, 1.0)[0]
-        self._interpolation_cost = (points, float(np.array(L).ravel() @ wq))
-        return self._interpolation_cost[1]

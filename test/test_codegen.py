@@ -7,6 +7,7 @@ import pytest
 
 from riemannian_planner.codegen import compile_functions
 from riemannian_planner.planner import Planner, PlannerSettings, PlanRequest
+from riemannian_planner.vectorised import VectorFunction
 
 from conftest import PAPER_TWO_LINK
 
@@ -24,6 +25,13 @@ def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
     assert prob.kernels.segment(4, True).class_name() == 'External'
     assert prob.kernels.field_jac.class_name() == 'External'
     first_build = time.monotonic() - t0
+    r = p.plan(req)
+    assert r.cost == pytest.approx(ref.cost, rel=1e-10)
+    np.testing.assert_allclose(r.trajectory.q, ref.trajectory.q, atol=1e-10)
+    # The optimised build (started by the first plan) runs the direct method in the vector
+    # units (riemannian_planner.vectorised), to the same plan.
+    assert prob.wait_compiled(optimised=True) and prob.optimised
+    assert all(isinstance(f, VectorFunction) for f in prob.point_functions)
     r = p.plan(req)
     assert r.cost == pytest.approx(ref.cost, rel=1e-10)
     np.testing.assert_allclose(r.trajectory.q, ref.trajectory.q, atol=1e-10)
