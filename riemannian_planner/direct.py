@@ -272,6 +272,10 @@ class DirectNewton:
     # exploration starts at once (85 000), ran 5 % slower split (with the -O2 -march=native
     # build); the 6-joint UR5 (430 000 and up) runs faster split.
     PARALLEL_WORK = 200_000
+    # Entries of the stacked basis (3 x points x control points) up to which it is kept dense:
+    # a dense product is faster than scipy's sparse one at these sizes (the call overhead
+    # dominates), and a long motion's basis stays sparse.
+    DENSE_BASIS = 100_000
 
     def __init__(self, system: OptimalControlSystem, control_points: int = 60,
                  quadrature_points: int = 4, max_iterations: int = 100,
@@ -306,6 +310,8 @@ class DirectNewton:
         # (3P, K), sparse: q, q', q'' at the points are one sparse product with the control
         # points of all starts side by side (one call, where per-point products were many).
         self._B_stack = scipy.sparse.vstack(B).tocsr()
+        if self._B_stack.shape[0] * control_points <= self.DENSE_BASIS:
+            self._B_stack = self._B_stack.toarray()
         ends = np.vstack([unit.basis(0.0, 0), unit.basis(0.0, 1),
                           unit.basis(1.0, 0), unit.basis(1.0, 1)])
         self._fixed = np.array([0, 1, control_points - 2, control_points - 1])
@@ -396,7 +402,10 @@ class DirectNewton:
             factor = w[:, :, None, None] * scale[None, None, :, None] * scale[None, None, None, :]
             Phi = self._Phi * factor.reshape(self._intervals, 1, 9 * Q)
             weights = np.repeat(scale, self._P) * np.tile(self.w_unit * T, 3)
-            Bg = (self._B_stack.T @ scipy.sparse.diags(weights)).tocsr()   # (K, 3P)
+            if scipy.sparse.issparse(self._B_stack):                       # (K, 3P)
+                Bg = (self._B_stack.T @ scipy.sparse.diags(weights)).tocsr()
+            else:
+                Bg = np.ascontiguousarray(self._B_stack.T * weights)
             self._scaled_cache[T] = (Phi, Bg)
         return self._scaled_cache[T]
 
@@ -510,14 +519,15 @@ class DirectNewton:
                     status[i] = 'User_Requested_Stop'
                 break
             running, steps = [], {}
+            GY = G[:, free].reshape(len(active), -1)
+            gnorms = np.abs(GY).max(axis=1)
+            shifts = np.maximum(1.0, np.abs(band).max(axis=(1, 2)))
             for r, i in enumerate(active):
-                gY = G[r, free].reshape(-1)
-                gnorm = np.linalg.norm(gY, np.inf)
-                if gnorm <= tol * max(1.0, abs(J[r])):
+                if gnorms[r] <= tol * max(1.0, abs(J[r])):
                     status[i] = 'Solve_Succeeded'
                 else:
                     running.append(r)
-                    steps[r] = (gY, gnorm, max(1.0, np.abs(band[r]).max()))
+                    steps[r] = (GY[r], gnorms[r], shifts[r])
             # Levenberg-Marquardt trials: every start still looking for a step tries one; the
             # trials' costs are evaluated together.
             pending, accepted, failed = list(running), {}, []

@@ -169,7 +169,9 @@ class VectorMap:
         self._in = [np.zeros(nz * self.count) for nz in self._nnz_in]
         self._out = [np.zeros(f.nnz_out(j) * self.count) for j in range(f.n_out())]
         self._shapes = [(f.size1_out(j), f.size2_out(j) * self.count) for j in range(f.n_out())]
+        self._in_addr = [buf.ctypes.data for buf in self._in]
         self._stride = (ctypes.c_long * len(self._in))()
+        self._strides = None   # the strides the blocks' input pointers were set for
         parts = max(1, min(int(parts), self.count))
         bounds = np.linspace(0, self.count, parts + 1).round().astype(int)
         self._blocks = []
@@ -182,25 +184,41 @@ class VectorMap:
     def _evaluate(self, args):
         if len(args) != len(self._in):
             raise ValueError(f'{self.vf.name()}: {len(args)} inputs, expected {len(self._in)}')
+        strides = []
         for i, (buf, x, nz) in enumerate(zip(self._in, args, self._nnz_in)):
+            if isinstance(x, float):
+                if nz != 1:
+                    raise ValueError(f'{self.vf.name()}: input {i} has 1 value, expected '
+                                     f'{buf.size} or {nz}')
+                buf[0] = x
+                strides.append(0)
+                continue
             x = np.asarray(x, dtype=float)
             if x.size == buf.size:
                 buf[:] = x.reshape(-1, order='F')
-                self._stride[i] = nz
+                strides.append(nz)
             elif x.size == nz:
                 buf[:nz] = x.reshape(-1, order='F')
-                self._stride[i] = 0
+                strides.append(0)
             else:
                 raise ValueError(f'{self.vf.name()}: input {i} has {x.size} values, expected '
                                  f'{buf.size} or {nz}')
-        for a, _, ptrs, _ in self._blocks:
-            for i, buf in enumerate(self._in):
-                ptrs[i] = buf.ctypes.data + 8 * a * self._stride[i]
+        if strides != self._strides:  # point the blocks at their first points' inputs
+            for i, st in enumerate(strides):
+                self._stride[i] = st
+            for a, _, ptrs, _ in self._blocks:
+                for i, (addr, st) in enumerate(zip(self._in_addr, strides)):
+                    ptrs[i] = addr + 8 * a * st
+            self._strides = strides
         fn = self.vf._fn
-        jobs = [(fn, (ptrs, res, self._stride, b - a)) for a, b, ptrs, res in self._blocks[1:]]
-        futures = _submit(len(jobs), jobs) if jobs else []
-        a, b, ptrs, res = self._blocks[0]
-        status = [fn(ptrs, res, self._stride, b - a)] + [f.result() for f in futures]
+        if len(self._blocks) == 1:
+            status = [fn(self._blocks[0][2], self._blocks[0][3], self._stride, self.count)]
+        else:
+            jobs = [(fn, (ptrs, res, self._stride, b - a))
+                    for a, b, ptrs, res in self._blocks[1:]]
+            futures = _submit(len(jobs), jobs)
+            a, b, ptrs, res = self._blocks[0]
+            status = [fn(ptrs, res, self._stride, b - a)] + [f.result() for f in futures]
         if any(status):
             raise RuntimeError(f'{self.vf.name()} failed to evaluate')
 
