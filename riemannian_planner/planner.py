@@ -282,6 +282,11 @@ class _Problem:
         subs = sorted({self.substeps, max(1, self.substeps // 2)})
         return [(sub, jac) for sub in subs for jac in (False, True)]
 
+    # Instructions of the field's Jacobian up to which the shooting segments run on vector
+    # code (riemannian_planner.vectorised): the paper's UR5 (9 800) builds in about 10 s; the
+    # 6-joint UR5's (59 000) would take minutes of gcc.
+    VECTOR_FIELD_LIMIT = 30_000
+
     def _compile(self, optimise_later: bool = True):
         """Quick build first (large functions at -O0, seconds); then, in the background, the
         optimised build of those large functions, installed when ready (both cached)."""
@@ -304,11 +309,16 @@ class _Problem:
                         ready.update(compile_groups(groups, quick=False))
                 except (CompileError, OSError, RuntimeError) as exc:
                     _log.warning('keeping the quick build: %s', exc)
-                try:
-                    point, value = self._sx_point_functions
-                    ready.update(compile_vectorised({'point': point, 'value': value}))
-                except (ValueError, CompileError, OSError, RuntimeError) as exc:
-                    _log.warning('keeping CasADi\'s code for the direct method: %s', exc)
+                point, value = self._sx_point_functions
+                vector = [('the direct method', {'point': point, 'value': value})]
+                field_jac = self.kernels.field_jac_dense()
+                if field_jac.n_instructions() <= self.VECTOR_FIELD_LIMIT:
+                    vector.append(('the shooting segments', {'field_jac_dense': field_jac}))
+                for what, functions in vector:
+                    try:
+                        ready.update(compile_vectorised(functions))
+                    except (ValueError, CompileError, OSError, RuntimeError) as exc:
+                        _log.warning('keeping CasADi\'s code for %s: %s', what, exc)
                 self._ready = ready
                 self.optimised = True
             # Started after the first plan (start_optimiser): a minute of gcc beside the
@@ -334,7 +344,8 @@ class _Problem:
             self.system, field=c['field'], field_jac=c['field_jac'],
             segments={kind: c[ShootingKernels.segment_name(*kind)]
                       for kind in self._segment_kinds()
-                      if ShootingKernels.segment_name(*kind) in c}, threads=self.threads)
+                      if ShootingKernels.segment_name(*kind) in c}, threads=self.threads,
+            vector_field_jac=c.get('field_jac_dense'))
         self.point_functions = (c['point'], c['value'])
         self._direct = {}
         self._installed = c

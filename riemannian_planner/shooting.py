@@ -14,7 +14,9 @@ non-finite values are halved. A solution is called converged only when the large
 
 Kernels: the vector field and its Jacobian are CasADi functions, either interpreted (SX virtual
 machine) or compiled C (:mod:`riemannian_planner.codegen`); the RK4 chain and the map over
-segments are thin MX graphs over them.
+segments are thin MX graphs over them. Where the field's Jacobian is compiled for the vector
+units (:mod:`riemannian_planner.vectorised`), the segments with their variational equation
+advance side by side instead (:meth:`ShootingKernels.evaluate`).
 """
 from __future__ import annotations
 
@@ -72,8 +74,11 @@ class ShootingKernels:
     PARALLEL_WORK = 100_000
 
     def __init__(self, system: OptimalControlSystem, field=None, field_jac=None,
-                 segments=None, threads: int = 1):
+                 segments=None, threads: int = 1, vector_field_jac=None):
         self.system = system
+        # field_jac_dense compiled for the vector units (riemannian_planner.vectorised): then
+        # the segments with their variational equation advance side by side (evaluate()).
+        self.vector_field_jac = vector_field_jac
         self.threads = max(1, int(threads))
         n = system.n
         self.n = n
@@ -85,6 +90,62 @@ class ShootingKernels:
             'field_jac', [z, s, mu], [dz, ca.jacobian(dz, z), L],
             ['z', 's', 'mu'], ['dz', 'A', 'L'])
         self._cache = {('segment', k[0], k[1]): f for k, f in (segments or {}).items()}
+
+    def field_jac_dense(self) -> ca.Function:
+        """``field_jac`` with a dense A (SX, what the vector code is generated from)."""
+        n = self.n
+        z, s, mu = ca.SX.sym('z', 4 * n), ca.SX.sym('s'), ca.SX.sym('mu')
+        dz, L = self.system.vector_field(z, s, mu)
+        return ca.Function('field_jac_dense', [z, s, mu],
+                           [dz, ca.densify(ca.jacobian(dz, z)), L])
+
+    def evaluate(self, Z: np.ndarray, h: float, s: float, mu: float, substeps: int,
+                 jacobian: bool):
+        """The segments from the nodes Z (N, 4n), each of length h: (z_end (N, 4n), their
+        state transition matrices (N, 4n, 4n) or None, costs (N,)).
+
+        With the vector field's Jacobian in vector code, the segments with their
+        variational equation run side by side, stage after stage: the field and its Jacobian
+        at all N stage points in one call, the variational products as one stacked matrix
+        product (the same RK4 stages as :meth:`segment`, so the same discrete flow to
+        rounding).
+        """
+        N, m = Z.shape
+        if jacobian and self.vector_field_jac is not None:
+            return self._evaluate_side_by_side(Z, h, s, mu, substeps)
+        f = self.segments_call(substeps, N, jacobian)
+        z_end, Phi, cost = f(Z.T, h, s, mu)
+        Phi = Phi.reshape(m, N, m).transpose(1, 0, 2) if jacobian else None
+        return z_end.T, Phi, cost.ravel()
+
+    def _evaluate_side_by_side(self, Z, h, s, mu, substeps):
+        N, m = Z.shape
+        key = ('vector', N)
+        call = self._cache.get(key)
+        if call is None:
+            call = self._cache[key] = self.vector_field_jac.map(N)
+        dt = h / substeps
+        z = np.array(Z, dtype=float)
+        Phi = np.broadcast_to(np.eye(m), (N, m, m)).copy()
+        cost = np.zeros(N)
+
+        def stage(x):
+            dz, A, L = call.raw(x.T, s, mu)  # A: every point's column-major m x m
+            return dz.reshape(N, m).copy(), A.reshape(N, m, m).transpose(0, 2, 1), L.copy()
+
+        for _ in range(substeps):
+            k1, A1, l1 = stage(z)
+            K1 = A1 @ Phi
+            k2, A2, l2 = stage(z + dt / 2 * k1)
+            K2 = A2 @ (Phi + dt / 2 * K1)
+            k3, A3, l3 = stage(z + dt / 2 * k2)
+            K3 = A3 @ (Phi + dt / 2 * K2)
+            k4, A4, l4 = stage(z + dt * k3)
+            K4 = A4 @ (Phi + dt * K3)
+            Phi = Phi + dt / 6 * (K1 + 2 * K2 + 2 * K3 + K4)
+            z = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            cost = cost + dt / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
+        return z, Phi, cost
 
     @staticmethod
     def segment_name(substeps: int, jacobian: bool) -> str:
@@ -180,17 +241,7 @@ class BVPSolution:
 
 
 def _evaluate(kernels, settings, Z, h, s, mu, jacobian):
-    N = Z.shape[0]
-    f = kernels.segments_call(settings.substeps, N, jacobian)
-    z_end, Phi, cost = f(Z.T, h, s, mu)
-    z_end = z_end.T
-    cost = cost.ravel()
-    if jacobian:
-        m = Z.shape[1]
-        Phi = Phi.reshape(m, N, m).transpose(1, 0, 2)
-    else:
-        Phi = None
-    return z_end, Phi, cost
+    return kernels.evaluate(Z, h, s, mu, settings.substeps, jacobian)
 
 
 _JACOBIAN_PATTERN = {}

@@ -1,14 +1,16 @@
 """SX functions compiled to run at many points at once, in the processor's vector units.
 
 The direct method evaluates one small SX function (the running cost with its gradient and
-Hessian) at every quadrature point of every iterate. CasADi's generated C evaluates a mapped
-function point after point, one scalar at a time. This module writes C of its own from the
+Hessian) at every quadrature point of every iterate, and the shooting segments the Hamiltonian
+vector field's Jacobian at every RK4 stage of every segment. CasADi's generated C evaluates a
+mapped function point after point, one scalar at a time. This module writes C of its own from the
 function's instruction list (``Function.instruction_id`` and friends), in which every work
 variable holds ``LANES`` points: GCC's vector extensions turn each instruction into one vector
 instruction (AVX-512 here; narrower units take two or four), so the points of a block are
 computed side by side. On the paper's UR5 (joints 1-3) the 352-point Hessians of the
 exploration take 0.16 ms against CasADi's 0.58-0.9 ms; on the 6-joint UR5 0.6 ms against 3.5 ms
-(``bench/bench_vectorised.py``).
+(``bench/bench_vectorised.py``); the paper UR5's 20 segments with their variational equation
+0.64 ms against 1.56 ms (:meth:`ShootingKernels.evaluate`).
 
 The arithmetic is the same as CasADi's, instruction by instruction (the tests compare the two
 on random points), so the results agree to rounding. Functions with an operation this module
@@ -40,12 +42,13 @@ FLAGS = ('-O3', '-march=native', '-fPIC', '-shared')
 _BINARY = {ca.OP_ADD: '{a} + {b}', ca.OP_SUB: '{a} - {b}', ca.OP_MUL: '{a} * {b}',
            ca.OP_DIV: '{a} / {b}'}
 _UNARY = {ca.OP_NEG: '-{a}', ca.OP_SQ: '{a} * {a}', ca.OP_TWICE: '{a} + {a}',
-          ca.OP_ASSIGN: '{a}'}
+          ca.OP_ASSIGN: '{a}', ca.OP_INV: '1.0 / {a}'}
 _COMPARE = {ca.OP_LT: '<', ca.OP_LE: '<=', ca.OP_EQ: '==', ca.OP_NE: '!='}
 _LIBM_1 = {ca.OP_SIN: 'sin', ca.OP_COS: 'cos', ca.OP_TAN: 'tan', ca.OP_EXP: 'exp',
            ca.OP_LOG: 'log', ca.OP_SQRT: 'sqrt', ca.OP_FABS: 'fabs', ca.OP_ATAN: 'atan',
            ca.OP_ASIN: 'asin', ca.OP_ACOS: 'acos', ca.OP_TANH: 'tanh', ca.OP_SINH: 'sinh',
-           ca.OP_COSH: 'cosh', ca.OP_FLOOR: 'floor', ca.OP_CEIL: 'ceil'}
+           ca.OP_COSH: 'cosh', ca.OP_FLOOR: 'floor', ca.OP_CEIL: 'ceil', ca.OP_ERF: 'erf',
+           ca.OP_EXPM1: 'expm1', ca.OP_LOG1P: 'log1p'}
 _LIBM_2 = {ca.OP_POW: 'pow', ca.OP_CONSTPOW: 'pow', ca.OP_FMIN: 'fmin', ca.OP_FMAX: 'fmax',
            ca.OP_ATAN2: 'atan2', ca.OP_FMOD: 'fmod', ca.OP_COPYSIGN: 'copysign',
            ca.OP_HYPOT: 'hypot'}

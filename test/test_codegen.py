@@ -32,6 +32,7 @@ def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
     # units (riemannian_planner.vectorised), to the same plan.
     assert prob.wait_compiled(optimised=True) and prob.optimised
     assert all(isinstance(f, VectorFunction) for f in prob.point_functions)
+    assert isinstance(prob.kernels.vector_field_jac, VectorFunction)
     r = p.plan(req)
     assert r.cost == pytest.approx(ref.cost, rel=1e-10)
     np.testing.assert_allclose(r.trajectory.q, ref.trajectory.q, atol=1e-10)

@@ -20,7 +20,8 @@ def _every_operation():
          ca.if_else(x[0] < y, x[1], 0), ca.if_else(x[1] <= x[2], 5.0, -x[0]),
          ca.logic_and(x[0] > 0, x[1] > 0) + ca.logic_or(x[2] > 0.5, y == 0.25) +
          ca.logic_not(x[0] != 0.3), ca.atan2(x[0], x[1]) + ca.floor(3 * x[2]) + ca.ceil(x[1]),
-         2 * x[0] - x[1] * x[1], c[1, 0] * ca.sinh(x[0] / 5) + ca.cosh(x[2] / 5)]
+         2 * x[0] - x[1] * x[1], c[1, 0] * ca.sinh(x[0] / 5) + ca.cosh(x[2] / 5),
+         1 / (2 + x[0]) + ca.erf(x[1]) + ca.expm1(x[2] / 3) + ca.log1p(x[0] ** 2)]
     return ca.Function('every', [x, y, c], [ca.vertcat(*e), ca.hessian(e[0] * e[6], x)[0]])
 
 
@@ -55,7 +56,7 @@ def test_functions_without_a_vector_form_are_refused():
         vector_source(ca.Function('mx', [x], [x ** 2]), 'mx')
     y = ca.SX.sym('y')
     with pytest.raises(ValueError, match='no vector form'):
-        vector_source(ca.Function('erf', [y], [ca.erf(y)]), 'erf')
+        vector_source(ca.Function('erfinv', [y], [ca.erfinv(y)]), 'erfinv')
     with pytest.raises(ValueError, match='not dense'):
         vector_source(ca.Function('sparse', [y], [ca.SX(2, 1)]), 'sparse')
 
@@ -96,3 +97,26 @@ def test_direct_method_takes_the_same_steps_with_vector_code(two_link, tmp_path)
     assert a.success and b.success and a.iterations == b.iterations
     assert b.cost == pytest.approx(a.cost, rel=1e-12)
     np.testing.assert_allclose(b.control_points, a.control_points, atol=1e-9)
+
+
+@pytest.mark.parametrize('substeps', [1, 4])
+def test_segments_side_by_side_equal_casadi_s_segments(ur5_arm, tmp_path, substeps):
+    """The shooting segments with their variational equation, advanced side by side on the
+    vector code of the field's Jacobian, against CasADi's RK4 chain (gravity, joint friction,
+    the limit penalty and the homotopy parameter all on)."""
+    from riemannian_planner.shooting import ShootingKernels
+    kernels = ShootingKernels(OptimalControlSystem(ur5_arm))
+    vector = compile_vectorised({'f': kernels.field_jac_dense()}, str(tmp_path))['f']
+    rng = np.random.default_rng(substeps)
+    Z = rng.normal(size=(13, 12)) * 0.3
+    Z[:, 0] = ur5_arm.lower[0] + 0.02  # inside the first joint's limit band
+    ref = kernels.evaluate(Z, 0.1, 0.7, 3.0, substeps, True)
+    side = ShootingKernels(kernels.system, vector_field_jac=vector)
+    out = side.evaluate(Z, 0.1, 0.7, 3.0, substeps, True)
+    for a, b in zip(out, ref):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-12)
+    # Without the variational equation both take CasADi's segments.
+    z, Phi, cost = side.evaluate(Z, 0.1, 0.7, 3.0, substeps, False)
+    assert Phi is None
+    np.testing.assert_allclose(z, ref[0], rtol=1e-12, atol=1e-13)
