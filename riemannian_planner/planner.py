@@ -221,17 +221,16 @@ def no_conjugate_point(sol: BVPSolution, n: int) -> bool:
     m = 4 * n
     Y = np.zeros((m, 2 * n))
     Y[2 * n:] = np.eye(2 * n)  # p(0) perturbed, x(0) fixed
-    signs = []
-    for P in Phi:
+    X = np.empty((len(Phi), 2 * n, 2 * n))
+    for k, P in enumerate(Phi):
         Y = P @ Y
-        X = Y[:2 * n]
-        sv = np.linalg.svd(X, compute_uv=False)
-        if not sv[-1] > CONJUGATE_POINT_RATIO * sv[0]:
-            return False
-        signs.append(np.linalg.slogdet(X)[0])
+        X[k] = Y[:2 * n]
         Q, R = np.linalg.qr(Y)
         Y = Q * np.sign(np.diag(R))  # positive diagonal of R: det R > 0
-    return len(set(signs)) == 1
+    sv = np.linalg.svd(X, compute_uv=False)  # all nodes' at once
+    if not np.all(sv[:, -1] > CONJUGATE_POINT_RATIO * sv[:, 0]):
+        return False
+    return len(set(np.linalg.slogdet(X)[0])) == 1
 
 
 class _Problem:

@@ -448,12 +448,11 @@ def dense_samples(kernels: ShootingKernels, sol: BVPSolution, t: np.ndarray,
     h = sol.times[1] - sol.times[0]
     k = np.clip(np.floor(t / h + 1e-12).astype(int), 0, N - 1)
     dt = t - sol.times[k]
-    f = kernels.segments_map(substeps, len(t), False)  # each sample its own (z, dt)
+    f = kernels.segments_call(substeps, len(t), False)  # each sample its own (z, dt)
     z0 = sol.nodes[k]
     z, _, c = f(z0.T, dt[None, :], sol.s, sol.mu)
-    z = np.array(z).T
     base = np.concatenate([[0.0], np.cumsum(sol.segment_cost)])
-    return z, base[k] + np.array(c).ravel()
+    return z.T, base[k] + c.ravel()
 
 
 def fit_costates(kernels: ShootingKernels, guess: np.ndarray, goal: np.ndarray,
