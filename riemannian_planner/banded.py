@@ -7,11 +7,15 @@ matrices.
 """
 from __future__ import annotations
 
+import ctypes
+import threading
+
 import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dpbtrf, dpbtrs
 
-__all__ = ['solve_banded', 'cholesky_banded_solve']
+__all__ = ['solve_banded', 'cholesky_banded_solve', 'damped_cholesky_steps',
+           'damped_cholesky_steps_library']
 
 
 def solve_banded(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, b: np.ndarray,
@@ -45,3 +49,137 @@ def cholesky_banded_solve(band: np.ndarray, b: np.ndarray) -> np.ndarray:
     if info != 0 or not np.all(np.isfinite(x)):
         raise np.linalg.LinAlgError('singular')
     return x
+
+
+# Damped steps of several Newton systems at once, in C: on the paper's UR5 the exploration's
+# 270 small factorisations a plan cost more in the calls to LAPACK and the Python loop around
+# them than in arithmetic. The same unblocked algorithm as LAPACK's dpbtf2 (which dpbtrf uses
+# at these bandwidths); a pivot that is not positive, or a non-finite step, fails the
+# factorisation as there.
+_STEPS_SOURCE = r"""
+#include <math.h>
+#include <string.h>
+/* For each system s: solve (A_s + lam_s shift_s I) d_s = -g_s by Cholesky A = U'U of the
+   upper band storage ab_s[(bw + r - c) * m + c] = A[r][c]; while that fails, lam_s *= 10,
+   up to lam_max. ok_s: 1 solved, 0 gave up. work: (bw + 1) * m doubles. */
+void damped_cholesky_steps(long S, long m, long bw, const double* ab, const double* shift,
+                           double* lam, double lam_max, const double* g, double* d, int* ok,
+                           double* u) {
+  long s, j, c, k, r;
+  for (s = 0; s < S; ++s) {
+    const double* a = ab + s * (bw + 1) * m;
+    const double* gs = g + s * m;
+    double* x = d + s * m;
+    ok[s] = 0;
+    while (lam[s] < lam_max) {
+      double add = lam[s] * shift[s];
+      int good = 1;
+      memcpy(u, a, sizeof(double) * (bw + 1) * m);
+      for (j = 0; j < m; ++j) u[bw * m + j] += add;
+#define U(row, col) u[(bw + (row) - (col)) * m + (col)]
+      for (j = 0; j < m && good; ++j) {
+        double ajj = U(j, j);
+        for (k = j - bw > 0 ? j - bw : 0; k < j; ++k) ajj -= U(k, j) * U(k, j);
+        if (!(ajj > 0.0)) { good = 0; break; }
+        ajj = sqrt(ajj);
+        U(j, j) = ajj;
+        for (c = j + 1; c < m && c <= j + bw; ++c) {
+          double t = U(j, c);
+          for (k = c - bw > 0 ? c - bw : 0; k < j; ++k) t -= U(k, j) * U(k, c);
+          U(j, c) = t / ajj;
+        }
+      }
+      if (good) {
+        for (r = 0; r < m; ++r) {           /* U' y = -g */
+          double t = -gs[r];
+          for (k = r - bw > 0 ? r - bw : 0; k < r; ++k) t -= U(k, r) * x[k];
+          x[r] = t / U(r, r);
+        }
+        for (r = m - 1; r >= 0; --r) {      /* U x = y */
+          double t = x[r];
+          for (c = r + 1; c < m && c <= r + bw; ++c) t -= U(r, c) * x[c];
+          x[r] = t / U(r, r);
+        }
+        for (r = 0; r < m; ++r) if (!isfinite(x[r])) { good = 0; break; }
+      }
+#undef U
+      if (good) { ok[s] = 1; break; }
+      lam[s] *= 10.0;
+    }
+  }
+}
+"""
+_steps_lock = threading.Lock()
+_steps_fn = None
+
+
+def damped_cholesky_steps_library():
+    """Build (once per machine, into the compile cache) or load the C helper of
+    :func:`damped_cholesky_steps`; None without a compiler."""
+    return _steps_function()
+
+
+def _steps_function():
+    """The compiled helper (built once per machine into the cache), or None without a
+    compiler (the callers then use LAPACK, system by system)."""
+    global _steps_fn
+    with _steps_lock:
+        if _steps_fn is None:
+            import hashlib
+            from .codegen import CompileError, build_library, cache_dir, machine_fingerprint
+            flags = ('-O2', '-march=native', '-fPIC', '-shared')
+            key = hashlib.sha256((_STEPS_SOURCE + ' '.join(flags) + machine_fingerprint())
+                                 .encode()).hexdigest()[:20]
+
+            def write(path):
+                with open(path, 'w') as f:
+                    f.write(_STEPS_SOURCE)
+                return False
+            try:
+                lib = ctypes.CDLL(build_library(f'rpb_{key}', write, cache_dir(), flags))
+                fn = lib.damped_cholesky_steps
+                fn.restype = None
+                fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3 + [ctypes.c_double] + \
+                    [ctypes.c_void_p] * 4
+                _steps_fn = fn
+            except (CompileError, OSError):
+                _steps_fn = False
+        return _steps_fn or None
+
+
+def damped_cholesky_steps(bands: np.ndarray, shifts: np.ndarray, lam: np.ndarray,
+                          grads: np.ndarray, lam_max: float = 1e12, compiled: bool = True):
+    """Levenberg-Marquardt steps of S symmetric banded systems at once.
+
+    For each s: ``d_s = -(A_s + lam_s shift_s I)^-1 g_s`` (A_s in upper band storage,
+    ``bands`` shape (S, bw + 1, m)), multiplying ``lam_s`` by ten while the shifted matrix is
+    not positive definite (or the step is not finite), up to ``lam_max``. ``lam`` is updated
+    in place. Returns (d shape (S, m), ok shape (S,) bool: False where lam reached lam_max).
+    ``compiled``: the C helper (else LAPACK, system by system: the same steps to rounding).
+    """
+    bands = np.ascontiguousarray(bands, dtype=float)
+    grads = np.ascontiguousarray(grads, dtype=float)
+    shifts = np.ascontiguousarray(shifts, dtype=float)
+    S, w, m = bands.shape
+    d = np.zeros((S, m))
+    fn = _steps_function() if compiled else None
+    if fn is not None:
+        lam_c = np.ascontiguousarray(lam, dtype=float)
+        ok = np.zeros(S, dtype=np.intc)
+        work = np.empty(w * m)
+        fn(S, m, w - 1, bands.ctypes.data, shifts.ctypes.data, lam_c.ctypes.data, lam_max,
+           grads.ctypes.data, d.ctypes.data, ok.ctypes.data, work.ctypes.data)
+        lam[:] = lam_c
+        return d, ok.astype(bool)
+    ok = np.zeros(S, dtype=bool)
+    for i in range(S):
+        while lam[i] < lam_max:
+            shifted = bands[i].copy()
+            shifted[w - 1] += lam[i] * shifts[i]
+            try:
+                d[i] = -cholesky_banded_solve(shifted, grads[i])
+                ok[i] = True
+                break
+            except np.linalg.LinAlgError:
+                lam[i] *= 10.0
+    return d, ok

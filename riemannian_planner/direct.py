@@ -21,7 +21,7 @@ import numpy as np
 import scipy.interpolate
 import scipy.sparse
 
-from .banded import cholesky_banded_solve
+from .banded import damped_cholesky_steps
 from .codegen import BufferedCall, ParallelMap
 from .vectorised import VectorFunction
 from .pmp import OptimalControlSystem
@@ -265,6 +265,9 @@ class DirectNewton:
         control_points: control points per joint.
         quadrature_points: Gauss-Legendre points per knot interval.
         threads: threads that share the per-point Hessians when they are large (ParallelMap).
+        compiled_steps: solve the damped Newton systems of all starts in one call to compiled
+            C (:func:`banded.damped_cholesky_steps`; built with the C compiler on first use),
+            else with LAPACK start by start.
     """
 
     # Work (points x (3n)^2 Hessian entries x n) from which splitting the per-point Hessians
@@ -279,8 +282,10 @@ class DirectNewton:
 
     def __init__(self, system: OptimalControlSystem, control_points: int = 60,
                  quadrature_points: int = 4, max_iterations: int = 100,
-                 point_functions: Optional[tuple] = None, threads: int = 1):
+                 point_functions: Optional[tuple] = None, threads: int = 1,
+                 compiled_steps: bool = True):
         n = system.n
+        self.compiled_steps = compiled_steps
         if control_points < 6:
             raise ValueError('the direct method needs at least 6 control points')
         self.system, self.n, self.count = system, n, control_points
@@ -532,22 +537,15 @@ class DirectNewton:
             # trials' costs are evaluated together.
             pending, accepted, failed = list(running), {}, []
             while pending:
-                trial = []
-                for r in pending:
-                    i = active[r]
-                    gY, _, shift = steps[r]
-                    while lam[i] < 1e12:
-                        shifted = band[r].copy()
-                        shifted[bw] += lam[i] * shift
-                        try:
-                            d = -cholesky_banded_solve(shifted, gY)
-                        except np.linalg.LinAlgError:
-                            lam[i] *= 10.0
-                            continue
-                        trial.append((r, d))
-                        break
-                    else:
-                        failed.append(r)
+                # (H + lam shift I) d = -g, lam raised tenfold until positive definite.
+                rs = np.array(pending)
+                starts_p = np.asarray(active)[rs]
+                lam_p = lam[starts_p]
+                D, ok = damped_cholesky_steps(band[rs], shifts[rs], lam_p, GY[rs],
+                                              compiled=self.compiled_steps)
+                lam[starts_p] = lam_p
+                failed.extend(rs[~ok].tolist())
+                trial = [(r, D[k]) for k, r in enumerate(pending) if ok[k]]
                 if not trial:
                     break
                 Cn = C[[active[r] for r, _ in trial]]

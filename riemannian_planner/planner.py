@@ -35,6 +35,7 @@ import casadi as ca
 import numpy as np
 import threadpoolctl
 
+from .banded import damped_cholesky_steps_library
 from .codegen import CompileError, compile_groups, is_large
 from .vectorised import compile_vectorised
 from .direct import BSpline, DirectNewton, cubic_interpolation, direct_point_functions
@@ -296,6 +297,7 @@ class _Problem:
                  for full, bare in zip(groups, self._function_groups(segments=False))]
         try:
             self._ready = compile_groups(quick)
+            damped_cholesky_steps_library()  # the direct method's C helper, before any plan
         except (CompileError, OSError, RuntimeError) as exc:
             self.compile_error = str(exc)
             _log.warning('keeping interpreted functions: %s', exc)
@@ -365,7 +367,7 @@ class _Problem:
         if control_points not in self._direct:
             self._direct[control_points] = DirectNewton(
                 self.system, control_points, point_functions=self.point_functions,
-                threads=self.threads)
+                threads=self.threads, compiled_steps=self.compiled)
         return self._direct[control_points]
 
 
