@@ -107,8 +107,10 @@ class PlannerSettings:
             [rad or m].
         time_limit: wall-clock limit of one plan [s].
         compile: 'sync' (before the first plan, a quick build: large functions at -O0, a few
-            seconds; the optimised -O2 -march=native build then runs at the lowest CPU
-            priority and is installed between plans; both cached on disk), 'background' (the
+            seconds; the optimised -O2 -march=native build, then the vector code of
+            riemannian_planner.vectorised (-O3; the 6-joint UR5's takes about 35 s), run at
+            the lowest CPU priority after the first plan and are installed between plans;
+            all cached on disk), 'background' (the
             first plans run interpreted while the quick build compiles: better for small
             models only; the 6-joint UR5's first global plan took 39 s this way, against
             9-10 s with 'sync') or 'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'sync'.
@@ -289,7 +291,9 @@ class _Problem:
 
     def _compile(self, optimise_later: bool = True):
         """Quick build first (large functions at -O0, seconds); then, in the background, the
-        optimised build of those large functions, installed when ready (both cached)."""
+        optimised build of those large functions and the vector code of the direct method's
+        per-point functions and of the field's Jacobian (riemannian_planner.vectorised), each
+        installed when ready (all cached)."""
         groups = self._function_groups()
         # A group built at -O0 leaves the segments to the MX virtual machine: its dense
         # 4n x 4n products run faster in CasADi's own (optimised) code than in -O0 C.
@@ -304,10 +308,12 @@ class _Problem:
             return
         if optimise_later:
             def optimise():
+                # Each stage is installed (between plans) as soon as it is built.
                 ready = dict(self._ready)
                 try:
                     if any(is_large(g) for g in groups):
                         ready.update(compile_groups(groups, quick=False))
+                        self._ready = dict(ready)
                 except (CompileError, OSError, RuntimeError) as exc:
                     _log.warning('keeping the quick build: %s', exc)
                 point, value = self._sx_point_functions
@@ -318,9 +324,9 @@ class _Problem:
                 for what, functions in vector:
                     try:
                         ready.update(compile_vectorised(functions))
+                        self._ready = dict(ready)
                     except (ValueError, CompileError, OSError, RuntimeError) as exc:
                         _log.warning('keeping CasADi\'s code for %s: %s', what, exc)
-                self._ready = ready
                 self.optimised = True
             # Started after the first plan (start_optimiser): a minute of gcc beside the
             # first plan slowed it by up to 40 % on two cores, even at the lowest priority.
