@@ -499,7 +499,7 @@ class DirectNewton:
         n, K, T = self.n, self.count, float(duration)
         spline = self.spline(T)
         R = np.vstack([start[:n], T * start[n:], goal[:n], T * goal[n:]])
-        free, bw = self._free, self._bandwidth
+        free = self._free
         count = len(guesses)
         C = np.zeros((count, K, n))
         C[:, self._fixed] = np.linalg.solve(self._ends[:, self._fixed], R)

@@ -36,7 +36,7 @@ import numpy as np
 import threadpoolctl
 
 from .banded import damped_cholesky_steps_library
-from .codegen import CompileError, compile_groups, is_large
+from .codegen import BufferedCall, CompileError, compile_groups, is_large
 from .vectorised import compile_vectorised
 from .direct import BSpline, DirectNewton, cubic_interpolation, direct_point_functions
 from .exceptions import Cancelled, InvalidRequest, NotWithinLimits, SolverFailed, TimedOut
@@ -252,6 +252,7 @@ class _Problem:
         self.system_drag = ca.Function('drag', [q], [self.system.drag(q)])
         self.point_functions = self._sx_point_functions = direct_point_functions(self.system)
         self._direct = {}
+        self._mapped = {}
         self.coarse_points = settings.control_points
         self.fine_points = settings.refine_control_points
         self.compiled = False
@@ -368,6 +369,17 @@ class _Problem:
             self._optimiser.join(timeout)
         return self.install_compiled()
 
+    def mapped(self, function: ca.Function, count: int) -> BufferedCall:
+        """``function`` mapped over ``count`` points, on NumPy arrays (built once per function
+        and count: a map built and called through DMs in every plan cost milliseconds)."""
+        key = (id(function), count)
+        hit = self._mapped.get(key)
+        if hit is None or hit[0] is not function:
+            if len(self._mapped) > 64:
+                self._mapped.clear()
+            hit = self._mapped[key] = (function, BufferedCall(function.map(count)))
+        return hit[1]
+
     def direct(self, control_points: int) -> DirectNewton:
         """The direct solver with this many control points (built on first use)."""
         if control_points not in self._direct:
@@ -463,11 +475,11 @@ class Planner:
         """
         if prob.system.cost == 'euclidean':
             return 1
-        rate = 0.0
-        for q in cubic_interpolation(start, goal, T, np.linspace(0, T, 5))[0]:
-            M = np.array(self.model.mass_matrix(q))
-            D = np.array(prob.system_drag(q))
-            rate = max(rate, float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, D))))))
+        n = self.model.n
+        q = cubic_interpolation(start, goal, T, np.linspace(0, T, 5))[0]
+        M = prob.mapped(self.model.mass_matrix, 5)(q.T)[0].reshape(n, 5, n).transpose(1, 0, 2)
+        D = prob.mapped(prob.system_drag, 5)(q.T)[0].reshape(n, 5, n).transpose(1, 0, 2)
+        rate = float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, D)))))
         steps = T * rate
         return int(min(self.MAX_SEGMENTS, np.ceil(steps / self.settings.substeps)))
 
@@ -675,10 +687,10 @@ class _Context:
         """Node values z_k = (q, v, p_q, p_v) from a motion sampled at the node times."""
         sysm = self.prob.system
         Z = np.empty((self.N, 4 * self.n))
-        pq, pv = sysm.costate.map(self.N)(q.T, v.T, a.T, j.T, s)
+        pq, pv = self.prob.mapped(sysm.costate, self.N)(q.T, v.T, a.T, j.T, s)
         Z[:, :self.n], Z[:, self.n:2 * self.n] = q, v
-        Z[:, 2 * self.n:3 * self.n] = np.array(pq).T
-        Z[:, 3 * self.n:] = np.array(pv).T
+        Z[:, 2 * self.n:3 * self.n] = pq.T
+        Z[:, 3 * self.n:] = pv.T
         return Z
 
     def newton(self, guess, s, mu, strategy, step=0, seeded=False, settings=None):
@@ -915,11 +927,10 @@ class _Context:
         n, sysm = self.n, self.prob.system
         t = np.linspace(0.0, self.T, samples)
         z, cum = dense_samples(self.prob.kernels, sol, t)
-        field = self.prob.kernels.field.map(samples)
-        dz = np.array(field(z.T, sol.s, sol.mu)[0]).T
-        u, tau = sysm.control.map(samples)(z.T, sol.s)
+        dz = self.prob.mapped(self.prob.kernels.field, samples)(z.T, sol.s, sol.mu)[0].T
+        u, tau = self.prob.mapped(sysm.control, samples)(z.T, sol.s)
         q, v, a = z[:, :n], z[:, n:2 * n], dz[:, n:2 * n]
-        return Trajectory(t=t, q=q, v=v, a=a, tau=np.array(tau).T, u=np.array(u).T,
+        return Trajectory(t=t, q=q, v=v, a=a, tau=tau.T, u=u.T,
                           p_q=z[:, 2 * n:3 * n], p_v=z[:, 3 * n:], cost=cum)
 
     def interpolation_cost(self) -> float:
@@ -929,6 +940,6 @@ class _Context:
             spline = BSpline(6, self.T, degree=3)
             tq, wq = spline.quadrature(8)
             q, v, a, _ = cubic_interpolation(self.start, self.goal, self.T, tq)
-            L = self.prob.system.motion_cost.map(len(tq))(q.T, v.T, a.T, 1.0)[0]
-            self._interpolation_cost = float(np.array(L).ravel() @ wq)
+            L = self.prob.mapped(self.prob.system.motion_cost, len(tq))(q.T, v.T, a.T, 1.0)[0]
+            self._interpolation_cost = float(L.ravel() @ wq)
         return self._interpolation_cost

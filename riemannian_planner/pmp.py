@@ -39,7 +39,7 @@ solver raises :math:`\mu` until the trajectory stays inside the limits.
 """
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Optional
 
 import casadi as ca
 import numpy as np

@@ -21,7 +21,6 @@ advance side by side instead (:meth:`ShootingKernels.evaluate`).
 from __future__ import annotations
 
 import dataclasses
-import time
 import warnings
 from typing import Callable, Optional
 

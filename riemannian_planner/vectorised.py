@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import os
 from typing import Dict
 
 import casadi as ca

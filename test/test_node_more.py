@@ -116,7 +116,6 @@ def test_a_second_request_during_a_plan_waits_and_is_answered(node):
     slow.add_done_callback(lambda f: order.append('slow'))
     time.sleep(0.3)
     other_goal = [2.0, -2.0]
-    t0 = time.monotonic()
     fast = client.call_async(request(goal=JointState(name=NAMES, position=other_goal)))
     fast.add_done_callback(lambda f: order.append('fast'))
     # The node keeps serving meanwhile: a third, invalid request is queued, not lost.
@@ -131,7 +130,6 @@ def test_a_second_request_during_a_plan_waits_and_is_answered(node):
     np.testing.assert_allclose(slow.result().trajectory.points[-1].positions, QT, atol=1e-8)
     assert abs(slow.result().duration - 300.0) < 1e-9 and fast.result().duration == 2.0
     assert bad.result().error_code == E.INVALID_REQUEST
-    del t0
 
 
 def test_topic_goal_replans_from_the_measured_state(node, ros):
