@@ -23,8 +23,8 @@ import scipy.sparse
 
 from .banded import damped_cholesky_steps
 from .codegen import BufferedCall, ParallelMap
-from .vectorised import VectorFunction
 from .pmp import OptimalControlSystem
+from .vectorised import VectorFunction
 
 __all__ = ['BSpline', 'DirectSolution', 'DirectSolver', 'DirectNewton',
            'cubic_interpolation', 'direct_point_functions']
@@ -312,8 +312,9 @@ class DirectNewton:
             inside = (local >= 0) & (local < support)
             assert np.all(b.data[~inside] == 0), 'a basis function outside its support'
             Bl[b.row[inside], d, local[inside]] = b.data[inside]
-        # (3P, K), sparse: q, q', q'' at the points are one sparse product with the control
-        # points of all starts side by side (one call, where per-point products were many).
+        # (3P, K), sparse (dense while small, see DENSE_BASIS): q, q', q'' at the points are
+        # one product with the control points of all starts side by side (one call, where
+        # per-point products were many).
         self._B_stack = scipy.sparse.vstack(B).tocsr()
         if self._B_stack.shape[0] * control_points <= self.DENSE_BASIS:
             self._B_stack = self._B_stack.toarray()

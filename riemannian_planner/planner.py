@@ -37,7 +37,6 @@ import threadpoolctl
 
 from .banded import damped_cholesky_steps_library
 from .codegen import BufferedCall, CompileError, compile_groups, is_large
-from .vectorised import compile_vectorised
 from .direct import BSpline, DirectNewton, cubic_interpolation, direct_point_functions
 from .exceptions import Cancelled, InvalidRequest, NotWithinLimits, SolverFailed, TimedOut
 from .model import RobotModel
@@ -45,6 +44,7 @@ from .pmp import COSTS, OptimalControlSystem
 from .result import PlanResult, Trajectory
 from .shooting import (BVPSolution, ShootingKernels, ShootingSettings, dense_samples,
                        fit_costates, solve_bvp)
+from .vectorised import compile_vectorised
 
 __all__ = ['PlannerSettings', 'PlanRequest', 'Planner', 'SEARCH_MODES',
            'no_conjugate_point', 'plan_shortest', 'exceeded_limits']

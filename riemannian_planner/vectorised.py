@@ -17,7 +17,8 @@ on random points), so the results agree to rounding. Functions with an operation
 does not translate raise ``ValueError``; the caller keeps CasADi's compiled code then.
 
 The libraries are cached beside CasADi's (:func:`codegen.cache_dir`), keyed by the generated
-source, the flags and the processor.
+source, the flags and the processor. The work variables live on the calling thread's stack: the
+6-joint UR5's Hessian takes a 96 KB frame (glibc threads have 8 MB).
 """
 from __future__ import annotations
 
