@@ -114,29 +114,17 @@ _steps_fn = None
 
 
 def damped_cholesky_steps_library():
-    """Build (once per machine, into the compile cache) or load the C helper of
-    :func:`damped_cholesky_steps`; None without a compiler."""
-    return _steps_function()
-
-
-def _steps_function():
-    """The compiled helper (built once per machine into the cache), or None without a
-    compiler (the callers then use LAPACK, system by system)."""
+    """The C helper of :func:`damped_cholesky_steps`, built once per machine into the compile
+    cache (or loaded from it); None without a compiler (the callers then use LAPACK, system
+    by system)."""
     global _steps_fn
     with _steps_lock:
         if _steps_fn is None:
-            import hashlib
-            from .codegen import CompileError, build_library, cache_dir, machine_fingerprint
-            flags = ('-O2', '-march=native', '-fPIC', '-shared')
-            key = hashlib.sha256((_STEPS_SOURCE + ' '.join(flags) + machine_fingerprint())
-                                 .encode()).hexdigest()[:20]
-
-            def write(path):
-                with open(path, 'w') as f:
-                    f.write(_STEPS_SOURCE)
-                return False
+            from .codegen import CompileError, compile_source
             try:
-                lib = ctypes.CDLL(build_library(f'rpb_{key}', write, cache_dir(), flags))
+                # Built before the first plan (with the quick build), at normal priority.
+                lib = ctypes.CDLL(compile_source('rpb', _STEPS_SOURCE, flags=(
+                    '-O2', '-march=native', '-fPIC', '-shared'), quick=True))
                 fn = lib.damped_cholesky_steps
                 fn.restype = None
                 fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3 + [ctypes.c_double] + \
@@ -162,7 +150,7 @@ def damped_cholesky_steps(bands: np.ndarray, shifts: np.ndarray, lam: np.ndarray
     shifts = np.ascontiguousarray(shifts, dtype=float)
     S, w, m = bands.shape
     d = np.zeros((S, m))
-    fn = _steps_function() if compiled else None
+    fn = damped_cholesky_steps_library() if compiled else None
     if fn is not None:
         lam_c = np.ascontiguousarray(lam, dtype=float)
         ok = np.zeros(S, dtype=np.intc)

@@ -29,7 +29,7 @@ from typing import Dict
 import casadi as ca
 import numpy as np
 
-__all__ = ['cache_dir', 'compile_functions', 'compile_groups', 'CompileError', 'BufferedCall',
+__all__ = ['cache_dir', 'compile_functions', 'compile_groups', 'compile_source', 'CompileError', 'BufferedCall',
            'ParallelMap']
 
 _log = logging.getLogger(__name__)
@@ -153,6 +153,30 @@ def build_library(name: str, write_source, folder: str, flags, compiler: str = '
         os.replace(out, lib)  # atomic: concurrent builders never see a partial file
     _log.info('compiled %s', lib)
     return lib
+
+
+def compile_source(prefix: str, source: str, folder: str | None = None, flags=FLAGS,
+                   compiler: str = 'gcc', quick: bool = False) -> str:
+    """The shared library of the C ``source``, built if it is not in the cache: its path.
+    The name is ``prefix`` and a hash of the source and the flags (and of the processor, for
+    -march=native). ``quick``: built at normal priority, for a plan that waits for it (else
+    at the lowest; the flags are kept either way).
+
+    Raises:
+        CompileError: no compiler, or it failed.
+    """
+    h = hashlib.sha256(source.encode())
+    h.update(' '.join(flags).encode())
+    if '-march=native' in flags:
+        h.update(machine_fingerprint().encode())
+
+    def write_source(path):
+        with open(path, 'w') as f:
+            f.write(source)
+        return False
+
+    return build_library(f'{prefix}_{h.hexdigest()[:20]}', write_source, folder or cache_dir(),
+                         flags, compiler, quick)
 
 
 # Compiler processes in flight and their build folders. A short-lived program (the command line,

@@ -524,16 +524,17 @@ class DirectNewton:
                 for i in active:
                     status[i] = 'User_Requested_Stop'
                 break
-            running, steps = [], {}
+            # Per active start r: the gradient in the free control points, its largest entry,
+            # and the damping's scale (the largest Hessian entry).
             GY = G[:, free].reshape(len(active), -1)
             gnorms = np.abs(GY).max(axis=1)
             shifts = np.maximum(1.0, np.abs(band).max(axis=(1, 2)))
+            running = []
             for r, i in enumerate(active):
                 if gnorms[r] <= tol * max(1.0, abs(J[r])):
                     status[i] = 'Solve_Succeeded'
                 else:
                     running.append(r)
-                    steps[r] = (GY[r], gnorms[r], shifts[r])
             # Levenberg-Marquardt trials: every start still looking for a step tries one; the
             # trials' costs are evaluated together.
             pending, accepted, failed = list(running), {}, []
@@ -556,10 +557,9 @@ class DirectNewton:
                 pending = []
                 for k, (r, d) in enumerate(trial):
                     i = active[r]
-                    gY, _, shift = steps[r]
                     # Decrease predicted by the quadratic model: -g.d - d.H.d / 2, where
                     # d.H.d = -g.d - lam shift |d|^2.
-                    predicted = 0.5 * (lam[i] * shift * (d @ d) - gY @ d)
+                    predicted = 0.5 * (lam[i] * shifts[r] * (d @ d) - GY[r] @ d)
                     rho = (J[r] - Jn[k]) / predicted if predicted > 0 else -1.0
                     if np.isfinite(Jn[k]) and rho > 1e-4:
                         lam[i] = max(lam[i] * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
@@ -572,7 +572,7 @@ class DirectNewton:
                         pending.append(r)
             for r in failed:
                 i = active[r]
-                status[i] = 'Solve_Succeeded' if steps[r][1] <= 1e-6 * max(1.0, abs(J[r])) \
+                status[i] = 'Solve_Succeeded' if gnorms[r] <= 1e-6 * max(1.0, abs(J[r])) \
                     else 'no descent direction'
             following, converged = [], []
             for r in sorted(accepted):

@@ -290,7 +290,7 @@ class _Problem:
     # 6-joint UR5's (59 000) would take minutes of gcc.
     VECTOR_FIELD_LIMIT = 30_000
 
-    def _compile(self, optimise_later: bool = True):
+    def _compile(self):
         """Quick build first (large functions at -O0, seconds); then, in the background, the
         optimised build of those large functions and the vector code of the direct method's
         per-point functions and of the field's Jacobian (riemannian_planner.vectorised), each
@@ -307,34 +307,32 @@ class _Problem:
             self.compile_error = str(exc)
             _log.warning('keeping interpreted functions: %s', exc)
             return
-        if optimise_later:
-            def optimise():
-                # Each stage is installed (between plans) as soon as it is built.
-                ready = dict(self._ready)
+
+        def optimise():
+            # Each stage is installed (between plans) as soon as it is built.
+            ready = dict(self._ready)
+            try:
+                if any(is_large(g) for g in groups):
+                    ready.update(compile_groups(groups, quick=False))
+                    self._ready = dict(ready)
+            except (CompileError, OSError, RuntimeError) as exc:
+                _log.warning('keeping the quick build: %s', exc)
+            point, value = self._sx_point_functions
+            vector = [('the direct method', {'point': point, 'value': value})]
+            field_jac = self.kernels.field_jac_dense()
+            if field_jac.n_instructions() <= self.VECTOR_FIELD_LIMIT:
+                vector.append(('the shooting segments', {'field_jac_dense': field_jac}))
+            for what, functions in vector:
                 try:
-                    if any(is_large(g) for g in groups):
-                        ready.update(compile_groups(groups, quick=False))
-                        self._ready = dict(ready)
-                except (CompileError, OSError, RuntimeError) as exc:
-                    _log.warning('keeping the quick build: %s', exc)
-                point, value = self._sx_point_functions
-                vector = [('the direct method', {'point': point, 'value': value})]
-                field_jac = self.kernels.field_jac_dense()
-                if field_jac.n_instructions() <= self.VECTOR_FIELD_LIMIT:
-                    vector.append(('the shooting segments', {'field_jac_dense': field_jac}))
-                for what, functions in vector:
-                    try:
-                        ready.update(compile_vectorised(functions))
-                        self._ready = dict(ready)
-                    except (ValueError, CompileError, OSError, RuntimeError) as exc:
-                        _log.warning('keeping CasADi\'s code for %s: %s', what, exc)
-                self.optimised = True
-            # Started after the first plan (start_optimiser): a minute of gcc beside the
-            # first plan slowed it by up to 40 % on two cores, even at the lowest priority.
-            self._optimiser = threading.Thread(target=optimise, daemon=True,
-                                               name='riemannian_planner-optimise')
-        else:
+                    ready.update(compile_vectorised(functions))
+                    self._ready = dict(ready)
+                except (ValueError, CompileError, OSError, RuntimeError) as exc:
+                    _log.warning('keeping CasADi\'s code for %s: %s', what, exc)
             self.optimised = True
+        # Started after the first plan (start_optimiser): a minute of gcc beside the first
+        # plan slowed it by up to 40 % on two cores, even at the lowest priority.
+        self._optimiser = threading.Thread(target=optimise, daemon=True,
+                                           name='riemannian_planner-optimise')
 
     def start_optimiser(self):
         """Start the optimised build if it is waiting (the planner calls this after a plan)."""

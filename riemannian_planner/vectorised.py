@@ -23,13 +23,12 @@ source, the flags and the processor. The work variables live on the calling thre
 from __future__ import annotations
 
 import ctypes
-import hashlib
 from typing import Dict
 
 import casadi as ca
 import numpy as np
 
-from .codegen import _submit, build_library, cache_dir, machine_fingerprint
+from .codegen import _submit, compile_source
 
 __all__ = ['LANES', 'VectorFunction', 'VectorMap', 'vector_source', 'compile_vectorised']
 
@@ -214,14 +213,10 @@ class VectorMap:
                     ptrs[i] = addr + 8 * a * st
             self._strides = strides
         fn = self.vf._fn
-        if len(self._blocks) == 1:
-            status = [fn(self._blocks[0][2], self._blocks[0][3], self._stride, self.count)]
-        else:
-            jobs = [(fn, (ptrs, res, self._stride, b - a))
-                    for a, b, ptrs, res in self._blocks[1:]]
-            futures = _submit(len(jobs), jobs)
-            a, b, ptrs, res = self._blocks[0]
-            status = [fn(ptrs, res, self._stride, b - a)] + [f.result() for f in futures]
+        jobs = [(fn, (ptrs, res, self._stride, b - a)) for a, b, ptrs, res in self._blocks[1:]]
+        futures = _submit(len(jobs), jobs) if jobs else []  # the first block in this thread
+        a, b, ptrs, res = self._blocks[0]
+        status = [fn(ptrs, res, self._stride, b - a)] + [f.result() for f in futures]
         if any(status):
             raise RuntimeError(f'{self.vf.name()} failed to evaluate')
 
@@ -249,17 +244,5 @@ def compile_vectorised(functions: Dict[str, ca.Function], folder: str | None = N
     """
     symbols = {name: f'rpv_{name}' for name in functions}
     source = ''.join(vector_source(f, symbols[name], lanes) for name, f in functions.items())
-    h = hashlib.sha256(source.encode())
-    h.update(' '.join(flags).encode())
-    if '-march=native' in flags:
-        h.update(machine_fingerprint().encode())
-    name = f'rpv_{h.hexdigest()[:20]}'
-
-    def write_source(path):
-        with open(path, 'w') as f:
-            f.write(source)
-        return False
-
-    lib = build_library(name, write_source, folder or cache_dir(), flags, compiler,
-                        quick=False)
+    lib = compile_source('rpv', source, folder, flags, compiler)
     return {n: VectorFunction(f, lib, symbols[n]) for n, f in functions.items()}
