@@ -88,13 +88,12 @@ class ShootingKernels:
         self.field_jac = field_jac or ca.Function(
             'field_jac', [z, s, mu], [dz, ca.jacobian(dz, z), L],
             ['z', 's', 'mu'], ['dz', 'A', 'L'])
+        self._field_sx = (z, s, mu, dz, L)
         self._cache = {('segment', k[0], k[1]): f for k, f in (segments or {}).items()}
 
     def field_jac_dense(self) -> ca.Function:
         """``field_jac`` with a dense A (SX, what the vector code is generated from)."""
-        n = self.n
-        z, s, mu = ca.SX.sym('z', 4 * n), ca.SX.sym('s'), ca.SX.sym('mu')
-        dz, L = self.system.vector_field(z, s, mu)
+        z, s, mu, dz, L = self._field_sx
         return ca.Function('field_jac_dense', [z, s, mu],
                            [dz, ca.densify(ca.jacobian(dz, z)), L])
 
