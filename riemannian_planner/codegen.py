@@ -139,11 +139,14 @@ def build_library(name: str, write_source, folder: str, flags, compiler: str = '
         out = os.path.join(tmp, f'{name}.so')
         # The optimised build runs while plans are served with the quick one: at the lowest
         # CPU priority, so that it takes idle cores and not the planner's.
-        proc = subprocess.Popen([compiler, *build_flags, src, '-o', out, '-lm'],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                preexec_fn=None if quick else _lowest_priority,
-                                start_new_session=True)  # its own group: see _stop_builds
-        _RUNNING[proc] = tmp
+        with _running_lock:  # no compiler starts once _stop_builds has run
+            if _stopping:
+                raise CompileError('the process is exiting: no more builds')
+            proc = subprocess.Popen([compiler, *build_flags, src, '-o', out, '-lm'],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    preexec_fn=None if quick else _lowest_priority,
+                                    start_new_session=True)  # its own group: see _stop_builds
+            _RUNNING[proc] = tmp
         try:
             _, stderr = proc.communicate()
         finally:
@@ -181,13 +184,20 @@ def compile_source(prefix: str, source: str, folder: str | None = None, flags=FL
 
 # Compiler processes in flight and their build folders. A short-lived program (the command line,
 # the figures) may exit while the optimised build still runs in a daemon thread: the compiler
-# is stopped and its folder removed rather than left behind.
+# is stopped and its folder removed rather than left behind, and the optimiser's later stages
+# start no new compiler (_stopping).
 _RUNNING: Dict[subprocess.Popen, str] = {}
+_running_lock = threading.Lock()
+_stopping = False
 
 
 @atexit.register
 def _stop_builds():
-    for proc, folder in list(_RUNNING.items()):
+    global _stopping
+    with _running_lock:
+        _stopping = True
+        running = list(_RUNNING.items())
+    for proc, folder in running:
         if proc.poll() is None:
             try:  # the whole group: the driver's cc1 and as would outlive it otherwise
                 os.killpg(proc.pid, signal.SIGKILL)

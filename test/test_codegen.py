@@ -138,6 +138,26 @@ def test_stale_build_folders_are_removed_and_fresh_ones_kept(tmp_path):
     assert not stale.exists() and fresh.exists() and other.exists()
 
 
+def test_no_compiler_starts_once_the_exit_handler_has_run(tmp_path):
+    """The optimiser builds in stages (the -O2 build, then the vector code): a stage that
+    follows one the exit handler stopped must not start another compiler, which would outlive
+    the program."""
+    import subprocess
+    import sys
+    script = f'''
+from riemannian_planner import codegen
+codegen._stop_builds()  # what the exit handler does
+try:
+    codegen.compile_source('t', 'int f(void) {{ return 1; }}', {str(tmp_path)!r})
+except codegen.CompileError as exc:
+    print('refused:', exc)
+'''
+    out = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                         timeout=60)
+    assert 'refused: the process is exiting' in out.stdout, out.stdout + out.stderr
+    assert os.listdir(tmp_path) == []
+
+
 @pytest.mark.parametrize('entry', ['compile_functions', 'compile_groups'])
 def test_a_program_that_exits_mid_build_leaves_no_compiler_behind(tmp_path, entry):
     """The command line (or a stopping node) exits while its optimised build runs in a daemon
