@@ -231,9 +231,23 @@ def _lowest_priority():
         pass
 
 
+# Instructions of a group of functions above which it is not compiled at all (it stays on
+# CasADi's virtual machine): gcc's memory grows with the size of one generated function, and a
+# 12-joint serial chain's shooting group (0.52 M instructions) took 25 s and 2.2 GB at -O0; a
+# 30-joint one's 10.5 M instructions (211 MB of C) took gcc to 9.6 GB. The optimised build (-O2
+# and the vector code) of a group stops at a smaller size.
+COMPILE_LIMIT = 600_000
+OPTIMISE_LIMIT = 200_000
+
+
+def instructions(functions: Dict[str, ca.Function]) -> int:
+    """Total SX/MX instructions of a group of functions (the size of its generated code)."""
+    return sum(f.n_instructions() for f in functions.values())
+
+
 def is_large(functions: Dict[str, ca.Function]) -> bool:
     """Whether the quick build would use -O0 for this group (estimated from the graph size)."""
-    return sum(f.n_instructions() for f in functions.values()) * 25 > LARGE_SOURCE
+    return instructions(functions) * 25 > LARGE_SOURCE
 
 
 def compile_groups(groups, folder: str | None = None, quick: bool = True

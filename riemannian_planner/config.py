@@ -48,7 +48,8 @@ PARAMETERS = {
                               'velocity or effort limits [s]', False, (0.01, 600.0)),
     'duration_tolerance': (0.05, 'relative tolerance of the shortest feasible duration', False,
                            (0.001, 0.5)),
-    'time_limit': (30.0, 'wall-clock limit of one plan [s]', False, (0.01, 3600.0)),
+    'time_limit': (30.0, 'wall-clock limit of one request from its arrival, queue wait and '
+                         'duration search included [s]', False, (0.01, 3600.0)),
     'samples': (101, 'points of a returned trajectory', False, (2, 10000)),
     'segments': (20, 'multiple-shooting segments (at least; more for long durations)', True,
                  (1, 1000)),
@@ -60,7 +61,8 @@ PARAMETERS = {
     'joint_states_timeout': (1.0, 'an empty start uses /joint_states no older than this [s]',
                              False, (0.0, 3600.0)),
     'max_queue': (16, 'planning requests that may wait while one is planned; more are '
-                      'answered busy', False, (0, 1000)),
+                      'answered busy at once. 0: none waits, but a request is planned when the '
+                      'planner is idle', False, (0, 1000)),
     'log_dir': ('', 'folder of the MCAP plan logs; empty: $ROS_HOME/riemannian_planner '
                     '(~/.ros/riemannian_planner)', True, None),
     'log_max_bytes': (100_000_000, 'size at which a log file is closed and a new one started',

@@ -63,8 +63,12 @@ def joint_state_to_vectors(msg, model: RobotModel, which: str, lock_tolerance: f
     vel = _finite_list(msg.velocity, f'{which} velocity', which) if len(msg.velocity) \
         else np.zeros(len(names))
     index = {name: i for i, name in enumerate(names)}
+    followers = []
     for name in names:
         if name in model.joint_names:
+            continue
+        if name in model.mimic:  # checked against its leader below
+            followers.append(name)
             continue
         if name in model.locked:
             locked = model.locked[name]
@@ -81,6 +85,16 @@ def joint_state_to_vectors(msg, model: RobotModel, which: str, lock_tolerance: f
                              which)
     q = np.array([pos[index[j]] for j in model.joint_names])
     v = np.array([vel[index[j]] for j in model.joint_names])
+    for name in followers:
+        mim = model.mimic[name]
+        leader = q[model.joint_names.index(mim.leader)] if mim.leader in model.joint_names \
+            else model.locked[mim.leader]
+        expected = mim.multiplier * leader + mim.offset
+        if abs(pos[index[name]] - expected) > lock_tolerance:
+            raise InvalidRequest(
+                f'{which} state puts mimic joint {name!r} at {pos[index[name]]:.6g}, but it '
+                f'follows {mim.leader!r} at {expected:.6g} ({mim.multiplier:g} x '
+                f'{mim.leader} + {mim.offset:g}; tolerance {lock_tolerance:g})', which)
     return q, v
 
 
@@ -133,8 +147,11 @@ def check_trajectory(result: PlanResult, model: RobotModel, start: np.ndarray,
         return 'sample times are not strictly increasing'
     if not result.residual <= residual_tol:
         return f'solver residual {result.residual:.3g} above {residual_tol:g}'
+    end = traj.q[-1] - goal[:n]
+    c = model.continuous  # a continuous joint reaches its goal modulo 2 pi
+    end[c] = (end[c] + math.pi) % (2 * math.pi) - math.pi
     errors = [np.abs(traj.q[0] - start[:n]).max(), np.abs(traj.v[0] - start[n:]).max(),
-              np.abs(traj.q[-1] - goal[:n]).max(), np.abs(traj.v[-1] - goal[n:]).max()]
+              np.abs(end).max(), np.abs(traj.v[-1] - goal[n:]).max()]
     if max(errors) > tol:
         return f'boundary conditions violated by {max(errors):.3g}'
     lo = np.min(traj.q - model.lower, axis=0)

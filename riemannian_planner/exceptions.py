@@ -14,6 +14,8 @@ __all__ = [
     'SolverFailed',
     'Cancelled',
     'TimedOut',
+    'SingularDynamics',
+    'DurationSearchTimedOut',
 ]
 
 
@@ -88,7 +90,41 @@ class Cancelled(PlannerError):
 class TimedOut(SolverFailed):
     """The solver's time limit ran out before a certified solution was found."""
 
-    def __init__(self, limit: float, residual: float = float('inf'), iterations: int = 0):
+    def __init__(self, limit: float, residual: float = float('inf'), iterations: int = 0,
+                 message: str = ''):
         self.limit = limit
         super().__init__(f'no converged solution within the time limit of {limit:.3g} s',
                          residual, iterations)
+        if message:
+            self.args = (message,)
+
+
+class SingularDynamics(SolverFailed):
+    """The search met a configuration where the mass matrix is singular or the dynamics are not
+    finite (a numerical routine failed there)."""
+
+    def __init__(self, detail: str):
+        self.detail = detail
+        super().__init__('the search met a configuration where the mass matrix is singular or '
+                         f'the dynamics are not finite ({detail}); check the robot\'s inertias')
+
+
+class DurationSearchTimedOut(TimedOut):
+    """The duration search's time limit ran out.
+
+    Attributes:
+        best_duration: the shortest duration found feasible so far [s], or None.
+        infeasible_below: the longest duration found infeasible so far [s], or None.
+    """
+
+    def __init__(self, limit: float, best_duration=None, infeasible_below=None,
+                 iterations: int = 0):
+        self.best_duration = best_duration
+        self.infeasible_below = infeasible_below
+        super().__init__(limit, iterations=iterations)
+        found = (f'the shortest feasible duration found so far is {best_duration:.4g} s'
+                 if best_duration is not None else 'no feasible duration was found yet')
+        if infeasible_below is not None:
+            found += f' ({infeasible_below:.4g} s was not)'
+        self.args = (f'the duration search did not finish within the time limit of '
+                     f'{limit:.3g} s: {found}',)

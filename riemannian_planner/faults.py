@@ -12,6 +12,11 @@ node's environment::
     disk: the node can be killed in the middle of a chunk).
 ``plan_delay=SECONDS``
     every plan takes this much longer (a slow solve: the node can be killed mid-plan).
+``raise=POINT,POINT,..``
+    an exception is raised once at each named point, the first time it is reached:
+    ``solver`` (a ``RuntimeError`` from inside the solver's iterations), ``model`` (inside the
+    model builder of a new robot description), ``logger`` (inside the plan log's write),
+    ``worker`` (a ``SystemExit`` that ends the planning worker thread while it runs a job).
 ``corrupt_result=KIND,KIND,..``
     plan k's result is damaged by ``KIND[k mod len]`` after the solver and before the node's
     checks; kinds: ``none``, ``nan``, ``inf``, ``times``, ``boundary``, ``start_velocity``,
@@ -23,14 +28,18 @@ from __future__ import annotations
 
 import copy
 import os
+import threading
 import time
 from typing import Dict
 
 import numpy as np
 
-__all__ = ['ENV', 'active', 'corrupt', 'CORRUPTIONS', 'SlowFile']
+__all__ = ['ENV', 'active', 'corrupt', 'CORRUPTIONS', 'RAISE_POINTS', 'InjectedFault',
+           'raise_once', 'SlowFile']
 
 ENV = 'RIEMANNIAN_PLANNER_FAULTS'
+
+RAISE_POINTS = ('solver', 'model', 'logger', 'worker')
 
 CORRUPTIONS = ('none', 'nan', 'inf', 'times', 'boundary', 'start_velocity', 'residual',
                'limits', 'missing')
@@ -43,6 +52,11 @@ def active(environ=os.environ) -> Dict[str, str]:
         name, _, value = item.partition('=')
         if name in ('log_write_delay', 'plan_delay'):
             float(value)
+        elif name == 'raise':
+            bad = [k for k in value.split(',') if k not in RAISE_POINTS]
+            if bad or not value:
+                raise ValueError(f'{ENV}: unknown raise point {bad or value!r}; expected '
+                                 f'{", ".join(RAISE_POINTS)}')
         elif name == 'corrupt_result':
             bad = [k for k in value.split(',') if k not in CORRUPTIONS]
             if bad or not value:
@@ -52,6 +66,27 @@ def active(environ=os.environ) -> Dict[str, str]:
             raise ValueError(f'{ENV}: unknown fault {name!r}')
         out[name] = value
     return out
+
+
+class InjectedFault(RuntimeError):
+    """The exception ``raise=POINT`` raises (a stand-in for any unexpected error there)."""
+
+
+_fired = set()
+_fired_lock = threading.Lock()
+
+
+def raise_once(point: str, faults: Dict[str, str]):
+    """Raise at ``point`` if ``faults`` name it and it has not fired in this process yet."""
+    if point not in faults.get('raise', '').split(','):
+        return
+    with _fired_lock:
+        if point in _fired:
+            return
+        _fired.add(point)
+    if point == 'worker':
+        raise SystemExit(f'injected fault: the planning worker exits ({ENV})')
+    raise InjectedFault(f'injected fault at {point} ({ENV})')
 
 
 def corrupt(result, kind: str, lower=None):

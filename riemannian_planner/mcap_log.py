@@ -245,7 +245,8 @@ class PlanLog:
     def __init__(self, log_dir: str, prefix: str, max_bytes: int,
                  serialize: Optional[Callable[[object, str], bytes]] = None,
                  report: Callable[[str], None] = lambda m: _log.warning(m),
-                 preamble: Optional[Callable[[], list]] = None, write_delay: float = 0.0):
+                 preamble: Optional[Callable[[], list]] = None, write_delay: float = 0.0,
+                 before_write: Optional[Callable[[], None]] = None):
         self.log_dir = os.path.abspath(os.path.expanduser(log_dir))
         self.prefix = prefix
         self.max_bytes = int(max_bytes)
@@ -263,6 +264,7 @@ class PlanLog:
         self.missed = 0  # plans not logged in the current outage
         self._retry_at = 0.0
         self._write_delay = float(write_delay)
+        self._before_write = before_write  # fault injection: may raise
         self._plans_in_file = 0
         self._reset_counts()
 
@@ -373,6 +375,8 @@ class PlanLog:
                 self.missed += 1
                 return False
             try:
+                if self._before_write is not None:
+                    self._before_write()
                 if self._writer is None:
                     self._open()
                     records = list(self._preamble() if self._preamble else []) + list(records)
@@ -416,23 +420,34 @@ class PlanLog:
                 self.missed += 1
                 self._retry_at = now + 1.0
                 # The current file may be damaged mid-record: abandon it (what was flushed
-                # before stays readable) and start a new one on the next success.
-                try:
-                    if self._file is not None:
-                        self._file.close()
-                except OSError:
-                    pass
-                self._writer = None
-                self._file = None
-                if self._plans_in_file == 0 and self.path is not None:
-                    # A file that never received a whole plan holds nothing to keep.
-                    try:
-                        os.unlink(self.path)
-                        self.paths.remove(self.path)
-                    except (OSError, ValueError):
-                        pass
-                    self.path = None
+                # before stays readable; a file that never received a whole plan is removed)
+                # and start a new one on the next success.
+                self._abandon_current()
                 return False
+            except Exception as exc:  # noqa: BLE001 - a bug here must not lose the plans before
+                # Not a disk problem: this plan is not logged; the current file (whose flushed
+                # plans stay readable) is left and the next plan starts a new one.
+                self._report(f'plan log: writing a plan failed ({type(exc).__name__}: {exc}); '
+                             'this plan is not logged, the next one starts a new file')
+                self.missed += 1
+                self._abandon_current()
+                return False
+
+    def _abandon_current(self):
+        try:
+            if self._file is not None:
+                self._file.close()
+        except OSError:
+            pass
+        self._writer = None
+        self._file = None
+        if self._plans_in_file == 0 and self.path is not None:
+            try:
+                os.unlink(self.path)
+                self.paths.remove(self.path)
+            except (OSError, ValueError):
+                pass
+            self.path = None
 
     def close(self):
         with self._lock:

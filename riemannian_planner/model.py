@@ -31,8 +31,11 @@ import numpy as np
 import pinocchio as pin
 
 from .exceptions import ModelError, UnknownJoint, UnsupportedJoint
+from .urdf import (MAX_LINKS, MAX_URDF_BYTES, JointSpec, check_urdf_text, load_urdf_text,
+                   read_joints)
 
-__all__ = ['FrameDrag', 'RobotModel', 'load_urdf_text', 'check_urdf_text', 'bundled_urdf']
+__all__ = ['FrameDrag', 'RobotModel', 'load_urdf_text', 'check_urdf_text', 'bundled_urdf',
+           'MAX_PLANNING_JOINTS', 'MAX_LINKS', 'MAX_URDF_BYTES']
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
 
@@ -57,67 +60,10 @@ def bundled_urdf(name: str) -> str:
     raise ModelError(f'no bundled URDF named {name!r} (looked in {candidates[0]})')
 
 
-MAX_URDF_BYTES = 5_000_000
-MAX_LINKS = 1000
-MAX_PLANNING_JOINTS = 32
-
-
-def load_urdf_text(urdf: str) -> str:
-    """Return URDF XML from either XML text or a file path."""
-    if urdf.lstrip().startswith('<'):
-        return urdf
-    if not os.path.isfile(urdf):
-        raise ModelError(f'URDF file not found: {urdf}')
-    if os.path.getsize(urdf) > MAX_URDF_BYTES:
-        raise ModelError(f'URDF file {urdf} is larger than {MAX_URDF_BYTES} bytes')
-    with open(urdf, 'r', encoding='utf-8') as f:
-        return f.read()
-
-
-def check_urdf_text(text: str) -> None:
-    """Refuse hostile or absurd robot descriptions before any parser sees them.
-
-    No document type declarations (they carry entity definitions: "billion laughs" bombs and
-    external entities, which could make a parser read files), a bounded size, a bounded number
-    of links. Nothing in a URDF makes this package read a file: pinocchio builds the kinematic
-    and inertial model only, and meshes are never loaded.
-    """
-    if len(text) > MAX_URDF_BYTES:
-        raise ModelError(f'the URDF is {len(text)} bytes, more than the {MAX_URDF_BYTES} allowed')
-    head = text.lower()
-    if '<!doctype' in head or '<!entity' in head:
-        raise ModelError('the URDF contains a DOCTYPE or ENTITY declaration; entities are not '
-                         'allowed in robot descriptions')
-    import xml.etree.ElementTree as ET
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        raise ModelError(f'the URDF is not well-formed XML: {exc}') from None
-    if root.tag != 'robot':
-        raise ModelError(f'the URDF root element is <{root.tag}>, not <robot>')
-    links = root.findall('link')
-    if len(links) > MAX_LINKS:
-        raise ModelError(f'the URDF has {len(links)} links, more than the {MAX_LINKS} allowed')
-    for link in links:
-        mass = link.find('inertial/mass')
-        if mass is not None:
-            try:
-                value = float(mass.get('value', 'nan'))
-            except ValueError:
-                value = float('nan')
-            if not math.isfinite(value) or value < 0:
-                raise ModelError(f'link {link.get("name")!r} has mass {mass.get("value")!r}: '
-                                 'masses must be finite and non-negative')
-    children = {}
-    for joint in root.findall('joint'):
-        child = joint.find('child')
-        if child is None:
-            raise ModelError(f'joint {joint.get("name")!r} has no child link')
-        name = child.get('link')
-        if name in children:
-            raise ModelError(f'link {name!r} is the child of two joints ({children[name]!r} and '
-                             f'{joint.get("name")!r}): kinematic loops are not supported')
-        children[name] = joint.get('name')
+# Planning joints at most: the symbolic functions' size grows like n^3 to n^4 with the joints of
+# a serial chain (the shooting field's Jacobian: 0.52 M instructions at 12 joints, 2.7 M at 20,
+# 10.5 M at 30), and so do their build time and memory (see MODEL_BUDGET in the README).
+MAX_PLANNING_JOINTS = 20
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,25 +122,26 @@ def _inertia_apply(mass, com, Ic, vl, va):
     return f, n
 
 
-_AXES = {'X': np.array([1.0, 0, 0]), 'Y': np.array([0, 1.0, 0]), 'Z': np.array([0, 0, 1.0])}
+def _joint_kind(model, i: int):
+    """('revolute'|'prismatic', unit axis, is_continuous) of joint ``i`` of a pinocchio model.
 
-
-def _joint_kind(jmodel):
-    """('revolute'|'prismatic', axis, is_continuous) for a pinocchio joint model."""
+    The axis is read from the joint's motion subspace :math:`S` (linear, angular), which every
+    one-degree-of-freedom joint model has, aligned or not, bounded or not (pinocchio's Python
+    bindings expose ``axis`` on some joint models only).
+    """
+    jmodel = model.joints[i]
     name = jmodel.shortname()
-    for prefix, kind in (('JointModelR', 'revolute'), ('JointModelP', 'prismatic')):
-        if not name.startswith(prefix):
-            continue
-        rest = name[len(prefix):]
-        if rest in _AXES:
-            return kind, _AXES[rest], False
-        if rest in ('evoluteUnaligned', 'rismaticUnaligned'):
-            return kind, np.asarray(jmodel.extract().axis, dtype=float), False
-        if rest.startswith('UB') and rest[2:] in _AXES:
-            return 'revolute', _AXES[rest[2:]], True
-        if rest == 'evoluteUnboundedUnaligned':
-            return 'revolute', np.asarray(jmodel.extract().axis, dtype=float), True
-    raise UnsupportedJoint('?', name)
+    if jmodel.nv != 1 or jmodel.nq not in (1, 2) or 'Mimic' in name or 'Helical' in name:
+        raise UnsupportedJoint(model.names[i], name)
+    data = jmodel.createData()
+    jmodel.calc(data, pin.neutral(model))
+    S = np.asarray(data.S, dtype=float).reshape(6)
+    lin, ang = S[:3], S[3:]
+    if np.linalg.norm(ang) > 1e-12 and np.linalg.norm(lin) < 1e-12:
+        return 'revolute', ang / np.linalg.norm(ang), jmodel.nq == 2
+    if np.linalg.norm(lin) > 1e-12 and np.linalg.norm(ang) < 1e-12 and jmodel.nq == 1:
+        return 'prismatic', lin / np.linalg.norm(lin), False
+    raise UnsupportedJoint(model.names[i], name)
 
 
 class RobotModel:
@@ -228,17 +175,23 @@ class RobotModel:
                  limits: Optional[Mapping[str, tuple]] = None):
         self.urdf_text = load_urdf_text(urdf)
         check_urdf_text(self.urdf_text)
+        #: every URDF joint as its XML states it (validated independently of urdfdom)
+        self.joint_specs: dict = read_joints(self.urdf_text)
         try:
             full = pin.buildModelFromXML(self.urdf_text)
         except Exception as exc:  # noqa: BLE001 - pinocchio raises bare RuntimeError/ValueError
             raise ModelError(f'pinocchio cannot parse the URDF: {exc}') from exc
         self.full_model = full
-        movable = [full.names[i] for i in range(1, full.njoints)]
         for i in range(1, full.njoints):
-            try:
-                _joint_kind(full.joints[i])
-            except UnsupportedJoint as exc:
-                raise UnsupportedJoint(full.names[i], exc.kind) from None
+            _joint_kind(full, i)
+            if full.names[i] not in self.joint_specs:
+                raise ModelError(f'pinocchio made a joint {full.names[i]!r} that the URDF does '
+                                 'not have')
+        specs = self.joint_specs
+        # Mimic joints are never planned: they move with their (ultimate) leader.
+        self.mimic = {name: specs[name].mimic for name in full.names[1:]
+                      if specs[name].mimic is not None}
+        movable = [name for name in full.names[1:] if name not in self.mimic]
         if joints is None:
             joints = movable
         joints = list(joints)
@@ -246,9 +199,15 @@ class RobotModel:
             raise ModelError('no planning joints')
         if len(joints) > MAX_PLANNING_JOINTS:
             raise ModelError(f'{len(joints)} planning joints; at most {MAX_PLANNING_JOINTS} are '
-                             'supported (lock the others)')
+                             'supported (the symbolic functions grow like n^3 to n^4 in time and '
+                             'memory): lock the others')
         if len(set(joints)) != len(joints):
             raise ModelError(f'duplicate planning joint names in {joints}')
+        for name in list(joints) + list(locked or {}):
+            if name in self.mimic:
+                raise ModelError(f'joint {name!r} is a mimic joint of '
+                                 f'{self.mimic[name].leader!r}: it moves with its leader and is '
+                                 'neither planned nor locked on its own')
         for name in joints:
             if name not in movable:
                 raise UnknownJoint(name, movable)
@@ -258,30 +217,50 @@ class RobotModel:
                 raise UnknownJoint(name, movable)
             if name in joints:
                 raise ModelError(f'joint {name!r} is both planned and locked')
+        for name, value in locked.items():
+            if not math.isfinite(float(value)):
+                raise ModelError(f'locked joint {name!r} has a non-finite position {value}')
         self.joint_names = tuple(joints)
         self.locked = {name: float(locked.get(name, 0.0)) for name in movable
                        if name not in joints}
         self.gravity = np.asarray(gravity, dtype=float).reshape(3)
+        if not np.all(np.isfinite(self.gravity)):
+            raise ModelError(f'gravity must be finite, got {self.gravity.tolist()}')
         self.frame_drag = frame_drag
 
-        # Reduce to the planning joints (pinocchio merges locked bodies into their parents).
+        # Reduce to the planning joints and their mimic followers (pinocchio merges locked
+        # bodies into their parents).
+        held = dict(self.locked)
+        for name, mim in self.mimic.items():
+            if mim.leader in self.locked:
+                held[name] = mim.multiplier * self.locked[mim.leader] + mim.offset
         q_ref = pin.neutral(full)
-        for name, value in self.locked.items():
+        for name, value in held.items():
             jid = full.getJointId(name)
-            kind, _, continuous = _joint_kind(full.joints[jid])
             iq = full.idx_qs[jid]
-            if continuous:
+            if _joint_kind(full, jid)[2]:
                 q_ref[iq:iq + 2] = (math.cos(value), math.sin(value))
             else:
                 q_ref[iq] = value
-        lock_ids = [full.getJointId(name) for name in self.locked]
+        lock_ids = [full.getJointId(name) for name in held]
         model = pin.buildReducedModel(full, lock_ids, q_ref) if lock_ids else full.copy()
         # buildReducedModel keeps the URDF order; the planning order may differ.
         self.model = model
-        self._pin_joint = {model.names[i]: i for i in range(1, model.njoints)}
         self.n = len(self.joint_names)
+        index = {name: k for k, name in enumerate(self.joint_names)}
+        #: reduced-model joint id -> (planning index k, multiplier, offset): its coordinate is
+        #: multiplier * q[k] + offset (1, 0 for a planning joint; a mimic follower's coupling)
+        self._coord = {}
+        for i in range(1, model.njoints):
+            name = model.names[i]
+            if name in index:
+                self._coord[i] = (index[name], 1.0, 0.0)
+            else:
+                mim = self.mimic[name]
+                self._coord[i] = (index[mim.leader], mim.multiplier, mim.offset)
+        self._pin_joint = {model.names[i]: i for i in range(1, model.njoints)}
         self._order = [self._pin_joint[name] for name in self.joint_names]
-        self._kinds = {i: _joint_kind(model.joints[i]) for i in range(1, model.njoints)}
+        self._kinds = {i: _joint_kind(model, i) for i in range(1, model.njoints)}
 
         self.lower = np.empty(self.n)
         self.upper = np.empty(self.n)
@@ -289,20 +268,25 @@ class RobotModel:
         self.effort_limit = np.empty(self.n)
         self.damping = np.empty(self.n)
         for k, name in enumerate(self.joint_names):
-            jid = full.getJointId(name)
-            kind, _, continuous = _joint_kind(full.joints[jid])
-            iq, iv = full.idx_qs[jid], full.idx_vs[jid]
-            if continuous:
-                lo, hi = -np.inf, np.inf
-            else:
-                lo, hi = full.lowerPositionLimit[iq], full.upperPositionLimit[iq]
-            # pinocchio fills absent limits with huge numbers; treat those as none.
-            self.lower[k] = lo if abs(lo) < 1e10 else -np.inf
-            self.upper[k] = hi if abs(hi) < 1e10 else np.inf
-            vmax, emax = full.velocityLimit[iv], full.effortLimit[iv]
-            self.velocity_limit[k] = vmax if 0 < vmax < 1e10 else np.inf
-            self.effort_limit[k] = emax if 0 < emax < 1e10 else np.inf
-            self.damping[k] = full.damping[iv]
+            spec = specs[name]
+            self.lower[k], self.upper[k] = spec.lower, spec.upper
+            self.velocity_limit[k], self.effort_limit[k] = spec.velocity, spec.effort
+            self.damping[k] = spec.damping
+        # A follower's limits narrow its leader's range; its friction acts through the coupling
+        # (tau_f = d_f m v, generalised force m tau_f).
+        for name, mim in self.mimic.items():
+            if mim.leader not in index:
+                continue
+            k, m, spec = index[mim.leader], mim.multiplier, specs[name]
+            if m != 0:
+                bounds = sorted(((spec.lower - mim.offset) / m, (spec.upper - mim.offset) / m))
+                self.lower[k] = max(self.lower[k], bounds[0])
+                self.upper[k] = min(self.upper[k], bounds[1])
+                self.velocity_limit[k] = min(self.velocity_limit[k], spec.velocity / abs(m))
+            self.damping[k] += m * m * spec.damping
+            if not self.lower[k] < self.upper[k]:
+                raise ModelError(f'the limits of mimic joint {name!r} leave its leader '
+                                 f'{mim.leader!r} no range to move in')
         if friction is not None:
             if isinstance(friction, (int, float)):
                 self.damping[:] = float(friction)
@@ -317,12 +301,19 @@ class RobotModel:
             if name not in self.joint_names:
                 raise UnknownJoint(name, self.joint_names)
             k = self.joint_names.index(name)
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise ModelError(f'limits of {name!r} must be finite, got [{lo}, {hi}]')
             if not lo < hi:
                 raise ModelError(f'limits of {name!r}: lower {lo} is not below upper {hi}')
             self.lower[k] = max(self.lower[k], float(lo))
             self.upper[k] = min(self.upper[k], float(hi))
             if not self.lower[k] < self.upper[k]:
                 raise ModelError(f'limits of {name!r} do not overlap the URDF limits')
+        #: planning joints whose angle wraps (continuous joints: no position limits)
+        self.continuous = np.array([self._kinds[self._pin_joint[name]][2] and
+                                    not np.isfinite(self.lower[k]) and
+                                    not np.isfinite(self.upper[k])
+                                    for k, name in enumerate(self.joint_names)], dtype=bool)
         if frame_drag is not None:
             if not (self.model.existFrame(frame_drag.frame)):
                 raise ModelError(f'frame drag: unknown frame {frame_drag.frame!r}')
@@ -330,6 +321,7 @@ class RobotModel:
                 raise ModelError('frame drag coefficients must be >= 0')
         self._check_inertias()
         self._build()
+        self._check_mass_matrix()
 
     # --- validation -----------------------------------------------------------------------
 
@@ -343,40 +335,107 @@ class RobotModel:
             if not np.all(np.isfinite(eig)) or eig.min() < -1e-12:
                 raise ModelError(f'body of joint {name!r} has a rotational inertia that is not '
                                  f'positive semi-definite (eigenvalues {eig})')
-        M = pin.crba(self.model, self.model.createData(),
-                    pin.neutral(self.model))
-        if np.linalg.eigvalsh(0.5 * (M + M.T)).min() <= 0:
-            raise ModelError('the mass matrix is singular: a planning joint moves no mass')
+
+    #: configurations at which the mass matrix is checked, and the relative eigenvalue below
+    #: which it counts as singular (the smallest over the bundled and example-robot-data arms'
+    #: ranges is above 1e-4 of the largest).
+    MASS_SAMPLES = 256
+    SINGULAR_RATIO = 1e-9
+
+    def mass_matrix_samples(self, count: int, seed: int = 0) -> np.ndarray:
+        """Configurations over the joint ranges, shape (count, n), biased to special angles.
+
+        Each joint takes, with probability 1/2, one of its limits, 0, +-pi/2 or +-pi (within
+        its range; the mechanisms' singular configurations lie there: aligned axes, folded
+        links), else a uniform value in its range (continuous joints: [-pi, pi]; unbounded
+        prismatic joints: [-1, 1] m).
+        """
+        rng = np.random.default_rng(seed)
+        lo = np.where(np.isfinite(self.lower), self.lower, -math.pi)
+        hi = np.where(np.isfinite(self.upper), self.upper, math.pi)
+        Q = rng.uniform(lo, hi, size=(count, self.n))
+        for k in range(self.n):
+            special = [x for x in (lo[k], hi[k], 0.0, math.pi / 2, -math.pi / 2, math.pi,
+                                   -math.pi) if lo[k] <= x <= hi[k]]
+            pick = rng.random(count) < 0.5
+            Q[pick, k] = rng.choice(special, size=int(pick.sum()))
+        Q[0] = np.clip(0.0, lo, hi)
+        return Q
+
+    def _check_mass_matrix(self):
+        r"""The mass matrix must be positive definite over the joint ranges, not only at one pose.
+
+        Checked at :attr:`MASS_SAMPLES` configurations (:meth:`mass_matrix_samples`), then
+        refined by a local minimisation of the relative smallest eigenvalue
+        :math:`\lambda_{min}(\hat M)`, :math:`\hat M = D^{-1/2} M D^{-1/2}` with :math:`D` its
+        diagonal, from the worst sample.
+        """
+        Q = self.mass_matrix_samples(self.MASS_SAMPLES)
+        Ms = np.asarray(self.mass_matrix.map(len(Q))(Q.T)).reshape(self.n, len(Q), self.n)
+        Ms = Ms.transpose(1, 0, 2)
+        diag = np.einsum('kii->ki', Ms)
+        scale = max(float(np.max(np.abs(diag))), 1e-300)
+        for k, name in enumerate(self.joint_names):
+            if np.all(diag[:, k] <= self.SINGULAR_RATIO * scale):
+                raise ModelError(f'the mass matrix is singular: planning joint {name!r} moves no '
+                                 'mass or inertia (zero masses beyond it?)')
+
+        def ratio(M):
+            d = np.sqrt(np.maximum(np.diag(M), 1e-300))
+            return float(np.linalg.eigvalsh(0.5 * (M + M.T) / np.outer(d, d)).min())
+
+        values = np.array([ratio(M) for M in Ms])
+        worst = int(np.argmin(values))
+        q_worst, r_worst = Q[worst], values[worst]
+        if r_worst > self.SINGULAR_RATIO:
+            import scipy.optimize
+            lo = np.where(np.isfinite(self.lower), self.lower, -math.pi)
+            hi = np.where(np.isfinite(self.upper), self.upper, math.pi)
+            res = scipy.optimize.minimize(
+                lambda q: ratio(np.asarray(self.mass_matrix(q))), q_worst, method='Powell',
+                bounds=list(zip(lo, hi)), options=dict(maxfev=40 * self.n, xtol=1e-6))
+            if res.fun < r_worst:
+                q_worst, r_worst = res.x, float(res.fun)
+        if not r_worst > self.SINGULAR_RATIO:
+            q_txt = ', '.join(f'{n}={v:.4g}' for n, v in zip(self.joint_names, q_worst))
+            raise ModelError(f'the mass matrix is singular (relative eigenvalue {r_worst:.3g}) '
+                             f'at the configuration {q_txt}, inside the joint ranges: the '
+                             'dynamics cannot be planned there')
 
     # --- symbolic dynamics ------------------------------------------------------------------
 
     def _forward_pass(self, q, v, a, gravity):
         """RNEA forward pass over the reduced model. Returns per-joint (R, p, vel, acc, oR, op).
 
-        ``q``, ``v``, ``a`` are in the planning order; gravity enters as a base acceleration.
+        ``q``, ``v``, ``a`` are in the planning order; gravity enters as a base acceleration. A
+        mimic follower's coordinate is ``multiplier * q[leader] + offset`` (its rates scale by
+        the multiplier).
         """
         model = self.model
-        qi = {self._order[k]: k for k in range(self.n)}
         out = {0: dict(oR=ca.DM.eye(3), op=ca.DM.zeros(3), vl=ca.DM.zeros(3),
                        va=ca.DM.zeros(3), al=-ca.DM(gravity), aa=ca.DM.zeros(3))}
         for i in range(1, model.njoints):
             kind, axis, _ = self._kinds[i]
-            k = qi[i]
+            k, mult, offset = self._coord[i]
+            if (mult, offset) == (1.0, 0.0):
+                qk, vk, ak = q[k], v[k], a[k]
+            else:
+                qk, vk, ak = mult * q[k] + offset, mult * v[k], mult * a[k]
             placement = model.jointPlacements[i]
             Rp, pp = ca.DM(placement.rotation), ca.DM(placement.translation)
             ax = ca.DM(axis)
             if kind == 'revolute':
-                R, p = Rp @ _rotation(axis, q[k]), pp
+                R, p = Rp @ _rotation(axis, qk), pp
                 sl, sa = ca.DM.zeros(3), ax
             else:
-                R, p = Rp, pp + Rp @ (ax * q[k])
+                R, p = Rp, pp + Rp @ (ax * qk)
                 sl, sa = ax, ca.DM.zeros(3)
             par = out[model.parents[i]]
             vl, va = _act_inv_motion(R, p, par['vl'], par['va'])
-            vl, va = vl + sl * v[k], va + sa * v[k]
+            vl, va = vl + sl * vk, va + sa * vk
             al, aa = _act_inv_motion(R, p, par['al'], par['aa'])
-            cl, cA = _cross_motion(vl, va, sl * v[k], sa * v[k])
-            al, aa = al + sl * a[k] + cl, aa + sa * a[k] + cA
+            cl, cA = _cross_motion(vl, va, sl * vk, sa * vk)
+            al, aa = al + sl * ak + cl, aa + sa * ak + cA
             out[i] = dict(R=R, p=p, vl=vl, va=va, al=al, aa=aa, sl=sl, sa=sa,
                           oR=par['oR'] @ R, op=par['op'] + par['oR'] @ p)
         return out
@@ -394,15 +453,22 @@ class RobotModel:
             xl, xa = _cross_force(d['vl'], d['va'], hl, ha)
             f[i] = [fl + xl, fa + xa]
         tau = [None] * self.n
-        qi = {self._order[k]: k for k in range(self.n)}
+        followers = []
         for i in range(model.njoints - 1, 0, -1):
             d = fw[i]
-            tau[qi[i]] = ca.dot(d['sl'], f[i][0]) + ca.dot(d['sa'], f[i][1])
+            k, mult, offset = self._coord[i]
+            t = ca.dot(d['sl'], f[i][0]) + ca.dot(d['sa'], f[i][1])
+            if (mult, offset) == (1.0, 0.0) and tau[k] is None:
+                tau[k] = t
+            else:  # a mimic follower: its torque acts on its leader through the multiplier
+                followers.append((k, mult * t))
             parent = model.parents[i]
             if parent > 0:
                 pl, pa = _act_force(d['R'], d['p'], f[i][0], f[i][1])
                 f[parent][0] = f[parent][0] + pl
                 f[parent][1] = f[parent][1] + pa
+        for k, t in followers:
+            tau[k] = tau[k] + t
         return ca.vertcat(*tau)
 
     def _potential(self, q):
@@ -482,24 +548,31 @@ class RobotModel:
     def to_pinocchio(self, q: np.ndarray) -> np.ndarray:
         """Planning-order joint vector -> pinocchio configuration of the reduced model."""
         qp = pin.neutral(self.model)
-        for k, i in enumerate(self._order):
-            iq = self.model.idx_qs[i]
+        for i, (k, mult, offset) in self._coord.items():
+            iq, value = self.model.idx_qs[i], mult * q[k] + offset
             if self._kinds[i][2]:
-                qp[iq:iq + 2] = (math.cos(q[k]), math.sin(q[k]))
+                qp[iq:iq + 2] = (math.cos(value), math.sin(value))
             else:
-                qp[iq] = q[k]
+                qp[iq] = value
         return qp
 
     def to_pinocchio_velocity(self, v: np.ndarray) -> np.ndarray:
-        """Planning-order velocity -> pinocchio velocity vector of the reduced model."""
+        """Planning-order velocity (or acceleration) -> pinocchio's of the reduced model."""
         vp = np.zeros(self.model.nv)
-        for k, i in enumerate(self._order):
-            vp[self.model.idx_vs[i]] = v[k]
+        for i, (k, mult, _) in self._coord.items():
+            vp[self.model.idx_vs[i]] = mult * v[k]
         return vp
 
     def from_pinocchio_velocity(self, vp: np.ndarray) -> np.ndarray:
-        """Pinocchio velocity-space vector (e.g. torques) -> planning order."""
-        return np.array([vp[self.model.idx_vs[i]] for i in self._order])
+        """Pinocchio generalised forces (e.g. torques) of the reduced model -> planning order.
+
+        A mimic follower's force acts on its leader through the coupling: the transpose of
+        :meth:`to_pinocchio_velocity`'s map.
+        """
+        out = np.zeros(self.n)
+        for i, (k, mult, _) in self._coord.items():
+            out[k] += mult * vp[self.model.idx_vs[i]]
+        return out
 
     @property
     def fingerprint(self) -> str:

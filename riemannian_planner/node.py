@@ -9,21 +9,25 @@ Interfaces (``~`` is the node's name, ``/riemannian_planner`` by default):
 * publications ``~/trajectory`` (``trajectory_msgs/JointTrajectory`` for a controller's
   ``~/joint_trajectory`` input) and ``~/status`` (``PlanStatus``, one per plan).
 
-Concurrency: one planning worker thread solves one request at a time; service and action
-callbacks are coroutines that hand their request to the worker and await its answer, so no
-executor thread is blocked while a plan runs and joint states, parameters and other clients are
-served meanwhile. A request arriving during a plan waits in a FIFO queue (``max_queue`` places;
-beyond that it is answered at once with ``PLANNING_FAILED`` and "busy"). Topic goals do not
-queue: only the newest goal waits (older waiting goals are dropped as stale, and counted), and it
-is planned before the queued requests — but never twice in a row while requests wait, so a goal
-stream faster than planning cannot starve them — from the robot's state when its plan starts.
+Concurrency: one planning worker thread solves one request at a time (its scheduler,
+:mod:`riemannian_planner.scheduler`, supervises it: a worker that dies is restarted and the
+request it was planning answered with an error); service and action callbacks are coroutines
+that hand their request to the worker and await its answer, so no executor thread is blocked
+while a plan runs. One request plans while at most ``max_queue`` wait; beyond that a request is
+answered at once with ``PLANNING_FAILED`` and "busy". The services' and the action's QoS keep
+every request (depth 1000), so none is dropped before this decision. Every request ends within
+``time_limit`` of its arrival (plus the last solver step): a request that waited that long is
+answered TIMED_OUT. Topic goals do not queue: only the newest goal waits, and it is planned
+before the queued requests, but never twice in a row while requests wait.
+
+A new ``robot_description`` is built in a thread of its own while the current model keeps
+serving; it replaces the model between two plans, or is refused (logged with its reason).
 """
 from __future__ import annotations
 
 import collections
 import copy
 import dataclasses
-import queue
 import sys
 import threading
 import time
@@ -53,11 +57,12 @@ from riemannian_planner_interfaces.srv import PlanTrajectory
 from . import faults
 from .config import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig
 from .conversions import check_trajectory, joint_state_to_vectors, result_to_joint_trajectory
-from .exceptions import (Cancelled, InvalidRequest, ModelError, NotWithinLimits, PlannerError,
-                         SolverFailed, TimedOut)
+from .exceptions import (Cancelled, DurationSearchTimedOut, InvalidRequest, ModelError,
+                         NotWithinLimits, PlannerError, SolverFailed, TimedOut)
 from .mcap_log import QOS_TRANSIENT_LOCAL, PlanLog, recover_directory
 from .model import RobotModel, bundled_urdf, load_urdf_text
 from .planner import PlanRequest, Planner, exceeded_limits, plan_shortest
+from .scheduler import Scheduler
 
 __all__ = ['PlannerNode', 'main']
 
@@ -80,6 +85,8 @@ class _Job:
     received_ns: int = 0
     request_msg: object = None
     started_ns: int = 0
+    deadline: float = float('inf')   # time.monotonic() by which it must be answered
+    answered: bool = False
 
 
 @dataclasses.dataclass
@@ -126,6 +133,12 @@ def _error_code(exc: Exception) -> int:
     return E.FAILURE
 
 
+# A depth far above any burst a client sends: requests must reach the node's own queue, which
+# answers "busy" beyond max_queue (at the default depth of 10 a burst of 24 lost 12-14).
+REQUEST_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+
 class PlannerNode(Node):
     """The planning node. See the module docstring for its interfaces."""
 
@@ -136,6 +149,11 @@ class PlannerNode(Node):
         self._io_group = MutuallyExclusiveCallbackGroup()
         self._plan_group = ReentrantCallbackGroup()
         self._robot_description_msg = None
+        self.stats = collections.Counter()
+        self._faults = faults.active()
+        if self._faults:
+            self.get_logger().warning(f'FAULT INJECTION ACTIVE ({faults.ENV}): {self._faults}; '
+                                      'this node damages its own results or log on purpose')
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              history=HistoryPolicy.KEEP_LAST)
@@ -151,22 +169,16 @@ class PlannerNode(Node):
         self._latest_js = None
         self._latest_js_time = 0.0
         self._js_lock = threading.Lock()
-        self._jobs = queue.Queue()
-        self._goal_slot = None
-        self._last_was_topic = False
-        self._goal_lock = threading.Lock()
-        self._wake = threading.Event()
-        self._stop = threading.Event()
-        self.stats = collections.Counter()
-        self._faults = faults.active()
-        if self._faults:
-            self.get_logger().warning(f'FAULT INJECTION ACTIVE ({faults.ENV}): {self._faults}; '
-                                      'this node damages its own results or log on purpose')
+        # The model builder: the newest robot description waits here for its own thread.
+        self._model_lock = threading.Lock()
+        self._model_pending = None
+        self._model_thread = None
         self.log = PlanLog(self.config.resolved_log_dir, self.get_name(),
                            self.config.log_max_bytes,
                            report=lambda m: self.get_logger().warning(m),
                            preamble=self._log_preamble,
-                           write_delay=float(self._faults.get('log_write_delay', 0.0)))
+                           write_delay=float(self._faults.get('log_write_delay', 0.0)),
+                           before_write=lambda: faults.raise_once('logger', self._faults))
         self.create_subscription(JointState, '/joint_states', self._on_joint_states, 10,
                                  callback_group=self._io_group)
         self.create_subscription(JointState, '~/goal', self._on_goal, 10,
@@ -174,17 +186,29 @@ class PlannerNode(Node):
         self._traj_pub = self.create_publisher(JointTrajectory, '~/trajectory', 10)
         self._status_pub = self.create_publisher(PlanStatus, '~/status', 10)
         self.create_service(PlanTrajectory, '~/plan', self._on_plan_service,
-                            callback_group=self._plan_group)
+                            qos_profile=REQUEST_QOS, callback_group=self._plan_group)
         self._action = ActionServer(self, PlanAction, '~/plan_trajectory',
                                     execute_callback=self._on_action_execute,
                                     goal_callback=lambda goal: GoalResponse.ACCEPT,
                                     cancel_callback=lambda handle: CancelResponse.ACCEPT,
-                                    callback_group=self._plan_group)
+                                    callback_group=self._plan_group,
+                                    goal_service_qos_profile=REQUEST_QOS,
+                                    result_service_qos_profile=REQUEST_QOS,
+                                    cancel_service_qos_profile=REQUEST_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._worker = threading.Thread(target=self._work, name='planner', daemon=True)
-        self._worker.start()
+        self.scheduler = Scheduler(self._execute, self._abort, self.config.max_queue,
+                                   report=self._report)
+        self.scheduler.call_between(self._recover_logs)
+        self.scheduler.start()
         self.get_logger().info(f'ready: service {self.resolve_service_name("~/plan")}, '
                                f'plan log in {self.config.resolved_log_dir}')
+
+    def _report(self, level: str, message: str):
+        if level == 'error':
+            self.stats['worker_errors'] += 1
+            self.get_logger().error(message)
+        else:
+            self.get_logger().warning(message)
 
     # --- parameters ------------------------------------------------------------------------
 
@@ -205,19 +229,23 @@ class PlannerNode(Node):
         return values
 
     def _on_set_parameters(self, params):
-        changes = {p.name: p.value for p in params}
-        bad = [n for n in changes if n not in RUNTIME_PARAMETERS and n in PARAMETERS]
-        if bad:
-            return SetParametersResult(successful=False,
-                                       reason=f'{", ".join(bad)} cannot change at run time '
-                                              '(they need a model rebuild): restart the node')
         try:
+            changes = {p.name: p.value for p in params}
+            bad = [n for n in changes if n not in RUNTIME_PARAMETERS and n in PARAMETERS]
+            if bad:
+                return SetParametersResult(
+                    successful=False, reason=f'{", ".join(bad)} cannot change at run time '
+                                             '(they need a model rebuild): restart the node')
             cfg = NodeConfig.from_parameters(self._parameter_values(changes))
             settings = cfg.planner_settings(self.planner.model.n)
-        except (PlannerError, ValueError, TypeError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+        except Exception as exc:  # noqa: BLE001 - a bad value is refused, the node goes on
+            return SetParametersResult(successful=False, reason=f'{type(exc).__name__}: {exc}')
         self.config = cfg
-        self.planner.settings = settings  # read by the next plan
+        self.scheduler.max_queue = cfg.max_queue
+
+        def apply(planner=self.planner):
+            planner.settings = settings  # between plans: a running plan keeps its own
+        self.scheduler.call_between(apply)
         return SetParametersResult(successful=True)
 
     # --- robot model -----------------------------------------------------------------------
@@ -242,7 +270,7 @@ class PlannerNode(Node):
         Building them is thousands of small CasADi calls that each release the GIL; done
         lazily in the first plan while a 1 kHz /joint_states stream keeps the executor busy,
         it took 15-20 s instead of 0.2 s. So they are built here: before the node serves, or
-        in the worker when the robot description changes.
+        in the model builder's thread when the robot description changes.
         """
         model = RobotModel(urdf, **self.config.model_kwargs())
         planner = Planner(model, self.config.planner_settings(model.n))
@@ -253,26 +281,53 @@ class PlannerNode(Node):
         if not hasattr(self, 'planner'):
             self._robot_description_msg = msg.data
             return
-        if msg.data == getattr(self, '_urdf_text', None):
-            return
-        self._jobs.put(('robot_description', msg.data))
-        self._wake.set()
+        with self._model_lock:
+            if msg.data in (self._urdf_text, self._model_pending):
+                return
+            self._model_pending = msg.data
+            if self._model_thread is None or not self._model_thread.is_alive():
+                self._model_thread = threading.Thread(target=self._build_models, daemon=True,
+                                                      name='riemannian_planner-model')
+                self._model_thread.start()
 
-    def _swap_model(self, urdf: str):
-        """In the worker, between plans: later plans use the new model (or it is refused)."""
-        try:
-            planner = self._make_planner(urdf)
-        except (PlannerError, ValueError) as exc:
-            self.get_logger().error(f'new robot_description refused, keeping the current model:'
-                                    f' {exc}')
-            return
+    def _build_models(self):
+        """The model builder's thread: builds the newest pending description (a description
+        that arrives during a build waits; older waiting ones are superseded)."""
+        while True:
+            with self._model_lock:
+                urdf, self._model_pending = self._model_pending, None
+                if urdf is None:
+                    self._model_thread = None
+                    return
+            t0 = time.monotonic()
+            try:
+                faults.raise_once('model', self._faults)
+                planner = self._make_planner(urdf)
+            except Exception as exc:  # noqa: BLE001 - any failure refuses the model, no more
+                self.stats['models_refused'] += 1
+                self.get_logger().error(f'new robot_description refused, keeping the current '
+                                        f'model: {type(exc).__name__}: {exc}')
+                continue
+            self.get_logger().info(f'new robot_description built in '
+                                   f'{time.monotonic() - t0:.2f} s; it serves the next plans')
+            self.scheduler.call_between(lambda p=planner, u=urdf: self._install_model(p, u))
+
+    def _install_model(self, planner: Planner, urdf: str):
+        """In the worker, between plans: later plans use the new model."""
         self.planner = planner
         self._urdf_text = urdf
+        self.stats['models_installed'] += 1
         self.log.write_plan([(f'{self.get_fully_qualified_name()}/robot_description',
                               'std_msgs/msg/String', String(data=urdf), self._now_ns(),
                               QOS_TRANSIENT_LOCAL)])
-        self.get_logger().info(f'new robot_description: {planner.model.n} planning joints; '
-                               'it serves the next plans')
+        self.get_logger().info(f'new robot_description: {planner.model.n} planning joints '
+                               f'({", ".join(planner.model.joint_names)})')
+
+    @property
+    def model_building(self) -> bool:
+        """Whether a new robot description is being built."""
+        t = self._model_thread
+        return t is not None and t.is_alive()
 
     # --- inputs ----------------------------------------------------------------------------
 
@@ -310,13 +365,14 @@ class PlannerNode(Node):
                                  'joint_states')
         return js
 
+    def _new_job(self, source, start, goal, duration, cost, search, **kw) -> _Job:
+        return _Job(source, start, goal, duration, cost, search, received_ns=self._now_ns(),
+                    deadline=time.monotonic() + self.config.time_limit, **kw)
+
     def _on_goal(self, msg: JointState):
-        job = _Job('topic', JointState(), msg, 0.0, '', '', received_ns=self._now_ns())
-        with self._goal_lock:
-            if self._goal_slot is not None:
-                self.stats['stale_goals_dropped'] += 1
-            self._goal_slot = job
-        self._wake.set()
+        job = self._new_job('topic', JointState(), msg, 0.0, '', '')
+        if self.scheduler.offer_goal(job):
+            self.stats['stale_goals_dropped'] += 1
 
     def _now_ns(self) -> int:
         return time.time_ns()
@@ -324,28 +380,27 @@ class PlannerNode(Node):
     # --- service and action ----------------------------------------------------------------
 
     def _submit(self, job: _Job) -> Optional[_Answer]:
-        if self._jobs.qsize() >= self.config.max_queue:
-            self.stats['busy'] += 1
-            return _Answer(False, E.PLANNING_FAILED,
-                           f'busy: {self._jobs.qsize()} requests are waiting (max_queue '
-                           f'{self.config.max_queue}); try again later', JointTrajectory())
         job.future = Future(executor=self.executor)
         job.future.add_done_callback(lambda _: None)  # wakes the executor on completion
-        self._jobs.put(job)
-        self._wake.set()
+        if not self.scheduler.submit(job):
+            self.stats['busy'] += 1
+            q = self.config.max_queue
+            return _Answer(False, E.PLANNING_FAILED,
+                           f'busy: a plan is running and {self.scheduler.queued} requests are '
+                           f'waiting (max_queue {q}); try again later', JointTrajectory())
         return None
 
     async def _on_plan_service(self, request, response):
-        job = _Job('service', request.start, request.goal, request.duration, request.cost,
-                   request.search, received_ns=self._now_ns(), request_msg=request)
+        job = self._new_job('service', request.start, request.goal, request.duration,
+                            request.cost, request.search, request_msg=request)
         busy = self._submit(job)
         answer = busy if busy is not None else await job.future
         return answer.fill(response)
 
     async def _on_action_execute(self, goal_handle):
         g = goal_handle.request
-        job = _Job('action', g.start, g.goal, g.duration, g.cost, g.search,
-                   goal_handle=goal_handle, received_ns=self._now_ns(), request_msg=g)
+        job = self._new_job('action', g.start, g.goal, g.duration, g.cost, g.search,
+                            goal_handle=goal_handle, request_msg=g)
         busy = self._submit(job)
         answer = busy if busy is not None else await job.future
         result = answer.fill(PlanAction.Result())
@@ -359,55 +414,55 @@ class PlannerNode(Node):
 
     # --- the worker ------------------------------------------------------------------------
 
-    def _next_job(self):
-        """The newest topic goal first, but never twice in a row while requests wait: a goal
-        stream faster than planning must not starve the service and action clients."""
-        if not (self._last_was_topic and not self._jobs.empty()):
-            with self._goal_lock:
-                job, self._goal_slot = self._goal_slot, None
-            if job is not None:
-                self._last_was_topic = True
-                return job
-        self._last_was_topic = False
+    def _recover_logs(self):
+        """Unfinished logs of earlier (crashed) runs get a finished copy."""
         try:
-            return self._jobs.get_nowait()
-        except queue.Empty:
-            return None
-
-    def _work(self):
-        try:  # unfinished logs of earlier (crashed) runs get a finished copy
             for path, count, why in recover_directory(self.config.resolved_log_dir,
                                                       exclude=self.log.paths):
                 self.get_logger().warning(f'recovered {count} messages of an unfinished plan '
                                           f'log into {path} ({why or "complete"})')
         except OSError as exc:
             self.get_logger().warning(f'could not recover earlier plan logs: {exc}')
-        while not self._stop.is_set():
-            job = self._next_job()
-            if job is None:
-                self._wake.wait(0.1)
-                self._wake.clear()
-                continue
-            if isinstance(job, tuple):
-                self._swap_model(job[1])
-                continue
-            try:
-                answer, start_used = self._plan(job)
-            except Exception as exc:  # noqa: BLE001 - the node must keep serving
-                self.get_logger().error(f'unexpected error in a plan: {exc}\n'
-                                        f'{traceback.format_exc()}')
-                answer, start_used = _Answer(False, E.CRASH, f'internal error: {exc}',
-                                             JointTrajectory()), None
-            self.stats['plans'] += 1
-            self.stats['success' if answer.success else 'failure'] += 1
-            try:
-                self._publish_and_log(job, answer, start_used)
-            except Exception as exc:  # noqa: BLE001 - the answer must still go out
-                self.get_logger().error(f'publishing or logging a plan failed: {exc}\n'
-                                        f'{traceback.format_exc()}')
-            finally:
-                if job.future is not None:
-                    job.future.set_result(answer)
+
+    def _answer(self, job: _Job, answer: _Answer):
+        """Answer a job once (a second answer, e.g. after a worker restart, is dropped)."""
+        if job.answered:
+            return
+        job.answered = True
+        if job.future is not None and not job.future.done():
+            job.future.set_result(answer)
+
+    def _execute(self, job: _Job):
+        """In the worker: plan one job, publish and log it, answer it."""
+        faults.raise_once('worker', self._faults)
+        self.stats['plans'] += 1
+        try:
+            answer, start_used = self._plan(job)
+        except Exception as exc:  # noqa: BLE001 - the node must keep serving
+            self.get_logger().error(f'unexpected error in a plan: {type(exc).__name__}: {exc}\n'
+                                    f'{traceback.format_exc()}')
+            answer, start_used = _Answer(False, E.CRASH, f'internal error: '
+                                         f'{type(exc).__name__}: {exc}', JointTrajectory()), None
+        self.stats['success' if answer.success else 'failure'] += 1
+        try:
+            self._publish_and_log(job, answer, start_used)
+        except Exception as exc:  # noqa: BLE001 - the answer must still go out
+            self.get_logger().error(f'publishing or logging a plan failed: {exc}\n'
+                                    f'{traceback.format_exc()}')
+        finally:
+            self._answer(job, answer)
+
+    def _abort(self, job: _Job, exc: BaseException):
+        """Answer a job whose execution raised or whose worker died."""
+        answer = _Answer(False, E.CRASH, f'internal error: {type(exc).__name__}: {exc}',
+                         JointTrajectory())
+        self.stats['failure'] += 1
+        try:
+            self._publish_and_log(job, answer, None)
+        except Exception as exc2:  # noqa: BLE001
+            self.get_logger().error(f'logging an aborted plan failed: {exc2}')
+        finally:
+            self._answer(job, answer)
 
     def _plan(self, job: _Job):
         job.started_ns = self._now_ns()
@@ -416,6 +471,12 @@ class PlannerNode(Node):
         model = planner.model
         start_msg = job.start
         try:
+            if time.monotonic() >= job.deadline:
+                waited = time.monotonic() - (job.deadline - self.config.time_limit)
+                raise TimedOut(self.config.time_limit, message=(
+                    f'the request waited {waited:.3g} s for the planner, past its time limit '
+                    f'of {self.config.time_limit:.3g} s (the queue was long: lower max_queue or '
+                    'raise time_limit)'))
             if job.source == 'topic' or not start_msg.name:
                 start_msg = self._current_state()
             q0, v0 = joint_state_to_vectors(start_msg, model, 'start')
@@ -430,6 +491,7 @@ class PlannerNode(Node):
             last = [0.0]
 
             def should_stop():
+                faults.raise_once('solver', self._faults)
                 return handle is not None and handle.is_cancel_requested
 
             def feedback(info):
@@ -445,9 +507,10 @@ class PlannerNode(Node):
 
             if duration == 0:
                 result = plan_shortest(planner, request, self.config.default_duration,
-                                       self.config.duration_tolerance, should_stop, feedback)
+                                       self.config.duration_tolerance, should_stop, feedback,
+                                       deadline=job.deadline)
             else:
-                result = planner.plan(request, should_stop, feedback)
+                result = planner.plan(request, should_stop, feedback, deadline=job.deadline)
             if 'plan_delay' in self._faults:
                 time.sleep(float(self._faults['plan_delay']))
             if 'corrupt_result' in self._faults:
@@ -477,7 +540,9 @@ class PlannerNode(Node):
         except (PlannerError, ModelError) as exc:
             # A failure's solve time is the time spent before it (a time-out's is the limit
             # plus the step that was running when the limit passed).
+            best = getattr(exc, 'best_duration', None)  # a duration search cut short
             return _Answer(False, _error_code(exc), str(exc), JointTrajectory(),
+                           duration=float(best) if best is not None else 0.0,
                            solve_time=time.monotonic() - t_plan), start_msg
 
     def _publish_and_log(self, job: _Job, answer: _Answer, start_used):
@@ -551,10 +616,10 @@ class PlannerNode(Node):
                                                                  now)]
 
     def destroy_node(self):
-        self._stop.set()
-        self._wake.set()
-        if self._worker.is_alive():
-            self._worker.join(timeout=5.0)
+        self.scheduler.stop()
+        for job in self.scheduler.drain():
+            self._answer(job, _Answer(False, E.FAILURE, 'the node is shutting down',
+                                      JointTrajectory()))
         self.log.close()
         super().destroy_node()
 

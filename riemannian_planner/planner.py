@@ -36,9 +36,11 @@ import numpy as np
 import threadpoolctl
 
 from .banded import damped_cholesky_steps_library
-from .codegen import BufferedCall, CompileError, compile_groups, is_large
+from .codegen import (COMPILE_LIMIT, OPTIMISE_LIMIT, BufferedCall, CompileError, compile_groups,
+                      instructions, is_large)
 from .direct import BSpline, DirectNewton, cubic_interpolation, direct_point_functions
-from .exceptions import Cancelled, InvalidRequest, NotWithinLimits, SolverFailed, TimedOut
+from .exceptions import (Cancelled, DurationSearchTimedOut, InvalidRequest, NotWithinLimits,
+                         SingularDynamics, SolverFailed, TimedOut)
 from .model import RobotModel
 from .pmp import COSTS, OptimalControlSystem
 from .result import PlanResult, Trajectory
@@ -47,7 +49,7 @@ from .shooting import (BVPSolution, ShootingKernels, ShootingSettings, dense_sam
 from .vectorised import compile_vectorised
 
 __all__ = ['PlannerSettings', 'PlanRequest', 'Planner', 'SEARCH_MODES',
-           'no_conjugate_point', 'plan_shortest', 'exceeded_limits']
+           'no_conjugate_point', 'plan_shortest', 'exceeded_limits', 'wrap_angle']
 
 _log = logging.getLogger(__name__)
 _log.addHandler(logging.NullHandler())
@@ -167,7 +169,7 @@ class PlannerSettings:
 
 @dataclasses.dataclass(frozen=True)
 class PlanRequest:
-    """One planning request, in the planning joints' order.
+    r"""One planning request, in the planning joints' order.
 
     Attributes:
         q0, qT: start and goal positions, shape (n,).
@@ -175,6 +177,9 @@ class PlanRequest:
         v0, vT: start and goal velocities (default zero).
         cost, search: override the planner's defaults.
         samples: override the number of samples.
+        shortest_rotation: continuous joints (no position limits, the angle wraps) turn the
+            short way round: the goal angle is taken modulo :math:`2\pi` to within
+            :math:`\pi` of the start. False plans to the goal angle as given.
     """
 
     q0: Sequence[float]
@@ -185,6 +190,12 @@ class PlanRequest:
     cost: Optional[str] = None
     search: Optional[str] = None
     samples: Optional[int] = None
+    shortest_rotation: bool = True
+
+
+def wrap_angle(x):
+    r"""Angle(s) in :math:`[-\pi, \pi)` [rad]."""
+    return (np.asarray(x, dtype=float) + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclasses.dataclass
@@ -300,8 +311,15 @@ class _Problem:
         # 4n x 4n products run faster in CasADi's own (optimised) code than in -O0 C.
         quick = [full if not is_large(bare) else bare
                  for full, bare in zip(groups, self._function_groups(segments=False))]
+        # Groups beyond the compile budget stay interpreted (bounded gcc time and memory).
+        too_large = [instructions(g) > COMPILE_LIMIT for g in quick]
+        if any(too_large):
+            _log.warning('functions of %d instructions stay interpreted (compile limit %d)',
+                         max(instructions(g) for g in quick), COMPILE_LIMIT)
+        quick = [g for g, big in zip(quick, too_large) if not big]
+        groups = [g for g in groups if instructions(g) <= OPTIMISE_LIMIT]
         try:
-            self._ready = compile_groups(quick)
+            self._ready = compile_groups(quick) if quick else {}
             damped_cholesky_steps_library()  # the direct method's C helper, before any plan
         except (CompileError, OSError, RuntimeError) as exc:
             self.compile_error = str(exc)
@@ -318,7 +336,9 @@ class _Problem:
             except (CompileError, OSError, RuntimeError) as exc:
                 _log.warning('keeping the quick build: %s', exc)
             point, value = self._sx_point_functions
-            vector = [('the direct method', {'point': point, 'value': value})]
+            vector = []
+            if point.n_instructions() + value.n_instructions() <= OPTIMISE_LIMIT:
+                vector.append(('the direct method', {'point': point, 'value': value}))
             field_jac = self.kernels.field_jac_dense()
             if field_jac.n_instructions() <= self.VECTOR_FIELD_LIMIT:
                 vector.append(('the shooting segments', {'field_jac_dense': field_jac}))
@@ -346,13 +366,18 @@ class _Problem:
         c = self._ready
         if c is None or c is self._installed:
             return self.compiled
+        if not c:  # everything beyond the compile budget: interpreted
+            self._installed = c
+            return self.compiled
+        k = self.kernels
         self.kernels = ShootingKernels(
-            self.system, field=c['field'], field_jac=c['field_jac'],
+            self.system, field=c.get('field', k.field), field_jac=c.get('field_jac', k.field_jac),
             segments={kind: c[ShootingKernels.segment_name(*kind)]
                       for kind in self._segment_kinds()
                       if ShootingKernels.segment_name(*kind) in c}, threads=self.threads,
             vector_field_jac=c.get('field_jac_dense'))
-        self.point_functions = (c['point'], c['value'])
+        self.point_functions = (c.get('point', self.point_functions[0]),
+                                c.get('value', self.point_functions[1]))
         self._direct = {}
         self._installed = c
         self.compiled = True
@@ -434,6 +459,10 @@ class Planner:
         qT = self._vector(request.qT, 'goal position')
         v0 = self._vector(request.v0, 'start velocity', default_zero=True)
         vT = self._vector(request.vT, 'goal velocity', default_zero=True)
+        if request.shortest_rotation and np.any(m.continuous):
+            c = m.continuous
+            qT = qT.copy()
+            qT[c] = q0[c] + wrap_angle(qT[c] - q0[c])
         for which, q in (('start', q0), ('goal', qT)):
             for k, name in enumerate(m.joint_names):
                 if not m.lower[k] <= q[k] <= m.upper[k]:
@@ -484,25 +513,37 @@ class Planner:
     # --- planning --------------------------------------------------------------------------
 
     def plan(self, request: PlanRequest, should_stop: Optional[Callable[[], bool]] = None,
-             feedback: Optional[Callable[[dict], None]] = None) -> PlanResult:
+             feedback: Optional[Callable[[dict], None]] = None,
+             deadline: Optional[float] = None) -> PlanResult:
         """Plan one trajectory.
 
+        Args:
+            deadline: a ``time.monotonic()`` instant the plan must end by, if earlier than its
+                time limit from now (a caller's overall limit: the node's request deadline, the
+                duration search's).
         Raises:
             InvalidRequest: malformed request (NotWithinLimits for boundary states).
-            SolverFailed: no candidate converged; TimedOut: the time limit ran out first.
+            SolverFailed: no candidate converged (SingularDynamics: the mass matrix was singular
+                or the dynamics not finite where the search went); TimedOut: the time limit ran
+                out first.
             Cancelled: ``should_stop`` returned True.
         """
         try:
             with self._plan_lock, _single_threaded_blas:
-                return self._plan(request, should_stop, feedback)
+                return self._plan(request, should_stop, feedback, deadline)
+        except (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError) as exc:
+            raise SingularDynamics(f'{type(exc).__name__}: {exc}') from exc
         finally:
             for prob in self._problems.values():
                 prob.start_optimiser()
 
-    def _plan(self, request, should_stop, feedback) -> PlanResult:
+    def _plan(self, request, should_stop, feedback, deadline=None) -> PlanResult:
         start, goal, T, cost, search, samples = self.validate(request)
         t0 = time.monotonic()
-        deadline = t0 + self.settings.time_limit
+        limit = self.settings.time_limit
+        if deadline is not None and deadline < t0 + limit:
+            limit = max(0.0, deadline - t0)
+        deadline = t0 + limit
         state = {'cancelled': False, 'timed_out': False, 'iterations': 0,
                  'best': float('inf')}
 
@@ -542,7 +583,7 @@ class Planner:
         good = [c for c in candidates if c.solution.converged and c.within_limits]
         if not good:
             if state['timed_out']:
-                raise TimedOut(self.settings.time_limit, iterations=state['iterations'])
+                raise TimedOut(limit, iterations=state['iterations'])
             best_res = min([c.solution.residual for c in candidates], default=float('inf'))
             why = 'no candidate trajectory converged inside the joint limits'
             if 'fold' in state:
@@ -589,40 +630,71 @@ def exceeded_limits(result: PlanResult, model: RobotModel) -> list:
 def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: float,
                   tolerance: float = 0.05,
                   should_stop: Optional[Callable[[], bool]] = None,
-                  feedback: Optional[Callable[[dict], None]] = None) -> PlanResult:
+                  feedback: Optional[Callable[[dict], None]] = None,
+                  deadline: Optional[float] = None) -> PlanResult:
     """The shortest duration (to ``tolerance``, relative) whose plan respects the URDF limits.
 
     Feasible means: the plan converges and no sample exceeds a velocity or effort limit. The
     search brackets from ``default_duration`` (halving or doubling) and bisects. Without any
     finite velocity or effort limit the default duration is planned.
+
+    The whole search ends by ``deadline`` (``time.monotonic()``; default: the planner's time
+    limit from now): every attempt gets what is left of it.
+
+    Raises:
+        DurationSearchTimedOut: the deadline passed first; it carries the shortest feasible
+            duration found so far (and the longest infeasible one).
+        SolverFailed: no duration up to the planner's maximum is feasible.
     """
+    t0 = time.monotonic()
+    if deadline is None:
+        deadline = t0 + planner.settings.time_limit
+    limit = max(0.0, deadline - t0)
     m = planner.model
     if not (np.any(np.isfinite(m.velocity_limit)) or np.any(np.isfinite(m.effort_limit))):
         return planner.plan(dataclasses.replace(request, duration=default_duration),
-                            should_stop, feedback)
-    tried = {}
+                            should_stop, feedback, deadline=deadline)
+    bracket = {'best': None, 'lo': None, 'iterations': 0}
 
     def attempt(T):
+        best, lo = bracket['best'], bracket['lo']
+        timed_out = DurationSearchTimedOut(limit, None if best is None else best.duration, lo,
+                                           bracket['iterations'])
+        if time.monotonic() >= deadline:
+            raise timed_out
         try:
-            r = planner.plan(dataclasses.replace(request, duration=T), should_stop, feedback)
-        except (SolverFailed, InvalidRequest) as exc:
-            if isinstance(exc, (TimedOut,)) or isinstance(exc, InvalidRequest) and \
-                    'duration' not in str(exc):
+            r = planner.plan(dataclasses.replace(request, duration=T), should_stop, feedback,
+                             deadline=deadline)
+        except TimedOut as exc:
+            bracket['iterations'] += exc.iterations
+            timed_out.iterations = bracket['iterations']
+            raise timed_out from None
+        except InvalidRequest as exc:
+            if exc.field != 'duration':
                 raise
-            tried[T] = None
             return None
-        tried[T] = r if not exceeded_limits(r, m) else None
-        return tried[T]
+        except SolverFailed as exc:
+            bracket['iterations'] += exc.iterations
+            return None
+        bracket['iterations'] += r.total_iterations
+        return r if not exceeded_limits(r, m) else None
+
+    def feasible(T, r):
+        if r is None:
+            bracket['lo'] = T if bracket['lo'] is None else max(bracket['lo'], T)
+        elif bracket['best'] is None or T < bracket['best'].duration:
+            bracket['best'] = r
+        return r
 
     T = float(default_duration)
-    best = attempt(T)
+    best = feasible(T, attempt(T))
     lo, hi = (None, T) if best is not None else (T, None)
     while best is not None and lo is None:
         T /= 2
         if T < 1e-2:
             lo = T
             break
-        r = attempt(T)
+        r = feasible(T, attempt(T))
         if r is None:
             lo = T
         else:
@@ -632,14 +704,14 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
         if T > planner.settings.max_duration:
             raise SolverFailed(f'no duration up to {planner.settings.max_duration} s respects '
                                'the velocity and effort limits')
-        best = attempt(T)
+        best = feasible(T, attempt(T))
         if best is None:
             lo = T
         else:
             hi = T
     while (hi - lo) > tolerance * hi:
         mid = 0.5 * (lo + hi)
-        r = attempt(mid)
+        r = feasible(mid, attempt(mid))
         if r is None:
             lo = mid
         else:
