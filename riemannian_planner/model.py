@@ -366,9 +366,9 @@ class RobotModel:
         r"""The mass matrix must be positive definite over the joint ranges, not only at one pose.
 
         Checked at :attr:`MASS_SAMPLES` configurations (:meth:`mass_matrix_samples`), then
-        refined by a local minimisation of the relative smallest eigenvalue
-        :math:`\lambda_{min}(\hat M)`, :math:`\hat M = D^{-1/2} M D^{-1/2}` with :math:`D` its
-        diagonal, from the worst sample.
+        refined by a local minimisation of its smallest eigenvalue from the worst sample;
+        singular means :math:`\lambda_{min}(M) \le` :attr:`SINGULAR_RATIO` times the largest
+        diagonal entry met.
         """
         Q = self.mass_matrix_samples(self.MASS_SAMPLES)
         Ms = np.asarray(self.mass_matrix.map(len(Q))(Q.T)).reshape(self.n, len(Q), self.n)
@@ -381,8 +381,7 @@ class RobotModel:
                                  'mass or inertia (zero masses beyond it?)')
 
         def ratio(M):
-            d = np.sqrt(np.maximum(np.diag(M), 1e-300))
-            return float(np.linalg.eigvalsh(0.5 * (M + M.T) / np.outer(d, d)).min())
+            return float(np.linalg.eigvalsh(0.5 * (M + M.T)).min()) / scale
 
         values = np.array([ratio(M) for M in Ms])
         worst = int(np.argmin(values))
