@@ -77,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--limits', type=_assignments, default={},
                    help='narrow the URDF position limits, j=lo:hi,.. [rad]')
     p.add_argument('--samples', type=int, default=101, help='number of output samples')
+    p.add_argument('--exact-angles', action='store_true',
+                   help='continuous joints go to the goal angle as given (default: the short '
+                        'way round, the goal taken modulo 2 pi)')
     p.add_argument('--time-limit', type=float, default=120.0, help='solver time limit [s]')
     p.add_argument('--output', default=None, help='write the result as JSON to this file')
     p.add_argument('--plot', default=None, help='write a summary figure (PNG) to this file')
@@ -124,7 +127,8 @@ def plan_from_args(args):
                                time_limit=args.time_limit, samples=args.samples)
     planner = Planner(model, settings)
     request = PlanRequest(q0=args.start, qT=args.goal, duration=args.duration,
-                          v0=args.start_vel, vT=args.goal_vel)
+                          v0=args.start_vel, vT=args.goal_vel,
+                          shortest_rotation=not args.exact_angles)
     return model, planner.plan(request)
 
 
@@ -140,6 +144,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 json.dump(payload, f, indent=1)
         print(f'riemannian-plan: {exc}', file=sys.stderr)
         return 1
+    except Exception as exc:  # noqa: BLE001 - a bug is reported in one line, not a traceback
+        print(f'riemannian-plan: internal error: {type(exc).__name__}: {exc} (please report '
+              'it with the command line)', file=sys.stderr)
+        return 3
     d = result.to_dict()
     if args.output:
         with open(args.output, 'w', encoding='utf-8') as f:

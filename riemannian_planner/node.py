@@ -314,6 +314,7 @@ class PlannerNode(Node):
 
     def _install_model(self, planner: Planner, urdf: str):
         """In the worker, between plans: later plans use the new model."""
+        self.planner.retire()
         self.planner = planner
         self._urdf_text = urdf
         self.stats['models_installed'] += 1

@@ -274,6 +274,8 @@ class _Problem:
         self._thread = None
         self._optimiser = None
         self._optimiser_lock = threading.Lock()
+        self._retired = threading.Event()  # a replaced model's optimiser stops between stages
+        self._field_jac_size = self.kernels.field_jac.n_instructions()
         if settings.compile == 'sync':
             self._compile()
             self.install_compiled()
@@ -300,6 +302,9 @@ class _Problem:
     # code (riemannian_planner.vectorised): the paper's UR5 (9 800) builds in about 10 s; the
     # 6-joint UR5's (59 000) would take minutes of gcc.
     VECTOR_FIELD_LIMIT = 30_000
+    # The same for the direct method's per-point functions (the 6-joint UR5's: 26 000, a
+    # 7-joint arm's about 38 000; a 12-joint chain's 125 000 would take minutes).
+    VECTOR_POINT_LIMIT = 60_000
 
     def _compile(self):
         """Quick build first (large functions at -O0, seconds); then, in the background, the
@@ -330,19 +335,21 @@ class _Problem:
             # Each stage is installed (between plans) as soon as it is built.
             ready = dict(self._ready)
             try:
-                if any(is_large(g) for g in groups):
+                if any(is_large(g) for g in groups) and not self._retired.is_set():
                     ready.update(compile_groups(groups, quick=False))
                     self._ready = dict(ready)
             except (CompileError, OSError, RuntimeError) as exc:
                 _log.warning('keeping the quick build: %s', exc)
             point, value = self._sx_point_functions
             vector = []
-            if point.n_instructions() + value.n_instructions() <= OPTIMISE_LIMIT:
+            if point.n_instructions() + value.n_instructions() <= self.VECTOR_POINT_LIMIT:
                 vector.append(('the direct method', {'point': point, 'value': value}))
-            field_jac = self.kernels.field_jac_dense()
-            if field_jac.n_instructions() <= self.VECTOR_FIELD_LIMIT:
-                vector.append(('the shooting segments', {'field_jac_dense': field_jac}))
+            if self._field_jac_size <= self.VECTOR_FIELD_LIMIT and not self._retired.is_set():
+                vector.append(('the shooting segments',
+                               {'field_jac_dense': self.kernels.field_jac_dense()}))
             for what, functions in vector:
+                if self._retired.is_set():
+                    return
                 try:
                     ready.update(compile_vectorised(functions))
                     self._ready = dict(ready)
@@ -354,11 +361,16 @@ class _Problem:
         self._optimiser = threading.Thread(target=optimise, daemon=True,
                                            name='riemannian_planner-optimise')
 
+    def retire(self):
+        """This problem will not be used again: its optimised build stops after its current
+        stage (a replaced robot model's compilers must not compete with the new one's plans)."""
+        self._retired.set()
+
     def start_optimiser(self):
         """Start the optimised build if it is waiting (the planner calls this after a plan)."""
         with self._optimiser_lock:
             t = self._optimiser
-            if t is not None and t.ident is None:
+            if t is not None and t.ident is None and not self._retired.is_set():
                 t.start()
 
     def install_compiled(self):
@@ -426,6 +438,11 @@ class Planner:
         self.settings = settings
         self._problems = {}
         self._plan_lock = threading.Lock()
+
+    def retire(self):
+        """Stop the background builds of this planner's functions (it is being replaced)."""
+        for prob in self._problems.values():
+            prob.retire()
 
     def problem(self, cost: str) -> _Problem:
         if cost not in self._problems:

@@ -334,6 +334,11 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
         return Zx
 
     x = np.concatenate([Z[0, 2 * n:], Z[1:].ravel()])
+    if should_stop is not None and should_stop():  # before the first (costly) evaluation
+        return BVPSolution(converged=False, nodes=np.vstack([Z, np.full(m, np.nan)]),
+                           times=times, residual=float('inf'), iterations=0,
+                           segment_cost=np.full(N, np.nan), segment_stm=None,
+                           message='stopped', s=s, mu=mu, substeps=settings.substeps)
     z_end, Phi, cost = _evaluate(kernels, settings, unpack(x), h, s, mu, True)
     r = _residual(unpack(x), z_end, goal, n)
     res = np.max(np.abs(r)) if np.all(np.isfinite(r)) else np.inf
@@ -366,6 +371,8 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
         alpha = 1.0
         accepted = False
         while alpha > 1e-4:
+            if should_stop is not None and should_stop():
+                break
             x_new = x + alpha * dx
             z_new, _, _ = _evaluate(kernels, settings, unpack(x_new), h, s, mu, False)
             r_new = _residual(unpack(x_new), z_new, goal, n)
@@ -385,6 +392,8 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
             diag = JtJ.diagonal()
             scale = np.maximum(diag, 1e-12 * max(1.0, np.max(diag)))
             while lm_lambda < 1e12 and not accepted:
+                if should_stop is not None and should_stop():
+                    break
                 try:
                     with warnings.catch_warnings():
                         warnings.simplefilter('error', scipy.sparse.linalg.MatrixRankWarning)

@@ -52,3 +52,7 @@ def ur5_planner(ur5_arm):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
+
+
+def pytest_configure(config):
+    config.addinivalue_line('markers', 'slow: a test that takes more than a minute')
