@@ -1,9 +1,9 @@
 """``riemannian-replay``: turn plan logs into regression tests, or replay their inputs.
 
 ``riemannian-replay LOG.mcap [...]`` re-plans every logged request (service, action and topic
-plans) with the current code and the current parameters (``--params-file``, default the
-package's ``config/planner.yaml``; the robot is the one logged in the file unless ``--urdf``
-says otherwise) and compares with the logged answer:
+plans) with the current code and the parameters the log recorded (or ``--params-file``; logs
+without recorded parameters use the package's ``config/planner.yaml``; the robot is the one
+logged in the file unless ``--urdf`` says otherwise) and compares with the logged answer:
 
 * success must be the same;
 * cost within ``--cost-tol`` (relative, default 1e-3);
@@ -159,8 +159,14 @@ def _replan(contents: LogContents, args):
     from .model import RobotModel, load_urdf_text
     from .planner import PlanRequest, Planner, plan_shortest
 
+    # The parameters the log recorded (the node's, defaults included), unless the user gives
+    # a file: replay reproduces what was planned.
     values = {k: v[0] for k, v in PARAMETERS.items()}
-    values.update(_load_params(args.params_file))
+    if args.params_file is None and contents.parameters:
+        logged = next(iter(contents.parameters.values())).get('ros__parameters', {})
+        values.update({k: v for k, v in logged.items() if k in PARAMETERS})
+    else:
+        values.update(_load_params(args.params_file))
     cfg = NodeConfig.from_parameters(values)
     urdf = load_urdf_text(args.urdf) if args.urdf else contents.robot_description
     if urdf is None:
@@ -196,9 +202,10 @@ def _replan(contents: LogContents, args):
                 q_new = np.column_stack([np.interp(t_old, r.trajectory.t, r.trajectory.q[:, k])
                                          for k in range(model.n)])
                 row['dq'] = float(np.max(np.abs(q_new - q_old)))
-        except PlannerError as exc:
+        except Exception as exc:  # noqa: BLE001 - one plan that cannot be replayed is a row
             row.update(success=False, cost=float('nan'), duration=float('nan'),
-                       message=str(exc))
+                       message=str(exc) if isinstance(exc, PlannerError) else
+                       f'cannot re-plan: {type(exc).__name__}: {exc}')
         row['regression'] = _regressed(row, args)
         rows.append(row)
     return rows

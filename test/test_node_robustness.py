@@ -51,6 +51,16 @@ def rss_mb(pid: int) -> float:
     return total
 
 
+def renamed(params_file, name):
+    """The parameters file for a node started as ``name`` (``-r __node:=name``)."""
+    import yaml
+    with open(params_file) as f:
+        data = yaml.safe_load(f)
+    with open(params_file, 'w') as f:
+        yaml.safe_dump({name: data['riemannian_planner']}, f)
+    return params_file
+
+
 def timed_call(client, req, bound):
     t0 = time.monotonic()
     r = call(client, req, timeout=bound + 30)
@@ -195,7 +205,8 @@ def test_robot_descriptions_at_run_time_never_hold_requests_hostage(tmp_path, ro
 def burst_node(tmp_path_factory, ros):
     d = tmp_path_factory.mktemp('burst')
     params = two_link_params(d / 'params.yaml', d / 'logs', max_queue=16)
-    proc = NodeProcess(params, d / 'node.log', env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'})
+    proc = NodeProcess(params, d / 'node.log', env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'},
+                       extra_args=['-r', f'robot_description:=/unused_{os.getpid()}'])
     client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
     yield dict(proc=proc, client=client)
     proc.kill()
@@ -231,10 +242,20 @@ def test_bursts_are_answered_in_full_each_with_its_own_answer(burst_node, ros, n
                                      for _ in range(clients - 1)]
     for c in pool:
         assert c.wait_for_service(timeout_sec=10)
-    time.sleep(0.5 if clients > 1 else 0.0)  # let the new clients' readers match
+    # Each new client has one answer before the burst: DDS drops the response to a request
+    # sent before the server has matched the client's reader (see connected_client).
+    for c in pool[1:]:
+        for _ in range(10):
+            f = c.call_async(request(start=JointState(name=['__warmup__'], position=[0.0])))
+            if wait_for(f.done, 2.0):
+                break
+        assert f.done()
+    time.sleep(0.2)
     futures = [pool[i % clients].call_async(_unique_request(i)) for i in range(n)]
     wait_for(lambda: all(f.done() for f in futures), 120)
     answers = [f.result() if f.done() else None for f in futures]
+    missing = [i for i, a in enumerate(answers) if a is None]
+    assert not missing, (f'unanswered: {missing}', burst_node['proc'].output()[-2000:])
     planned = _check_burst(answers, n)
     print(f'burst of {n} from {clients} clients: {planned} planned, {n - planned} busy')
     for c in pool[1:]:
@@ -264,9 +285,11 @@ def test_an_action_burst_is_answered_in_full(burst_node, ros):
 
 def test_max_queue_zero_still_plans_when_idle(tmp_path, ros):
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', max_queue=0)
-    proc = NodeProcess(params, tmp_path / 'node.log')
+    proc = NodeProcess(renamed(params, 'rp_queue0'), tmp_path / 'node.log',
+                       extra_args=['-r', '__node:=rp_queue0', '-r',
+                                   f'robot_description:=/unused_{os.getpid()}'])
     try:
-        client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
+        client, _ = connected_client(ros, PlanTrajectory, '/rp_queue0/plan', proc)
         for i in range(3):
             r = call(client, _unique_request(i))
             assert r.success, r.message
@@ -291,10 +314,15 @@ def test_duration_zero_answers_within_its_time_limit(tmp_path, ros):
     from rclpy.parameter import Parameter
     params = write_params(tmp_path / 'params.yaml', log_dir=str(tmp_path / 'logs'),
                           robot_description_timeout=0.0)
-    proc = NodeProcess(params, tmp_path / 'node.log', env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'})
+    # Remapped: the descriptions earlier tests of this module latched must not reach it.
+    # Its own name and robot_description topic: the module's other nodes run beside it.
+    proc = NodeProcess(renamed(params, 'rp_duration'), tmp_path / 'node.log',
+                       env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'},
+                       extra_args=['-r', '__node:=rp_duration', '-r',
+                                   f'robot_description:=/unused_{os.getpid()}'])
     try:
-        client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
-        setter = ros.create_client(SetParameters, '/riemannian_planner/set_parameters')
+        client, _ = connected_client(ros, PlanTrajectory, '/rp_duration/plan', proc)
+        setter = ros.create_client(SetParameters, '/rp_duration/set_parameters')
         assert setter.wait_for_service(timeout_sec=10)
         req = request(start=JointState(name=UR5_ARM, position=PAPER_UR5['start']),
                       goal=JointState(name=UR5_ARM, position=PAPER_UR5['goal']), duration=0.0)
@@ -316,3 +344,37 @@ def test_duration_zero_answers_within_its_time_limit(tmp_path, ros):
             timed_call(client, fixed, 0.5 + 1.0)
     finally:
         proc.kill()
+
+
+def test_replay_reproduces_the_logged_parameters_and_reports_rows_it_cannot_replan(tmp_path,
+                                                                                   ros):
+    """A node whose parameters differ from config/planner.yaml (every joint planned, as with no
+    parameters file): replay without --params-file plans with the logged ones; a plan the
+    current code cannot re-plan is a row of the table, not an abort of the rest."""
+    import glob
+    import subprocess
+    import sys
+    params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', planning_joints=[''])
+    proc = NodeProcess(renamed(params, 'rp_replay'), tmp_path / 'node.log',
+                       extra_args=['-r', '__node:=rp_replay', '-r',
+                                   f'robot_description:=/unused_{os.getpid()}'])
+    try:
+        client, _ = connected_client(ros, PlanTrajectory, '/rp_replay/plan', proc)
+        for i in range(3):
+            assert call(client, _unique_request(i)).success
+    finally:
+        proc.kill()
+    files = sorted(glob.glob(str(tmp_path / 'logs' / '*.mcap')))
+    replay = os.path.join(sys.prefix, 'bin', 'riemannian-replay')
+    out = subprocess.run([replay, *files], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert ' 0 failed' in out.stdout and out.stdout.count(' ok\n') >= 3, out.stdout
+    # With parameters that plan a joint the robot lacks in the request: each plan is a
+    # failed row with its reason, and the table is printed in full.
+    other = write_params(tmp_path / 'other.yaml', planning_joints=['joint1'],
+                         locked_joint_names=['joint2'], locked_joint_positions=[0.5])
+    out = subprocess.run([replay, *files, '--params-file', str(other), '--urdf',
+                          bundled_urdf('two_link')], capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert out.stdout.count('success changed') >= 3, out.stdout
