@@ -457,6 +457,22 @@ class DirectNewton:
         J = T * (L.reshape(starts, P) @ self.w_unit)
         return J, grad, band.reshape((starts,) + self._band_shape)
 
+    # From this many joints on, the iterates' derivatives are evaluated one start at a time
+    # with a stop check between them: a 20-joint chain's batch of 8 took up to 3 s, past a
+    # request's time limit (below, one call for all: the bench problems' iterations unchanged).
+    CHUNK_JOINTS = 10
+
+    def _derivatives_stoppable(self, C, T, s, mu, should_stop):
+        """:meth:`_derivatives_many`, or None when ``should_stop`` says so between starts."""
+        if self.n < self.CHUNK_JOINTS or len(C) == 1 or should_stop is None:
+            return self._derivatives_many(C, T, s, mu)
+        parts = []
+        for i in range(len(C)):
+            if i and should_stop():
+                return None
+            parts.append(self._derivatives_many(C[i:i + 1], T, s, mu))
+        return tuple(np.concatenate([p[k] for p in parts]) for k in range(3))
+
     def _derivatives(self, C, T, s, mu):
         """Cost, gradient in all control points (K, n), and the Hessian in the free control
         points in upper band storage, of one iterate."""
@@ -510,7 +526,7 @@ class DirectNewton:
                 guess = spline.fit(tt, cubic_interpolation(start, goal, T, tt)[0])
             C[i, free] = np.asarray(guess, dtype=float)[free]
         known = [np.asarray(k, float) for k in known]
-        J, G, band = self._derivatives_many(C, T, s, mu)
+        J, G, band = self._derivatives_many(C, T, s, mu)  # before any stop: needed for all
         lam, grow = np.full(count, 1e-6), np.full(count, 2.0)
         status = ['maximum iterations reached'] * count
         iterations = np.zeros(count, dtype=int)
@@ -595,7 +611,12 @@ class DirectNewton:
                 status[i] = 'Solve_Succeeded'
             active = following
             if active:
-                J, G, band = self._derivatives_many(C[active], T, s, mu)
+                derivatives = self._derivatives_stoppable(C[active], T, s, mu, should_stop)
+                if derivatives is None:
+                    for i in active:
+                        status[i] = 'User_Requested_Stop'
+                    break
+                J, G, band = derivatives
         efforts = self._costs(C, T, s, 0.0)
         return [DirectSolution(spline=spline, control_points=C[i], cost=float(efforts[i]),
                                success=status[i] == 'Solve_Succeeded', status=status[i],

@@ -150,6 +150,8 @@ class PlannerNode(Node):
         self._plan_group = ReentrantCallbackGroup()
         self._robot_description_msg = None
         self.stats = collections.Counter()
+        self._busy_lock = threading.Lock()
+        self._busy_next = 0.0
         self._faults = faults.active()
         if self._faults:
             self.get_logger().warning(f'FAULT INJECTION ACTIVE ({faults.ENV}): {self._faults}; '
@@ -391,11 +393,35 @@ class PlannerNode(Node):
                            f'waiting (max_queue {q}); try again later', JointTrajectory())
         return None
 
+    # Busy answers go out at most one per BUSY_SPACING seconds: a client's response reader
+    # keeps 10 unread answers by default (the services' QoS), and a burst of 100 requests
+    # answered "busy" all at once lost one or two answers in a loaded client process. Spaced,
+    # the last of 83 busy answers leaves 0.25 s after its request.
+    BUSY_SPACING = 0.003
+
+    async def _paced(self, answer: _Answer) -> _Answer:
+        with self._busy_lock:
+            now = time.monotonic()
+            slot = max(now, self._busy_next)
+            self._busy_next = slot + self.BUSY_SPACING
+        if slot - now > 1e-4:
+            done = Future(executor=self.executor)
+            timer = None
+
+            def fire():
+                timer.cancel()
+                if not done.done():
+                    done.set_result(None)
+            timer = self.create_timer(slot - now, fire, callback_group=self._plan_group)
+            await done
+            self.destroy_timer(timer)
+        return answer
+
     async def _on_plan_service(self, request, response):
         job = self._new_job('service', request.start, request.goal, request.duration,
                             request.cost, request.search, request_msg=request)
         busy = self._submit(job)
-        answer = busy if busy is not None else await job.future
+        answer = await self._paced(busy) if busy is not None else await job.future
         return answer.fill(response)
 
     async def _on_action_execute(self, goal_handle):
@@ -403,7 +429,7 @@ class PlannerNode(Node):
         job = self._new_job('action', g.start, g.goal, g.duration, g.cost, g.search,
                             goal_handle=goal_handle, request_msg=g)
         busy = self._submit(job)
-        answer = busy if busy is not None else await job.future
+        answer = await self._paced(busy) if busy is not None else await job.future
         result = answer.fill(PlanAction.Result())
         if answer.error_code == E.PREEMPTED and goal_handle.is_cancel_requested:
             goal_handle.canceled()

@@ -61,11 +61,11 @@ def renamed(params_file, name):
     return params_file
 
 
-def timed_call(client, req, bound):
+def timed_call(client, req, bound, what=''):
     t0 = time.monotonic()
     r = call(client, req, timeout=bound + 30)
     elapsed = time.monotonic() - t0
-    assert elapsed < bound, (elapsed, r.solve_time, r.message)
+    assert elapsed < bound, (what, elapsed, r.solve_time, r.message)
     return r, elapsed
 
 
@@ -175,7 +175,8 @@ def test_robot_descriptions_at_run_time_never_hold_requests_hostage(tmp_path, ro
             before = proc.output().count('new robot_description')
             refused_before = proc.output().count('new robot_description refused')
             pub.publish(String(data=text))
-            r, _ = timed_call(client, _request_for(current, rng), TIME_LIMIT + 1.0)
+            r, _ = timed_call(client, _request_for(current, rng), TIME_LIMIT + 1.0,
+                              f'{what}: during the swap')
             assert r.error_code != E.CRASH, (what, r.message)
             # installed or refused, in bounded time
             assert wait_for(lambda: proc.output().count('new robot_description') > before,
@@ -183,11 +184,14 @@ def test_robot_descriptions_at_run_time_never_hold_requests_hostage(tmp_path, ro
             out = proc.output()
             if names is None:
                 assert out.count('new robot_description refused') > refused_before, what
-                r, _ = timed_call(client, _request_for(current, rng), TIME_LIMIT + 1.0)
+                r, _ = timed_call(client, _request_for(current, rng), TIME_LIMIT + 1.0,
+                                  f'{what}: refused, the old model')
                 assert r.error_code != E.CRASH, (what, r.message)
                 continue
             current = names
-            r, elapsed = timed_call(client, _request_for(names, rng), TIME_LIMIT + 1.0)
+            r, elapsed = timed_call(client, _request_for(names, rng), TIME_LIMIT + 1.0,
+                                    f'{what}: installed')
+            print(f'{what}: {elapsed:.2f} s, {r.message[:80]}')
             assert r.error_code != E.CRASH, (what, r.message)
             if len(names) <= 3:
                 assert r.success, (what, r.message)
@@ -237,14 +241,16 @@ def _check_burst(answers, n, max_queue=16):
 
 @pytest.mark.parametrize('n,clients', [(24, 24), (50, 50), (50, 1), (100, 1), (100, 10)])
 def test_bursts_are_answered_in_full_each_with_its_own_answer(burst_node, ros, n, clients):
-    pool = [burst_node['client']] + [ros.create_client(PlanTrajectory,
-                                                       '/riemannian_planner/plan')
-                                     for _ in range(clients - 1)]
+    depth = int(os.environ.get('BURST_CLIENT_DEPTH', '0'))
+    extra = {'qos_profile': QoSProfile(depth=depth)} if depth else {}
+    pool = ([burst_node['client']] if not depth else []) + [
+        ros.create_client(PlanTrajectory, '/riemannian_planner/plan', **extra)
+        for _ in range(clients - (0 if depth else 1))]
     for c in pool:
         assert c.wait_for_service(timeout_sec=10)
     # Each new client has one answer before the burst: DDS drops the response to a request
     # sent before the server has matched the client's reader (see connected_client).
-    for c in pool[1:]:
+    for c in pool[0 if depth else 1:]:
         for _ in range(10):
             f = c.call_async(request(start=JointState(name=['__warmup__'], position=[0.0])))
             if wait_for(f.done, 2.0):
@@ -258,7 +264,7 @@ def test_bursts_are_answered_in_full_each_with_its_own_answer(burst_node, ros, n
     assert not missing, (f'unanswered: {missing}', burst_node['proc'].output()[-2000:])
     planned = _check_burst(answers, n)
     print(f'burst of {n} from {clients} clients: {planned} planned, {n - planned} busy')
-    for c in pool[1:]:
+    for c in pool[0 if depth else 1:]:
         ros.destroy_client(c)
 
 
