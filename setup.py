@@ -21,6 +21,7 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'bench']),
+    package_data={'riemannian_planner.compiled': ['*.c']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -35,10 +36,10 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'riemannian_planner_node = riemannian_planner.node:main',
+            'riemannian_planner_node = riemannian_planner.ros.node:main',
             'riemannian-plan = riemannian_planner.cli:main',
-            'riemannian-plan-client = riemannian_planner.client:main',
-            'riemannian-replay = riemannian_planner.replay:main',
+            'riemannian-plan-client = riemannian_planner.ros.client:main',
+            'riemannian-replay = riemannian_planner.ros.replay:main',
             'riemannian-figures = riemannian_planner.figures:main',
         ],
     },

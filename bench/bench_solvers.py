@@ -37,7 +37,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 from riemannian_planner.model import RobotModel, bundled_urdf  # noqa: E402
-from riemannian_planner.planner import Planner, PlannerSettings, PlanRequest  # noqa: E402
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest  # noqa: E402
 
 ARM = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint']
 WRIST = {'wrist_1_joint': 0.1, 'wrist_2_joint': 0.1, 'wrist_3_joint': 0.1}

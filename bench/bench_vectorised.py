@@ -1,5 +1,5 @@
 """Benchmark: the direct method's per-point functions, CasADi's compiled map against the
-vector-unit code of ``riemannian_planner.vectorised``, in one run.
+vector-unit code of ``riemannian_planner.compiled.vectorised``, in one run.
 
 For the paper's UR5 (joints 1-3) and the 6-joint UR5, the running cost with its gradient and
 Hessian (``point``) and the running cost alone (``value``) at as many points as the global
@@ -24,11 +24,11 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from riemannian_planner.codegen import BufferedCall, compile_functions  # noqa: E402
+from riemannian_planner.compiled.codegen import BufferedCall, compile_functions  # noqa: E402
 from riemannian_planner.direct import direct_point_functions  # noqa: E402
 from riemannian_planner.model import RobotModel, bundled_urdf  # noqa: E402
 from riemannian_planner.pmp import OptimalControlSystem  # noqa: E402
-from riemannian_planner.vectorised import compile_vectorised  # noqa: E402
+from riemannian_planner.compiled.vectorised import compile_vectorised  # noqa: E402
 
 ARM = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint']
 WRIST = {'wrist_1_joint': 0.1, 'wrist_2_joint': 0.1, 'wrist_3_joint': 0.1}

@@ -21,7 +21,7 @@ _CHILD = r'''
 import json, math, resource, sys, time
 sys.path.insert(0, {root!r})
 from riemannian_planner.model import RobotModel, bundled_urdf
-from riemannian_planner.planner import Planner, PlannerSettings, PlanRequest
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
 T = float(sys.argv[1])
 t0 = time.monotonic()
 planner = Planner(RobotModel(bundled_urdf('two_link')), PlannerSettings(time_limit=3600.0))

@@ -22,9 +22,9 @@ def child(n: int):
     sys.path.insert(0, os.path.join(HERE, '..', 'test'))
     import numpy as np
     import urdfs
-    from riemannian_planner.codegen import COMPILE_LIMIT, instructions
+    from riemannian_planner.compiled.codegen import COMPILE_LIMIT, instructions
     from riemannian_planner.model import RobotModel
-    from riemannian_planner.planner import Planner, PlannerSettings, PlanRequest
+    from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
     t0 = time.monotonic()
     model = RobotModel(urdfs.serial_chain(n))
     planner = Planner(model, PlannerSettings(time_limit=30.0))

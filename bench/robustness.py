@@ -22,7 +22,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 
 from riemannian_planner.exceptions import SolverFailed  # noqa: E402
 from riemannian_planner.model import RobotModel, bundled_urdf  # noqa: E402
-from riemannian_planner.planner import Planner, PlannerSettings, PlanRequest  # noqa: E402
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest  # noqa: E402
 
 
 def main(argv=None):

@@ -110,7 +110,7 @@ def soak(clients: int, requests: int, workdir: str) -> dict:
     warmups = sum(w for _, _, w in collected)
     lat = sorted(r['latency'] for r in results)
     pick = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] if lat else float('nan')
-    from riemannian_planner.replay import read_log
+    from riemannian_planner.ros.replay import read_log
     import glob
     statuses = 0
     for f in glob.glob(os.path.join(workdir, 'logs', '*.mcap')):

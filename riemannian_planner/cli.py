@@ -9,7 +9,11 @@ from typing import Optional, Sequence
 
 from .exceptions import PlannerError
 from .model import FrameDrag, RobotModel, bundled_urdf
-from .planner import PlannerSettings, PlanRequest, Planner
+from .pmp import COSTS
+from .search import SEARCH_MODES, PlannerSettings, PlanRequest, Planner
+
+#: the planner's defaults (the command line's and the node's derive from them)
+DEFAULTS = PlannerSettings(compile='off')
 
 __all__ = ['main', 'build_parser', 'plan_from_args']
 
@@ -56,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help='start velocities v0 [rad/s] (default 0)')
     p.add_argument('--goal-vel', type=_floats, default=None,
                    help='goal velocities vT [rad/s] (default 0)')
-    p.add_argument('--cost', choices=('torque', 'acceleration', 'euclidean'), default='torque',
+    p.add_argument('--cost', choices=COSTS, default=DEFAULTS.cost,
                    help='cost functional: torque (int tau^T C tau dt [N^2 m^2 s]), '
                         'acceleration (int |u|_M^2 dt) or euclidean (int |q\'\'|^2 dt, the '
                         'cubic interpolation)')
@@ -71,16 +75,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--frame-drag', default=None,
                    help='drag at a frame, FRAME=c_lin[,c_ang] (c_lin [N s/m], c_ang '
                         '[N m s/rad])')
-    p.add_argument('--search', choices=('global', 'local'), default='global',
+    p.add_argument('--search', choices=SEARCH_MODES, default=DEFAULTS.search,
                    help='global: lowest-cost solution over several homotopy classes; local: '
                         'continuation from the Euclidean interpolation')
     p.add_argument('--limits', type=_assignments, default={},
                    help='narrow the URDF position limits, j=lo:hi,.. [rad]')
-    p.add_argument('--samples', type=int, default=101, help='number of output samples')
+    p.add_argument('--samples', type=int, default=DEFAULTS.samples,
+                   help='number of output samples')
     p.add_argument('--exact-angles', action='store_true',
                    help='continuous joints go to the goal angle as given (default: the short '
                         'way round, the goal taken modulo 2 pi)')
-    p.add_argument('--time-limit', type=float, default=120.0, help='solver time limit [s]')
+    p.add_argument('--time-limit', type=float, default=DEFAULTS.time_limit,
+                   help='solver time limit [s]')
     p.add_argument('--output', default=None, help='write the result as JSON to this file')
     p.add_argument('--plot', default=None, help='write a summary figure (PNG) to this file')
     return p

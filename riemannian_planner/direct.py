@@ -21,10 +21,11 @@ import numpy as np
 import scipy.interpolate
 import scipy.sparse
 
-from .banded import damped_cholesky_steps
-from .codegen import BufferedCall, ParallelMap
+from .compiled.banded import damped_cholesky_steps
+from .compiled.codegen import BufferedCall, ParallelMap
+from .compiled.vectorised import VectorFunction
+from .exceptions import InvalidRequest
 from .pmp import OptimalControlSystem
-from .vectorised import VectorFunction
 
 __all__ = ['BSpline', 'DirectSolution', 'DirectSolver', 'DirectNewton',
            'cubic_interpolation', 'direct_point_functions']
@@ -40,7 +41,8 @@ class BSpline:
 
     def __init__(self, count: int, duration: float, degree: int = 5):
         if count < degree + 1:
-            raise ValueError('a B-spline needs at least degree + 1 control points')
+            raise InvalidRequest('a B-spline needs at least degree + 1 control points',
+                                 'control_points')
         self.count, self.degree, self.duration = count, degree, float(duration)
         inner = np.linspace(0.0, self.duration, count - degree + 1)
         self.knots = np.concatenate([[0.0] * degree, inner, [self.duration] * degree])
@@ -287,7 +289,8 @@ class DirectNewton:
         n = system.n
         self.compiled_steps = compiled_steps
         if control_points < 6:
-            raise ValueError('the direct method needs at least 6 control points')
+            raise InvalidRequest('the direct method needs at least 6 control points',
+                                 'control_points')
         self.system, self.n, self.count = system, n, control_points
         self.max_iterations = max_iterations
         unit = BSpline(control_points, 1.0)

@@ -46,8 +46,9 @@ class UnknownJoint(ModelError):
         super().__init__(f'unknown joint {joint!r}; the model has {", ".join(self.known)}')
 
 
-class InvalidRequest(PlannerError):
-    """A planning request that is malformed (shapes, non-finite numbers, durations, names)."""
+class InvalidRequest(PlannerError, ValueError):
+    """A planning request or setting that is malformed (shapes, non-finite numbers, durations,
+    names, costs). Also a ``ValueError``, for callers that catch that."""
 
     def __init__(self, message: str, field: str = ''):
         self.field = field

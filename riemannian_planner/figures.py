@@ -37,7 +37,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Circle, Ellipse  # noqa: E402
 
 from .model import FrameDrag, RobotModel, bundled_urdf  # noqa: E402
-from .planner import PlannerSettings, PlanRequest, Planner  # noqa: E402
+from .search import PlannerSettings, PlanRequest, Planner  # noqa: E402
 
 __all__ = ['make_figures', 'plan_summary', 'main']
 

@@ -31,8 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from .exceptions import ModelError, UnknownJoint, UnsupportedJoint
-from .urdf import (MAX_LINKS, MAX_URDF_BYTES, JointSpec, check_urdf_text, load_urdf_text,
-                   read_joints)
+from .urdf import MAX_LINKS, MAX_URDF_BYTES, check_urdf_text, load_urdf_text, read_joints
 
 __all__ = ['FrameDrag', 'RobotModel', 'load_urdf_text', 'check_urdf_text', 'bundled_urdf',
            'MAX_PLANNING_JOINTS', 'MAX_LINKS', 'MAX_URDF_BYTES']

@@ -45,6 +45,7 @@ import casadi as ca
 import numpy as np
 
 from . import geometry
+from .exceptions import InvalidRequest
 from .model import RobotModel
 
 __all__ = ['COSTS', 'OptimalControlSystem', 'cholesky_solve']
@@ -99,15 +100,16 @@ class OptimalControlSystem:
                  joint_friction: bool = True, frame_drag: bool = True,
                  limit_margin: float = 0.05):
         if cost not in COSTS:
-            raise ValueError(f'unknown cost {cost!r}; expected one of {", ".join(COSTS)}')
+            raise InvalidRequest(f'unknown cost {cost!r}; expected one of {", ".join(COSTS)}',
+                                 'cost')
         n = model.n
         self.model = model
         self.cost = cost
         self.n = n
         C = np.eye(n) if cometric is None else np.asarray(cometric, dtype=float)
         if C.shape != (n, n) or not np.allclose(C, C.T) or np.linalg.eigvalsh(C).min() <= 0:
-            raise ValueError(f'the actuation cometric must be a symmetric positive definite '
-                             f'{n}x{n} matrix')
+            raise InvalidRequest(f'the actuation cometric must be a symmetric positive '
+                                 f'definite {n}x{n} matrix', 'cometric')
         self.cometric = C
         self.effects = dict(gravity=bool(gravity), joint_friction=bool(joint_friction),
                             frame_drag=bool(frame_drag) and model.frame_drag is not None)

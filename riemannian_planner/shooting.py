@@ -13,9 +13,9 @@ non-finite values are halved. A solution is called converged only when the large
 (continuity and boundary, in the units of :math:`z`) is below ``tol``.
 
 Kernels: the vector field and its Jacobian are CasADi functions, either interpreted (SX virtual
-machine) or compiled C (:mod:`riemannian_planner.codegen`); the RK4 chain and the map over
+machine) or compiled C (:mod:`riemannian_planner.compiled.codegen`); the RK4 chain and the map over
 segments are thin MX graphs over them. Where the field's Jacobian is compiled for the vector
-units (:mod:`riemannian_planner.vectorised`), the segments with their variational equation
+units (:mod:`riemannian_planner.compiled.vectorised`), the segments with their variational equation
 advance side by side instead (:meth:`ShootingKernels.evaluate`).
 """
 from __future__ import annotations
@@ -29,8 +29,8 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from .banded import solve_banded
-from .codegen import BufferedCall, ParallelMap
+from .compiled.banded import solve_banded
+from .compiled.codegen import BufferedCall, ParallelMap
 from .pmp import OptimalControlSystem
 
 __all__ = ['ShootingSettings', 'ShootingKernels', 'BVPSolution', 'solve_bvp']
@@ -64,7 +64,7 @@ class ShootingKernels:
 
     ``field(z, s, mu) -> (dz, L)`` and ``field_jac(z, s, mu) -> (dz, A, L)``, with
     ``A = d(dz)/dz`` shape (4n, 4n); ``field`` and ``field_jac`` may be given as compiled
-    replacements (:mod:`riemannian_planner.codegen`), and so may whole segments (``segments``:
+    replacements (:mod:`riemannian_planner.compiled.codegen`), and so may whole segments (``segments``:
     {(substeps, jacobian): compiled :meth:`segment`}), which takes the RK4 chain out of the
     MX virtual machine.
     """
@@ -75,7 +75,7 @@ class ShootingKernels:
     def __init__(self, system: OptimalControlSystem, field=None, field_jac=None,
                  segments=None, threads: int = 1, vector_field_jac=None):
         self.system = system
-        # field_jac_dense compiled for the vector units (riemannian_planner.vectorised): then
+        # field_jac_dense compiled for the vector units (riemannian_planner.compiled.vectorised): then
         # the segments with their variational equation advance side by side (evaluate()).
         self.vector_field_jac = vector_field_jac
         self.threads = max(1, int(threads))

@@ -12,7 +12,7 @@ import pytest
 os.environ.setdefault('RIEMANNIAN_PLANNER_COMPILE', 'off')
 
 from riemannian_planner.model import RobotModel, bundled_urdf
-from riemannian_planner.planner import Planner, PlannerSettings
+from riemannian_planner.search import Planner, PlannerSettings
 
 UR5_ARM = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint']
 UR5_WRIST_LOCK = {'wrist_1_joint': 0.1, 'wrist_2_joint': 0.1, 'wrist_3_joint': 0.1}

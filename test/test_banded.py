@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from riemannian_planner.banded import cholesky_banded_solve, damped_cholesky_steps, \
+from riemannian_planner.compiled.banded import cholesky_banded_solve, damped_cholesky_steps, \
     solve_banded
 
 

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from riemannian_planner.conversions import check_trajectory
-from riemannian_planner.faults import corrupt
-from riemannian_planner.planner import PlanRequest
+from riemannian_planner.ros.conversions import check_trajectory
+from riemannian_planner.ros.faults import corrupt
+from riemannian_planner.search import PlanRequest
 
 from conftest import PAPER_TWO_LINK
 

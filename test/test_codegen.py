@@ -5,9 +5,9 @@ import time
 import numpy as np
 import pytest
 
-from riemannian_planner.codegen import compile_functions
-from riemannian_planner.planner import Planner, PlannerSettings, PlanRequest
-from riemannian_planner.vectorised import VectorFunction
+from riemannian_planner.compiled.codegen import compile_functions
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
+from riemannian_planner.compiled.vectorised import VectorFunction
 
 from conftest import PAPER_TWO_LINK
 
@@ -29,7 +29,7 @@ def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
     assert r.cost == pytest.approx(ref.cost, rel=1e-10)
     np.testing.assert_allclose(r.trajectory.q, ref.trajectory.q, atol=1e-10)
     # The optimised build (started by the first plan) runs the direct method in the vector
-    # units (riemannian_planner.vectorised), to the same plan.
+    # units (riemannian_planner.compiled.vectorised), to the same plan.
     assert prob.wait_compiled(optimised=True) and prob.optimised
     assert all(isinstance(f, VectorFunction) for f in prob.point_functions)
     assert isinstance(prob.kernels.vector_field_jac, VectorFunction)
@@ -58,7 +58,7 @@ def test_cache_key_follows_the_function(two_link, tmp_path):
 def test_buffered_call_matches_a_plain_call():
     import casadi as ca
     import numpy as np
-    from riemannian_planner.codegen import BufferedCall
+    from riemannian_planner.compiled.codegen import BufferedCall
     x, y = ca.SX.sym('x', 3), ca.SX.sym('y')
     f = ca.Function('f', [x, y], [ca.sin(x) * y, ca.diag(x),  # dense, and sparse
                                   ca.hessian(ca.sin(x[0]) * x[1] * y, x)[0]]).map(7)
@@ -75,7 +75,7 @@ def test_buffered_call_matches_a_plain_call():
 @pytest.mark.parametrize('parts', [1, 2, 3])
 def test_parallel_map_equals_one_mapped_call(parts):
     import casadi as ca
-    from riemannian_planner.codegen import ParallelMap
+    from riemannian_planner.compiled.codegen import ParallelMap
     x, y, w = ca.SX.sym('x', 3), ca.SX.sym('y'), ca.SX.sym('w', 2, 2)
     f = ca.Function('f', [x, y, w], [ca.sin(x) * y, ca.diag(x) @ ca.DM.ones(3, 2) + w[0, 1],
                                      ca.hessian(ca.sin(x[0]) * x[1] * y, x)[0]])
@@ -105,7 +105,7 @@ def test_a_larger_split_replaces_the_pool_and_the_smaller_one_still_works():
     is shut down (its threads end), and maps built before keep evaluating on the new one."""
     import threading
     import casadi as ca
-    from riemannian_planner import codegen
+    from riemannian_planner.compiled import codegen
     x = ca.SX.sym('x', 2)
     f = ca.Function('g', [x], [ca.sin(x) * x[0]])
     X = np.random.default_rng(3).random((2, 12))
@@ -127,7 +127,7 @@ def test_a_larger_split_replaces_the_pool_and_the_smaller_one_still_works():
 
 
 def test_stale_build_folders_are_removed_and_fresh_ones_kept(tmp_path):
-    from riemannian_planner.codegen import BUILD_PREFIX, _remove_stale_builds
+    from riemannian_planner.compiled.codegen import BUILD_PREFIX, _remove_stale_builds
     stale, fresh, other = (tmp_path / f'{BUILD_PREFIX}old', tmp_path / f'{BUILD_PREFIX}new',
                            tmp_path / 'mine')
     for d in (stale, fresh, other):
@@ -145,7 +145,7 @@ def test_no_compiler_starts_once_the_exit_handler_has_run(tmp_path):
     import subprocess
     import sys
     script = f'''
-from riemannian_planner import codegen
+from riemannian_planner.compiled import codegen
 codegen._stop_builds()  # what the exit handler does
 try:
     codegen.compile_source('t', 'int f(void) {{ return 1; }}', {str(tmp_path)!r})
@@ -170,7 +170,7 @@ def test_a_program_that_exits_mid_build_leaves_no_compiler_behind(tmp_path, entr
             else "compile_groups, args=([{{'big': f}}, {{'big2': g}}], {folder!r})")
     script = f'''
 import threading, time, casadi as ca
-from riemannian_planner.codegen import compile_functions, compile_groups, _RUNNING
+from riemannian_planner.compiled.codegen import compile_functions, compile_groups, _RUNNING
 x = ca.SX.sym('x', 40)
 e = x
 for _ in range(60):

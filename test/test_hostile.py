@@ -9,10 +9,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 from sensor_msgs.msg import JointState
 
-from riemannian_planner.conversions import joint_state_to_vectors
+from riemannian_planner.ros.conversions import joint_state_to_vectors
 from riemannian_planner.exceptions import InvalidRequest, ModelError, PlannerError
 from riemannian_planner.model import RobotModel, bundled_urdf
-from riemannian_planner.planner import PlanRequest
+from riemannian_planner.search import PlanRequest
 
 NAMES = ['joint1', 'joint2']
 floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e300, 1e300))

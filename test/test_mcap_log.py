@@ -4,8 +4,8 @@ import time
 
 from sensor_msgs.msg import JointState
 
-from riemannian_planner.mcap_log import (PlanLog, is_finished, message_definition, recover)
-from riemannian_planner.replay import read_log
+from riemannian_planner.ros.recording import (PlanLog, is_finished, message_definition, recover)
+from riemannian_planner.ros.replay import read_log
 
 
 def test_definitions_carry_their_dependencies():
@@ -64,7 +64,7 @@ def test_recover_copies_every_complete_record(tmp_path):
 def test_replay_of_corrupted_files_fails_clearly(tmp_path):
     import subprocess
     import sys
-    replay = [sys.executable, '-m', 'riemannian_planner.replay']
+    replay = [sys.executable, '-m', 'riemannian_planner.ros.replay']
     log = PlanLog(str(tmp_path), 'n', 10 ** 7)
     for k in range(3):
         log.write_plan(_records(k))

@@ -20,8 +20,8 @@ def ros():
 
 
 def test_sigkill_mid_plan_loses_only_the_plan_in_flight(tmp_path, ros):
-    from riemannian_planner.mcap_log import is_finished
-    from riemannian_planner.replay import read_log
+    from riemannian_planner.ros.recording import is_finished
+    from riemannian_planner.ros.replay import read_log
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs')
     # Every plan takes 3 s longer (fault injection): the third is surely in flight at the kill.
     proc = NodeProcess(params, tmp_path / 'node.log',

@@ -1,5 +1,5 @@
 """Faults a running node must survive: a full or read-only log disk, SIGKILL while writing the
-log, and results that fail the node's own checks (injected, see riemannian_planner.faults)."""
+log, and results that fail the node's own checks (injected, see riemannian_planner.ros.faults)."""
 import glob
 import os
 import signal
@@ -54,8 +54,8 @@ def test_sigkill_while_writing_the_log(tmp_path, ros):
     """A slow disk (4 KiB pieces 50 ms apart) and plans with many samples: the node is killed
     with half a plan's chunk on disk; the file reads up to the last complete plan."""
     from mcap.reader import make_reader
-    from riemannian_planner.mcap_log import is_finished
-    from riemannian_planner.replay import read_log
+    from riemannian_planner.ros.recording import is_finished
+    from riemannian_planner.ros.replay import read_log
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', samples=3000)
     slow = {'RIEMANNIAN_PLANNER_FAULTS': 'log_write_delay=0.05'}
     proc = NodeProcess(params, tmp_path / 'node.log', env=slow)
@@ -135,7 +135,7 @@ def _fill(directory):
 
 
 def test_full_and_read_only_log_disk(tmp_path, small_disk, ros):
-    from riemannian_planner.replay import read_log
+    from riemannian_planner.ros.replay import read_log
     logs = small_disk / 'logs'
     # Every plan (300 samples, > 10 kB) fills a file past log_max_bytes, so the node holds no
     # file open between plans and the disk can be remounted read-only under it.

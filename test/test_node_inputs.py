@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
-from riemannian_planner.mcap_log import PlanLog, is_finished
+from riemannian_planner.ros.recording import PlanLog, is_finished
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
 from ros_helpers import ros_client_node, ROOT, NodeProcess, connected_client, two_link_params, wait_for
@@ -71,7 +71,7 @@ def test_log_rotation_keeps_every_file_readable(tmp_path, ros):
             assert call(client, request()).success
     finally:
         proc.kill(signal.SIGINT)
-    from riemannian_planner.replay import read_log
+    from riemannian_planner.ros.replay import read_log
     files = sorted(glob.glob(str(tmp_path / 'logs' / '*.mcap')))
     assert len(files) >= 3
     plans = 0

@@ -108,7 +108,7 @@ def test_injected_faults_are_each_followed_by_a_normal_plan(tmp_path, ros):
         ros.destroy_publisher(pub)
         proc.kill()
     # Nothing logged is lost: every successful plan is in the log.
-    from riemannian_planner.replay import read_log
+    from riemannian_planner.ros.replay import read_log
     import glob
     statuses = []
     for f in sorted(glob.glob(str(tmp_path / 'logs' / '*.mcap'))):
@@ -248,15 +248,12 @@ def test_bursts_are_answered_in_full_each_with_its_own_answer(burst_node, ros, n
         for _ in range(clients - (0 if depth else 1))]
     for c in pool:
         assert c.wait_for_service(timeout_sec=10)
-    # Each new client has one answer before the burst: DDS drops the response to a request
-    # sent before the server has matched the client's reader (see connected_client).
-    for c in pool[0 if depth else 1:]:
-        for _ in range(10):
-            f = c.call_async(request(start=JointState(name=['__warmup__'], position=[0.0])))
-            if wait_for(f.done, 2.0):
-                break
-        assert f.done()
-    time.sleep(0.2)
+    # New clients' response readers must be matched by the server before the burst: DDS drops
+    # the response to a request sent earlier (see ros_helpers.connected_client).
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not all(c.service_is_ready() for c in pool):
+        time.sleep(0.05)
+    time.sleep(1.0 if clients > 1 else 0.0)
     futures = [pool[i % clients].call_async(_unique_request(i)) for i in range(n)]
     wait_for(lambda: all(f.done() for f in futures), 120)
     answers = [f.result() if f.done() else None for f in futures]

@@ -42,7 +42,7 @@ def test_dependencies_declared():
 
 def test_entry_points_installed():
     eps = {ep.name: ep.value for ep in _dist().entry_points if ep.group == 'console_scripts'}
-    assert eps['riemannian_planner_node'] == 'riemannian_planner.node:main'
+    assert eps['riemannian_planner_node'] == 'riemannian_planner.ros.node:main'
     assert eps['riemannian-plan'] == 'riemannian_planner.cli:main'
     for name in eps:
         assert os.access(os.path.join(sys.prefix, 'bin', name), os.X_OK), name
@@ -74,7 +74,7 @@ def test_core_imports_without_rclpy():
             'sys.meta_path.insert(0, Block())\n'
             'import riemannian_planner.model, riemannian_planner.geometry, '
             'riemannian_planner.pmp, riemannian_planner.shooting, riemannian_planner.direct, '
-            'riemannian_planner.planner, riemannian_planner.result, riemannian_planner.cli\n'
+            'riemannian_planner.search, riemannian_planner.result, riemannian_planner.cli\n'
             'print("ok")\n')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          timeout=120)

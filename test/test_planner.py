@@ -11,7 +11,7 @@ import pytest
 from riemannian_planner.direct import DirectSolver, cubic_interpolation
 from riemannian_planner.exceptions import InvalidRequest, NotWithinLimits, TimedOut
 from riemannian_planner.model import FrameDrag, RobotModel, bundled_urdf
-from riemannian_planner.planner import (PlannerSettings, PlanRequest, Planner,
+from riemannian_planner.search import (PlannerSettings, PlanRequest, Planner,
                                         no_conjugate_point)
 from riemannian_planner.pmp import OptimalControlSystem
 from riemannian_planner.shooting import BVPSolution
@@ -240,7 +240,7 @@ def test_global_search_beats_the_local_optimum_on_the_paper_ur5(ur5_planner):
 
 
 def test_running_minimum_of_the_direct_cost_ignores_failed_solves():
-    from riemannian_planner.planner import _lowest
+    from riemannian_planner.search.strategies import _lowest
     nan = float('nan')
     assert _lowest(nan, 3.0) == 3.0 and _lowest(3.0, 2.0) == 2.0 and _lowest(2.0, 3.0) == 2.0
     assert _lowest(3.0, nan) == 3.0  # a failed refinement no longer erases a coarse optimum

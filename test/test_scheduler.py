@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from riemannian_planner.scheduler import Scheduler, WorkerDied
+from riemannian_planner.ros.scheduler import Scheduler, WorkerDied
 
 from ros_helpers import wait_for
 

@@ -7,7 +7,7 @@ import pytest
 import scipy.sparse
 
 from riemannian_planner.pmp import OptimalControlSystem
-from riemannian_planner.planner import Planner, PlannerSettings, PlanRequest
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
 from riemannian_planner.shooting import (ShootingKernels, ShootingSettings, _evaluate,
                                          _residual, shooting_jacobian)
 

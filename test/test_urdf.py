@@ -10,7 +10,7 @@ import pytest
 
 from riemannian_planner.exceptions import ModelError, SingularDynamics, UnsupportedJoint
 from riemannian_planner.model import RobotModel
-from riemannian_planner.planner import Planner, PlannerSettings, PlanRequest
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
 from riemannian_planner.urdf import read_joints
 
 import urdfs

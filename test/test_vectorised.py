@@ -5,7 +5,7 @@ import pytest
 
 from riemannian_planner.direct import DirectNewton, direct_point_functions
 from riemannian_planner.pmp import OptimalControlSystem
-from riemannian_planner.vectorised import LANES, VectorFunction, compile_vectorised, \
+from riemannian_planner.compiled.vectorised import LANES, VectorFunction, compile_vectorised, \
     vector_source
 
 from conftest import PAPER_TWO_LINK

@@ -19,9 +19,9 @@ import numpy as np
 from builtin_interfaces.msg import Duration
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from .exceptions import InvalidRequest
-from .model import RobotModel
-from .result import PlanResult
+from ..exceptions import InvalidRequest
+from ..model import RobotModel
+from ..result import PlanResult
 
 __all__ = ['joint_state_to_vectors', 'result_to_joint_trajectory', 'duration_msg',
            'check_trajectory']

@@ -10,12 +10,15 @@ import math
 import os
 from typing import Optional, Tuple
 
-from .exceptions import InvalidRequest
-from .model import FrameDrag
-from .planner import SEARCH_MODES, PlannerSettings
-from .pmp import COSTS
+from ..exceptions import InvalidRequest
+from ..model import FrameDrag
+from ..search import SEARCH_MODES, PlannerSettings
+from ..pmp import COSTS
 
 __all__ = ['PARAMETERS', 'NodeConfig', 'RUNTIME_PARAMETERS']
+
+#: the planner's defaults: the parameters of the same meaning take theirs from it
+_D = PlannerSettings(compile='off')
 
 # name: (default, description, read_only, (min, max) or None)
 # read_only parameters change the model or the symbolic functions (a rebuild): restart to change.
@@ -29,8 +32,8 @@ PARAMETERS = {
                               'movable joint', True, None),
     'locked_joint_names': ([''], 'joints held fixed (not planned)', True, None),
     'locked_joint_positions': ([0.0], 'their positions [rad or m], same order', True, None),
-    'cost': ('torque', 'default cost: torque, acceleration or euclidean', False, None),
-    'search': ('global', 'default search mode: global or local', False, None),
+    'cost': (_D.cost, 'default cost: torque, acceleration or euclidean', False, None),
+    'search': (_D.search, 'default search mode: global or local', False, None),
     'cometric': ([0.0], 'actuation cometric C, row-major n*n; [0.0]: identity', True, None),
     'gravity': ([0.0, 0.0, -9.81], 'gravity vector in the world frame [m/s^2]', True, None),
     'joint_friction': (True, 'include joint viscous friction', True, None),
@@ -48,12 +51,12 @@ PARAMETERS = {
                               'velocity or effort limits [s]', False, (0.01, 600.0)),
     'duration_tolerance': (0.05, 'relative tolerance of the shortest feasible duration', False,
                            (0.001, 0.5)),
-    'time_limit': (30.0, 'wall-clock limit of one request from its arrival, queue wait and '
+    'time_limit': (_D.time_limit, 'wall-clock limit of one request from its arrival, queue wait and '
                          'duration search included [s]', False, (0.01, 3600.0)),
-    'samples': (101, 'points of a returned trajectory', False, (2, 10000)),
-    'segments': (20, 'multiple-shooting segments (at least; more for long durations)', True,
+    'samples': (_D.samples, 'points of a returned trajectory', False, (2, 10000)),
+    'segments': (_D.segments, 'multiple-shooting segments (at least; more for long durations)', True,
                  (1, 1000)),
-    'starts': (8, 'initial paths tried by the global search', False, (0, 64)),
+    'starts': (_D.starts, 'initial paths tried by the global search', False, (0, 64)),
     'threads': (2, 'threads a plan splits its large CasADi maps over', True,
                 (1, 64)),
     'publish_effort': (False, 'fill effort in trajectories published on ~/trajectory', False,
@@ -85,8 +88,8 @@ class NodeConfig:
     robot_description_timeout: float = 2.0
     planning_joints: Tuple[str, ...] = ()
     locked: Tuple[Tuple[str, float], ...] = ()
-    cost: str = 'torque'
-    search: str = 'global'
+    cost: str = _D.cost
+    search: str = _D.search
     cometric: Optional[Tuple[float, ...]] = None
     gravity: Tuple[float, float, float] = (0.0, 0.0, -9.81)
     joint_friction: bool = True
@@ -95,10 +98,10 @@ class NodeConfig:
     limits: Tuple[Tuple[str, float, float], ...] = ()
     default_duration: float = 2.0
     duration_tolerance: float = 0.05
-    time_limit: float = 30.0
-    samples: int = 101
-    segments: int = 20
-    starts: int = 8
+    time_limit: float = _D.time_limit
+    samples: int = _D.samples
+    segments: int = _D.segments
+    starts: int = _D.starts
     threads: int = 2
     publish_effort: bool = False
     joint_states_timeout: float = 1.0

@@ -8,6 +8,7 @@ matrices.
 from __future__ import annotations
 
 import ctypes
+import os
 import threading
 
 import numpy as np
@@ -56,59 +57,8 @@ def cholesky_banded_solve(band: np.ndarray, b: np.ndarray) -> np.ndarray:
 # them than in arithmetic. The same unblocked algorithm as LAPACK's dpbtf2 (which dpbtrf uses
 # at these bandwidths); a pivot that is not positive, or a non-finite step, fails the
 # factorisation as there.
-_STEPS_SOURCE = r"""
-#include <math.h>
-#include <string.h>
-/* For each system s: solve (A_s + lam_s shift_s I) d_s = -g_s by Cholesky A = U'U of the
-   upper band storage ab_s[(bw + r - c) * m + c] = A[r][c]; while that fails, lam_s *= 10,
-   up to lam_max. ok_s: 1 solved, 0 gave up. work: (bw + 1) * m doubles. */
-void damped_cholesky_steps(long S, long m, long bw, const double* ab, const double* shift,
-                           double* lam, double lam_max, const double* g, double* d, int* ok,
-                           double* u) {
-  long s, j, c, k, r;
-  for (s = 0; s < S; ++s) {
-    const double* a = ab + s * (bw + 1) * m;
-    const double* gs = g + s * m;
-    double* x = d + s * m;
-    ok[s] = 0;
-    while (lam[s] < lam_max) {
-      double add = lam[s] * shift[s];
-      int good = 1;
-      memcpy(u, a, sizeof(double) * (bw + 1) * m);
-      for (j = 0; j < m; ++j) u[bw * m + j] += add;
-#define U(row, col) u[(bw + (row) - (col)) * m + (col)]
-      for (j = 0; j < m && good; ++j) {
-        double ajj = U(j, j);
-        for (k = j - bw > 0 ? j - bw : 0; k < j; ++k) ajj -= U(k, j) * U(k, j);
-        if (!(ajj > 0.0)) { good = 0; break; }
-        ajj = sqrt(ajj);
-        U(j, j) = ajj;
-        for (c = j + 1; c < m && c <= j + bw; ++c) {
-          double t = U(j, c);
-          for (k = c - bw > 0 ? c - bw : 0; k < j; ++k) t -= U(k, j) * U(k, c);
-          U(j, c) = t / ajj;
-        }
-      }
-      if (good) {
-        for (r = 0; r < m; ++r) {           /* U' y = -g */
-          double t = -gs[r];
-          for (k = r - bw > 0 ? r - bw : 0; k < r; ++k) t -= U(k, r) * x[k];
-          x[r] = t / U(r, r);
-        }
-        for (r = m - 1; r >= 0; --r) {      /* U x = y */
-          double t = x[r];
-          for (c = r + 1; c < m && c <= r + bw; ++c) t -= U(r, c) * x[c];
-          x[r] = t / U(r, r);
-        }
-        for (r = 0; r < m; ++r) if (!isfinite(x[r])) { good = 0; break; }
-      }
-#undef U
-      if (good) { ok[s] = 1; break; }
-      lam[s] *= 10.0;
-    }
-  }
-}
-"""
+# The C helper's source, a package file beside this module.
+_STEPS_SOURCE_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'damped_cholesky.c')
 _steps_lock = threading.Lock()
 _steps_fn = None
 
@@ -123,7 +73,9 @@ def damped_cholesky_steps_library():
             from .codegen import CompileError, compile_source
             try:
                 # Built before the first plan (with the quick build), at normal priority.
-                lib = ctypes.CDLL(compile_source('rpb', _STEPS_SOURCE, flags=(
+                with open(_STEPS_SOURCE_FILE, encoding='utf-8') as f:
+                    source = f.read()
+                lib = ctypes.CDLL(compile_source('rpb', source, flags=(
                     '-O2', '-march=native', '-fPIC', '-shared'), quick=True))
                 fn = lib.damped_cholesky_steps
                 fn.restype = None

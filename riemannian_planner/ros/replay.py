@@ -32,7 +32,7 @@ import yaml
 
 __all__ = ['read_log', 'LoggedPlan', 'main']
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 @dataclasses.dataclass
@@ -106,7 +106,7 @@ def _assemble(messages, error) -> LogContents:
             urdf = urdf or msg.data
         elif topic.endswith('/parameters'):
             params = params or yaml.safe_load(msg.data)
-        elif topic == '/joint_states':
+        elif topic == '/joint_states' or topic.endswith('/joint_states'):
             last_js = msg
         elif topic.endswith('/goal') and type_name == 'sensor_msgs/msg/JointState':
             pending_goal = (stamp, msg, last_js)
@@ -153,11 +153,11 @@ def _load_params(path: Optional[str]) -> dict:
 def _replan(contents: LogContents, args):
     """Re-plan each logged request in-process; returns rows of the comparison table."""
     from sensor_msgs.msg import JointState
-    from .config import PARAMETERS, NodeConfig
+    from .parameters import PARAMETERS, NodeConfig
     from .conversions import joint_state_to_vectors
-    from .exceptions import PlannerError
-    from .model import RobotModel, load_urdf_text
-    from .planner import PlanRequest, Planner, plan_shortest
+    from ..exceptions import PlannerError
+    from ..model import RobotModel, load_urdf_text
+    from ..search import PlanRequest, Planner, plan_shortest
 
     # The parameters the log recorded (the node's, defaults included), unless the user gives
     # a file: replay reproduces what was planned.
@@ -247,13 +247,13 @@ def play(contents: LogContents, node_name: str, rate: float = 1.0) -> int:
     try:
         inputs = [(t, topic, msg) for topic, type_name, t, msg in contents.messages
                   if type_name == 'sensor_msgs/msg/JointState' and (
-                      topic == '/joint_states' or topic.endswith('/goal'))]
+                      topic.endswith('/joint_states') or topic.endswith('/goal'))]
         if not inputs:
             print('riemannian-replay: the log holds no /joint_states or goal messages',
                   file=sys.stderr)
             return 2
         for _, topic, _ in inputs:
-            target = topic if topic == '/joint_states' else f'/{node_name}/goal'
+            target = topic if topic.endswith('/joint_states') else f'/{node_name}/goal'
             if target not in pubs:
                 pubs[target] = node.create_publisher(JointState, target, 10)
         # Start only when the node listens on every topic (messages before that are lost).
@@ -269,7 +269,7 @@ def play(contents: LogContents, node_name: str, rate: float = 1.0) -> int:
         time.sleep(0.5)  # let the subscriptions match the publishers both ways
         t0, wall0 = inputs[0][0], time.monotonic()
         for t, topic, msg in inputs:
-            target = topic if topic == '/joint_states' else f'/{node_name}/goal'
+            target = topic if topic.endswith('/joint_states') else f'/{node_name}/goal'
             delay = (t - t0) * 1e-9 / rate - (time.monotonic() - wall0)
             if delay > 0:
                 time.sleep(delay)

@@ -3,14 +3,14 @@
 Interfaces (``~`` is the node's name, ``/riemannian_planner`` by default):
 
 * service ``~/plan`` and action ``~/plan_trajectory`` (riemannian_planner_interfaces);
-* subscriptions ``/joint_states`` (the measured state), ``~/goal`` (``sensor_msgs/JointState``:
+* subscriptions ``joint_states`` (relative: ``/joint_states`` in the root namespace; the measured state), ``~/goal`` (``sensor_msgs/JointState``:
   plan from the latest measured state, velocity included, to this goal) and ``robot_description``
   (``std_msgs/String``, transient local: a new URDF replaces the model for later plans);
 * publications ``~/trajectory`` (``trajectory_msgs/JointTrajectory`` for a controller's
   ``~/joint_trajectory`` input) and ``~/status`` (``PlanStatus``, one per plan).
 
 Concurrency: one planning worker thread solves one request at a time (its scheduler,
-:mod:`riemannian_planner.scheduler`, supervises it: a worker that dies is restarted and the
+:mod:`riemannian_planner.ros.scheduler`, supervises it: a worker that dies is restarted and the
 request it was planning answered with an error); service and action callbacks are coroutines
 that hand their request to the worker and await its answer, so no executor thread is blocked
 while a plan runs. One request plans while at most ``max_queue`` wait; beyond that a request is
@@ -55,13 +55,13 @@ from riemannian_planner_interfaces.msg import PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
 from . import faults
-from .config import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig
+from .parameters import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig
 from .conversions import check_trajectory, joint_state_to_vectors, result_to_joint_trajectory
-from .exceptions import (Cancelled, DurationSearchTimedOut, InvalidRequest, ModelError,
-                         NotWithinLimits, PlannerError, SolverFailed, TimedOut)
-from .mcap_log import QOS_TRANSIENT_LOCAL, PlanLog, recover_directory
-from .model import RobotModel, bundled_urdf, load_urdf_text
-from .planner import PlanRequest, Planner, exceeded_limits, plan_shortest
+from ..exceptions import (Cancelled, InvalidRequest, ModelError, NotWithinLimits, PlannerError,
+                         SolverFailed, TimedOut)
+from .recording import QOS_TRANSIENT_LOCAL, PlanLog, recover_directory
+from ..model import RobotModel, bundled_urdf, load_urdf_text
+from ..search import PlanRequest, Planner, exceeded_limits, plan_shortest
 from .scheduler import Scheduler
 
 __all__ = ['PlannerNode', 'main']
@@ -181,8 +181,10 @@ class PlannerNode(Node):
                            preamble=self._log_preamble,
                            write_delay=float(self._faults.get('log_write_delay', 0.0)),
                            before_write=lambda: faults.raise_once('logger', self._faults))
-        self.create_subscription(JointState, '/joint_states', self._on_joint_states, 10,
+        # Relative: a namespaced node (or a remapping) finds its robot's joint states.
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, 10,
                                  callback_group=self._io_group)
+        self._joint_states_topic = self.resolve_topic_name('joint_states')
         self.create_subscription(JointState, '~/goal', self._on_goal, 10,
                                  callback_group=self._io_group)
         self._traj_pub = self.create_publisher(JointTrajectory, '~/trajectory', 10)
@@ -378,7 +380,8 @@ class PlannerNode(Node):
             self.stats['stale_goals_dropped'] += 1
 
     def _now_ns(self) -> int:
-        return time.time_ns()
+        """The node clock (simulated time under use_sim_time), for every stamp it writes."""
+        return self.get_clock().now().nanoseconds
 
     # --- service and action ----------------------------------------------------------------
 
@@ -587,7 +590,7 @@ class PlannerNode(Node):
         published = None
         if job.source == 'topic':
             if start_used is not None:
-                records.append(('/joint_states', 'sensor_msgs/msg/JointState', start_used,
+                records.append((self._joint_states_topic, 'sensor_msgs/msg/JointState', start_used,
                                 job.started_ns))
             records.append((f'{name}/goal', 'sensor_msgs/msg/JointState', job.goal,
                             job.received_ns))

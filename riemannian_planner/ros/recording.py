@@ -238,7 +238,7 @@ class PlanLog:
         report: called with a message when logging stops or resumes (the node logs it).
         preamble: returns records written at the start of every file (the node logs its
             robot description and parameters there, so that a file replays on its own).
-        write_delay: fault injection (:mod:`riemannian_planner.faults`): write files in 4 KiB
+        write_delay: fault injection (:mod:`riemannian_planner.ros.faults`): write files in 4 KiB
             pieces this many seconds apart; 0: normal writes.
     """
 

@@ -1,0 +1,265 @@
+"""The planner of one robot model: validates a request and runs the search on it."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from typing import Callable, Optional
+
+import numpy as np
+import threadpoolctl
+
+from ..direct import cubic_interpolation
+from ..exceptions import (Cancelled, InvalidRequest, NotWithinLimits, SingularDynamics,
+                          SolverFailed, TimedOut)
+from ..model import RobotModel
+from ..pmp import COSTS
+from ..result import PlanResult
+from .problem import Problem
+from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, wrap_angle
+from .strategies import _Context
+
+__all__ = ['Planner']
+
+
+class _SingleThreadedBlas:
+    """One BLAS thread while any plan runs (re-entrant across threads).
+
+    The Newton systems are small banded solves: OpenBLAS's threads only add hand-over costs,
+    and they fight the planner's own evaluation threads for the cores (on the 6-joint UR5,
+    splitting the direct method's Hessians over two threads gained nothing until BLAS was
+    limited to one thread).
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._users = 0
+        self._limit = None
+        self._controller = None
+
+    def __enter__(self):
+        with self._lock:
+            if self._users == 0:
+                if self._controller is None:
+                    self._controller = threadpoolctl.ThreadpoolController()
+                self._limit = self._controller.limit(limits=1, user_api='blas')
+            self._users += 1
+
+    def __exit__(self, *exc):
+        with self._lock:
+            self._users -= 1
+            if self._users == 0 and self._limit is not None:
+                self._limit.restore_original_limits()
+                self._limit = None
+
+
+_single_threaded_blas = _SingleThreadedBlas()
+
+
+class Planner:
+    """Plans optimal trajectories for one robot model.
+
+    The symbolic functions are built once per model and cost and reused by every request.
+    Plans run one at a time: calls of :meth:`plan` from several threads wait for each other
+    (the solvers evaluate into buffers of their own; use one Planner per thread to plan in
+    parallel).
+    """
+
+    def __init__(self, model: RobotModel, settings: PlannerSettings = PlannerSettings()):
+        self.model = model
+        self.settings = settings
+        self._problems = {}
+        self._plan_lock = threading.Lock()
+
+    def retire(self):
+        """Stop the background builds of this planner's functions (it is being replaced)."""
+        for prob in self._problems.values():
+            prob.retire()
+
+    def problem(self, cost: str) -> Problem:
+        if cost not in self._problems:
+            self._problems[cost] = Problem(self.model, self.settings, cost)
+        return self._problems[cost]
+
+    # --- request validation ----------------------------------------------------------------
+
+    def _vector(self, x, name, default_zero=False):
+        n = self.model.n
+        if x is None or (default_zero and len(x) == 0):
+            if default_zero:
+                return np.zeros(n)
+            raise InvalidRequest(f'{name} is missing', name)
+        try:
+            a = np.asarray(x, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise InvalidRequest(f'{name} is not a vector of numbers: {exc}', name) from None
+        if a.shape != (n,):
+            raise InvalidRequest(f'{name} has {a.size} entries; the model has {n} planning '
+                                 f'joints ({", ".join(self.model.joint_names)})', name)
+        if not np.all(np.isfinite(a)):
+            bad = [self.model.joint_names[i] for i in np.flatnonzero(~np.isfinite(a))]
+            raise InvalidRequest(f'{name} is not finite for {", ".join(bad)}', name)
+        return a
+
+    def validate(self, request: PlanRequest):
+        """Check a request; returns (start, goal, T, cost, search, samples). Raises InvalidRequest."""
+        m = self.model
+        q0 = self._vector(request.q0, 'start position')
+        qT = self._vector(request.qT, 'goal position')
+        v0 = self._vector(request.v0, 'start velocity', default_zero=True)
+        vT = self._vector(request.vT, 'goal velocity', default_zero=True)
+        if request.shortest_rotation and np.any(m.continuous):
+            c = m.continuous
+            qT = qT.copy()
+            qT[c] = q0[c] + wrap_angle(qT[c] - q0[c])
+        for which, q in (('start', q0), ('goal', qT)):
+            for k, name in enumerate(m.joint_names):
+                if not m.lower[k] <= q[k] <= m.upper[k]:
+                    raise NotWithinLimits(which, name, q[k], m.lower[k], m.upper[k])
+        T = request.duration
+        if not isinstance(T, (int, float)) or not math.isfinite(T) or T <= 0:
+            raise InvalidRequest(f'duration must be a positive number of seconds, got {T!r}',
+                                 'duration')
+        if T > self.settings.max_duration:
+            raise InvalidRequest(f'duration {T} s exceeds the limit of '
+                                 f'{self.settings.max_duration} s', 'duration')
+        if T < 1e-3:
+            raise InvalidRequest(f'duration {T} s is too short (minimum 1 ms)', 'duration')
+        cost = request.cost or self.settings.cost
+        if cost not in COSTS:
+            raise InvalidRequest(f'unknown cost {cost!r}; expected one of {", ".join(COSTS)}',
+                                 'cost')
+        search = request.search or self.settings.search
+        if search not in SEARCH_MODES:
+            raise InvalidRequest(f'unknown search mode {search!r}; expected global or local',
+                                 'search')
+        samples = request.samples or self.settings.samples
+        if not 2 <= int(samples) <= 100000:
+            raise InvalidRequest(f'samples must be between 2 and 100000, got {samples}',
+                                 'samples')
+        return np.concatenate([q0, v0]), np.concatenate([qT, vT]), float(T), cost, search, \
+            int(samples)
+
+    MAX_SEGMENTS = 200
+
+    def _stiff_segments(self, prob, start, goal, T) -> int:
+        """Segments that keep each RK4 step inside the drag's time scale.
+
+        Drag makes the Hamiltonian flow stiff: its rates are the eigenvalues of
+        :math:`M^{-1}D` (the state decays, the costates grow, at that rate). RK4 steps are kept
+        below one time constant along the cubic interpolation (capped at MAX_SEGMENTS).
+        """
+        if prob.system.cost == 'euclidean':
+            return 1
+        n = self.model.n
+        q = cubic_interpolation(start, goal, T, np.linspace(0, T, 5))[0]
+        M = prob.mapped(self.model.mass_matrix, 5)(q.T)[0].reshape(n, 5, n).transpose(1, 0, 2)
+        D = prob.mapped(prob.system_drag, 5)(q.T)[0].reshape(n, 5, n).transpose(1, 0, 2)
+        rate = float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, D)))))
+        steps = T * rate
+        return int(min(self.MAX_SEGMENTS, np.ceil(steps / self.settings.substeps)))
+
+    # --- planning --------------------------------------------------------------------------
+
+    def plan(self, request: PlanRequest, should_stop: Optional[Callable[[], bool]] = None,
+             feedback: Optional[Callable[[dict], None]] = None,
+             deadline: Optional[float] = None) -> PlanResult:
+        """Plan one trajectory.
+
+        Args:
+            deadline: a ``time.monotonic()`` instant the plan must end by, if earlier than its
+                time limit from now (a caller's overall limit: the node's request deadline, the
+                duration search's).
+        Raises:
+            InvalidRequest: malformed request (NotWithinLimits for boundary states).
+            SolverFailed: no candidate converged (SingularDynamics: the mass matrix was singular
+                or the dynamics not finite where the search went); TimedOut: the time limit ran
+                out first.
+            Cancelled: ``should_stop`` returned True.
+        """
+        try:
+            with self._plan_lock, _single_threaded_blas:
+                return self._plan(request, should_stop, feedback, deadline)
+        except (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError) as exc:
+            raise SingularDynamics(f'{type(exc).__name__}: {exc}') from exc
+        finally:
+            for prob in self._problems.values():
+                prob.start_optimiser()
+
+    def _plan(self, request, should_stop, feedback, deadline=None) -> PlanResult:
+        start, goal, T, cost, search, samples = self.validate(request)
+        t0 = time.monotonic()
+        limit = self.settings.time_limit
+        if deadline is not None and deadline < t0 + limit:
+            limit = max(0.0, deadline - t0)
+        deadline = t0 + limit
+        state = {'cancelled': False, 'timed_out': False, 'iterations': 0,
+                 'best': float('inf')}
+
+        def stop():
+            if should_stop is not None and should_stop():
+                state['cancelled'] = True
+            elif time.monotonic() > deadline:
+                state['timed_out'] = True
+            return state['cancelled'] or state['timed_out']
+
+        def report(strategy, step, it, res):
+            if feedback is not None:
+                feedback(dict(strategy=strategy, continuation_step=step, iteration=it,
+                              residual=float(res), best_cost=float(state['best'])))
+
+        prob = self.problem(cost)
+        prob.install_compiled()
+        segments = max(self.settings.shooting.segments_for(T),
+                       self._stiff_segments(prob, start, goal, T))
+        shooting = dataclasses.replace(self.settings.shooting, segments=segments)
+        ctx = _Context(self, prob, start, goal, T, shooting, stop, report, state)
+        candidates = []
+        direct_cost = float('nan')
+        if search == 'global' and cost != 'euclidean':
+            found, direct_cost = ctx.global_candidates()
+            candidates.extend(found)
+        # The continuation is the local mode's answer; in global mode it is the fallback when
+        # no direct-seeded candidate is certified and inside the limits (it rarely wins: on
+        # the paper's UR5 it gives 1167 against 159, and it is the slowest strategy).
+        if search == 'local' or cost == 'euclidean' or not any(
+                c.solution.converged and c.within_limits and c.certified for c in candidates):
+            local = ctx.continuation()
+            if local is not None:
+                candidates.append(local)
+        if state['cancelled']:
+            raise Cancelled('planning was cancelled')
+        good = [c for c in candidates if c.solution.converged and c.within_limits]
+        if not good:
+            if state['timed_out']:
+                raise TimedOut(limit, iterations=state['iterations'])
+            best_res = min([c.solution.residual for c in candidates], default=float('inf'))
+            why = 'no candidate trajectory converged inside the joint limits'
+            if 'fold' in state:
+                why += (f"; the homotopy from the interpolation folds at s = {state['fold']:.3f}"
+                        " and the direct finish from there did not converge"
+                        + (" (global search explores other starts)" if search == 'local'
+                           else ''))
+            raise SolverFailed(why, best_res, state['iterations'])
+        good.sort(key=lambda c: (not c.certified, c.cost))
+        best = good[0]
+        traj = ctx.sample(best.solution, samples)
+        boundary_error = float(max(np.abs(traj.q[0] - start[:self.model.n]).max(),
+                                   np.abs(traj.v[0] - start[self.model.n:]).max(),
+                                   np.abs(traj.q[-1] - goal[:self.model.n]).max(),
+                                   np.abs(traj.v[-1] - goal[self.model.n:]).max()))
+        return PlanResult(
+            converged=True, cost=best.cost, message=f'converged ({best.strategy})',
+            solve_time=time.monotonic() - t0, iterations=best.solution.iterations,
+            total_iterations=state['iterations'], search=search, strategy=best.strategy,
+            certified=best.certified, residual=best.solution.residual,
+            joint_names=self.model.joint_names, duration=T, cost_kind=cost,
+            interpolation_cost=ctx.interpolation_cost(), direct_cost=direct_cost,
+            boundary_error=boundary_error, limit_penalty=best.solution.mu,
+            within_limits=best.within_limits,
+            candidates=[dict(strategy=c.strategy, converged=c.solution.converged,
+                             cost=c.cost, certified=c.certified,
+                             within_limits=c.within_limits, residual=c.solution.residual)
+                        for c in candidates],
+            trajectory=traj)

@@ -1,0 +1,204 @@
+"""The per-cost functions of one robot model, built once and reused by every request: the optimal
+control system, the shooting kernels and the direct method's per-point functions, with the
+staged builds of their compiled code (quick build before the first plan, the optimised build
+and the vector code after it, each installed between plans)."""
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Optional
+
+import casadi as ca
+import numpy as np
+
+from ..compiled.banded import damped_cholesky_steps_library
+from ..compiled.codegen import (COMPILE_LIMIT, OPTIMISE_LIMIT, BufferedCall, CompileError,
+                                compile_groups, instructions, is_large)
+from ..compiled.vectorised import compile_vectorised
+from ..direct import DirectNewton, direct_point_functions
+from ..model import RobotModel
+from ..pmp import OptimalControlSystem
+from ..shooting import ShootingKernels
+from .settings import PlannerSettings
+
+__all__ = ['Problem']
+
+_log = logging.getLogger(__name__)
+_log.addHandler(logging.NullHandler())
+
+
+class Problem:
+    """Per-cost machinery built once per model: system, shooting kernels, direct solver."""
+
+    def __init__(self, model: RobotModel, settings: PlannerSettings, cost: str):
+        cometric = None if settings.cometric is None else np.asarray(settings.cometric, float)
+        self.system = OptimalControlSystem(
+            model, cost=cost, cometric=cometric, gravity=settings.gravity,
+            joint_friction=settings.joint_friction, frame_drag=settings.frame_drag,
+            limit_margin=settings.limit_margin)
+        self.threads = settings.threads
+        self.kernels = ShootingKernels(self.system, threads=self.threads)
+        self.substeps = settings.substeps
+        q = ca.SX.sym('q', model.n)
+        self.system_drag = ca.Function('drag', [q], [self.system.drag(q)])
+        self.point_functions = self._sx_point_functions = direct_point_functions(self.system)
+        self._direct = {}
+        self._mapped = {}
+        self.coarse_points = settings.control_points
+        self.fine_points = settings.refine_control_points
+        self.compiled = False
+        self.optimised = False
+        self.compile_error = None
+        self._ready = None
+        self._installed = None
+        self._thread = None
+        self._optimiser = None
+        self._optimiser_lock = threading.Lock()
+        self._retired = threading.Event()  # a replaced model's optimiser stops between stages
+        self._field_jac_size = self.kernels.field_jac.n_instructions()
+        if settings.compile == 'sync':
+            self._compile()
+            self.install_compiled()
+        elif settings.compile == 'background':
+            self._thread = threading.Thread(target=self._compile, daemon=True,
+                                            name='riemannian_planner-compile')
+            self._thread.start()
+
+    def _function_groups(self, segments: bool = True):
+        point, value = self.point_functions
+        k = self.kernels
+        shooting = {'field': k.field, 'field_jac': k.field_jac}
+        if segments:
+            for sub, jac in self._segment_kinds():
+                shooting[k.segment_name(sub, jac)] = k.segment(sub, jac)
+        return [shooting, {'point': point, 'value': value}]
+
+    def _segment_kinds(self):
+        """The compiled segments: the request's RK4 steps and the continuation's half."""
+        subs = sorted({self.substeps, max(1, self.substeps // 2)})
+        return [(sub, jac) for sub in subs for jac in (False, True)]
+
+    # Instructions of the field's Jacobian up to which the shooting segments run on vector
+    # code (riemannian_planner.vectorised): the paper's UR5 (9 800) builds in about 10 s; the
+    # 6-joint UR5's (59 000) would take minutes of gcc.
+    VECTOR_FIELD_LIMIT = 30_000
+    # The same for the direct method's per-point functions (the 6-joint UR5's: 26 000, a
+    # 7-joint arm's about 38 000; a 12-joint chain's 125 000 would take minutes).
+    VECTOR_POINT_LIMIT = 60_000
+
+    def _compile(self):
+        """Quick build first (large functions at -O0, seconds); then, in the background, the
+        optimised build of those large functions and the vector code of the direct method's
+        per-point functions and of the field's Jacobian (riemannian_planner.vectorised), each
+        installed when ready (all cached)."""
+        groups = self._function_groups()
+        # A group built at -O0 leaves the segments to the MX virtual machine: its dense
+        # 4n x 4n products run faster in CasADi's own (optimised) code than in -O0 C.
+        quick = [full if not is_large(bare) else bare
+                 for full, bare in zip(groups, self._function_groups(segments=False))]
+        # Groups beyond the compile budget stay interpreted (bounded gcc time and memory).
+        too_large = [instructions(g) > COMPILE_LIMIT for g in quick]
+        if any(too_large):
+            _log.warning('functions of %d instructions stay interpreted (compile limit %d)',
+                         max(instructions(g) for g in quick), COMPILE_LIMIT)
+        quick = [g for g, big in zip(quick, too_large) if not big]
+        groups = [g for g in groups if instructions(g) <= OPTIMISE_LIMIT]
+        try:
+            self._ready = compile_groups(quick) if quick else {}
+            damped_cholesky_steps_library()  # the direct method's C helper, before any plan
+        except (CompileError, OSError, RuntimeError) as exc:
+            self.compile_error = str(exc)
+            _log.warning('keeping interpreted functions: %s', exc)
+            return
+
+        def optimise():
+            # Each stage is installed (between plans) as soon as it is built.
+            ready = dict(self._ready)
+            try:
+                if any(is_large(g) for g in groups) and not self._retired.is_set():
+                    ready.update(compile_groups(groups, quick=False))
+                    self._ready = dict(ready)
+            except (CompileError, OSError, RuntimeError) as exc:
+                _log.warning('keeping the quick build: %s', exc)
+            point, value = self._sx_point_functions
+            vector = []
+            if point.n_instructions() + value.n_instructions() <= self.VECTOR_POINT_LIMIT:
+                vector.append(('the direct method', {'point': point, 'value': value}))
+            if self._field_jac_size <= self.VECTOR_FIELD_LIMIT and not self._retired.is_set():
+                vector.append(('the shooting segments',
+                               {'field_jac_dense': self.kernels.field_jac_dense()}))
+            for what, functions in vector:
+                if self._retired.is_set():
+                    return
+                try:
+                    ready.update(compile_vectorised(functions))
+                    self._ready = dict(ready)
+                except (ValueError, CompileError, OSError, RuntimeError) as exc:
+                    _log.warning('keeping CasADi\'s code for %s: %s', what, exc)
+            self.optimised = True
+        # Started after the first plan (start_optimiser): a minute of gcc beside the first
+        # plan slowed it by up to 40 % on two cores, even at the lowest priority.
+        self._optimiser = threading.Thread(target=optimise, daemon=True,
+                                           name='riemannian_planner-optimise')
+
+    def retire(self):
+        """This problem will not be used again: its optimised build stops after its current
+        stage (a replaced robot model's compilers must not compete with the new one's plans)."""
+        self._retired.set()
+
+    def start_optimiser(self):
+        """Start the optimised build if it is waiting (the planner calls this after a plan)."""
+        with self._optimiser_lock:
+            t = self._optimiser
+            if t is not None and t.ident is None and not self._retired.is_set():
+                t.start()
+
+    def install_compiled(self):
+        """Use the newest compiled functions from now on (called between plans)."""
+        c = self._ready
+        if c is None or c is self._installed:
+            return self.compiled
+        if not c:  # everything beyond the compile budget: interpreted
+            self._installed = c
+            return self.compiled
+        k = self.kernels
+        self.kernels = ShootingKernels(
+            self.system, field=c.get('field', k.field), field_jac=c.get('field_jac', k.field_jac),
+            segments={kind: c[ShootingKernels.segment_name(*kind)]
+                      for kind in self._segment_kinds()
+                      if ShootingKernels.segment_name(*kind) in c}, threads=self.threads,
+            vector_field_jac=c.get('field_jac_dense'))
+        self.point_functions = (c.get('point', self.point_functions[0]),
+                                c.get('value', self.point_functions[1]))
+        self._direct = {}
+        self._installed = c
+        self.compiled = True
+        return True
+
+    def wait_compiled(self, timeout: Optional[float] = None, optimised: bool = False) -> bool:
+        """Block until the (quick, or with ``optimised`` the final) build is ready; install it."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+        if optimised and self._optimiser is not None:
+            self.start_optimiser()
+            self._optimiser.join(timeout)
+        return self.install_compiled()
+
+    def mapped(self, function: ca.Function, count: int) -> BufferedCall:
+        """``function`` mapped over ``count`` points, on NumPy arrays (built once per function
+        and count: a map built and called through DMs in every plan cost milliseconds)."""
+        key = (id(function), count)
+        hit = self._mapped.get(key)
+        if hit is None or hit[0] is not function:
+            if len(self._mapped) > 64:
+                self._mapped.clear()
+            hit = self._mapped[key] = (function, BufferedCall(function.map(count)))
+        return hit[1]
+
+    def direct(self, control_points: int) -> DirectNewton:
+        """The direct solver with this many control points (built on first use)."""
+        if control_points not in self._direct:
+            self._direct[control_points] = DirectNewton(
+                self.system, control_points, point_functions=self.point_functions,
+                threads=self.threads, compiled_steps=self.compiled)
+        return self._direct[control_points]

@@ -1,0 +1,126 @@
+"""What configures the planner and what a request asks: :class:`PlannerSettings` (the single
+source of the planner's defaults) and :class:`PlanRequest`."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Optional, Sequence
+
+import numpy as np
+
+from ..exceptions import InvalidRequest
+from ..pmp import COSTS
+from ..shooting import ShootingSettings
+
+__all__ = ['PlannerSettings', 'PlanRequest', 'SEARCH_MODES', 'wrap_angle']
+
+SEARCH_MODES = ('global', 'local')
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerSettings:
+    """Everything that configures the planner (the node builds one from its parameters).
+
+    Attributes:
+        cost: default cost functional ('torque', 'acceleration', 'euclidean').
+        search: default search mode ('global' or 'local').
+        cometric: actuation cometric C for the torque cost (row tuples), default identity.
+        gravity, joint_friction, frame_drag: effects switched on.
+        segments, substeps, tol, max_iterations: multiple shooting (see ShootingSettings).
+        control_points: B-spline control points per joint of the direct method's exploration.
+        refine_control_points: control points of the direct solve that refines each distinct
+            optimum before the indirect solve (its costates must be accurate).
+        starts: initial paths the global search tries with the direct method.
+        limit_margin: width of the band inside each position limit where the penalty acts
+            [rad or m].
+        time_limit: wall-clock limit of one plan [s] (the node counts it from a request's
+            arrival).
+        compile: 'sync' (before the first plan, a quick build: large functions at -O0, a few
+            seconds; the optimised -O2 -march=native build, then the vector code of
+            riemannian_planner.vectorised (-O3; the 6-joint UR5's takes about 35 s), run at
+            the lowest CPU priority after the first plan and are installed between plans;
+            all cached on disk), 'background' (the
+            first plans run interpreted while the quick build compiles: better for small
+            models only; the 6-joint UR5's first global plan took 39 s this way, against
+            9-10 s with 'sync') or 'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'sync'.
+        samples: samples of the returned trajectory.
+        max_duration: longest duration accepted [s].
+        threads: threads a plan's large CasADi maps are split over where the work pays
+            (see DirectNewton.parallel_worthwhile): the direct method's per-point Hessians
+            (of all exploration starts at once), the shooting segments with their
+            variational equation. Default: 2, or 1 on a single-core machine.
+    """
+
+    cost: str = 'torque'
+    search: str = 'global'
+    cometric: Optional[tuple] = None
+    gravity: bool = True
+    joint_friction: bool = True
+    frame_drag: bool = True
+    segments: int = 20
+    substeps: int = 4
+    tol: float = 1e-10
+    max_iterations: int = 40
+    control_points: int = 16
+    refine_control_points: int = 60
+    starts: int = 8
+    limit_margin: float = 0.05
+    time_limit: float = 30.0
+    samples: int = 101
+    max_duration: float = 600.0
+    compile: str = dataclasses.field(
+        default_factory=lambda: os.environ.get('RIEMANNIAN_PLANNER_COMPILE', 'sync'))
+    threads: int = dataclasses.field(default_factory=lambda: min(2, os.cpu_count() or 1))
+
+    def __post_init__(self):
+        if self.compile not in ('background', 'sync', 'off'):
+            raise InvalidRequest(f'compile must be background, sync or off, not {self.compile!r}')
+        if self.cost not in COSTS:
+            raise InvalidRequest(f'unknown cost {self.cost!r}; expected one of '
+                                 f'{", ".join(COSTS)}', 'cost')
+        if self.search not in SEARCH_MODES:
+            raise InvalidRequest(f'unknown search mode {self.search!r}; expected global or local',
+                                 'search')
+        if self.samples < 2 or self.segments < 1 or self.substeps < 1 or self.starts < 0 \
+                or self.threads < 1:
+            raise InvalidRequest('samples >= 2, segments >= 1, substeps >= 1, starts >= 0, '
+                                 'threads >= 1')
+        if not self.time_limit > 0:
+            raise InvalidRequest('the time limit must be positive', 'time_limit')
+
+    @property
+    def shooting(self) -> ShootingSettings:
+        return ShootingSettings(segments=self.segments, substeps=self.substeps, tol=self.tol,
+                                max_iterations=self.max_iterations)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanRequest:
+    r"""One planning request, in the planning joints' order.
+
+    Attributes:
+        q0, qT: start and goal positions, shape (n,).
+        duration: T [s] (> 0).
+        v0, vT: start and goal velocities (default zero).
+        cost, search: override the planner's defaults.
+        samples: override the number of samples.
+        shortest_rotation: continuous joints (no position limits, the angle wraps) turn the
+            short way round: the goal angle is taken modulo :math:`2\pi` to within
+            :math:`\pi` of the start. False plans to the goal angle as given.
+    """
+
+    q0: Sequence[float]
+    qT: Sequence[float]
+    duration: float
+    v0: Optional[Sequence[float]] = None
+    vT: Optional[Sequence[float]] = None
+    cost: Optional[str] = None
+    search: Optional[str] = None
+    samples: Optional[int] = None
+    shortest_rotation: bool = True
+
+
+def wrap_angle(x):
+    r"""Angle(s) in :math:`[-\pi, \pi)` [rad]."""
+    return (np.asarray(x, dtype=float) + math.pi) % (2 * math.pi) - math.pi

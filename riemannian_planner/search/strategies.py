@@ -1,0 +1,338 @@
+r"""The search strategies over the PMP boundary-value problem, and the dense result.
+
+Minimum-effort problems under gravity have many stationary trajectories (the arm can lift and
+fold, or fall and swing through, each an extremal of the PMP system), so the planner searches:
+
+``local``
+    continuation in the homotopy parameter ``s`` from the Euclidean problem (whose solution, the
+    cubic interpolation, is known in closed form with its costates) to the robot's problem: the
+    optimum the paper compares with the interpolation, predictable and smooth in the request.
+
+``global`` (default)
+    direct-method solutions (:mod:`riemannian_planner.direct`) from several initial paths (the
+    cubic and the cubic with a bump of +-pi/2 in each joint, then seeded random bumps), each
+    refined by the indirect solver from its costates, and the local candidate when none of
+    those is certified; the lowest-cost converged candidate inside the joint limits wins,
+    certified ones (no conjugate point) preferred.
+
+Joint position limits are part of the problem: a candidate that leaves them is solved again with
+the limit penalty :math:`\mu B(q)` of :class:`~riemannian_planner.pmp.OptimalControlSystem`, with
+:math:`\mu` raised tenfold until the trajectory stays inside (checked densely), so such requests
+still get a valid trajectory close to the constrained optimum (the direct method's bounded cost is
+reported beside it for comparison).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional
+
+import numpy as np
+
+from ..direct import BSpline, cubic_interpolation
+from ..result import Trajectory
+from ..shooting import BVPSolution, dense_samples, fit_costates, solve_bvp
+from .certification import no_conjugate_point
+
+
+@dataclasses.dataclass
+class _Candidate:
+    strategy: str
+    solution: BVPSolution
+    cost: float
+    certified: bool
+    within_limits: bool
+
+
+def _lowest(a: float, b: float) -> float:
+    """min(a, b) for a running minimum a that starts as nan ('none yet'); a nan b (a solve
+    that reached nothing) leaves it unchanged."""
+    if math.isnan(b):
+        return a
+    return b if not b >= a else a
+
+
+class _Context:
+    """One request's solve: the pieces the strategies share."""
+
+    COARSE_PER_SECOND = 2.0
+    FINE_PER_SECOND = 6.0
+
+    def __init__(self, planner, prob, start, goal, T, shooting, stop, report, state):
+        self.planner, self.prob = planner, prob
+        self.model = planner.model
+        self.n = planner.model.n
+        self.start, self.goal, self.T = start, goal, T
+        self.shooting, self.stop, self.report, self.state = shooting, stop, report, state
+        self.N = shooting.segments
+        self.node_times = np.linspace(0.0, T, self.N + 1)[:-1]
+        # The direct method's control points grow with the duration beyond the settings'
+        # (chosen for motions of a few seconds): a long motion still has the arm's
+        # second-scale dynamics at its ends (two-link arm: at 30 s, 16 and 60 points found
+        # nothing; 60 and 180 solved it).
+        self.coarse_points = max(prob.coarse_points, int(np.ceil(self.COARSE_PER_SECOND * T)))
+        self.fine_points = max(prob.fine_points, int(np.ceil(self.FINE_PER_SECOND * T)))
+        self._interpolation_cost = None
+
+    # --- building blocks -------------------------------------------------------------------
+
+    def guess_from_motion(self, q, v, a, j, s):
+        """Node values z_k = (q, v, p_q, p_v) from a motion sampled at the node times."""
+        sysm = self.prob.system
+        Z = np.empty((self.N, 4 * self.n))
+        pq, pv = self.prob.mapped(sysm.costate, self.N)(q.T, v.T, a.T, j.T, s)
+        Z[:, :self.n], Z[:, self.n:2 * self.n] = q, v
+        Z[:, 2 * self.n:3 * self.n] = pq.T
+        Z[:, 3 * self.n:] = pv.T
+        return Z
+
+    def newton(self, guess, s, mu, strategy, step=0, seeded=False, settings=None):
+        """Newton from a guess; ``seeded``: the guess comes from a direct solution (it falls
+        back to Levenberg-Marquardt steps rather than stopping); ``settings``: another
+        discretisation than the request's (the continuation's coarse one)."""
+        def on_iteration(it, res):
+            self.state['iterations'] += 1
+            self.report(strategy, step, it, res)
+        return solve_bvp(self.prob.kernels, self.start, self.goal, self.T, guess, s=s, mu=mu,
+                         settings=settings or self.shooting, should_stop=self.stop,
+                         on_iteration=on_iteration, levenberg_marquardt=seeded)
+
+    def within_limits(self, sol: BVPSolution) -> bool:
+        m = self.model
+        t = np.linspace(0.0, self.T, 8 * self.N + 1)
+        z, _ = dense_samples(self.prob.kernels, sol, t)
+        q = z[:, :self.n]
+        return bool(np.all(q >= m.lower - 1e-9) and np.all(q <= m.upper + 1e-9))
+
+    def candidate(self, strategy, sol) -> _Candidate:
+        cost = float(np.sum(sol.segment_cost))
+        ok = sol.converged
+        within = self.within_limits(sol) if ok else False
+        certified = no_conjugate_point(sol, self.n) if ok else False
+        if ok and within:
+            self.state['best'] = min(self.state['best'], cost)
+        return _Candidate(strategy, sol, cost, certified, within)
+
+    def penalty_scale(self) -> float:
+        """Unit of the limit-penalty weight: the interpolation's mean effort rate."""
+        if not hasattr(self, '_penalty_scale'):
+            self._penalty_scale = max(self.interpolation_cost() / self.T, 1e-6)
+        return self._penalty_scale
+
+    def enforce_limits(self, cand: _Candidate) -> _Candidate:
+        """Raise the limit penalty from a converged candidate until it stays inside."""
+        if not cand.solution.converged or cand.within_limits:
+            return cand
+        scale = self.penalty_scale()
+        sol = cand.solution
+        mu = sol.mu * 10.0 if sol.mu > 0 else scale * 1e-6
+        name = cand.strategy if cand.strategy.endswith('limit penalty') \
+            else f'{cand.strategy}+limit penalty'
+        step = 0
+        while mu <= scale * 1e6 and not self.stop():
+            step += 1
+            trial = self.newton(sol.nodes[:-1], 1.0, float(mu), name, step=step)
+            if trial.converged:
+                sol = trial
+                c = self.candidate(name, sol)
+                if c.within_limits:
+                    return c
+                mu *= 10.0
+            elif mu > sol.mu * 1.5:  # too big a jump: go back half way (in log scale)
+                mu = math.sqrt(mu * max(sol.mu, scale * 1e-7))
+                if mu < sol.mu * 1.2:
+                    break
+            else:
+                break
+        return cand
+
+    # --- strategies ------------------------------------------------------------------------
+
+    def continuation(self) -> Optional[_Candidate]:
+        """Homotopy s: 0 -> 1 from the Euclidean problem (the cubic, costates exact).
+
+        The path is followed on a coarse discretisation (half the RK4 steps per segment: its
+        solutions only seed the next step), and its end at s = 1 is solved again on the
+        request's discretisation, from the coarse solution (2 or 3 Newton iterations).
+        """
+        q, v, a, j = cubic_interpolation(self.start, self.goal, self.T, self.node_times)
+        guess = self.guess_from_motion(q, v, a, j, 0.0)
+        euclidean = self.prob.system.cost == 'euclidean'
+        coarse = dataclasses.replace(self.shooting,
+                                     substeps=max(1, self.shooting.substeps // 2))
+        if euclidean:
+            coarse = self.shooting
+        # The limit penalty is on along the whole homotopy (it is zero away from the limits).
+        mu = 0.0 if euclidean else self.penalty_scale()
+        sol = self.newton(guess, 0.0, mu, 'continuation', settings=coarse)
+        if not sol.converged:
+            return None
+        s, step, k = 0.0, 0.25, 0
+        while s < 1.0 and not euclidean:
+            if self.stop():
+                return None
+            if step < 1e-3:
+                # The homotopy path folds before s = 1 (no continuation-connected optimum):
+                # finish from the last solution's path with the direct method at s = 1.
+                self.state['fold'] = s
+                return self.finish_from_path(sol, 'continuation', mu)
+            s1 = min(1.0, s + step)
+            k += 1
+            trial = self.newton(sol.nodes[:-1], s1, mu, 'continuation', step=k, settings=coarse)
+            if trial.converged:
+                s, sol = s1, trial
+                step *= 2.0 if trial.iterations <= 4 else 1.0
+            else:
+                step *= 0.5
+        if sol.substeps != self.shooting.substeps:
+            fine = self.newton(sol.nodes[:-1], 1.0, mu, 'continuation', step=k + 1)
+            if not fine.converged:
+                return self.finish_from_path(sol, 'continuation', mu)
+            sol = fine
+        return self.enforce_limits(self.candidate('continuation', sol))
+
+    def finish_from_path(self, sol: BVPSolution, name: str, mu: float) -> Optional[_Candidate]:
+        """Refine a path (a solution of another homotopy stage) at s = 1 (see :meth:`refine`)."""
+        def path(t):
+            return dense_samples(self.prob.kernels, sol, t)[0][:, :self.n]
+        cand, _ = self.refine(path, f'{name} to s={sol.s:.3f}+direct+newton', mu)
+        return cand
+
+    def refine(self, path, strategy: str, mu: float, fallback=None):
+        """A path to a PMP solution: the fine direct method from ``path`` (q(t) as a function of
+        the times), costates fitted to its node states, then Newton.
+
+        When Newton does not converge, the direct solution is refined once more with twice the
+        control points: on the 6-joint UR5 the wrist's small inertia makes the optimum need a
+        fine spline before its costates are good enough (60 points: Newton stalls at a residual
+        of 2e-2; 120 points: it converges in 3 iterations).
+
+        Returns (candidate or None, lowest direct cost reached).
+        """
+        best_direct = float('nan')
+        cand = None
+        d_used = fallback
+        for level, points in enumerate((self.fine_points, 2 * self.fine_points)):
+            if self.stop():
+                break
+            fine = self.prob.direct(points)
+            tt = np.linspace(0.0, self.T, 4 * points)
+            d = fine.solve(self.start, self.goal, self.T,
+                           guess=fine.spline(self.T).fit(tt, path(tt)), s=1.0, mu=mu,
+                           should_stop=self.stop, cost_tol=self.DIRECT_COST_TOL)
+            self.state['iterations'] += d.iterations
+            if d.success:
+                d_used = d
+                best_direct = _lowest(best_direct, d.cost)
+            if d_used is None or self.stop():
+                break
+            q, v, a, j = d_used.motion(self.node_times)
+            guess_z = fit_costates(self.prob.kernels, self.guess_from_motion(q, v, a, j, 1.0),
+                                   self.goal, self.T, 1.0, mu, self.shooting)
+            name = strategy if level == 0 else f'{strategy} ({points} control points)'
+            cand = self.candidate(name, self.newton(guess_z, 1.0, mu, name, seeded=True))
+            if cand.solution.converged or not d.success:
+                break
+            path = d.positions
+        return (self.enforce_limits(cand) if cand is not None else None), best_direct
+
+    def initial_paths(self):
+        """Initial control points for the direct method: the cubic, then bumped cubics."""
+        n, T = self.n, self.T
+        spline = BSpline(self.coarse_points, T)
+        tt = np.linspace(0, T, 4 * self.coarse_points)
+        base = cubic_interpolation(self.start, self.goal, T, tt)[0]
+        bump = np.sin(np.pi * tt / T)[:, None] ** 2
+        paths = [('cubic', base)]
+        for j in range(n):
+            for sign in (1, -1):
+                d = np.zeros(n)
+                d[j] = sign * np.pi / 2
+                paths.append((f'bump {"+" if sign > 0 else "-"}pi/2 joint {j + 1}',
+                              base + bump * d))
+        rng = np.random.default_rng(12345)
+        while len(paths) < self.planner.settings.starts:
+            d = rng.uniform(-np.pi / 2, np.pi / 2, n)
+            paths.append((f'random bump {len(paths)}', base + bump * d))
+        paths = paths[:max(self.planner.settings.starts, 1)]
+        # One least-squares fit of all the paths side by side.
+        fitted = spline.fit(tt, np.hstack([path for _, path in paths]))
+        return [(name, fitted[:, i * n:(i + 1) * n]) for i, (name, _) in enumerate(paths)]
+
+    # The direct solves stop once a step changes the cost by less than this (relative): their
+    # optima only seed the indirect solver, which converges to its own tolerance. 1e-14 took
+    # 2-7 % more iterations on the bench problems for the same final costs.
+    DIRECT_COST_TOL = 1e-10
+
+    # An exploration solve that comes this close [rad, in every control point] to an optimum
+    # another start converged to, with its steps as short, stops there: it would converge to
+    # it.
+    KNOWN_RADIUS = 1e-2
+
+    def explore(self, mu: float):
+        """The coarse direct solve of every initial path, all in lockstep
+        (:meth:`DirectNewton.solve_many`). A start stops at an optimum another start has
+        already converged to."""
+        paths = self.initial_paths()
+        solver = self.prob.direct(self.coarse_points)
+        found = solver.solve_many(self.start, self.goal, self.T, [guess for _, guess in paths],
+                                  s=1.0, mu=mu, should_stop=self.stop,
+                                  known_radius=self.KNOWN_RADIUS, cost_tol=self.DIRECT_COST_TOL)
+        return [(name, d) for (name, _), d in zip(paths, found)]
+
+    def global_candidates(self, refinements: int = 3):
+        """Direct solutions from several initial paths, refined by the indirect solver.
+
+        The direct problems carry the same limit penalty as the indirect one (weight
+        :meth:`penalty_scale`), so the costates estimated from them are consistent. Distinct
+        direct optima are refined cheapest first; refinement stops after ``refinements`` of
+        them, or once a certified solution is cheaper than every remaining direct optimum.
+        """
+        mu = self.penalty_scale()
+        direct = []
+        best_direct = float('nan')
+        for name, d in self.explore(mu):
+            self.state['iterations'] += d.iterations
+            if not d.success:
+                continue
+            best_direct = _lowest(best_direct, d.cost)
+            if all(abs(d.cost - other.cost) > 1e-6 * max(1.0, abs(d.cost))
+                   for _, other in direct):
+                direct.append((name, d))
+        direct.sort(key=lambda item: item[1].cost)
+        found = []
+        for name, d in direct[:refinements]:
+            if self.stop():
+                break
+            if any(c.certified and c.within_limits and c.cost <= d.cost * (1 - 1e-3)
+                   for c in found):
+                break
+            cand, reached = self.refine(d.positions, f'direct[{name}]+newton',
+                                        mu, fallback=d)
+            best_direct = _lowest(best_direct, reached)
+            if cand is not None:
+                found.append(cand)
+        return found, best_direct
+
+    # --- results ---------------------------------------------------------------------------
+
+    def sample(self, sol: BVPSolution, samples: int) -> Trajectory:
+        n, sysm = self.n, self.prob.system
+        t = np.linspace(0.0, self.T, samples)
+        z, cum = dense_samples(self.prob.kernels, sol, t)
+        dz = self.prob.mapped(self.prob.kernels.field, samples)(z.T, sol.s, sol.mu)[0].T
+        u, tau = self.prob.mapped(sysm.control, samples)(z.T, sol.s)
+        q, v, a = z[:, :n], z[:, n:2 * n], dz[:, n:2 * n]
+        return Trajectory(t=t, q=q, v=v, a=a, tau=tau.T, u=u.T,
+                          p_q=z[:, 2 * n:3 * n], p_v=z[:, 3 * n:], cost=cum)
+
+    def interpolation_cost(self) -> float:
+        """Effort of the cubic interpolation under this system's functional (Gauss quadrature,
+        8 points per interval; computed once per request)."""
+        if self._interpolation_cost is None:
+            spline = BSpline(6, self.T, degree=3)
+            tq, wq = spline.quadrature(8)
+            q, v, a, _ = cubic_interpolation(self.start, self.goal, self.T, tq)
+            L = self.prob.mapped(self.prob.system.motion_cost, len(tq))(q.T, v.T, a.T, 1.0)[0]
+            self._interpolation_cost = float(L.ravel() @ wq)
+        return self._interpolation_cost
