@@ -17,14 +17,12 @@ def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
     q0, qT = PAPER_TWO_LINK
     req = PlanRequest(q0=q0, qT=qT, duration=2.0)
     ref = Planner(two_link, PlannerSettings(compile='off')).plan(req)
-    t0 = time.monotonic()
     p = Planner(two_link, PlannerSettings(compile='sync'))
     prob = p.problem('torque')
     assert prob.compiled and prob.compile_error is None
     # The RK4 segments themselves (with their variational equation) run compiled.
     assert prob.kernels.segment(4, True).class_name() == 'External'
     assert prob.kernels.field_jac.class_name() == 'External'
-    first_build = time.monotonic() - t0
     r = p.plan(req)
     assert r.cost == pytest.approx(ref.cost, rel=1e-10)
     np.testing.assert_allclose(r.trajectory.q, ref.trajectory.q, atol=1e-10)
@@ -38,12 +36,13 @@ def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
     np.testing.assert_allclose(r.trajectory.q, ref.trajectory.q, atol=1e-10)
     libs = sorted(os.listdir(tmp_path))
     assert libs and all(x.endswith('.so') for x in libs)
-    # A second planner (the next start) loads the cached libraries instead of compiling.
-    t0 = time.monotonic()
+    # A second planner (the next start) loads the cached libraries instead of compiling: no
+    # library is written again (a build would replace its file atomically: a new mtime).
+    stamps = {x: os.stat(tmp_path / x).st_mtime_ns for x in libs}
     p2 = Planner(two_link, PlannerSettings(compile='sync'))
     assert p2.problem('torque').compiled
-    assert time.monotonic() - t0 < min(1.0, first_build)
     assert sorted(os.listdir(tmp_path)) == libs
+    assert {x: os.stat(tmp_path / x).st_mtime_ns for x in libs} == stamps
 
 
 def test_cache_key_follows_the_function(two_link, tmp_path):

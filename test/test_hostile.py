@@ -1,7 +1,6 @@
 """Hostile input: arbitrary request contents and malformed or hostile robot descriptions."""
 import os
 import re
-import resource
 import time
 
 import numpy as np
@@ -84,6 +83,18 @@ def test_bad_urdfs_are_refused_with_a_reason(name, urdf, words):
     assert time.monotonic() - t0 < 5.0
 
 
+def _peak_rss_mb_of(code: str) -> float:
+    """Run ``code`` in a fresh interpreter; its own peak resident memory [MB] (a process's
+    ru_maxrss never falls, so after earlier tests it says nothing about this one)."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, '-c', code + '\nimport resource\n'
+                          'print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)'],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    return int(out.stdout.split()[-1]) / 1024
+
+
 def test_hundreds_of_links_in_bounded_time_and_memory():
     links = ['<link name="l0"/>']
     joints = []
@@ -94,27 +105,48 @@ def test_hundreds_of_links_in_bounded_time_and_memory():
                       f'link="l{i}"/><origin xyz="0.01 0 0"/><axis xyz="0 0 1"/><limit '
                       f'lower="-1" upper="1" effort="1" velocity="1"/></joint>')
     urdf = '<robot name="long">' + ''.join(links + joints) + '</robot>'
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.monotonic()
     with pytest.raises(ModelError, match='at most'):
         RobotModel(urdf)  # 399 planning joints by default: refused, names the limit
     m = RobotModel(urdf, joints=['j1', 'j2'])  # planning two of them works
     assert m.n == 2
-    assert time.monotonic() - t0 < 30.0
-    grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
-    assert grown_mb < 500
+    assert time.monotonic() - t0 < 30.0  # generous: guards against a hang, not a speed
+    setup = ('import os\nos.environ["RIEMANNIAN_PLANNER_COMPILE"] = "off"\n'
+             'from riemannian_planner.model import RobotModel, bundled_urdf\n')
+    baseline = _peak_rss_mb_of(setup + 'RobotModel(bundled_urdf("two_link"))')
+    long = _peak_rss_mb_of(setup + f'urdf = {urdf!r}\n'
+                           'try:\n    RobotModel(urdf)\nexcept Exception:\n    pass\n'
+                           'RobotModel(urdf, joints=["j1", "j2"])')
+    assert long - baseline < 500, (long, baseline)
     huge = '<robot name="h">' + '<link name="x"/>' * 1001 + '</robot>'
     with pytest.raises(ModelError, match='links'):
         RobotModel(huge)
 
 
 def test_a_urdf_cannot_make_the_model_read_files(tmp_path):
-    secret = tmp_path / 'secret.txt'
-    secret.write_text('SECRET')
+    """The mesh is a named pipe: whoever opens it to read (Python, or pinocchio's and
+    yourdfpy's C code) blocks until a writer comes, and a non-blocking writer's open succeeds
+    only while a reader has it open. So a read, by anything, is observed (tests run as root,
+    which ignores file modes: an unreadable file would prove nothing)."""
+    import threading
+    secret = tmp_path / 'secret.stl'
+    os.mkfifo(secret)
     urdf = TWO_LINK.replace('<link name="base_link"/>',
                             f'<link name="base_link"><visual><geometry><mesh filename="file://'
-                            f'{secret}"/></geometry></visual></link>')
-    m = RobotModel(urdf)  # meshes are never loaded
-    assert m.n == 2
-    os.chmod(secret, 0)  # unreadable: any attempt to read it would fail loudly
-    RobotModel(urdf)
+                            f'{secret}"/></geometry></visual><collision><geometry><mesh '
+                            f'filename="{secret}"/></geometry></collision></link>')
+    built, opened = [], []
+    t = threading.Thread(target=lambda: built.append(RobotModel(urdf)), daemon=True)
+    t.start()
+    while t.is_alive():
+        try:
+            fd = os.open(secret, os.O_WRONLY | os.O_NONBLOCK)  # ENXIO while nobody reads
+        except OSError:
+            t.join(0.01)
+            continue
+        opened.append(True)
+        os.close(fd)  # the reader sees end of file and goes on
+        break
+    t.join(60)
+    assert not opened, 'building the model opened the mesh file'
+    assert built and built[0].n == 2

@@ -31,7 +31,9 @@ def ros():
 def planner_node(tmp_path_factory, ros):
     d = tmp_path_factory.mktemp('node')
     params = two_link_params(d / 'params.yaml', d / 'logs')
-    proc = NodeProcess(params, d / 'node.log')
+    # The production path: compiled functions, the optimised build swapped in between plans,
+    # gcc's lifecycle (the other tests' default is interpreted functions, see conftest.py).
+    proc = NodeProcess(params, d / 'node.log', env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'})
     client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
     yield dict(proc=proc, client=client, log_dir=d / 'logs')
     proc.kill()

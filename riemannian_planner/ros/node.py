@@ -3,9 +3,10 @@
 Interfaces (``~`` is the node's name, ``/riemannian_planner`` by default):
 
 * service ``~/plan`` and action ``~/plan_trajectory`` (riemannian_planner_interfaces);
-* subscriptions ``joint_states`` (relative: ``/joint_states`` in the root namespace; the measured state), ``~/goal`` (``sensor_msgs/JointState``:
-  plan from the latest measured state, velocity included, to this goal) and ``robot_description``
-  (``std_msgs/String``, transient local: a new URDF replaces the model for later plans);
+* subscriptions ``joint_states`` (relative: ``/joint_states`` in the root namespace; the
+  measured state), ``~/goal`` (``sensor_msgs/JointState``: plan from the latest measured
+  state, velocity included, to this goal) and ``robot_description`` (``std_msgs/String``,
+  transient local: a new URDF replaces the model for later plans);
 * publications ``~/trajectory`` (``trajectory_msgs/JointTrajectory`` for a controller's
   ``~/joint_trajectory`` input) and ``~/status`` (``PlanStatus``, one per plan).
 
@@ -57,8 +58,8 @@ from riemannian_planner_interfaces.srv import PlanTrajectory
 from . import faults
 from .parameters import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig
 from .conversions import check_trajectory, joint_state_to_vectors, result_to_joint_trajectory
-from ..exceptions import (Cancelled, InvalidRequest, ModelError, NotWithinLimits, PlannerError,
-                         SolverFailed, TimedOut)
+from ..exceptions import (Cancelled, InvalidRequest, ModelError, PlannerError, SolverFailed,
+                         TimedOut)
 from .recording import QOS_TRANSIENT_LOCAL, PlanLog, recover_directory
 from ..model import RobotModel, bundled_urdf, load_urdf_text
 from ..search import PlanRequest, Planner, exceeded_limits, plan_shortest
@@ -112,24 +113,25 @@ class _Answer:
         return msg
 
 
+# The one table from library errors to the answer's error code: the first row whose exception
+# class matches (and whose field, for invalid requests, starts with the given prefix) wins.
+ERROR_CODES = (
+    (TimedOut, None, E.TIMED_OUT),
+    (Cancelled, None, E.PREEMPTED),
+    (InvalidRequest, 'start', E.START_STATE_INVALID),   # NotWithinLimits: field = which
+    (InvalidRequest, 'goal', E.GOAL_STATE_INVALID),
+    (InvalidRequest, 'joint_states', E.ROBOT_STATE_STALE),
+    (InvalidRequest, '', E.INVALID_REQUEST),
+    (SolverFailed, None, E.PLANNING_FAILED),
+    (PlannerError, None, E.FAILURE),
+)
+
+
 def _error_code(exc: Exception) -> int:
-    if isinstance(exc, TimedOut):
-        return E.TIMED_OUT
-    if isinstance(exc, Cancelled):
-        return E.PREEMPTED
-    if isinstance(exc, NotWithinLimits):
-        return E.START_STATE_INVALID if exc.which == 'start' else E.GOAL_STATE_INVALID
-    if isinstance(exc, InvalidRequest):
-        field = getattr(exc, 'field', '')
-        if field.startswith('start'):
-            return E.START_STATE_INVALID
-        if field.startswith('goal'):
-            return E.GOAL_STATE_INVALID
-        if field == 'joint_states':
-            return E.ROBOT_STATE_STALE
-        return E.INVALID_REQUEST
-    if isinstance(exc, SolverFailed):
-        return E.PLANNING_FAILED
+    for cls, field, code in ERROR_CODES:
+        if isinstance(exc, cls) and (field is None or
+                                     getattr(exc, 'field', '').startswith(field)):
+            return code
     return E.FAILURE
 
 
@@ -398,9 +400,10 @@ class PlannerNode(Node):
 
     # Busy answers go out at most one per BUSY_SPACING seconds: a client's response reader
     # keeps 10 unread answers by default (the services' QoS), and a burst of 100 requests
-    # answered "busy" all at once lost one or two answers in a loaded client process. Spaced,
-    # the last of 83 busy answers leaves 0.25 s after its request.
-    BUSY_SPACING = 0.003
+    # answered "busy" all at once lost one or two answers in a loaded client process (with
+    # 3 ms spacing, 8 of 50 were still lost while two test suites shared the machine). Spaced
+    # 10 ms, the last of 83 busy answers leaves 0.83 s after its request.
+    BUSY_SPACING = 0.01
 
     async def _paced(self, answer: _Answer) -> _Answer:
         with self._busy_lock:
