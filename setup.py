@@ -41,6 +41,7 @@ setup(
             'riemannian-plan-client = riemannian_planner.ros.client:main',
             'riemannian-replay = riemannian_planner.ros.replay:main',
             'riemannian-figures = riemannian_planner.figures:main',
+            'riemannian-warm-cache = riemannian_planner.warm_cache:main',
         ],
     },
 )

@@ -29,6 +29,7 @@ riemannian_planner:
     segments: 20
     starts: 8
     threads: 2
+    continuous_short_way: true    # continuous joints: the goal angle modulo 2 pi, the short way
     publish_effort: false
     joint_states_timeout: 1.0
     max_queue: 16

@@ -20,6 +20,8 @@ duration and the solve time).
 Masses and lengths of the two-link arm (the paper gives none): m = 1 kg, l = 1 m per link,
 uniform rods; T = 2 s; joint damping 0.5 N m s/rad when friction is on (3 N m s/rad in figure 2),
 tip drag 5 N s/m.
+
+Size: one figure per function of the paper's figures, with their shared drawing helpers.
 """
 from __future__ import annotations
 

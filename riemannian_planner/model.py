@@ -17,6 +17,10 @@ Which library does what:
 
 Spatial vectors follow pinocchio: motion ``(linear, angular)``, force ``(force, torque)``,
 expressed in the local joint frame.
+
+Size: the recursive Newton-Euler algorithm on CasADi symbols, the URDF reduction (locked and mimic
+joints) and the model's validation belong to one model object; the XML-side checks live in
+:mod:`riemannian_planner.urdf`.
 """
 from __future__ import annotations
 

@@ -225,7 +225,7 @@ class OptimalControlSystem:
 
     # --- Proposition 1: the covariant form -------------------------------------------------
 
-    def covariant_field(self) -> ca.Function:
+    def covariant_field(self, curvature_sign: float = 1.0) -> ca.Function:
         r"""Proposition 1 (the optimal spline equation) as an ODE in :math:`(q, v, \lambda, \xi)`.
 
         .. math::
@@ -237,7 +237,9 @@ class OptimalControlSystem:
                 - \Gamma^k_{ij}v^j(\partial_{v^k}Y^l)\lambda_l\big]
 
         at full strength (``s = 1``, no limit penalty). Returns a Function
-        ``(q, v, lam, xi) -> (dq, dv, dlam, dxi)``. Costs :math:`O(n^4)`: for analysis and tests.
+        ``(q, v, lam, xi) -> (dq, dv, dlam, dxi)``. Costs :math:`O(n^4)`: for analysis and tests
+        (``curvature_sign = -1`` flips the curvature term: the tests show that the agreement
+        with the canonical system depends on its sign).
         """
         n = self.n
         q, v = ca.SX.sym('q', n), ca.SX.sym('v', n)
@@ -269,8 +271,8 @@ class OptimalControlSystem:
             conn_xi = sum(gamma[k, i, j] * xi[k] * v[j] for j in range(n) for k in range(n))
             tau_term = -0.25 * sum(tau[i, j, k] * lam[j] * lam[k]
                                    for j in range(n) for k in range(n))
-            curv = sum(R[l, i, j, k] * v[j] * v[k] * lam[l]
-                       for l in range(n) for j in range(n) for k in range(n))
+            curv = curvature_sign * sum(R[l, i, j, k] * v[j] * v[k] * lam[l]
+                                        for l in range(n) for j in range(n) for k in range(n))
             nabla_Y = sum(lam[k] * (dY_dq[k, i] + sum(gamma[k, i, l] * Y[l] for l in range(n)))
                           for k in range(n))
             coupling = sum(gamma[k, i, j] * v[j] * dY_dv[l, k] * lam[l]

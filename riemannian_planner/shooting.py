@@ -17,6 +17,10 @@ machine) or compiled C (:mod:`riemannian_planner.compiled.codegen`); the RK4 cha
 segments are thin MX graphs over them. Where the field's Jacobian is compiled for the vector
 units (:mod:`riemannian_planner.compiled.vectorised`), the segments with their variational equation
 advance side by side instead (:meth:`ShootingKernels.evaluate`).
+
+Size: multiple shooting is one algorithm: the kernels that integrate the segments with their
+variational equation, the Newton iteration on them and the dense sampling of a solution share
+one discretisation.
 """
 from __future__ import annotations
 

@@ -192,3 +192,28 @@ print('exiting with a build running', flush=True)
     ps = subprocess.run(['ps', '-eww', '-o', 'args'], capture_output=True, text=True).stdout
     assert str(tmp_path) not in ps, [line for line in ps.splitlines() if str(tmp_path) in line]
     assert not [p for p in os.listdir(tmp_path) if p.startswith('build-')]
+
+
+def test_warm_cache_command_builds_what_a_first_plan_loads(tmp_path):
+    """riemannian-warm-cache fills the cache; a planner of the same robot then compiles
+    nothing (no library written again), its optimised build included."""
+    import subprocess
+    import sys
+    env = {**os.environ, 'RIEMANNIAN_PLANNER_CACHE': str(tmp_path)}
+    out = subprocess.run([os.path.join(sys.prefix, 'bin', 'riemannian-warm-cache'), '--urdf',
+                          'two_link'], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert f'cache: {tmp_path}' in out.stdout
+    libs = sorted(x for x in os.listdir(tmp_path) if x.endswith('.so'))
+    assert libs
+    stamps = {x: os.stat(tmp_path / x).st_mtime_ns for x in libs}
+    code = ('from riemannian_planner.model import RobotModel, bundled_urdf\n'
+            'from riemannian_planner.search import Planner, PlannerSettings\n'
+            'p = Planner(RobotModel(bundled_urdf("two_link")), PlannerSettings(compile="sync"))\n'
+            'prob = p.problem("torque")\n'
+            'assert prob.wait_compiled(optimised=True) and prob.optimised\n')
+    run = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,
+                         timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert sorted(x for x in os.listdir(tmp_path) if x.endswith('.so')) == libs
+    assert {x: os.stat(tmp_path / x).st_mtime_ns for x in libs} == stamps

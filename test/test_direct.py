@@ -3,7 +3,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from riemannian_planner.direct import BSpline, DirectNewton, DirectSolver, cubic_interpolation
+from riemannian_planner.direct import BSpline, DirectNewton, cubic_interpolation
+from riemannian_planner.reference.ipopt import DirectSolver
 from riemannian_planner.pmp import OptimalControlSystem
 
 from conftest import PAPER_UR5

@@ -14,8 +14,9 @@ ROS_MODULES = ('rclpy', 'rcl_interfaces', 'riemannian_planner_interfaces', 'buil
 LAYERS = {'core': {'core', 'compiled'}, 'compiled': {'core', 'compiled'},
           'search': {'core', 'compiled', 'search'},
           'tools': {'core', 'compiled', 'search', 'tools'},
-          'ros': {'core', 'compiled', 'search', 'ros', 'tools'}}
-TOOLS = {'cli', 'figures'}
+          'ros': {'core', 'compiled', 'search', 'ros', 'tools'},
+          'reference': {'core', 'compiled', 'reference'}}
+TOOLS = {'cli', 'figures', 'warm_cache'}
 
 
 def _modules():
@@ -68,6 +69,6 @@ def test_only_the_ros_layer_imports_ros_and_imports_run_one_way(path):
             assert not _is_ros(name), where
         if name.startswith('riemannian_planner.'):
             parts = name.split('.')
-            target = parts[1] if parts[1] in ('compiled', 'search', 'ros') else (
+            target = parts[1] if parts[1] in ('compiled', 'search', 'ros', 'reference') else (
                 'tools' if parts[1] in TOOLS else 'core')
             assert target in LAYERS[layer], f'{where} ({layer} -> {target})'

@@ -103,6 +103,20 @@ def test_injected_faults_are_each_followed_by_a_normal_plan(tmp_path, ros):
         # continuous now: the goal 2 pi below is reached the short way (the same motion)
         np.testing.assert_allclose(r.trajectory.points[-1].positions,
                                    [3 * math.pi / 4, -3 * math.pi / 4], atol=1e-6)
+        # ... unless the node is told to take the goal angle as given
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        setter = ros.create_client(SetParameters, '/riemannian_planner/set_parameters')
+        assert setter.wait_for_service(timeout_sec=10)
+        fut = setter.call_async(SetParameters.Request(parameters=[
+            Parameter('continuous_short_way', value=False).to_parameter_msg()]))
+        assert wait_for(fut.done, 10) and fut.result().results[0].successful
+        r = call(client, request(goal=JointState(name=['joint1', 'joint2'],
+                                                 position=[3 * math.pi / 4 - 2 * math.pi,
+                                                           -3 * math.pi / 4])))
+        assert r.success, r.message
+        assert r.trajectory.points[-1].positions[0] == pytest.approx(
+            3 * math.pi / 4 - 2 * math.pi, abs=1e-6)
         assert proc.proc.poll() is None
     finally:
         ros.destroy_publisher(pub)
@@ -339,6 +353,23 @@ def test_duration_zero_answers_within_its_time_limit(tmp_path, ros):
             assert r.success or r.error_code == E.TIMED_OUT, r.message
             if not r.success and r.duration > 0:
                 assert 'shortest feasible duration found so far' in r.message
+        # The action, with the duration search, under a 1 s limit.
+        from rclpy.action import ActionClient
+        from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
+        fut = setter.call_async(SetParameters.Request(
+            parameters=[Parameter('time_limit', value=1.0).to_parameter_msg()]))
+        assert wait_for(fut.done, 10) and fut.result().results[0].successful
+        action = ActionClient(ros, PlanAction, '/rp_duration/plan_trajectory')
+        assert action.wait_for_server(timeout_sec=10)
+        t0 = time.monotonic()
+        goal = action.send_goal_async(PlanAction.Goal(start=req.start, goal=req.goal,
+                                                      duration=0.0))
+        assert wait_for(goal.done, 10) and goal.result().accepted
+        result = goal.result().get_result_async()
+        assert wait_for(result.done, 30)
+        elapsed = time.monotonic() - t0
+        assert elapsed < 1.0 + 1.0, (elapsed, result.result().result.message)
+        action.destroy()
         fixed = request(start=req.start, goal=req.goal, duration=2.0, search='global')
         fut = setter.call_async(SetParameters.Request(
             parameters=[Parameter('time_limit', value=0.5).to_parameter_msg()]))

@@ -8,7 +8,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from riemannian_planner.direct import DirectSolver, cubic_interpolation
+from riemannian_planner.direct import cubic_interpolation
+from riemannian_planner.reference.ipopt import DirectSolver
 from riemannian_planner.exceptions import InvalidRequest, NotWithinLimits, TimedOut
 from riemannian_planner.model import FrameDrag, RobotModel, bundled_urdf
 from riemannian_planner.search import (PlannerSettings, PlanRequest, Planner,
@@ -233,6 +234,11 @@ def test_global_search_beats_the_local_optimum_on_the_paper_ur5(ur5_planner):
     assert local.converged and glob.converged
     assert glob.cost <= local.cost
     assert glob.cost < 0.25 * glob.interpolation_cost
+    # The figures docs/design.md states (this machine's results; a change of the search that
+    # moves them must update the table).
+    assert glob.interpolation_cost == pytest.approx(4529.8, rel=1e-4)
+    assert local.cost == pytest.approx(1498.6, rel=1e-4)
+    assert glob.cost == pytest.approx(681.8, rel=1e-4)
     for r in (local, glob):
         assert r.within_limits
         assert np.all(r.trajectory.q >= ur5_planner.model.lower - 1e-9)

@@ -57,9 +57,18 @@ def test_proposition_1_matches_the_canonical_system(name, cost, effects, rng):
     b = _rk4(covariant, y0, T / steps, steps)
     assert np.abs(a[:n] - b[:n]).max() < 1e-8          # the same q(t)
     assert np.abs(a[3 * n:] - b[2 * n:3 * n]).max() < 1e-6  # lambda = p_v
-    # ... and not by accident: a wrong sign in the curvature term breaks the agreement.
+    # ... and not by accident: flipped costates give another motion, and so does Proposition 1
+    # with the sign of its curvature term flipped (the paper's conventions differ on it).
     assert np.abs(a[:n] - _rk4(canonical, z0 * np.r_[np.ones(2 * n), -np.ones(2 * n)],
                                T / steps, steps)[:n]).max() > 1e-4
+    flipped = sysm.covariant_field(curvature_sign=-1.0)
+
+    def covariant_flipped(y):
+        return np.concatenate([np.array(x).ravel()
+                               for x in flipped(y[:n], y[n:2 * n], y[2 * n:3 * n], y[3 * n:])])
+    c = _rk4(covariant_flipped, y0, T / steps, steps)
+    print(name, cost, 'curvature flip changes q by', np.abs(c[:n] - b[:n]).max())
+    assert np.abs(c[:n] - b[:n]).max() > 1e2 * np.abs(a[:n] - b[:n]).max() + 1e-7
 
 
 def test_euclidean_costates_of_the_cubic_are_exact(two_link, rng):

@@ -15,6 +15,8 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dpbtrf, dpbtrs
 
+from .codegen import CompileError, compile_source
+
 __all__ = ['solve_banded', 'cholesky_banded_solve', 'damped_cholesky_steps',
            'damped_cholesky_steps_library']
 
@@ -70,7 +72,6 @@ def damped_cholesky_steps_library():
     global _steps_fn
     with _steps_lock:
         if _steps_fn is None:
-            from .codegen import CompileError, compile_source
             try:
                 # Built before the first plan (with the quick build), at normal priority.
                 with open(_STEPS_SOURCE_FILE, encoding='utf-8') as f:

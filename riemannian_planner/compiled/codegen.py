@@ -9,6 +9,10 @@ computes the same thing: the next start of the node loads it in milliseconds.
 
 Cache folder: ``$RIEMANNIAN_PLANNER_CACHE``, else ``$XDG_CACHE_HOME/riemannian_planner``, else
 ``~/.cache/riemannian_planner``.
+
+Size: the build lifecycle (cache, staged builds, the compiler processes and their clean-up at
+exit) and the buffered evaluation of compiled functions are kept together so that one module
+owns every compiler process.
 """
 from __future__ import annotations
 
@@ -48,6 +52,16 @@ LARGE_SOURCE = 400_000
 
 class CompileError(RuntimeError):
     """The C compiler failed (the solver then keeps the interpreted functions)."""
+
+
+COMPILE_MODES = ('sync', 'background', 'off')
+
+
+def default_compile_mode() -> str:
+    """The compile mode when the settings give none: ``$RIEMANNIAN_PLANNER_COMPILE``, else
+    'sync' (the one place the environment variable is read)."""
+    mode = os.environ.get('RIEMANNIAN_PLANNER_COMPILE', 'sync')
+    return mode if mode in COMPILE_MODES else 'sync'
 
 
 def cache_dir() -> str:
@@ -359,7 +373,7 @@ _pool_workers = 0
 def _pool_locked(workers: int) -> ThreadPoolExecutor:
     """The process's threads for :class:`ParallelMap` (at least ``workers``; the caller holds
     ``_pool_lock``). A pool too small for a new request is replaced, and shut down once its
-    queued evaluations are done (ParallelMap submits through :func:`_submit`, so none keeps
+    queued evaluations are done (ParallelMap submits through :func:`submit`, so none keeps
     the old one)."""
     global _pool, _pool_workers
     if _pool is None or _pool_workers < workers:
@@ -372,8 +386,8 @@ def _pool_locked(workers: int) -> ThreadPoolExecutor:
     return _pool
 
 
-def _submit(workers: int, jobs) -> list:
-    """Futures of the calls ``jobs`` [(fn, args)] on the pool (under its lock, so that another
+def submit(workers: int, jobs) -> list:
+    """Futures of the calls ``jobs`` [(fn, args)] on the evaluation pool (under its lock, so that another
     thread cannot shut that pool down in between)."""
     with _pool_lock:
         pool = _pool_locked(workers)
@@ -419,7 +433,7 @@ class ParallelMap:
     def _blockwise(self, evaluate, args):
         """evaluate(call, *block_args) on every block (the first in this thread); the blocks'
         outputs, in order."""
-        futures = _submit(self._parts - 1, [(evaluate, (call, *self._slice(args, a, b)))
+        futures = submit(self._parts - 1, [(evaluate, (call, *self._slice(args, a, b)))
                                             for call, (a, b) in zip(self._calls[1:],
                                                                     self._blocks[1:])])
         a, b = self._blocks[0]

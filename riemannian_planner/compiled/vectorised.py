@@ -28,7 +28,7 @@ from typing import Dict
 import casadi as ca
 import numpy as np
 
-from .codegen import _submit, compile_source
+from .codegen import submit, compile_source
 
 __all__ = ['LANES', 'VectorFunction', 'VectorMap', 'vector_source', 'compile_vectorised']
 
@@ -214,7 +214,7 @@ class VectorMap:
             self._strides = strides
         fn = self.vf._fn
         jobs = [(fn, (ptrs, res, self._stride, b - a)) for a, b, ptrs, res in self._blocks[1:]]
-        futures = _submit(len(jobs), jobs) if jobs else []  # the first block in this thread
+        futures = submit(len(jobs), jobs) if jobs else []  # the first block in this thread
         a, b, ptrs, res = self._blocks[0]
         status = [fn(ptrs, res, self._stride, b - a)] + [f.result() for f in futures]
         if any(status):

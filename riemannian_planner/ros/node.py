@@ -23,12 +23,16 @@ before the queued requests, but never twice in a row while requests wait.
 
 A new ``robot_description`` is built in a thread of its own while the current model keeps
 serving; it replaces the model between two plans, or is refused (logged with its reason).
+
+Size: the node's callbacks (service, action, topics, parameters, robot descriptions) and their
+hand-over to the scheduler; the scheduling itself (:mod:`.scheduler`), the answers and error
+codes (:mod:`.answers`), the request solving (:mod:`riemannian_planner.search.request`) and the
+log (:mod:`.recording`) are modules of their own.
 """
 from __future__ import annotations
 
 import collections
 import copy
-import dataclasses
 import sys
 import threading
 import time
@@ -58,82 +62,15 @@ from riemannian_planner_interfaces.srv import PlanTrajectory
 from . import faults
 from .parameters import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig
 from .conversions import check_trajectory, joint_state_to_vectors, result_to_joint_trajectory
-from ..exceptions import (Cancelled, InvalidRequest, ModelError, PlannerError, SolverFailed,
-                         TimedOut)
+from ..exceptions import InvalidRequest, ModelError, PlannerError, TimedOut
+from .answers import E, GOAL_TYPE, RESULT_TYPE, SRV_EVENT, Answer, Job, error_code
 from .recording import QOS_TRANSIENT_LOCAL, PlanLog, recover_directory
 from ..model import RobotModel, bundled_urdf, load_urdf_text
-from ..search import PlanRequest, Planner, exceeded_limits, plan_shortest
+from ..search import Planner, exceeded_limits
+from ..search.request import solve
 from .scheduler import Scheduler
 
 __all__ = ['PlannerNode', 'main']
-
-E = PlanTrajectory.Response
-SRV_EVENT = 'riemannian_planner_interfaces/srv/PlanTrajectory_Event'
-GOAL_TYPE = 'riemannian_planner_interfaces/action/PlanTrajectory_Goal'
-RESULT_TYPE = 'riemannian_planner_interfaces/action/PlanTrajectory_Result'
-
-
-@dataclasses.dataclass
-class _Job:
-    source: str                 # 'service', 'action' or 'topic'
-    start: JointState
-    goal: JointState
-    duration: float
-    cost: str
-    search: str
-    future: Optional[Future] = None
-    goal_handle: object = None
-    received_ns: int = 0
-    request_msg: object = None
-    started_ns: int = 0
-    deadline: float = float('inf')   # time.monotonic() by which it must be answered
-    answered: bool = False
-
-
-@dataclasses.dataclass
-class _Answer:
-    success: bool
-    error_code: int
-    message: str
-    trajectory: JointTrajectory
-    cost: float = float('nan')
-    interpolation_cost: float = float('nan')
-    duration: float = 0.0
-    solve_time: float = 0.0
-    iterations: int = 0
-    search: str = ''
-    strategy: str = ''
-    certified: bool = False
-    residual: float = float('nan')
-    limits_exceeded: bool = False
-
-    def fill(self, msg):
-        for f in dataclasses.fields(self):
-            setattr(msg, f.name, getattr(self, f.name))
-        return msg
-
-
-# The one table from library errors to the answer's error code: the first row whose exception
-# class matches (and whose field, for invalid requests, starts with the given prefix) wins.
-ERROR_CODES = (
-    (TimedOut, None, E.TIMED_OUT),
-    (Cancelled, None, E.PREEMPTED),
-    (InvalidRequest, 'start', E.START_STATE_INVALID),   # NotWithinLimits: field = which
-    (InvalidRequest, 'goal', E.GOAL_STATE_INVALID),
-    (InvalidRequest, 'joint_states', E.ROBOT_STATE_STALE),
-    (InvalidRequest, '', E.INVALID_REQUEST),
-    (SolverFailed, None, E.PLANNING_FAILED),
-    (PlannerError, None, E.FAILURE),
-)
-
-
-def _error_code(exc: Exception) -> int:
-    for cls, field, code in ERROR_CODES:
-        if isinstance(exc, cls) and (field is None or
-                                     getattr(exc, 'field', '').startswith(field)):
-            return code
-    return E.FAILURE
-
 
 # A depth far above any burst a client sends: requests must reach the node's own queue, which
 # answers "busy" beyond max_queue (at the default depth of 10 a burst of 24 lost 12-14).
@@ -372,8 +309,8 @@ class PlannerNode(Node):
                                  'joint_states')
         return js
 
-    def _new_job(self, source, start, goal, duration, cost, search, **kw) -> _Job:
-        return _Job(source, start, goal, duration, cost, search, received_ns=self._now_ns(),
+    def _new_job(self, source, start, goal, duration, cost, search, **kw) -> Job:
+        return Job(source, start, goal, duration, cost, search, received_ns=self._now_ns(),
                     deadline=time.monotonic() + self.config.time_limit, **kw)
 
     def _on_goal(self, msg: JointState):
@@ -387,13 +324,13 @@ class PlannerNode(Node):
 
     # --- service and action ----------------------------------------------------------------
 
-    def _submit(self, job: _Job) -> Optional[_Answer]:
+    def _submit(self, job: Job) -> Optional[Answer]:
         job.future = Future(executor=self.executor)
         job.future.add_done_callback(lambda _: None)  # wakes the executor on completion
         if not self.scheduler.submit(job):
             self.stats['busy'] += 1
             q = self.config.max_queue
-            return _Answer(False, E.PLANNING_FAILED,
+            return Answer(False, E.PLANNING_FAILED,
                            f'busy: a plan is running and {self.scheduler.queued} requests are '
                            f'waiting (max_queue {q}); try again later', JointTrajectory())
         return None
@@ -405,7 +342,7 @@ class PlannerNode(Node):
     # 10 ms, the last of 83 busy answers leaves 0.83 s after its request.
     BUSY_SPACING = 0.01
 
-    async def _paced(self, answer: _Answer) -> _Answer:
+    async def _paced(self, answer: Answer) -> Answer:
         with self._busy_lock:
             now = time.monotonic()
             slot = max(now, self._busy_next)
@@ -457,7 +394,7 @@ class PlannerNode(Node):
         except OSError as exc:
             self.get_logger().warning(f'could not recover earlier plan logs: {exc}')
 
-    def _answer(self, job: _Job, answer: _Answer):
+    def _answer(self, job: Job, answer: Answer):
         """Answer a job once (a second answer, e.g. after a worker restart, is dropped)."""
         if job.answered:
             return
@@ -465,7 +402,7 @@ class PlannerNode(Node):
         if job.future is not None and not job.future.done():
             job.future.set_result(answer)
 
-    def _execute(self, job: _Job):
+    def _execute(self, job: Job):
         """In the worker: plan one job, publish and log it, answer it."""
         faults.raise_once('worker', self._faults)
         self.stats['plans'] += 1
@@ -474,7 +411,7 @@ class PlannerNode(Node):
         except Exception as exc:  # noqa: BLE001 - the node must keep serving
             self.get_logger().error(f'unexpected error in a plan: {type(exc).__name__}: {exc}\n'
                                     f'{traceback.format_exc()}')
-            answer, start_used = _Answer(False, E.CRASH, f'internal error: '
+            answer, start_used = Answer(False, E.CRASH, f'internal error: '
                                          f'{type(exc).__name__}: {exc}', JointTrajectory()), None
         self.stats['success' if answer.success else 'failure'] += 1
         try:
@@ -485,9 +422,9 @@ class PlannerNode(Node):
         finally:
             self._answer(job, answer)
 
-    def _abort(self, job: _Job, exc: BaseException):
+    def _abort(self, job: Job, exc: BaseException):
         """Answer a job whose execution raised or whose worker died."""
-        answer = _Answer(False, E.CRASH, f'internal error: {type(exc).__name__}: {exc}',
+        answer = Answer(False, E.CRASH, f'internal error: {type(exc).__name__}: {exc}',
                          JointTrajectory())
         self.stats['failure'] += 1
         try:
@@ -497,7 +434,7 @@ class PlannerNode(Node):
         finally:
             self._answer(job, answer)
 
-    def _plan(self, job: _Job):
+    def _plan(self, job: Job):
         job.started_ns = self._now_ns()
         t_plan = time.monotonic()
         planner = self.planner  # a model swap between plans does not affect this one
@@ -514,12 +451,6 @@ class PlannerNode(Node):
                 start_msg = self._current_state()
             q0, v0 = joint_state_to_vectors(start_msg, model, 'start')
             qT, vT = joint_state_to_vectors(job.goal, model, 'goal')
-            duration = float(job.duration)
-            if not np.isfinite(duration) or duration < 0:
-                raise InvalidRequest(f'duration must be positive or 0 (planner chooses), got '
-                                     f'{duration}', 'duration')
-            request = PlanRequest(q0=q0, qT=qT, duration=duration or 1.0, v0=v0, vT=vT,
-                                  cost=job.cost or None, search=job.search or None)
             handle = job.goal_handle
             last = [0.0]
 
@@ -538,12 +469,12 @@ class PlannerNode(Node):
                                          best_cost=float(info['best_cost']))
                 handle.publish_feedback(fb)
 
-            if duration == 0:
-                result = plan_shortest(planner, request, self.config.default_duration,
-                                       self.config.duration_tolerance, should_stop, feedback,
-                                       deadline=job.deadline)
-            else:
-                result = planner.plan(request, should_stop, feedback, deadline=job.deadline)
+            cfg = self.config
+            result = solve(planner, q0, v0, qT, vT, job.duration, job.cost, job.search,
+                           default_duration=cfg.default_duration,
+                           duration_tolerance=cfg.duration_tolerance,
+                           shortest_rotation=cfg.continuous_short_way, should_stop=should_stop,
+                           feedback=feedback, deadline=job.deadline)
             if 'plan_delay' in self._faults:
                 time.sleep(float(self._faults['plan_delay']))
             if 'corrupt_result' in self._faults:
@@ -555,7 +486,7 @@ class PlannerNode(Node):
             goal = np.concatenate([qT, vT])
             problem = check_trajectory(result, model, start, goal)
             if problem is not None:
-                return _Answer(False, E.INVALID_MOTION_PLAN,
+                return Answer(False, E.INVALID_MOTION_PLAN,
                                f'the solver returned a trajectory that fails a check: {problem}',
                                JointTrajectory()), start_msg
             exceeded = exceeded_limits(result, model)
@@ -563,7 +494,7 @@ class PlannerNode(Node):
             if exceeded:
                 message += '; exceeds URDF limits at this duration: ' + ', '.join(exceeded)
             traj = result_to_joint_trajectory(result, with_effort=True)
-            return _Answer(True, E.SUCCESS, message, traj, cost=result.cost,
+            return Answer(True, E.SUCCESS, message, traj, cost=result.cost,
                            interpolation_cost=result.interpolation_cost,
                            duration=result.duration, solve_time=result.solve_time,
                            iterations=result.iterations, search=result.search,
@@ -574,11 +505,11 @@ class PlannerNode(Node):
             # A failure's solve time is the time spent before it (a time-out's is the limit
             # plus the step that was running when the limit passed).
             best = getattr(exc, 'best_duration', None)  # a duration search cut short
-            return _Answer(False, _error_code(exc), str(exc), JointTrajectory(),
+            return Answer(False, error_code(exc), str(exc), JointTrajectory(),
                            duration=float(best) if best is not None else 0.0,
                            solve_time=time.monotonic() - t_plan), start_msg
 
-    def _publish_and_log(self, job: _Job, answer: _Answer, start_used):
+    def _publish_and_log(self, job: Job, answer: Answer, start_used):
         now = self._now_ns()
         status = PlanStatus(plan_id=self.stats['plans'], source=job.source,
                             success=answer.success,
@@ -651,7 +582,7 @@ class PlannerNode(Node):
     def destroy_node(self):
         self.scheduler.stop()
         for job in self.scheduler.drain():
-            self._answer(job, _Answer(False, E.FAILURE, 'the node is shutting down',
+            self._answer(job, Answer(False, E.FAILURE, 'the node is shutting down',
                                       JointTrajectory()))
         self.log.close()
         super().destroy_node()

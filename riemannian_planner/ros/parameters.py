@@ -59,6 +59,9 @@ PARAMETERS = {
     'starts': (_D.starts, 'initial paths tried by the global search', False, (0, 64)),
     'threads': (2, 'threads a plan splits its large CasADi maps over', True,
                 (1, 64)),
+    'continuous_short_way': (True, 'continuous joints (no position limits) turn the short way '
+                                   'round: the goal angle is taken modulo 2 pi to within pi of '
+                                   'the start; false: to the goal angle as given', False, None),
     'publish_effort': (False, 'fill effort in trajectories published on ~/trajectory', False,
                        None),
     'joint_states_timeout': (1.0, 'an empty start uses /joint_states no older than this [s]',
@@ -103,6 +106,7 @@ class NodeConfig:
     segments: int = _D.segments
     starts: int = _D.starts
     threads: int = 2
+    continuous_short_way: bool = True
     publish_effort: bool = False
     joint_states_timeout: float = 1.0
     max_queue: int = 16
@@ -152,6 +156,7 @@ class NodeConfig:
             duration_tolerance=float(p['duration_tolerance']),
             time_limit=float(p['time_limit']), samples=int(p['samples']),
             segments=int(p['segments']), starts=int(p['starts']), threads=int(p['threads']),
+            continuous_short_way=bool(p['continuous_short_way']),
             publish_effort=bool(p['publish_effort']),
             joint_states_timeout=float(p['joint_states_timeout']),
             max_queue=int(p['max_queue']), log_dir=p['log_dir'],

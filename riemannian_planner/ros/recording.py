@@ -20,6 +20,9 @@ readers that need the summary at the end of the file (rosbags) read a finished c
 :func:`recover` writes (the node recovers the unfinished files of earlier runs at start). Files are created exclusively
 and never overwritten. Write failures (full or read-only disk) are reported once; logging resumes
 on a new file when writing works again.
+
+Size: the MCAP writer with ROS 2 conventions (schemas, CDR, rosbag2 metadata, crash-safe chunks)
+and its recovery of unfinished files are one file format.
 """
 from __future__ import annotations
 

@@ -72,7 +72,6 @@ def _message_class(type_name: str):
 
 def read_log(path: str) -> LogContents:
     """Read a plan log with the MCAP stream reader (which also reads unfinished files)."""
-    from mcap.exceptions import McapError
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
     from rclpy.serialization import deserialize_message
@@ -91,7 +90,8 @@ def read_log(path: str) -> LogContents:
                     type_name = schemas[ch.schema_id].name
                     msg = deserialize_message(record.data, _message_class(type_name))
                     messages.append((ch.topic, type_name, record.log_time, msg))
-    except (McapError, KeyError, ValueError, EOFError, OSError, Exception) as exc:  # noqa: B014
+    except Exception as exc:  # noqa: BLE001 - any damage ends the reading where it is
+        # (McapError, a truncated record's EOFError, a bad schema's KeyError or ValueError, ...)
         error = f'{type(exc).__name__}: {exc}' if str(exc) else type(exc).__name__
     return _assemble(messages, error)
 
@@ -157,7 +157,8 @@ def _replan(contents: LogContents, args):
     from .conversions import joint_state_to_vectors
     from ..exceptions import PlannerError
     from ..model import RobotModel, load_urdf_text
-    from ..search import PlanRequest, Planner, plan_shortest
+    from ..search import Planner
+    from ..search.request import solve
 
     # The parameters the log recorded (the node's, defaults included), unless the user gives
     # a file: replay reproduces what was planned.
@@ -190,12 +191,10 @@ def _replan(contents: LogContents, args):
             start = plan.start if plan.start is not None else JointState()
             q0, v0 = joint_state_to_vectors(start, model, 'start')
             qT, vT = joint_state_to_vectors(plan.goal, model, 'goal')
-            req = PlanRequest(q0=q0, qT=qT, duration=plan.duration or 1.0, v0=v0, vT=vT,
-                              cost=plan.cost_kind or None, search=plan.search or None)
-            if plan.duration == 0:
-                r = plan_shortest(planner, req, cfg.default_duration, cfg.duration_tolerance)
-            else:
-                r = planner.plan(req)
+            r = solve(planner, q0, v0, qT, vT, plan.duration, plan.cost_kind, plan.search,
+                      default_duration=cfg.default_duration,
+                      duration_tolerance=cfg.duration_tolerance,
+                      shortest_rotation=cfg.continuous_short_way)
             row.update(success=True, cost=r.cost, duration=r.duration)
             if plan.trajectory is not None and len(plan.trajectory.points):
                 t_old, q_old = _positions(plan.trajectory)

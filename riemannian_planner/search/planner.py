@@ -18,7 +18,7 @@ from ..pmp import COSTS
 from ..result import PlanResult
 from .problem import Problem
 from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, wrap_angle
-from .strategies import _Context
+from .strategies import SearchState, _Context
 
 __all__ = ['Planner']
 
@@ -193,28 +193,14 @@ class Planner:
         limit = self.settings.time_limit
         if deadline is not None and deadline < t0 + limit:
             limit = max(0.0, deadline - t0)
-        deadline = t0 + limit
-        state = {'cancelled': False, 'timed_out': False, 'iterations': 0,
-                 'best': float('inf')}
-
-        def stop():
-            if should_stop is not None and should_stop():
-                state['cancelled'] = True
-            elif time.monotonic() > deadline:
-                state['timed_out'] = True
-            return state['cancelled'] or state['timed_out']
-
-        def report(strategy, step, it, res):
-            if feedback is not None:
-                feedback(dict(strategy=strategy, continuation_step=step, iteration=it,
-                              residual=float(res), best_cost=float(state['best'])))
+        state = SearchState(deadline=t0 + limit, should_stop=should_stop, feedback=feedback)
 
         prob = self.problem(cost)
         prob.install_compiled()
         segments = max(self.settings.shooting.segments_for(T),
                        self._stiff_segments(prob, start, goal, T))
         shooting = dataclasses.replace(self.settings.shooting, segments=segments)
-        ctx = _Context(self, prob, start, goal, T, shooting, stop, report, state)
+        ctx = _Context(self, prob, start, goal, T, shooting, state)
         candidates = []
         direct_cost = float('nan')
         if search == 'global' and cost != 'euclidean':
@@ -228,20 +214,20 @@ class Planner:
             local = ctx.continuation()
             if local is not None:
                 candidates.append(local)
-        if state['cancelled']:
+        if state.cancelled:
             raise Cancelled('planning was cancelled')
         good = [c for c in candidates if c.solution.converged and c.within_limits]
         if not good:
-            if state['timed_out']:
-                raise TimedOut(limit, iterations=state['iterations'])
+            if state.timed_out:
+                raise TimedOut(limit, iterations=state.iterations)
             best_res = min([c.solution.residual for c in candidates], default=float('inf'))
             why = 'no candidate trajectory converged inside the joint limits'
-            if 'fold' in state:
-                why += (f"; the homotopy from the interpolation folds at s = {state['fold']:.3f}"
+            if state.fold is not None:
+                why += (f"; the homotopy from the interpolation folds at s = {state.fold:.3f}"
                         " and the direct finish from there did not converge"
                         + (" (global search explores other starts)" if search == 'local'
                            else ''))
-            raise SolverFailed(why, best_res, state['iterations'])
+            raise SolverFailed(why, best_res, state.iterations)
         good.sort(key=lambda c: (not c.certified, c.cost))
         best = good[0]
         traj = ctx.sample(best.solution, samples)
@@ -252,7 +238,7 @@ class Planner:
         return PlanResult(
             converged=True, cost=best.cost, message=f'converged ({best.strategy})',
             solve_time=time.monotonic() - t0, iterations=best.solution.iterations,
-            total_iterations=state['iterations'], search=search, strategy=best.strategy,
+            total_iterations=state.iterations, search=search, strategy=best.strategy,
             certified=best.certified, residual=best.solution.residual,
             joint_names=self.model.joint_names, duration=T, cost_kind=cost,
             interpolation_cost=ctx.interpolation_cost(), direct_cost=direct_cost,

@@ -9,6 +9,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from ..compiled.codegen import default_compile_mode
 from ..exceptions import InvalidRequest
 from ..pmp import COSTS
 from ..shooting import ShootingSettings
@@ -70,7 +71,7 @@ class PlannerSettings:
     samples: int = 101
     max_duration: float = 600.0
     compile: str = dataclasses.field(
-        default_factory=lambda: os.environ.get('RIEMANNIAN_PLANNER_COMPILE', 'sync'))
+        default_factory=default_compile_mode)
     threads: int = dataclasses.field(default_factory=lambda: min(2, os.cpu_count() or 1))
 
     def __post_init__(self):

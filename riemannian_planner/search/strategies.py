@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Optional
+import time
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -52,18 +53,56 @@ def _lowest(a: float, b: float) -> float:
     return b if not b >= a else a
 
 
+@dataclasses.dataclass
+class SearchState:
+    """What one request's strategies share: its stop conditions and what it has spent and found.
+
+    Attributes:
+        deadline: ``time.monotonic()`` by which the search stops.
+        should_stop, feedback: the caller's cancellation poll and progress callback.
+        cancelled, timed_out: why it stopped, once it has.
+        iterations: Newton (and direct-method) iterations of every attempt.
+        best: the lowest cost of a converged candidate inside the limits so far.
+        fold: where the continuation's homotopy path folded, if it did.
+    """
+
+    deadline: float
+    should_stop: Optional[Callable[[], bool]] = None
+    feedback: Optional[Callable[[dict], None]] = None
+    cancelled: bool = False
+    timed_out: bool = False
+    iterations: int = 0
+    best: float = math.inf
+    fold: Optional[float] = None
+
+    def stop(self) -> bool:
+        """Poll the caller and the clock; True once either says stop."""
+        if self.should_stop is not None and self.should_stop():
+            self.cancelled = True
+        elif time.monotonic() > self.deadline:
+            self.timed_out = True
+        return self.cancelled or self.timed_out
+
+    def report(self, strategy: str, step: int, it: int, res: float):
+        if self.feedback is not None:
+            self.feedback(dict(strategy=strategy, continuation_step=step, iteration=it,
+                               residual=float(res), best_cost=float(self.best)))
+
+
 class _Context:
     """One request's solve: the pieces the strategies share."""
 
     COARSE_PER_SECOND = 2.0
     FINE_PER_SECOND = 6.0
 
-    def __init__(self, planner, prob, start, goal, T, shooting, stop, report, state):
+    def __init__(self, planner, prob, start, goal, T, shooting, state: 'SearchState'):
         self.planner, self.prob = planner, prob
         self.model = planner.model
         self.n = planner.model.n
         self.start, self.goal, self.T = start, goal, T
-        self.shooting, self.stop, self.report, self.state = shooting, stop, report, state
+        self.shooting, self.state = shooting, state
+        self.stop, self.report = state.stop, state.report
+        self._penalty_scale = None
         self.N = shooting.segments
         self.node_times = np.linspace(0.0, T, self.N + 1)[:-1]
         # The direct method's control points grow with the duration beyond the settings'
@@ -91,7 +130,7 @@ class _Context:
         back to Levenberg-Marquardt steps rather than stopping); ``settings``: another
         discretisation than the request's (the continuation's coarse one)."""
         def on_iteration(it, res):
-            self.state['iterations'] += 1
+            self.state.iterations += 1
             self.report(strategy, step, it, res)
         return solve_bvp(self.prob.kernels, self.start, self.goal, self.T, guess, s=s, mu=mu,
                          settings=settings or self.shooting, should_stop=self.stop,
@@ -110,12 +149,12 @@ class _Context:
         within = self.within_limits(sol) if ok else False
         certified = no_conjugate_point(sol, self.n) if ok else False
         if ok and within:
-            self.state['best'] = min(self.state['best'], cost)
+            self.state.best = min(self.state.best, cost)
         return _Candidate(strategy, sol, cost, certified, within)
 
     def penalty_scale(self) -> float:
         """Unit of the limit-penalty weight: the interpolation's mean effort rate."""
-        if not hasattr(self, '_penalty_scale'):
+        if self._penalty_scale is None:
             self._penalty_scale = max(self.interpolation_cost() / self.T, 1e-6)
         return self._penalty_scale
 
@@ -174,7 +213,7 @@ class _Context:
             if step < 1e-3:
                 # The homotopy path folds before s = 1 (no continuation-connected optimum):
                 # finish from the last solution's path with the direct method at s = 1.
-                self.state['fold'] = s
+                self.state.fold = s
                 return self.finish_from_path(sol, 'continuation', mu)
             s1 = min(1.0, s + step)
             k += 1
@@ -220,7 +259,7 @@ class _Context:
             d = fine.solve(self.start, self.goal, self.T,
                            guess=fine.spline(self.T).fit(tt, path(tt)), s=1.0, mu=mu,
                            should_stop=self.stop, cost_tol=self.DIRECT_COST_TOL)
-            self.state['iterations'] += d.iterations
+            self.state.iterations += d.iterations
             if d.success:
                 d_used = d
                 best_direct = _lowest(best_direct, d.cost)
@@ -292,7 +331,7 @@ class _Context:
         direct = []
         best_direct = float('nan')
         for name, d in self.explore(mu):
-            self.state['iterations'] += d.iterations
+            self.state.iterations += d.iterations
             if not d.success:
                 continue
             best_direct = _lowest(best_direct, d.cost)

@@ -1,0 +1,1 @@
+"""Independent reference solvers for the tests' cross-checks (not used by the planner)."""

@@ -1,0 +1,82 @@
+"""What the node answers: a request's job as the scheduler carries it, the answer it gets, and
+the one table from library errors to the answer's error code (MoveIt's values where one fits)."""
+from __future__ import annotations
+
+import dataclasses
+
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from riemannian_planner_interfaces.srv import PlanTrajectory
+
+from ..exceptions import Cancelled, InvalidRequest, PlannerError, SolverFailed, TimedOut
+
+__all__ = ['E', 'Job', 'Answer', 'ERROR_CODES', 'error_code', 'SRV_EVENT', 'GOAL_TYPE',
+           'RESULT_TYPE']
+
+E = PlanTrajectory.Response
+SRV_EVENT = 'riemannian_planner_interfaces/srv/PlanTrajectory_Event'
+GOAL_TYPE = 'riemannian_planner_interfaces/action/PlanTrajectory_Goal'
+RESULT_TYPE = 'riemannian_planner_interfaces/action/PlanTrajectory_Result'
+
+
+@dataclasses.dataclass
+class Job:
+    source: str                 # 'service', 'action' or 'topic'
+    start: JointState
+    goal: JointState
+    duration: float
+    cost: str
+    search: str
+    future: object = None   # an rclpy Future, answered once
+    goal_handle: object = None
+    received_ns: int = 0
+    request_msg: object = None
+    started_ns: int = 0
+    deadline: float = float('inf')   # time.monotonic() by which it must be answered
+    answered: bool = False
+
+
+@dataclasses.dataclass
+class Answer:
+    success: bool
+    error_code: int
+    message: str
+    trajectory: JointTrajectory
+    cost: float = float('nan')
+    interpolation_cost: float = float('nan')
+    duration: float = 0.0
+    solve_time: float = 0.0
+    iterations: int = 0
+    search: str = ''
+    strategy: str = ''
+    certified: bool = False
+    residual: float = float('nan')
+    limits_exceeded: bool = False
+
+    def fill(self, msg):
+        for f in dataclasses.fields(self):
+            setattr(msg, f.name, getattr(self, f.name))
+        return msg
+
+
+# The one table from library errors to the answer's error code: the first row whose exception
+# class matches (and whose field, for invalid requests, starts with the given prefix) wins.
+ERROR_CODES = (
+    (TimedOut, None, E.TIMED_OUT),
+    (Cancelled, None, E.PREEMPTED),
+    (InvalidRequest, 'start', E.START_STATE_INVALID),   # NotWithinLimits: field = which
+    (InvalidRequest, 'goal', E.GOAL_STATE_INVALID),
+    (InvalidRequest, 'joint_states', E.ROBOT_STATE_STALE),
+    (InvalidRequest, '', E.INVALID_REQUEST),
+    (SolverFailed, None, E.PLANNING_FAILED),
+    (PlannerError, None, E.FAILURE),
+)
+
+
+def error_code(exc: Exception) -> int:
+    for cls, field, code in ERROR_CODES:
+        if isinstance(exc, cls) and (field is None or
+                                     getattr(exc, 'field', '').startswith(field)):
+            return code
+    return E.FAILURE

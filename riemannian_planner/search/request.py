@@ -1,0 +1,45 @@
+"""One planning request as the node and replay receive it, solved the same way by both (no ROS
+here: joint states are already vectors in the model's joint order).
+
+A duration of 0 means "the planner chooses": the duration search of :mod:`.duration`. Anything
+else is planned at that duration.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable, Optional, Sequence
+
+from ..exceptions import InvalidRequest
+from ..result import PlanResult
+from .duration import plan_shortest
+from .planner import Planner
+from .settings import PlanRequest
+
+__all__ = ['solve']
+
+
+def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequence[float],
+          vT: Sequence[float], duration: float, cost: str = '', search: str = '', *,
+          default_duration: float, duration_tolerance: float,
+          shortest_rotation: bool = True,
+          should_stop: Optional[Callable[[], bool]] = None,
+          feedback: Optional[Callable[[dict], None]] = None,
+          deadline: Optional[float] = None) -> PlanResult:
+    """Plan a request: at ``duration`` [s], or with ``duration = 0`` the shortest duration
+    within the URDF limits (to ``duration_tolerance``, searched from ``default_duration``).
+
+    ``cost`` and ``search`` '' mean the planner's defaults. Raises what
+    :meth:`Planner.plan` and :func:`plan_shortest` raise.
+    """
+    duration = float(duration)
+    if not math.isfinite(duration) or duration < 0:
+        raise InvalidRequest(f'duration must be positive or 0 (planner chooses), got {duration}',
+                             'duration')
+    # A duration search's attempts replace the placeholder duration.
+    request = PlanRequest(q0=q0, qT=qT, duration=duration or default_duration, v0=v0, vT=vT,
+                          cost=cost or None, search=search or None,
+                          shortest_rotation=shortest_rotation)
+    if duration == 0:
+        return plan_shortest(planner, request, default_duration, duration_tolerance,
+                             should_stop, feedback, deadline=deadline)
+    return planner.plan(request, should_stop, feedback, deadline=deadline)

@@ -1,0 +1,68 @@
+"""``riemannian-warm-cache``: build a robot's compiled functions ahead of time.
+
+A robot's first plan after deployment otherwise waits for the quick build (seconds to a minute
+of gcc), and the optimised build runs beside its first plans. This builds both, for the costs
+asked, into the compile cache (``$RIEMANNIAN_PLANNER_CACHE``, else
+``~/.cache/riemannian_planner``) that the node and the command line read::
+
+    riemannian-warm-cache --urdf ur5 --joints shoulder_pan_joint,shoulder_lift_joint,elbow_joint \\
+        --lock wrist_1_joint=0.1,wrist_2_joint=0.1,wrist_3_joint=0.1
+
+The robot options are those of ``riemannian-plan`` (the same model means the same cache keys).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Optional, Sequence
+
+from .cli import _assignments, _model_from_args
+from .compiled.codegen import cache_dir
+from .exceptions import PlannerError
+from .pmp import COSTS
+from .search import Planner, PlannerSettings
+
+__all__ = ['main']
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='riemannian-warm-cache', description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--urdf', default=None, help='URDF file, or "ur5" / "two_link" (default ur5)')
+    p.add_argument('--joints', default=None, help='planning joints, comma-separated')
+    p.add_argument('--lock', type=_assignments, default={}, help='locked joints, j=val,..')
+    p.add_argument('--costs', default='torque', help=f'costs, comma-separated ({", ".join(COSTS)})')
+    p.add_argument('--quick-only', action='store_true', help='skip the optimised build')
+    return p
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
+    # The model options riemannian-plan would take, at their defaults.
+    for name, value in dict(gravity=None, no_gravity=False, friction=None, frame_drag=None,
+                            limits={}).items():
+        setattr(args, name, value)
+    try:
+        model = _model_from_args(args)
+        planner = Planner(model, PlannerSettings(compile='sync'))
+        for cost in [c.strip() for c in args.costs.split(',') if c.strip()]:
+            t0 = time.monotonic()
+            prob = planner.problem(cost)
+            if not prob.compiled:
+                print(f'riemannian-warm-cache: {cost}: not compiled ({prob.compile_error})',
+                      file=sys.stderr)
+                return 1
+            if not args.quick_only:
+                prob.wait_compiled(optimised=True)
+            print(f'{cost}: {model.n} joints, built in {time.monotonic() - t0:.1f} s'
+                  + ('' if args.quick_only else ' (optimised build included)'))
+    except PlannerError as exc:
+        print(f'riemannian-warm-cache: {exc}', file=sys.stderr)
+        return 1
+    print(f'cache: {cache_dir()}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
