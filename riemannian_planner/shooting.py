@@ -68,9 +68,9 @@ class ShootingKernels:
 
     ``field(z, s, mu) -> (dz, L)`` and ``field_jac(z, s, mu) -> (dz, A, L)``, with
     ``A = d(dz)/dz`` shape (4n, 4n); ``field`` and ``field_jac`` may be given as compiled
-    replacements (:mod:`riemannian_planner.compiled.codegen`), and so may whole segments (``segments``:
-    {(substeps, jacobian): compiled :meth:`segment`}), which takes the RK4 chain out of the
-    MX virtual machine.
+    replacements (:mod:`riemannian_planner.compiled.codegen`), and so may whole segments
+    (``segments``: {(substeps, jacobian): compiled :meth:`segment`}), which takes the RK4 chain
+    out of the MX virtual machine.
     """
 
     # Segments x RK4 steps x (4n)^3 from which segments are split over threads.
@@ -79,8 +79,8 @@ class ShootingKernels:
     def __init__(self, system: OptimalControlSystem, field=None, field_jac=None,
                  segments=None, threads: int = 1, vector_field_jac=None):
         self.system = system
-        # field_jac_dense compiled for the vector units (riemannian_planner.compiled.vectorised): then
-        # the segments with their variational equation advance side by side (evaluate()).
+        # field_jac_dense compiled for the vector units (riemannian_planner.compiled.vectorised):
+        # then the segments with their variational equation advance side by side (evaluate()).
         self.vector_field_jac = vector_field_jac
         self.threads = max(1, int(threads))
         n = system.n

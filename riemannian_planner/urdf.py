@@ -42,7 +42,10 @@ SUPPORTED_TYPES = MOVABLE_TYPES + ('fixed',)
 
 @dataclasses.dataclass(frozen=True)
 class Mimic:
-    r"""A mimic joint's coupling to its leader: :math:`q = \text{multiplier}\,q_{leader} + \text{offset}`."""
+    r"""A mimic joint's coupling to its leader.
+
+    :math:`q = \text{multiplier}\,q_{leader} + \text{offset}`.
+    """
 
     leader: str
     multiplier: float

@@ -32,7 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--urdf', default=None, help='URDF file, or "ur5" / "two_link" (default ur5)')
     p.add_argument('--joints', default=None, help='planning joints, comma-separated')
     p.add_argument('--lock', type=_assignments, default={}, help='locked joints, j=val,..')
-    p.add_argument('--costs', default='torque', help=f'costs, comma-separated ({", ".join(COSTS)})')
+    p.add_argument('--costs', default='torque',
+                   help=f'costs, comma-separated ({", ".join(COSTS)})')
     p.add_argument('--quick-only', action='store_true', help='skip the optimised build')
     return p
 

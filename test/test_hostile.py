@@ -42,7 +42,8 @@ def test_request_validation_never_raises_anything_else(two_link_planner, q0, qT,
                                                        search):
     req = PlanRequest(q0=q0, qT=qT, duration=T, cost=cost or None, search=search or None)
     try:
-        start, goal, T2, c, s, n = two_link_planner.validate(req)
+        checked = two_link_planner.validate(req)
+        start, goal, T2 = checked.start, checked.goal, checked.duration
     except InvalidRequest as exc:
         assert str(exc)
         return

@@ -387,7 +387,8 @@ def _pool_locked(workers: int) -> ThreadPoolExecutor:
 
 
 def submit(workers: int, jobs) -> list:
-    """Futures of the calls ``jobs`` [(fn, args)] on the evaluation pool (under its lock, so that another
+    """Futures of the calls ``jobs`` [(fn, args)] on the evaluation pool (under its lock, so that
+    another
     thread cannot shut that pool down in between)."""
     with _pool_lock:
         pool = _pool_locked(workers)

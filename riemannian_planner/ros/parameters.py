@@ -51,11 +51,12 @@ PARAMETERS = {
                               'velocity or effort limits [s]', False, (0.01, 600.0)),
     'duration_tolerance': (0.05, 'relative tolerance of the shortest feasible duration', False,
                            (0.001, 0.5)),
-    'time_limit': (_D.time_limit, 'wall-clock limit of one request from its arrival, queue wait and '
-                         'duration search included [s]', False, (0.01, 3600.0)),
+    'time_limit': (_D.time_limit, 'wall-clock limit of one request from its arrival, queue '
+                                  'wait and duration search included [s]', False,
+                   (0.01, 3600.0)),
     'samples': (_D.samples, 'points of a returned trajectory', False, (2, 10000)),
-    'segments': (_D.segments, 'multiple-shooting segments (at least; more for long durations)', True,
-                 (1, 1000)),
+    'segments': (_D.segments, 'multiple-shooting segments (at least; more for long durations)',
+                 True, (1, 1000)),
     'starts': (_D.starts, 'initial paths tried by the global search', False, (0, 64)),
     'threads': (2, 'threads a plan splits its large CasADi maps over', True,
                 (1, 64)),

@@ -6,8 +6,8 @@ from .certification import CONJUGATE_POINT_RATIO, no_conjugate_point
 from .duration import exceeded_limits, plan_shortest
 from .planner import Planner
 from .problem import Problem
-from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, wrap_angle
+from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, ValidatedRequest, wrap_angle
 
 __all__ = ['Planner', 'PlannerSettings', 'PlanRequest', 'Problem', 'SEARCH_MODES',
            'no_conjugate_point', 'CONJUGATE_POINT_RATIO', 'plan_shortest', 'exceeded_limits',
-           'wrap_angle']
+           'wrap_angle', 'ValidatedRequest']

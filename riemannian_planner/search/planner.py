@@ -17,7 +17,7 @@ from ..model import RobotModel
 from ..pmp import COSTS
 from ..result import PlanResult
 from .problem import Problem
-from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, wrap_angle
+from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, ValidatedRequest, wrap_angle
 from .strategies import SearchState, _Context
 
 __all__ = ['Planner']
@@ -102,8 +102,8 @@ class Planner:
             raise InvalidRequest(f'{name} is not finite for {", ".join(bad)}', name)
         return a
 
-    def validate(self, request: PlanRequest):
-        """Check a request; returns (start, goal, T, cost, search, samples). Raises InvalidRequest."""
+    def validate(self, request: PlanRequest) -> ValidatedRequest:
+        """Check a request and fill in the planner's defaults. Raises InvalidRequest."""
         m = self.model
         q0 = self._vector(request.q0, 'start position')
         qT = self._vector(request.qT, 'goal position')
@@ -138,8 +138,8 @@ class Planner:
         if not 2 <= int(samples) <= 100000:
             raise InvalidRequest(f'samples must be between 2 and 100000, got {samples}',
                                  'samples')
-        return np.concatenate([q0, v0]), np.concatenate([qT, vT]), float(T), cost, search, \
-            int(samples)
+        return ValidatedRequest(np.concatenate([q0, v0]), np.concatenate([qT, vT]), float(T),
+                                cost, search, int(samples))
 
     MAX_SEGMENTS = 200
 
@@ -188,7 +188,9 @@ class Planner:
                 prob.start_optimiser()
 
     def _plan(self, request, should_stop, feedback, deadline=None) -> PlanResult:
-        start, goal, T, cost, search, samples = self.validate(request)
+        checked = self.validate(request)
+        start, goal, T = checked.start, checked.goal, checked.duration
+        cost, search, samples = checked.cost, checked.search, checked.samples
         t0 = time.monotonic()
         limit = self.settings.time_limit
         if deadline is not None and deadline < t0 + limit:

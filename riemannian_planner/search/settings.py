@@ -14,7 +14,7 @@ from ..exceptions import InvalidRequest
 from ..pmp import COSTS
 from ..shooting import ShootingSettings
 
-__all__ = ['PlannerSettings', 'PlanRequest', 'SEARCH_MODES', 'wrap_angle']
+__all__ = ['PlannerSettings', 'PlanRequest', 'ValidatedRequest', 'SEARCH_MODES', 'wrap_angle']
 
 SEARCH_MODES = ('global', 'local')
 
@@ -125,3 +125,23 @@ class PlanRequest:
 def wrap_angle(x):
     r"""Angle(s) in :math:`[-\pi, \pi)` [rad]."""
     return (np.asarray(x, dtype=float) + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclasses.dataclass(frozen=True)
+class ValidatedRequest:
+    """A request the planner has checked, with its defaults filled in.
+
+    Attributes:
+        start, goal: boundary states (q, v), shape (2n,); a continuous joint's goal angle taken
+            the short way round when the request asks for it.
+        duration: T [s].
+        cost, search: the cost functional and the search mode.
+        samples: samples of the returned trajectory.
+    """
+
+    start: np.ndarray
+    goal: np.ndarray
+    duration: float
+    cost: str
+    search: str
+    samples: int
