@@ -18,6 +18,35 @@ DEFAULTS = PlannerSettings(compile='off')
 __all__ = ['main', 'build_parser', 'plan_from_args']
 
 
+# Options whose value is a vector: ``--start -0.5,1.2`` must not read as an option "-0.5,1.2"
+# (argparse takes a value that begins with a minus sign for an option).
+VECTOR_OPTIONS = ('--start', '--goal', '--start-vel', '--goal-vel', '--gravity')
+
+
+def _join_negative_vectors(argv: Sequence[str]) -> list:
+    """``['--start', '-0.5,1']`` -> ``['--start=-0.5,1']`` for the vector options."""
+    out, args = [], list(argv)
+    i = 0
+    while i < len(args):
+        a = args[i]
+        if a in VECTOR_OPTIONS and i + 1 < len(args) and args[i + 1].startswith('-') and \
+                _looks_numeric(args[i + 1]):
+            out.append(f'{a}={args[i + 1]}')
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def _looks_numeric(text: str) -> bool:
+    try:
+        float(text.split(',')[0])
+        return True
+    except ValueError:
+        return False
+
+
 def _floats(text: str):
     try:
         return [float(x) for x in text.split(',') if x.strip() != '']
@@ -140,7 +169,7 @@ def plan_from_args(args):
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_negative_vectors(sys.argv[1:] if argv is None else argv))
     try:
         model, result = plan_from_args(args)
     except PlannerError as exc:
