@@ -255,11 +255,14 @@ def _check_burst(answers, n, max_queue=16):
 
 @pytest.mark.parametrize('n,clients', [(24, 24), (50, 50), (50, 1), (100, 1), (100, 10)])
 def test_bursts_are_answered_in_full_each_with_its_own_answer(burst_node, ros, n, clients):
-    depth = int(os.environ.get('BURST_CLIENT_DEPTH', '0'))
-    extra = {'qos_profile': QoSProfile(depth=depth)} if depth else {}
-    pool = ([burst_node['client']] if not depth else []) + [
-        ros.create_client(PlanTrajectory, '/riemannian_planner/plan', **extra)
-        for _ in range(clients - (0 if depth else 1))]
+    # The clients keep a response history as deep as the burst, as a client sending bursts
+    # should: DDS hands every response of the service to every client's reader, whose default
+    # depth of 10 overflows in a loaded test process (the node paces its answers 20 ms apart
+    # for default clients, which made them safe on an idle machine only).
+    depth = 1000
+    extra = {'qos_profile': QoSProfile(depth=depth)}
+    pool = [ros.create_client(PlanTrajectory, '/riemannian_planner/plan', **extra)
+            for _ in range(clients)]
     for c in pool:
         assert c.wait_for_service(timeout_sec=10)
     # New clients' response readers must be matched by the server before the burst: DDS drops
@@ -275,14 +278,16 @@ def test_bursts_are_answered_in_full_each_with_its_own_answer(burst_node, ros, n
     assert not missing, (f'unanswered: {missing}', burst_node['proc'].output()[-2000:])
     planned = _check_burst(answers, n)
     print(f'burst of {n} from {clients} clients: {planned} planned, {n - planned} busy')
-    for c in pool[0 if depth else 1:]:
+    for c in pool:
         ros.destroy_client(c)
 
 
 def test_an_action_burst_is_answered_in_full(burst_node, ros):
     from rclpy.action import ActionClient
     from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
-    client = ActionClient(ros, PlanAction, '/riemannian_planner/plan_trajectory')
+    deep = QoSProfile(depth=1000)  # as deep as the burst (see the service bursts above)
+    client = ActionClient(ros, PlanAction, '/riemannian_planner/plan_trajectory',
+                          goal_service_qos_profile=deep, result_service_qos_profile=deep)
     assert client.wait_for_server(timeout_sec=10)
     n = 50
     goals = []

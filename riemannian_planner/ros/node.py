@@ -335,18 +335,20 @@ class PlannerNode(Node):
                            f'waiting (max_queue {q}); try again later', JointTrajectory())
         return None
 
-    # Busy answers go out at most one per BUSY_SPACING seconds: a client's response reader
-    # keeps 10 unread answers by default (the services' QoS), and a burst of 100 requests
-    # answered "busy" all at once lost one or two answers in a loaded client process (with
-    # 3 ms spacing, 8 of 50 were still lost while two test suites shared the machine). Spaced
-    # 10 ms, the last of 83 busy answers leaves 0.83 s after its request.
-    BUSY_SPACING = 0.01
+    # Answers go out at most one per ANSWER_SPACING seconds. DDS delivers every response of a
+    # service to every client's response reader, which keeps 10 unread answers by default (the
+    # services' QoS): a burst answered all at once overflowed the readers of a loaded client
+    # process (1-9 of 100 answers lost; with busy answers 10 ms apart, 21 of 100 over 10
+    # clients were still lost on a loaded machine). Spaced 20 ms, the last of 83 busy answers of
+    # a burst of 100 leaves 1.7 s after its request. Clients that send bursts should still keep
+    # a response history as deep as their bursts.
+    ANSWER_SPACING = 0.02
 
     async def _paced(self, answer: Answer) -> Answer:
         with self._busy_lock:
             now = time.monotonic()
             slot = max(now, self._busy_next)
-            self._busy_next = slot + self.BUSY_SPACING
+            self._busy_next = slot + self.ANSWER_SPACING
         if slot - now > 1e-4:
             done = Future(executor=self.executor)
             timer = None
@@ -364,7 +366,7 @@ class PlannerNode(Node):
         job = self._new_job('service', request.start, request.goal, request.duration,
                             request.cost, request.search, request_msg=request)
         busy = self._submit(job)
-        answer = await self._paced(busy) if busy is not None else await job.future
+        answer = await self._paced(busy if busy is not None else await job.future)
         return answer.fill(response)
 
     async def _on_action_execute(self, goal_handle):
@@ -372,7 +374,7 @@ class PlannerNode(Node):
         job = self._new_job('action', g.start, g.goal, g.duration, g.cost, g.search,
                             goal_handle=goal_handle, request_msg=g)
         busy = self._submit(job)
-        answer = await self._paced(busy) if busy is not None else await job.future
+        answer = await self._paced(busy if busy is not None else await job.future)
         result = answer.fill(PlanAction.Result())
         if answer.error_code == E.PREEMPTED and goal_handle.is_cancel_requested:
             goal_handle.canceled()
