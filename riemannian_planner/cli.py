@@ -15,7 +15,8 @@ from .search import SEARCH_MODES, PlannerSettings, PlanRequest, Planner
 #: the planner's defaults (the command line's and the node's derive from them)
 DEFAULTS = PlannerSettings(compile='off')
 
-__all__ = ['main', 'build_parser', 'plan_from_args']
+__all__ = ['main', 'build_parser', 'plan_from_args', 'add_robot_arguments',
+           'settings_from_args']
 
 
 # Options whose value is a vector: ``--start -0.5,1.2`` must not read as an option "-0.5,1.2"
@@ -67,32 +68,16 @@ def _assignments(text: str):
     return out
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog='riemannian-plan',
-        description='Plan an optimal trajectory (Pontryagin optimal spline equation, solved by '
-                    'multiple shooting) for a robot arm described by a URDF. Angles in rad, '
-                    'prismatic positions in m, times in s.')
+def add_robot_arguments(p: argparse.ArgumentParser):
+    """The options that make the robot model and its effects (shared by riemannian-plan and
+    riemannian-warm-cache: the same options give the same model, so the same compiled code)."""
     p.add_argument('--urdf', default=None,
                    help='URDF file (default: the bundled UR5; "two_link" or "ur5" name a '
                         'bundled robot)')
-    p.add_argument('--start', type=_floats, required=True,
-                   help='start positions q0 [rad], comma-separated, in --joints order')
-    p.add_argument('--goal', type=_floats, required=True,
-                   help='goal positions qT [rad], comma-separated')
-    p.add_argument('--duration', type=float, required=True, help='duration T [s], > 0')
     p.add_argument('--joints', default=None,
                    help='planning joints, comma-separated (default: every movable joint)')
     p.add_argument('--lock', type=_assignments, default={},
                    help='positions of the joints not planned, j=val,.. [rad] (default 0)')
-    p.add_argument('--start-vel', type=_floats, default=None,
-                   help='start velocities v0 [rad/s] (default 0)')
-    p.add_argument('--goal-vel', type=_floats, default=None,
-                   help='goal velocities vT [rad/s] (default 0)')
-    p.add_argument('--cost', choices=COSTS, default=DEFAULTS.cost,
-                   help='cost functional: torque (int tau^T C tau dt [N^2 m^2 s]), '
-                        'acceleration (int |u|_M^2 dt) or euclidean (int |q\'\'|^2 dt, the '
-                        'cubic interpolation)')
     g = p.add_mutually_exclusive_group()
     g.add_argument('--gravity', type=_floats, default=None,
                    help='gravity vector gx,gy,gz [m/s^2] (default 0,0,-9.81)')
@@ -104,11 +89,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--frame-drag', default=None,
                    help='drag at a frame, FRAME=c_lin[,c_ang] (c_lin [N s/m], c_ang '
                         '[N m s/rad])')
+    p.add_argument('--limits', type=_assignments, default={},
+                   help='narrow the URDF position limits, j=lo:hi,.. [rad]')
+
+
+def settings_from_args(args, **overrides) -> PlannerSettings:
+    """The planner settings the robot options imply (effects switched on or off)."""
+    return PlannerSettings(gravity=not args.no_gravity, joint_friction=not args.no_friction,
+                           frame_drag=args.frame_drag is not None, **overrides)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog='riemannian-plan',
+        description='Plan an optimal trajectory (Pontryagin optimal spline equation, solved by '
+                    'multiple shooting) for a robot arm described by a URDF. Angles in rad, '
+                    'prismatic positions in m, times in s.')
+    add_robot_arguments(p)
+    p.add_argument('--start', type=_floats, required=True,
+                   help='start positions q0 [rad], comma-separated, in --joints order')
+    p.add_argument('--goal', type=_floats, required=True,
+                   help='goal positions qT [rad], comma-separated')
+    p.add_argument('--duration', type=float, required=True, help='duration T [s], > 0')
+    p.add_argument('--start-vel', type=_floats, default=None,
+                   help='start velocities v0 [rad/s] (default 0)')
+    p.add_argument('--goal-vel', type=_floats, default=None,
+                   help='goal velocities vT [rad/s] (default 0)')
+    p.add_argument('--cost', choices=COSTS, default=DEFAULTS.cost,
+                   help='cost functional: torque (int tau^T C tau dt [N^2 m^2 s]), '
+                        'acceleration (int |u|_M^2 dt) or euclidean (int |q\'\'|^2 dt, the '
+                        'cubic interpolation)')
     p.add_argument('--search', choices=SEARCH_MODES, default=DEFAULTS.search,
                    help='global: lowest-cost solution over several homotopy classes; local: '
                         'continuation from the Euclidean interpolation')
-    p.add_argument('--limits', type=_assignments, default={},
-                   help='narrow the URDF position limits, j=lo:hi,.. [rad]')
     p.add_argument('--samples', type=int, default=DEFAULTS.samples,
                    help='number of output samples')
     p.add_argument('--exact-angles', action='store_true',
@@ -156,10 +169,8 @@ def _model_from_args(args) -> RobotModel:
 def plan_from_args(args):
     """Build the model and planner from parsed arguments and plan. Returns (model, result)."""
     model = _model_from_args(args)
-    settings = PlannerSettings(cost=args.cost, search=args.search, gravity=not args.no_gravity,
-                               joint_friction=not args.no_friction,
-                               frame_drag=args.frame_drag is not None,
-                               time_limit=args.time_limit, samples=args.samples)
+    settings = settings_from_args(args, cost=args.cost, search=args.search,
+                                  time_limit=args.time_limit, samples=args.samples)
     planner = Planner(model, settings)
     request = PlanRequest(q0=args.start, qT=args.goal, duration=args.duration,
                           v0=args.start_vel, vT=args.goal_vel,

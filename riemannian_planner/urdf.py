@@ -75,10 +75,6 @@ class JointSpec:
     damping: float
     mimic: Optional[Mimic] = None
 
-    @property
-    def movable(self) -> bool:
-        return self.type in MOVABLE_TYPES
-
 
 def load_urdf_text(urdf: str) -> str:
     """Return URDF XML from either XML text or a file path."""
@@ -183,6 +179,33 @@ def _resolve_mimic(name: str, raw: Dict[str, object], types: Dict[str, str]) -> 
     return Mimic(current, multiplier, offset)
 
 
+def _limits(j) -> Tuple[float, float, float, float]:
+    """(lower, upper, velocity, effort) of a movable joint's ``<limit>``, validated: absent or
+    continuous position limits are -inf/inf, absent or zero velocity and effort limits inf."""
+    lim = j.limit
+    lower, upper = -math.inf, math.inf
+    if j.type != 'continuous':
+        if any(x is not None and not math.isfinite(float(x)) for x in (lim.lower, lim.upper)):
+            raise ModelError(f'joint {j.name!r} has non-finite position limits '
+                             f'(lower {lim.lower}, upper {lim.upper})')
+        if lim.lower is not None and lim.upper is not None:
+            lower, upper = float(lim.lower), float(lim.upper)
+            if not lower < upper:
+                raise ModelError(f'joint {j.name!r} has inverted or empty position limits: '
+                                 f'lower {lower:g} is not below upper {upper:g}')
+    rates = []
+    for what, x in (('velocity', lim.velocity), ('effort', lim.effort)):
+        if x is None:  # absent: no limit
+            rates.append(math.inf)
+            continue
+        x = float(x)
+        if not math.isfinite(x) or x < 0:
+            raise ModelError(f'joint {j.name!r} has {what} limit {x:g}: limits must be finite '
+                             'and non-negative')
+        rates.append(x if x > 0 else math.inf)
+    return lower, upper, rates[0], rates[1]
+
+
 def read_joints(text: str) -> Dict[str, JointSpec]:
     """Every joint of a URDF (XML text, already passed :func:`check_urdf_text`), validated.
 
@@ -220,32 +243,8 @@ def read_joints(text: str) -> Dict[str, JointSpec]:
             if np.linalg.norm(a) < 1e-9:
                 raise ModelError(f'joint {j.name!r} has a zero axis')
             axis = tuple((a / np.linalg.norm(a)).tolist())
-            lim = j.limit
-            if lim is not None:
-                if j.type != 'continuous':
-                    given = [x for x in (lim.lower, lim.upper) if x is not None]
-                    values = [float(x) for x in given]
-                    if any(not math.isfinite(x) for x in values):
-                        raise ModelError(f'joint {j.name!r} has non-finite position limits '
-                                         f'(lower {lim.lower}, upper {lim.upper})')
-                    if lim.lower is not None and lim.upper is not None:
-                        lower, upper = float(lim.lower), float(lim.upper)
-                        if not lower < upper:
-                            raise ModelError(
-                                f'joint {j.name!r} has inverted or empty position limits: lower '
-                                f'{lower:g} is not below upper {upper:g}')
-                for what, x in (('velocity', lim.velocity), ('effort', lim.effort)):
-                    if x is None:
-                        continue
-                    x = float(x)
-                    if not math.isfinite(x) or x < 0:
-                        raise ModelError(f'joint {j.name!r} has {what} limit {x:g}: limits must '
-                                         'be finite and non-negative')
-                    if x > 0:
-                        if what == 'velocity':
-                            velocity = x
-                        else:
-                            effort = x
+            if j.limit is not None:
+                lower, upper, velocity, effort = _limits(j)
         damping = 0.0
         if j.dynamics is not None and j.dynamics.damping is not None:
             damping = float(j.dynamics.damping)

@@ -8,7 +8,8 @@ asked, into the compile cache (``$RIEMANNIAN_PLANNER_CACHE``, else
     riemannian-warm-cache --urdf ur5 --joints shoulder_pan_joint,shoulder_lift_joint,elbow_joint \\
         --lock wrist_1_joint=0.1,wrist_2_joint=0.1,wrist_3_joint=0.1
 
-The robot options are those of ``riemannian-plan`` (the same model means the same cache keys).
+The robot and effect options are those of ``riemannian-plan`` (the same model and effects mean
+the same cache keys).
 """
 from __future__ import annotations
 
@@ -17,11 +18,12 @@ import sys
 import time
 from typing import Optional, Sequence
 
-from .cli import _assignments, _model_from_args
+from .cli import (_join_negative_vectors, _model_from_args, add_robot_arguments,
+                  settings_from_args)
 from .compiled.codegen import cache_dir
 from .exceptions import PlannerError
 from .pmp import COSTS
-from .search import Planner, PlannerSettings
+from .search import Planner
 
 __all__ = ['main']
 
@@ -29,9 +31,7 @@ __all__ = ['main']
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='riemannian-warm-cache', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument('--urdf', default=None, help='URDF file, or "ur5" / "two_link" (default ur5)')
-    p.add_argument('--joints', default=None, help='planning joints, comma-separated')
-    p.add_argument('--lock', type=_assignments, default={}, help='locked joints, j=val,..')
+    add_robot_arguments(p)
     p.add_argument('--costs', default='torque',
                    help=f'costs, comma-separated ({", ".join(COSTS)})')
     p.add_argument('--quick-only', action='store_true', help='skip the optimised build')
@@ -39,14 +39,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
-    # The model options riemannian-plan would take, at their defaults.
-    for name, value in dict(gravity=None, no_gravity=False, friction=None, frame_drag=None,
-                            limits={}).items():
-        setattr(args, name, value)
+    args = build_parser().parse_args(
+        _join_negative_vectors(sys.argv[1:] if argv is None else argv))
     try:
         model = _model_from_args(args)
-        planner = Planner(model, PlannerSettings(compile='sync'))
+        planner = Planner(model, settings_from_args(args, compile='sync'))
         for cost in [c.strip() for c in args.costs.split(',') if c.strip()]:
             t0 = time.monotonic()
             prob = planner.problem(cost)

@@ -51,14 +51,18 @@ def rss_mb(pid: int) -> float:
     return total
 
 
-def renamed(params_file, name):
-    """The parameters file for a node started as ``name`` (``-r __node:=name``)."""
+def isolated_node(params_file, log_file, name, env=None):
+    """The node started as ``name`` (its services under ``/name``, its parameters file keyed by
+    it) with its robot_description topic remapped away: the module's other nodes, and the
+    descriptions earlier tests latched, run beside it without crosstalk."""
     import yaml
     with open(params_file) as f:
         data = yaml.safe_load(f)
     with open(params_file, 'w') as f:
         yaml.safe_dump({name: data['riemannian_planner']}, f)
-    return params_file
+    return NodeProcess(params_file, log_file, env=env,
+                       extra_args=['-r', f'__node:={name}', '-r',
+                                   f'robot_description:=/unused_{os.getpid()}'])
 
 
 def timed_call(client, req, bound, what=''):
@@ -307,9 +311,7 @@ def test_an_action_burst_is_answered_in_full(burst_node, ros):
 
 def test_max_queue_zero_still_plans_when_idle(tmp_path, ros):
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', max_queue=0)
-    proc = NodeProcess(renamed(params, 'rp_queue0'), tmp_path / 'node.log',
-                       extra_args=['-r', '__node:=rp_queue0', '-r',
-                                   f'robot_description:=/unused_{os.getpid()}'])
+    proc = isolated_node(params, tmp_path / 'node.log', 'rp_queue0')
     try:
         client, _ = connected_client(ros, PlanTrajectory, '/rp_queue0/plan', proc)
         for i in range(3):
@@ -337,11 +339,8 @@ def test_duration_zero_answers_within_its_time_limit(tmp_path, ros):
     params = write_params(tmp_path / 'params.yaml', log_dir=str(tmp_path / 'logs'),
                           robot_description_timeout=0.0)
     # Remapped: the descriptions earlier tests of this module latched must not reach it.
-    # Its own name and robot_description topic: the module's other nodes run beside it.
-    proc = NodeProcess(renamed(params, 'rp_duration'), tmp_path / 'node.log',
-                       env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'},
-                       extra_args=['-r', '__node:=rp_duration', '-r',
-                                   f'robot_description:=/unused_{os.getpid()}'])
+    proc = isolated_node(params, tmp_path / 'node.log', 'rp_duration',
+                         env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'})
     try:
         client, _ = connected_client(ros, PlanTrajectory, '/rp_duration/plan', proc)
         setter = ros.create_client(SetParameters, '/rp_duration/set_parameters')
@@ -394,9 +393,7 @@ def test_replay_reproduces_the_logged_parameters_and_reports_rows_it_cannot_repl
     import subprocess
     import sys
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', planning_joints=[''])
-    proc = NodeProcess(renamed(params, 'rp_replay'), tmp_path / 'node.log',
-                       extra_args=['-r', '__node:=rp_replay', '-r',
-                                   f'robot_description:=/unused_{os.getpid()}'])
+    proc = isolated_node(params, tmp_path / 'node.log', 'rp_replay')
     try:
         client, _ = connected_client(ros, PlanTrajectory, '/rp_replay/plan', proc)
         for i in range(3):

@@ -33,6 +33,7 @@ class Job:
     received_ns: int = 0
     request_msg: object = None
     started_ns: int = 0
+    received: float = 0.0            # time.monotonic() when it arrived
     deadline: float = float('inf')   # time.monotonic() by which it must be answered
     answered: bool = False
 

@@ -20,6 +20,7 @@ from builtin_interfaces.msg import Duration
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..exceptions import InvalidRequest
+from ..search import wrap_angle
 from ..model import RobotModel
 from ..result import PlanResult
 
@@ -149,7 +150,7 @@ def check_trajectory(result: PlanResult, model: RobotModel, start: np.ndarray,
         return f'solver residual {result.residual:.3g} above {residual_tol:g}'
     end = traj.q[-1] - goal[:n]
     c = model.continuous  # a continuous joint reaches its goal modulo 2 pi
-    end[c] = (end[c] + math.pi) % (2 * math.pi) - math.pi
+    end[c] = wrap_angle(end[c])
     errors = [np.abs(traj.q[0] - start[:n]).max(), np.abs(traj.v[0] - start[n:]).max(),
               np.abs(end).max(), np.abs(traj.v[-1] - goal[n:]).max()]
     if max(errors) > tol:

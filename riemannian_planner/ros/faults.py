@@ -78,7 +78,7 @@ _fired_lock = threading.Lock()
 
 def raise_once(point: str, faults: Dict[str, str]):
     """Raise at ``point`` if ``faults`` name it and it has not fired in this process yet."""
-    if point not in faults.get('raise', '').split(','):
+    if not faults or point not in faults.get('raise', '').split(','):
         return
     with _fired_lock:
         if point in _fired:

@@ -78,6 +78,11 @@ REQUEST_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 
 
+def _crash_answer(exc: BaseException) -> Answer:
+    return Answer(False, E.CRASH, f'internal error: {type(exc).__name__}: {exc}',
+                  JointTrajectory())
+
+
 class PlannerNode(Node):
     """The planning node. See the module docstring for its interfaces."""
 
@@ -89,8 +94,8 @@ class PlannerNode(Node):
         self._plan_group = ReentrantCallbackGroup()
         self._robot_description_msg = None
         self.stats = collections.Counter()
-        self._busy_lock = threading.Lock()
-        self._busy_next = 0.0
+        self._answer_lock = threading.Lock()
+        self._answer_next = 0.0
         self._faults = faults.active()
         if self._faults:
             self.get_logger().warning(f'FAULT INJECTION ACTIVE ({faults.ENV}): {self._faults}; '
@@ -267,12 +272,6 @@ class PlannerNode(Node):
         self.get_logger().info(f'new robot_description: {planner.model.n} planning joints '
                                f'({", ".join(planner.model.joint_names)})')
 
-    @property
-    def model_building(self) -> bool:
-        """Whether a new robot description is being built."""
-        t = self._model_thread
-        return t is not None and t.is_alive()
-
     # --- inputs ----------------------------------------------------------------------------
 
     def _on_joint_states(self, msg: JointState):
@@ -310,13 +309,12 @@ class PlannerNode(Node):
         return js
 
     def _new_job(self, source, start, goal, duration, cost, search, **kw) -> Job:
+        now = time.monotonic()
         return Job(source, start, goal, duration, cost, search, received_ns=self._now_ns(),
-                    deadline=time.monotonic() + self.config.time_limit, **kw)
+                   received=now, deadline=now + self.config.time_limit, **kw)
 
     def _on_goal(self, msg: JointState):
-        job = self._new_job('topic', JointState(), msg, 0.0, '', '')
-        if self.scheduler.offer_goal(job):
-            self.stats['stale_goals_dropped'] += 1
+        self.scheduler.offer_goal(self._new_job('topic', JointState(), msg, 0.0, '', ''))
 
     def _now_ns(self) -> int:
         """The node clock (simulated time under use_sim_time), for every stamp it writes."""
@@ -345,10 +343,10 @@ class PlannerNode(Node):
     ANSWER_SPACING = 0.02
 
     async def _paced(self, answer: Answer) -> Answer:
-        with self._busy_lock:
+        with self._answer_lock:
             now = time.monotonic()
-            slot = max(now, self._busy_next)
-            self._busy_next = slot + self.ANSWER_SPACING
+            slot = max(now, self._answer_next)
+            self._answer_next = slot + self.ANSWER_SPACING
         if slot - now > 1e-4:
             done = Future(executor=self.executor)
             timer = None
@@ -413,26 +411,21 @@ class PlannerNode(Node):
         except Exception as exc:  # noqa: BLE001 - the node must keep serving
             self.get_logger().error(f'unexpected error in a plan: {type(exc).__name__}: {exc}\n'
                                     f'{traceback.format_exc()}')
-            answer, start_used = Answer(False, E.CRASH, f'internal error: '
-                                         f'{type(exc).__name__}: {exc}', JointTrajectory()), None
+            answer, start_used = _crash_answer(exc), None
+        self._finish(job, answer, start_used)
+
+    def _abort(self, job: Job, exc: BaseException):
+        """Answer a job whose execution raised or whose worker died."""
+        self._finish(job, _crash_answer(exc), None)
+
+    def _finish(self, job: Job, answer: Answer, start_used):
+        """Count, publish and log a job's answer, then answer it (whatever the logging does)."""
         self.stats['success' if answer.success else 'failure'] += 1
         try:
             self._publish_and_log(job, answer, start_used)
         except Exception as exc:  # noqa: BLE001 - the answer must still go out
             self.get_logger().error(f'publishing or logging a plan failed: {exc}\n'
                                     f'{traceback.format_exc()}')
-        finally:
-            self._answer(job, answer)
-
-    def _abort(self, job: Job, exc: BaseException):
-        """Answer a job whose execution raised or whose worker died."""
-        answer = Answer(False, E.CRASH, f'internal error: {type(exc).__name__}: {exc}',
-                         JointTrajectory())
-        self.stats['failure'] += 1
-        try:
-            self._publish_and_log(job, answer, None)
-        except Exception as exc2:  # noqa: BLE001
-            self.get_logger().error(f'logging an aborted plan failed: {exc2}')
         finally:
             self._answer(job, answer)
 
@@ -444,11 +437,11 @@ class PlannerNode(Node):
         start_msg = job.start
         try:
             if time.monotonic() >= job.deadline:
-                waited = time.monotonic() - (job.deadline - self.config.time_limit)
-                raise TimedOut(self.config.time_limit, message=(
-                    f'the request waited {waited:.3g} s for the planner, past its time limit '
-                    f'of {self.config.time_limit:.3g} s (the queue was long: lower max_queue or '
-                    'raise time_limit)'))
+                limit = job.deadline - job.received
+                raise TimedOut(limit, message=(
+                    f'the request waited {time.monotonic() - job.received:.3g} s for the '
+                    f'planner, past its time limit of {limit:.3g} s (the queue was long: lower '
+                    'max_queue or raise time_limit)'))
             if job.source == 'topic' or not start_msg.name:
                 start_msg = self._current_state()
             q0, v0 = joint_state_to_vectors(start_msg, model, 'start')

@@ -19,9 +19,8 @@ from __future__ import annotations
 
 import collections
 import threading
-import time
 import traceback
-from typing import Callable, Optional
+from typing import Callable
 
 __all__ = ['Scheduler', 'WorkerDied']
 
@@ -39,15 +38,12 @@ class Scheduler:
             it must not raise (if it does, the error is reported and the job is dropped).
         max_queue: requests that may wait while one plans.
         report: ``report(level, message)`` for errors and restarts (level 'error'/'warning').
-        idle: ``idle()``, called by the worker when it has nothing to do (at most every
-            ``idle_period`` seconds).
     """
 
     def __init__(self, execute: Callable, abort: Callable, max_queue: int,
                  report: Callable[[str, str], None] = lambda level, msg: None,
-                 idle: Optional[Callable[[], None]] = None, supervise_period: float = 0.2,
-                 idle_period: float = 0.1, name: str = 'planner'):
-        self._execute, self._abort, self._report, self._idle = execute, abort, report, idle
+                 supervise_period: float = 0.2, name: str = 'planner'):
+        self._execute, self._abort, self._report = execute, abort, report
         self.max_queue = int(max_queue)
         self._queue = collections.deque()
         self._between = collections.deque()
@@ -58,7 +54,7 @@ class Scheduler:
         self._wake = threading.Condition(self._lock)
         self._stop = threading.Event()
         self._name = name
-        self._supervise_period, self._idle_period = supervise_period, idle_period
+        self._supervise_period = supervise_period
         self.restarts = 0
         self.stale_goals_dropped = 0
         self._worker = None
@@ -159,9 +155,8 @@ class Scheduler:
 
     def _take(self):
         """The next job (a goal first, but not twice in a row while requests wait), or a
-        between-jobs call, or None after ``idle_period`` of nothing."""
+        between-jobs call; None once the scheduler stops (it waits for one of these)."""
         with self._lock:
-            deadline = time.monotonic() + self._idle_period
             while not self._stop.is_set():
                 if self._between:
                     return 'call', self._between.popleft()
@@ -175,18 +170,13 @@ class Scheduler:
                     job = self._queue.popleft()
                     self._running = job
                     return 'job', job
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._wake.wait(left)
+                self._wake.wait()
             return None
 
     def _work(self):
         while not self._stop.is_set():
             item = self._take()
             if item is None:
-                if self._idle is not None:
-                    self._guarded(self._idle, 'the idle task')
                 continue
             kind, payload = item
             if kind == 'call':

@@ -58,68 +58,68 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
     if not (np.any(np.isfinite(m.velocity_limit)) or np.any(np.isfinite(m.effort_limit))):
         return planner.plan(dataclasses.replace(request, duration=default_duration),
                             should_stop, feedback, deadline=deadline)
-    bracket = {'best': None, 'lo': None, 'iterations': 0}
+    iterations = 0
+    infeasible = None  # the longest duration tried and found infeasible
 
     def attempt(T):
-        best, lo = bracket['best'], bracket['lo']
-        timed_out = DurationSearchTimedOut(limit, None if best is None else best.duration, lo,
-                                           bracket['iterations'])
+        """The plan at T when it is feasible, else None; TimedOut once the deadline passed."""
+        nonlocal iterations, infeasible
         if time.monotonic() >= deadline:
-            raise timed_out
+            raise TimedOut(limit, iterations=iterations)
+        r = None
         try:
             r = planner.plan(dataclasses.replace(request, duration=T), should_stop, feedback,
                              deadline=deadline)
+            iterations += r.total_iterations
+            if exceeded_limits(r, m):
+                r = None
         except TimedOut as exc:
-            bracket['iterations'] += exc.iterations
-            timed_out.iterations = bracket['iterations']
-            raise timed_out from None
+            iterations += exc.iterations
+            raise TimedOut(limit, iterations=iterations) from None
         except InvalidRequest as exc:
             if exc.field != 'duration':
                 raise
-            return None
         except SolverFailed as exc:
-            bracket['iterations'] += exc.iterations
-            return None
-        bracket['iterations'] += r.total_iterations
-        return r if not exceeded_limits(r, m) else None
-
-    def feasible(T, r):
+            iterations += exc.iterations
         if r is None:
-            bracket['lo'] = T if bracket['lo'] is None else max(bracket['lo'], T)
-        elif bracket['best'] is None or T < bracket['best'].duration:
-            bracket['best'] = r
+            infeasible = T if infeasible is None else max(infeasible, T)
         return r
 
-    T = float(default_duration)
-    best = feasible(T, attempt(T))
-    lo, hi = (None, T) if best is not None else (T, None)
-    while best is not None and lo is None:
-        T /= 2
-        if T < 1e-2:
-            lo = T
-            break
-        r = feasible(T, attempt(T))
-        if r is None:
-            lo = T
-        else:
-            best, hi = r, T
-    while best is None:
-        T *= 2
-        if T > planner.settings.max_duration:
-            raise SolverFailed(f'no duration up to {planner.settings.max_duration} s respects '
-                               'the velocity and effort limits')
-        best = feasible(T, attempt(T))
-        if best is None:
-            lo = T
-        else:
-            hi = T
-    while (hi - lo) > tolerance * hi:
-        mid = 0.5 * (lo + hi)
-        r = feasible(mid, attempt(mid))
-        if r is None:
-            lo = mid
-        else:
-            best, hi = r, mid
+    best = None  # the feasible plan of the shortest duration so far
+    try:
+        T = float(default_duration)
+        best = attempt(T)
+        lo, hi = (None, T) if best is not None else (T, None)
+        while best is not None and lo is None:
+            T /= 2
+            if T < 1e-2:
+                lo = T
+                break
+            r = attempt(T)
+            if r is None:
+                lo = T
+            else:
+                best, hi = r, T
+        while best is None:
+            T *= 2
+            if T > planner.settings.max_duration:
+                raise SolverFailed(f'no duration up to {planner.settings.max_duration} s '
+                                   'respects the velocity and effort limits')
+            best = attempt(T)
+            if best is None:
+                lo = T
+            else:
+                hi = T
+        while (hi - lo) > tolerance * hi:
+            mid = 0.5 * (lo + hi)
+            r = attempt(mid)
+            if r is None:
+                lo = mid
+            else:
+                best, hi = r, mid
+    except TimedOut as exc:
+        raise DurationSearchTimedOut(limit, None if best is None else best.duration, infeasible,
+                                     exc.iterations) from None
     best.message += f'; shortest duration within the URDF limits: {best.duration:.4g} s ' \
                     f'(tolerance {tolerance:.0%})'
     return best
