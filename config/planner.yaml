@@ -22,8 +22,12 @@ riemannian_planner:
     limit_names: ['']             # narrow URDF position limits, e.g. to stay above a table
     limit_lower: [0.0]
     limit_upper: [0.0]
+    enforce_limits: true          # every position, velocity, effort, acceleration limit held
+    joint_limits_file: ''         # MoveIt joint_limits.yaml narrowing the URDF's limits
     default_duration: 2.0
-    duration_tolerance: 0.05
+    duration_tolerance: 0.05      # duration 0: the shortest feasible duration to 5 %
+    duration_scale: 1.0           # ... stretched by this factor
+    interpolation_tolerance: 0.001  # the controller's quintic interpolation of the points
     time_limit: 30.0
     samples: 101
     segments: 20

@@ -10,7 +10,9 @@ from typing import Optional, Sequence
 from .exceptions import PlannerError
 from .model import FrameDrag, RobotModel, bundled_urdf
 from .pmp import COSTS
-from .search import SEARCH_MODES, PlannerSettings, PlanRequest, Planner
+from .limits import load_joint_limits
+from .search import SEARCH_MODES, PlannerSettings, Planner
+from .search.request import solve
 
 #: the planner's defaults (the command line's and the node's derive from them)
 DEFAULTS = PlannerSettings(compile='off')
@@ -110,7 +112,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help='start positions q0 [rad], comma-separated, in --joints order')
     p.add_argument('--goal', type=_floats, required=True,
                    help='goal positions qT [rad], comma-separated')
-    p.add_argument('--duration', type=float, required=True, help='duration T [s], > 0')
+    p.add_argument('--duration', type=float, required=True,
+                   help='duration T [s]; 0: the shortest duration at which every limit holds '
+                        '(to --duration-tolerance)')
+    p.add_argument('--duration-tolerance', type=float, default=0.05,
+                   help='relative tolerance of the shortest feasible duration (duration 0)')
+    p.add_argument('--duration-scale', type=float, default=1.0,
+                   help='stretch the shortest feasible duration by this factor (>= 1; as '
+                        'MoveIt users scale velocities)')
+    p.add_argument('--no-enforce-limits', action='store_true',
+                   help='the unconstrained optimum (position limits by a penalty only), for '
+                        'research: by default every position, velocity, effort and '
+                        'acceleration limit holds at every instant')
+    p.add_argument('--interpolation-tolerance', type=float,
+                   default=DEFAULTS.interpolation_tolerance,
+                   help='returned samples are chosen so that their quintic interpolation (as '
+                        'joint_trajectory_controller makes it) stays within this of the plan '
+                        '[rad or m]')
+    p.add_argument('--joint-limits', default='',
+                   help="MoveIt joint_limits.yaml that narrows the URDF's limits (and adds "
+                        'acceleration limits)')
     p.add_argument('--start-vel', type=_floats, default=None,
                    help='start velocities v0 [rad/s] (default 0)')
     p.add_argument('--goal-vel', type=_floats, default=None,
@@ -170,12 +191,17 @@ def plan_from_args(args):
     """Build the model and planner from parsed arguments and plan. Returns (model, result)."""
     model = _model_from_args(args)
     settings = settings_from_args(args, cost=args.cost, search=args.search,
-                                  time_limit=args.time_limit, samples=args.samples)
-    planner = Planner(model, settings)
-    request = PlanRequest(q0=args.start, qT=args.goal, duration=args.duration,
-                          v0=args.start_vel, vT=args.goal_vel,
-                          shortest_rotation=not args.exact_angles)
-    return model, planner.plan(request)
+                                  time_limit=args.time_limit, samples=args.samples,
+                                  enforce_limits=not args.no_enforce_limits,
+                                  interpolation_tolerance=args.interpolation_tolerance)
+    planner = Planner(model, settings, load_joint_limits(model, args.joint_limits))
+    n = model.n
+    result = solve(planner, args.start, args.start_vel or [0.0] * n, args.goal,
+                   args.goal_vel or [0.0] * n, args.duration, default_duration=2.0,
+                   duration_tolerance=args.duration_tolerance,
+                   duration_scale=args.duration_scale,
+                   shortest_rotation=not args.exact_angles)
+    return model, result
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

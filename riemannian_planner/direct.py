@@ -31,10 +31,23 @@ from .compiled.banded import damped_cholesky_steps
 from .compiled.codegen import BufferedCall, ParallelMap
 from .compiled.vectorised import VectorFunction
 from .exceptions import InvalidRequest
+from .limits import constraint_margins, relaxed_log_barrier
 from .pmp import OptimalControlSystem
 
-__all__ = ['BSpline', 'DirectSolution', 'DirectNewton',
+__all__ = ['BSpline', 'DirectSolution', 'DirectNewton', 'barrier_point_functions',
            'cubic_interpolation', 'direct_point_functions']
+
+
+def lobatto(points: int):
+    """Gauss-Lobatto nodes and weights on [-1, 1] (exact for polynomials of degree
+    2 points - 3): the ends and the roots of the derivative of the Legendre polynomial
+    P_{points-1}, weights 2 / (N (N - 1) P_{N-1}(x)^2)."""
+    if points < 2:
+        raise InvalidRequest('a Gauss-Lobatto rule needs at least 2 points', 'quadrature')
+    N = points
+    P = np.polynomial.legendre.Legendre.basis(N - 1)
+    x = np.concatenate([[-1.0], np.sort(P.deriv().roots().real), [1.0]])
+    return x, 2.0 / (N * (N - 1) * P(x) ** 2)
 
 
 class BSpline:
@@ -85,9 +98,11 @@ class BSpline:
             self._cache[key] = B
         return B
 
-    def quadrature(self, points: int = 4):
-        """Gauss-Legendre nodes and weights on every non-empty knot interval."""
-        x, w = np.polynomial.legendre.leggauss(points)
+    def quadrature(self, points: int = 4, rule: str = 'gauss'):
+        """Nodes and weights on every non-empty knot interval: Gauss-Legendre, or with
+        ``rule='lobatto'`` Gauss-Lobatto (its nodes include every interval's ends: the knots,
+        and t = 0 and T, where a barrier on the torque must hold too)."""
+        x, w = lobatto(points) if rule == 'lobatto' else np.polynomial.legendre.leggauss(points)
         breaks = np.unique(self.knots)
         t, wt = [], []
         for a, b in zip(breaks[:-1], breaks[1:]):
@@ -156,6 +171,10 @@ class DirectNewton:
         compiled_steps: solve the damped Newton systems of all starts in one call to compiled
             C (:func:`banded.damped_cholesky_steps`; built with the C compiler on first use),
             else with LAPACK start by start.
+        rule: the quadrature, ``'gauss'`` (Gauss-Legendre) or ``'lobatto'`` (Gauss-Lobatto:
+            the points include the knots; the barrier problems' rule).
+        scaled: damp with Marquardt's diagonal scaling (H + lam diag H) instead of a multiple
+            of the identity (the barrier problems' choice: see the solve loop).
     """
 
     # Work (points x (3n)^2 Hessian entries x n) from which splitting the per-point Hessians
@@ -171,35 +190,35 @@ class DirectNewton:
     def __init__(self, system: OptimalControlSystem, control_points: int = 60,
                  quadrature_points: int = 4, max_iterations: int = 100,
                  point_functions: Optional[tuple] = None, threads: int = 1,
-                 compiled_steps: bool = True):
+                 compiled_steps: bool = True, rule: str = 'gauss', scaled: bool = False):
         n = system.n
         self.compiled_steps = compiled_steps
+        self.scaled = scaled
         if control_points < 6:
             raise InvalidRequest('the direct method needs at least 6 control points',
                                  'control_points')
         self.system, self.n, self.count = system, n, control_points
         self.max_iterations = max_iterations
         unit = BSpline(control_points, 1.0)
-        tq, wq = unit.quadrature(quadrature_points)
+        tq, wq = unit.quadrature(quadrature_points, rule)
         self.t_unit, self.w_unit = tq, wq
         P = len(tq)
         self._P, self._per_interval = P, quadrature_points
         B = [unit.sparse_basis(tq, d).tocoo() for d in range(3)]
         support = unit.degree + 1
-        # Quadrature points come interval by interval; each interval's support starts at
-        # `first` (its degree + 1 non-zero basis functions). Only those are evaluated: the
-        # basis is local (sparse), never a dense points x control points matrix.
-        start = np.full(P, control_points)
-        for b in B[0], B[2]:
-            nz = b.data != 0
-            np.minimum.at(start, b.row[nz], b.col[nz])
-        first = np.minimum(start[::quadrature_points], control_points - support)
+        # Quadrature points come interval by interval; knot interval I of the clamped uniform
+        # spline has the degree + 1 non-zero basis functions I, ..., I + degree. Only those
+        # are evaluated: the basis is local (sparse), never a dense points x control points
+        # matrix. (A point on a knot, as Gauss-Lobatto's, sees the neighbour's function only
+        # as a rounding-level value: that function vanishes there to order degree.)
+        first = np.arange(control_points - unit.degree)
         point_first = np.repeat(first, quadrature_points)
         Bl = np.zeros((P, 3, support))
         for d, b in enumerate(B):
             local = b.col - point_first[b.row]
             inside = (local >= 0) & (local < support)
-            assert np.all(b.data[~inside] == 0), 'a basis function outside its support'
+            assert np.all(np.abs(b.data[~inside]) <= 1e-9 * np.abs(b.data).max()), \
+                'a basis function outside its support'
             Bl[b.row[inside], d, local[inside]] = b.data[inside]
         # (3P, K), sparse (dense while small, see DENSE_BASIS): q, q', q'' at the points are
         # one product with the control points of all starts side by side (one call, where
@@ -243,6 +262,19 @@ class DirectNewton:
         self._maps = {}
         self._scaled_cache = {}
         self._splines = {}
+
+    def _diagonal_scale(self, band: np.ndarray) -> np.ndarray:
+        """sqrt of the Hessians' diagonals (S, m), floored at 1e-8 of the largest."""
+        diag = np.abs(band[:, self._bandwidth, :])
+        floor = 1e-16 * np.maximum(diag.max(axis=1, keepdims=True), 1e-300)
+        return np.sqrt(np.maximum(diag, floor))
+
+    def _scaled_system(self, band: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """D^-1 H D^-1 in upper band storage (entry (bw + r - c, c) is H[r, c])."""
+        bw, m = self._bandwidth, band.shape[2]
+        c = np.arange(m)[None, :]
+        r = np.clip(c - bw + np.arange(bw + 1)[:, None], 0, m - 1)     # (bw + 1, m)
+        return band / (scale[:, r] * scale[:, c])
 
     def spline(self, duration: float) -> BSpline:
         """The B-spline of this solver on [0, duration], one per duration (its basis matrices
@@ -314,16 +346,17 @@ class DirectNewton:
         return (qva[0].reshape(-1, n), qva[1].reshape(-1, n) / T,
                 qva[2].reshape(-1, n) / T ** 2)
 
-    def _costs(self, C, T, s, mu) -> np.ndarray:
-        """The cost of every iterate of C (S, K, n)."""
+    def _costs(self, C, T, params) -> np.ndarray:
+        """The cost of every iterate of C (S, K, n); ``params`` the point functions' scalar
+        inputs after (q, q', q'')."""
         q, v, a = self._qva(C, T)
-        L = self._calls(len(C))[1](q.T, v.T, a.T, s, mu)[0]
+        L = self._calls(len(C))[1](q.T, v.T, a.T, *params)[0]
         return T * (L.reshape(len(C), self._P) @ self.w_unit)
 
-    def cost(self, C, T, s, mu) -> float:
-        return float(self._costs(np.asarray(C, float)[None], T, s, mu)[0])
+    def cost(self, C, T, s, mu, barrier: Sequence[float] = ()) -> float:
+        return float(self._costs(np.asarray(C, float)[None], T, (s, mu, *barrier))[0])
 
-    def _derivatives_many(self, C, T, s, mu):
+    def _derivatives_many(self, C, T, params):
         """Costs (S,), gradients in all control points (S, K, n), and the Hessians in the free
         control points in upper band storage (S, bandwidth + 1, free variables), of every
         iterate of C (S, K, n)."""
@@ -332,7 +365,7 @@ class DirectNewton:
         q, v, a = self._qva(C, T)
         hessians, _, src, dst = self._calls(starts)
         # Raw buffers: per point L_i, g_i over (derivative, joint), H_i column-major.
-        L, g, H = hessians.raw(q.T, v.T, a.T, s, mu)
+        L, g, H = hessians.raw(q.T, v.T, a.T, *params)
         Phi, Bg = self._scaled(T)
         # (start, I, i, b, l, a, j) -> (I, (i, a, b), (start, j, l))
         Hr = H.reshape(starts, I, Q, 3, n, 3, n).transpose(1, 2, 5, 3, 0, 6, 4).reshape(
@@ -351,28 +384,30 @@ class DirectNewton:
     # request's time limit (below, one call for all: the bench problems' iterations unchanged).
     CHUNK_JOINTS = 10
 
-    def _derivatives_stoppable(self, C, T, s, mu, should_stop):
+    def _derivatives_stoppable(self, C, T, params, should_stop):
         """:meth:`_derivatives_many`, or None when ``should_stop`` says so between starts."""
         if self.n < self.CHUNK_JOINTS or len(C) == 1 or should_stop is None:
-            return self._derivatives_many(C, T, s, mu)
+            return self._derivatives_many(C, T, params)
         parts = []
         for i in range(len(C)):
             if i and should_stop():
                 return None
-            parts.append(self._derivatives_many(C[i:i + 1], T, s, mu))
+            parts.append(self._derivatives_many(C[i:i + 1], T, params))
         return tuple(np.concatenate([p[k] for p in parts]) for k in range(3))
 
-    def _derivatives(self, C, T, s, mu):
+    def _derivatives(self, C, T, s, mu, barrier: Sequence[float] = ()):
         """Cost, gradient in all control points (K, n), and the Hessian in the free control
         points in upper band storage, of one iterate."""
-        J, grad, band = self._derivatives_many(np.asarray(C, float)[None], T, s, mu)
+        J, grad, band = self._derivatives_many(np.asarray(C, float)[None], T,
+                                               (s, mu, *barrier))
         return float(J[0]), grad[0], band[0]
 
     def solve(self, start: np.ndarray, goal: np.ndarray, duration: float,
               guess: Optional[np.ndarray] = None, s: float = 1.0, mu: float = 0.0,
               should_stop: Optional[Callable[[], bool]] = None,
               tol: float = 1e-10, known: Sequence[np.ndarray] = (),
-              known_radius: float = 0.0, cost_tol: float = 1e-14) -> DirectSolution:
+              known_radius: float = 0.0, cost_tol: float = 1e-14,
+              barrier: Sequence[float] = ()) -> DirectSolution:
         """Minimise the cost over B-spline trajectories with the boundary states fixed.
 
         Arguments as :meth:`DirectSolver.solve` (there are no hard position bounds here), and
@@ -381,17 +416,21 @@ class DirectNewton:
         than ``known_radius`` [rad] and the iterate lies within ``known_radius`` of one of
         them (a multi-start search does not need to converge to the same optimum twice);
         ``cost_tol``: the solve also stops (converged) once an accepted step changes the cost
-        by less than this, relative.
+        by less than this, relative; ``barrier``: the limit barrier's inputs
+        ``(weight, delta, shrink)`` for a solver built on
+        :func:`barrier_point_functions` (the reported cost leaves the barrier out).
         """
         return self.solve_many(start, goal, duration, [guess], s=s, mu=mu,
                                should_stop=should_stop, tol=tol, known=known,
-                               known_radius=known_radius, cost_tol=cost_tol)[0]
+                               known_radius=known_radius, cost_tol=cost_tol,
+                               barrier=barrier)[0]
 
     def solve_many(self, start: np.ndarray, goal: np.ndarray, duration: float,
                    guesses: Sequence[Optional[np.ndarray]], s: float = 1.0, mu: float = 0.0,
                    should_stop: Optional[Callable[[], bool]] = None,
                    tol: float = 1e-10, known: Sequence[np.ndarray] = (),
-                   known_radius: float = 0.0, cost_tol: float = 1e-14) -> list:
+                   known_radius: float = 0.0, cost_tol: float = 1e-14,
+                   barrier: Sequence[float] = ()) -> list:
         """:meth:`solve` from several initial guesses at once, in lockstep.
 
         Every iteration evaluates the per-point Hessians of all unfinished iterates in one
@@ -403,6 +442,7 @@ class DirectNewton:
         (``duplicate_of`` is then ``len(known)`` + that start's index).
         """
         n, K, T = self.n, self.count, float(duration)
+        params = (s, mu, *barrier)
         spline = self.spline(T)
         R = np.vstack([start[:n], T * start[n:], goal[:n], T * goal[n:]])
         free = self._free
@@ -415,7 +455,7 @@ class DirectNewton:
                 guess = spline.fit(tt, cubic_interpolation(start, goal, T, tt)[0])
             C[i, free] = np.asarray(guess, dtype=float)[free]
         known = [np.asarray(k, float) for k in known]
-        J, G, band = self._derivatives_many(C, T, s, mu)  # before any stop: needed for all
+        J, G, band = self._derivatives_many(C, T, params)  # before any stop: needed for all
         lam, grow = np.full(count, 1e-6), np.full(count, 2.0)
         status = ['maximum iterations reached'] * count
         iterations = np.zeros(count, dtype=int)
@@ -433,7 +473,16 @@ class DirectNewton:
             # and the damping's scale (the largest Hessian entry).
             GY = G[:, free].reshape(len(active), -1)
             gnorms = np.abs(GY).max(axis=1)
-            shifts = np.maximum(1.0, np.abs(band).max(axis=(1, 2)))
+            if self.scaled:
+                # Marquardt's scaling: the system in the variables D x, D = sqrt(diag H), so
+                # that the damping acts alike on every variable (a barrier's curvature near
+                # its limit is orders of magnitude above the others').
+                scale = self._diagonal_scale(band)
+                band_s, GY_s = self._scaled_system(band, scale), GY / scale
+                shifts = np.ones(len(active))
+            else:
+                scale, band_s, GY_s = None, band, GY
+                shifts = np.maximum(1.0, np.abs(band).max(axis=(1, 2)))
             running = []
             for r, i in enumerate(active):
                 if gnorms[r] <= tol * max(1.0, abs(J[r])):
@@ -448,7 +497,7 @@ class DirectNewton:
                 rs = np.array(pending)
                 starts_p = np.asarray(active)[rs]
                 lam_p = lam[starts_p]
-                D, ok = damped_cholesky_steps(band[rs], shifts[rs], lam_p, GY[rs],
+                D, ok = damped_cholesky_steps(band_s[rs], shifts[rs], lam_p, GY_s[rs],
                                               compiled=self.compiled_steps)
                 lam[starts_p] = lam_p
                 failed.extend(rs[~ok].tolist())
@@ -457,20 +506,20 @@ class DirectNewton:
                     break
                 Cn = C[[active[r] for r, _ in trial]]
                 for k, (r, d) in enumerate(trial):
-                    Cn[k, free] += d.reshape(-1, n)
-                Jn = self._costs(Cn, T, s, mu)
+                    Cn[k, free] += (d if scale is None else d / scale[r]).reshape(-1, n)
+                Jn = self._costs(Cn, T, params)
                 pending = []
                 for k, (r, d) in enumerate(trial):
                     i = active[r]
                     # Decrease predicted by the quadratic model: -g.d - d.H.d / 2, where
                     # d.H.d = -g.d - lam shift |d|^2.
-                    predicted = 0.5 * (lam[i] * shifts[r] * (d @ d) - GY[r] @ d)
+                    predicted = 0.5 * (lam[i] * shifts[r] * (d @ d) - GY_s[r] @ d)
                     rho = (J[r] - Jn[k]) / predicted if predicted > 0 else -1.0
                     if np.isfinite(Jn[k]) and rho > 1e-4:
                         lam[i] = max(lam[i] * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
                                      1e-12)
                         grow[i] = 2.0
-                        accepted[r] = (Cn[k], Jn[k], d)
+                        accepted[r] = (Cn[k], Jn[k], d if scale is None else d / scale[r])
                     else:
                         lam[i] *= grow[i]
                         grow[i] *= 2.0
@@ -500,13 +549,14 @@ class DirectNewton:
                 status[i] = 'Solve_Succeeded'
             active = following
             if active:
-                derivatives = self._derivatives_stoppable(C[active], T, s, mu, should_stop)
+                derivatives = self._derivatives_stoppable(C[active], T, params, should_stop)
                 if derivatives is None:
                     for i in active:
                         status[i] = 'User_Requested_Stop'
                     break
                 J, G, band = derivatives
-        efforts = self._costs(C, T, s, 0.0)
+        # The effort alone: no penalty, no barrier (its weight zero, its other inputs kept).
+        efforts = self._costs(C, T, (s, 0.0) + ((0.0, *barrier[1:]) if barrier else ()))
         return [DirectSolution(spline=spline, control_points=C[i], cost=float(efforts[i]),
                                success=status[i] == 'Solve_Succeeded', status=status[i],
                                iterations=int(iterations[i]), duplicate_of=duplicate_of[i])
@@ -524,6 +574,31 @@ def direct_point_functions(system: OptimalControlSystem):
     # Dense outputs: DirectNewton reads them straight from the evaluation buffers.
     point = ca.Function('direct_point', [q, v, a, s, mu], [L, ca.densify(g), ca.densify(H)])
     value = ca.Function('direct_value', [q, v, a, s, mu], [L])
+    return point, value
+
+
+def barrier_point_functions(system: OptimalControlSystem, limits, constraints):
+    r"""(point, value) as :func:`direct_point_functions`, with the limits' barrier added:
+    inputs ``(q, q', q'', s, mu, mu_b, delta, shrink)``, running cost
+    :math:`L + \mu B(q) + \mu_b \sum_i \beta_\delta(g_i - \text{shrink}_i)` over the
+    ``constraints`` of ``limits`` (:mod:`riemannian_planner.limits`), the torque of the effort
+    limits the inverse dynamics of the cost's effects (:meth:`OptimalControlSystem.motion_cost`).
+    """
+    n = system.n
+    q, v, a = (ca.SX.sym(x, n) for x in ('q', 'v', 'a'))
+    s, mu = ca.SX.sym('s'), ca.SX.sym('mu')
+    mu_b, delta = ca.SX.sym('mu_b'), ca.SX.sym('delta')
+    shrink = ca.SX.sym('shrink', max(1, len(constraints)))  # per constraint
+    L, _, tau = system.motion_cost(q, v, a, s)
+    g = constraint_margins(limits, constraints, q, v, a, tau, shrink[:len(constraints)])
+    B = sum(relaxed_log_barrier(g[i], delta) for i in range(g.shape[0])) if g.shape[0] else 0
+    L = L + mu * system.penalty(q) + mu_b * B
+    H, grad = ca.hessian(L, ca.vertcat(q, v, a))
+    inputs = [q, v, a, s, mu, mu_b, delta, shrink]
+    names = ['q', 'v', 'a', 's', 'mu', 'mu_b', 'delta', 'shrink']
+    point = ca.Function('barrier_point', inputs, [L, ca.densify(grad), ca.densify(H)], names,
+                        ['L', 'g', 'H'])
+    value = ca.Function('barrier_value', inputs, [L], names, ['L'])
     return point, value
 
 

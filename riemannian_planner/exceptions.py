@@ -16,6 +16,7 @@ __all__ = [
     'TimedOut',
     'SingularDynamics',
     'DurationSearchTimedOut',
+    'LimitsInfeasible',
 ]
 
 
@@ -129,3 +130,39 @@ class DurationSearchTimedOut(TimedOut):
             found += f' ({infeasible_below:.4g} s was not)'
         self.args = (f'the duration search did not finish within the time limit of '
                      f'{limit:.3g} s: {found}',)
+
+
+class LimitsInfeasible(SolverFailed):
+    """No trajectory of the requested duration holds every joint limit.
+
+    Attributes:
+        joint, kind: the binding limit (the one the least-violating optimum found still
+            exceeds): a planning joint and 'position', 'velocity', 'acceleration' or 'effort'.
+        excess: by how much, as a fraction of the limit.
+        duration: the requested duration [s].
+        shortest_feasible: the shortest duration found feasible [s] (a client may retry with
+            it), or None when the search found none in its time.
+    """
+
+    def __init__(self, joint: str, kind: str, excess: float, duration: float,
+                 shortest_feasible=None, iterations: int = 0):
+        self.joint, self.kind, self.excess = joint, kind, excess
+        self.duration = duration
+        self.shortest_feasible = shortest_feasible
+        super().__init__('', iterations=iterations)
+        self.args = (self.describe(),)
+
+    def describe(self) -> str:
+        text = (f'no trajectory of {self.duration:.4g} s holds the joint limits: the '
+                f'{self.kind} limit of {self.joint!r} binds (the best optimum found exceeds '
+                f'it by {self.excess:.3g} of the limit)')
+        if self.shortest_feasible is not None:
+            text += f'; the shortest duration found feasible is {self.shortest_feasible:.4g} s'
+        else:
+            text += '; no feasible duration was found in the time limit'
+        return text
+
+    def with_shortest(self, duration) -> 'LimitsInfeasible':
+        """The same error with the shortest feasible duration found."""
+        return LimitsInfeasible(self.joint, self.kind, self.excess, self.duration, duration,
+                                self.iterations)

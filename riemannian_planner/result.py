@@ -67,6 +67,13 @@ class PlanResult:
         cost_kind: 'torque', 'acceleration' or 'euclidean'.
         candidates: one record per candidate the search examined.
         trajectory: the dense samples (None when not converged).
+        limits_enforced: the joint limits (position, velocity, acceleration, effort) were
+            constraints of the problem (False: the unconstrained optimum, for research).
+        active_constraints: the limits the trajectory rides on, each a dict with joint,
+            kind, side and the time intervals [s] where its margin is below 1e-3 of the limit.
+        barrier_gap: the barrier continuation's bound on the suboptimality, mu T m (0 for a
+            PMP solution without active limits).
+        limits: the limits in force, per joint (what the plan log records).
     """
 
     converged: bool
@@ -89,13 +96,17 @@ class PlanResult:
     within_limits: bool = True
     candidates: list = dataclasses.field(default_factory=list)
     trajectory: Optional[Trajectory] = None
+    limits_enforced: bool = False
+    active_constraints: list = dataclasses.field(default_factory=list)
+    barrier_gap: float = 0.0
+    limits: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in (
             'converged', 'cost', 'interpolation_cost', 'direct_cost', 'message', 'solve_time',
             'iterations', 'total_iterations', 'search', 'strategy', 'certified', 'residual',
             'boundary_error', 'limit_penalty', 'within_limits', 'duration', 'cost_kind',
-            'candidates')}
+            'candidates', 'limits_enforced', 'active_constraints', 'barrier_gap', 'limits')}
         d['solve_time_s'] = self.solve_time
         d['joint_names'] = list(self.joint_names)
         d['samples'] = self.trajectory.to_dict() if self.trajectory is not None else None

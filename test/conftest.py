@@ -41,12 +41,12 @@ def ur5_arm():
 
 @pytest.fixture(scope='session')
 def two_link_planner(two_link):
-    return Planner(two_link, PlannerSettings())
+    return Planner(two_link, PlannerSettings(enforce_limits=False))
 
 
 @pytest.fixture(scope='session')
 def ur5_planner(ur5_arm):
-    return Planner(ur5_arm, PlannerSettings())
+    return Planner(ur5_arm, PlannerSettings(enforce_limits=False))
 
 
 @pytest.fixture

@@ -16,8 +16,8 @@ def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
     monkeypatch.setenv('RIEMANNIAN_PLANNER_CACHE', str(tmp_path))
     q0, qT = PAPER_TWO_LINK
     req = PlanRequest(q0=q0, qT=qT, duration=2.0)
-    ref = Planner(two_link, PlannerSettings(compile='off')).plan(req)
-    p = Planner(two_link, PlannerSettings(compile='sync'))
+    ref = Planner(two_link, PlannerSettings(enforce_limits=False, compile='off')).plan(req)
+    p = Planner(two_link, PlannerSettings(enforce_limits=False, compile='sync'))
     prob = p.problem('torque')
     assert prob.compiled and prob.compile_error is None
     # The RK4 segments themselves (with their variational equation) run compiled.
@@ -39,7 +39,7 @@ def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
     # A second planner (the next start) loads the cached libraries instead of compiling: no
     # library is written again (a build would replace its file atomically: a new mtime).
     stamps = {x: os.stat(tmp_path / x).st_mtime_ns for x in libs}
-    p2 = Planner(two_link, PlannerSettings(compile='sync'))
+    p2 = Planner(two_link, PlannerSettings(enforce_limits=False, compile='sync'))
     assert p2.problem('torque').compiled
     assert sorted(os.listdir(tmp_path)) == libs
     assert {x: os.stat(tmp_path / x).st_mtime_ns for x in libs} == stamps
@@ -209,7 +209,8 @@ def test_warm_cache_command_builds_what_a_first_plan_loads(tmp_path):
     stamps = {x: os.stat(tmp_path / x).st_mtime_ns for x in libs}
     code = ('from riemannian_planner.model import RobotModel, bundled_urdf\n'
             'from riemannian_planner.search import Planner, PlannerSettings\n'
-            'p = Planner(RobotModel(bundled_urdf("two_link")), PlannerSettings(compile="sync"))\n'
+            'p = Planner(RobotModel(bundled_urdf("two_link")),\n'
+            '            PlannerSettings(enforce_limits=False, compile="sync"))\n'
             'prob = p.problem("torque")\n'
             'assert prob.wait_compiled(optimised=True) and prob.optimised\n')
     run = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,

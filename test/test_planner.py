@@ -129,7 +129,7 @@ def test_agrees_with_ipopt_on_the_same_bspline_transcription(paper_two_link, two
     # carries the RK4 error of the shooting (h = 25 ms): within 1e-5, and halving the step
     # brings it down to the direct one.
     assert paper_two_link.cost <= d.cost * (1 + 1e-5)
-    fine = Planner(two_link, PlannerSettings(substeps=8)).plan(
+    fine = Planner(two_link, PlannerSettings(enforce_limits=False, substeps=8)).plan(
         PlanRequest(q0=q0, qT=qT, duration=2.0))
     assert abs(fine.cost - d.cost) < 0.2 * abs(paper_two_link.cost - d.cost)
     assert fine.cost <= d.cost * (1 + 1e-6)
@@ -200,7 +200,7 @@ def test_end_effector_drag_straightens_the_path_towards_the_drag_geodesic():
     for c in (0.0, 5.0, 20.0, 50.0):
         m = RobotModel(bundled_urdf('two_link'), gravity=(0, 0, 0), friction=0.0,
                        frame_drag=FrameDrag('tip', c) if c else None)
-        r = Planner(m, PlannerSettings(search='local')).plan(
+        r = Planner(m, PlannerSettings(enforce_limits=False, search='local')).plan(
             PlanRequest(q0=q0, qT=qT, duration=2.0, samples=400))
         devs.append(_tip_path_deviation(m, r.trajectory))
         if c == 5.0:
@@ -255,7 +255,7 @@ def test_running_minimum_of_the_direct_cost_ignores_failed_solves():
 
 def test_plans_from_several_threads_equal_the_same_plans_in_turn(two_link):
     import threading
-    planner = Planner(two_link, PlannerSettings(threads=2))
+    planner = Planner(two_link, PlannerSettings(enforce_limits=False, threads=2))
     requests = [PlanRequest(q0=[0.2 * k, -0.5], qT=[1.0, -0.2 * k], duration=1.5)
                 for k in range(4)]
     alone = [planner.plan(r).cost for r in requests]
@@ -274,7 +274,7 @@ def test_plans_from_several_threads_equal_the_same_plans_in_turn(two_link):
 
 def test_time_limit_and_invalid_requests(two_link):
     q0, qT = PAPER_TWO_LINK
-    p = Planner(two_link, PlannerSettings(time_limit=1e-3))
+    p = Planner(two_link, PlannerSettings(enforce_limits=False, time_limit=1e-3))
     with pytest.raises(TimedOut):
         p.plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
     p = Planner(two_link)
@@ -343,7 +343,7 @@ def test_six_joint_ur5_converges_and_costs_less_than_crocoddyl(tmp_path, monkeyp
     m = RobotModel(bundled_urdf('ur5'), friction=0.0)
     q0 = [0.1, 0.1, np.pi / 2, 0.1, 0.1, 0.1]
     qT = [np.pi / 2, -1.0, 1.0, -0.5, 0.8, 0.3]
-    planner = Planner(m, PlannerSettings(compile='sync', samples=2001))
+    planner = Planner(m, PlannerSettings(enforce_limits=False, compile='sync', samples=2001))
     r = planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0, search='global'))
     assert r.converged and r.certified and r.within_limits, r.message
     assert r.residual < 1e-10 and r.boundary_error < 1e-8

@@ -9,7 +9,8 @@ from riemannian_planner.ros.parameters import PARAMETERS, NodeConfig
 from riemannian_planner.search import PlannerSettings
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SHARED = ('cost', 'search', 'time_limit', 'samples', 'segments', 'starts')
+SHARED = ('cost', 'search', 'time_limit', 'samples', 'segments', 'starts', 'enforce_limits',
+          'interpolation_tolerance')
 
 
 def test_node_parameters_and_config_defaults_are_the_planner_settings():
@@ -38,5 +39,6 @@ def test_parameters_file_states_the_defaults():
 def test_command_line_defaults_are_the_planner_settings():
     d = PlannerSettings(compile='off')
     args = build_parser().parse_args(['--start=0', '--goal=1', '--duration', '1'])
-    for name in ('cost', 'search', 'time_limit', 'samples'):
+    for name in ('cost', 'search', 'time_limit', 'samples', 'interpolation_tolerance'):
         assert getattr(args, name) == getattr(d, name), name
+    assert args.no_enforce_limits == (not d.enforce_limits)

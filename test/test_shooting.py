@@ -41,7 +41,7 @@ def test_jacobian_equals_finite_differences_of_the_residual(two_link, rng):
 
 def test_many_segments_are_solved_without_dense_jacobians(two_link):
     # 600 segments: 4796 unknowns, a 184 MB dense Jacobian per Newton iteration.
-    planner = Planner(two_link, PlannerSettings(segments=600, substeps=1))
+    planner = Planner(two_link, PlannerSettings(enforce_limits=False, segments=600, substeps=1))
     tracemalloc.start()
     try:
         r = planner.plan(PlanRequest(q0=[0.3, -0.5], qT=[0.9, -0.2], duration=10.0))
@@ -55,7 +55,7 @@ def test_many_segments_are_solved_without_dense_jacobians(two_link):
 def test_a_long_motion_is_planned(two_link):
     # 30 s: the direct method's 16 and 60 control points (for motions of seconds) found no
     # solution; they now grow with the duration.
-    r = Planner(two_link, PlannerSettings()).plan(
+    r = Planner(two_link, PlannerSettings(enforce_limits=False)).plan(
         PlanRequest(q0=[0.3, -0.5], qT=[0.9, -0.2], duration=30.0))
     assert r.converged and r.certified and r.boundary_error < 1e-8
     tr = r.trajectory
@@ -71,7 +71,7 @@ def test_a_folding_homotopy_is_reported_by_local_search(two_link):
     # global search solves the same request.
     from riemannian_planner.exceptions import SolverFailed
     request = dict(q0=[0.3, -0.5], qT=[0.9, -0.2], duration=10.0)
-    planner = Planner(two_link, PlannerSettings())
+    planner = Planner(two_link, PlannerSettings(enforce_limits=False))
     with pytest.raises(SolverFailed, match=r'homotopy from the interpolation folds at s = 0\.4'):
         planner.plan(PlanRequest(**request, search='local'))
     assert planner.plan(PlanRequest(**request, search='global')).converged

@@ -45,7 +45,7 @@ def test_joint_types_and_axes_match_pinocchio(jtype, axis, rng):
 @pytest.mark.parametrize('jtype', TYPES)
 def test_each_joint_type_is_planned(jtype):
     m = RobotModel(urdfs.two_joint_arm(jtype, AXES['unaligned'], 'revolute', '0 -1 0'))
-    planner = Planner(m, PlannerSettings(time_limit=60.0))
+    planner = Planner(m, PlannerSettings(enforce_limits=False, time_limit=60.0))
     r = planner.plan(PlanRequest(q0=[0.0, 0.2], qT=[0.3, -0.4], duration=1.0, search='local'))
     assert r.converged and r.residual < 1e-8
     np.testing.assert_allclose(r.trajectory.q[-1], [0.3, -0.4], atol=1e-6)
@@ -53,7 +53,7 @@ def test_each_joint_type_is_planned(jtype):
 
 def test_continuous_joint_takes_the_short_way_round():
     m = RobotModel(urdfs.two_joint_arm('continuous', '0 0 1'))
-    planner = Planner(m, PlannerSettings(time_limit=60.0))
+    planner = Planner(m, PlannerSettings(enforce_limits=False, time_limit=60.0))
     req = PlanRequest(q0=[3.0, 0.0], qT=[-3.0, 0.0], duration=1.0, search='local')
     r = planner.plan(req)
     # -3 is 2 pi - 6 = 0.283 rad ahead of 3 the short way: the plan ends at 2 pi - 3.
@@ -156,7 +156,7 @@ def test_mass_matrix_singular_away_from_the_neutral_pose_is_refused():
 
 def test_a_numerical_failure_in_a_plan_is_reported_as_singular_dynamics(monkeypatch):
     m = RobotModel(urdfs.two_joint_arm())
-    planner = Planner(m, PlannerSettings())
+    planner = Planner(m, PlannerSettings(enforce_limits=False))
 
     def broken(*args, **kwargs):
         raise np.linalg.LinAlgError('SVD did not converge')

@@ -328,6 +328,17 @@ class BufferedCall:
                 rows, cols = sp.get_triplet()
                 self._scatter.append(np.asarray(rows) + np.asarray(cols) * sp.size1())
         self._shapes = [function.size_out(i) for i in range(function.n_out())]
+        # One point's input size where the function is a map (an input of that size is
+        # repeated for every point: a per-constraint parameter vector).
+        self._point_sizes = [function.nnz_in(i) // max(1, self._map_count(function))
+                             for i in range(function.n_in())]
+
+    @staticmethod
+    def _map_count(function: ca.Function) -> int:
+        try:
+            return int(function.info().get('n', 1)) if function.is_a('Map') else 1
+        except RuntimeError:
+            return 1
 
     def raw(self, *args):
         """Evaluate, and return the output buffers themselves: flat, column-major, only
@@ -345,6 +356,8 @@ class BufferedCall:
                 buf[:] = x.reshape(-1, order='F')
             elif x.size == 1:
                 buf[:] = float(x.reshape(-1)[0])
+            elif x.size and buf.size % x.size == 0 and x.size == self._point_sizes[i]:
+                buf[:] = np.tile(x.reshape(-1, order='F'), buf.size // x.size)
             else:
                 raise ValueError(f'{self.function.name()}: input {i} has {x.size} values, '
                                  f'expected {buf.size}')
@@ -421,7 +434,7 @@ class ParallelMap:
         out = []
         for x, rows, cols in zip(args, self._rows, self._cols):
             x = np.asarray(x, dtype=float)
-            if x.size == 1:
+            if x.size == 1 or x.size == rows * cols:  # one value, or one point's: broadcast
                 out.append(x)
             else:
                 x = x.reshape(rows, -1, order='F')

@@ -10,6 +10,7 @@ import casadi as ca
 import numpy as np
 
 from ..direct import BSpline, DirectSolution, cubic_interpolation
+from ..limits import JointLimits, constraint_margins
 from ..pmp import OptimalControlSystem
 
 __all__ = ['DirectSolver']
@@ -64,10 +65,15 @@ class DirectSolver:
         control_points: number of B-spline control points per joint.
         quadrature_points: Gauss-Legendre points per knot interval.
         tol: IPOPT's tolerance.
+        limits: hold these limits (position, velocity, acceleration, effort) as hard
+            constraints at ``constraint_points`` evenly spaced times (default 8 per control
+            point), each limit's relative margin >= 0: the reference for the constrained
+            planner.
     """
 
     def __init__(self, system: OptimalControlSystem, control_points: int = 14,
-                 quadrature_points: int = 4, tol: float = 1e-9, max_iterations: int = 500):
+                 quadrature_points: int = 4, tol: float = 1e-9, max_iterations: int = 500,
+                 limits: Optional[JointLimits] = None, constraint_points: int = 0):
         n = system.n
         self.system, self.n, self.count = system, n, control_points
         unit = BSpline(control_points, 1.0)
@@ -83,6 +89,23 @@ class DirectSolver:
         ends = np.vstack([unit.basis(0.0, 0), unit.basis(0.0, 1),
                           unit.basis(1.0, 0), unit.basis(1.0, 1)])
         g = ca.vec(ca.DM(ends) @ C)
+        self._boundary_rows = g.shape[0]
+        self.limits = limits
+        if limits is not None:
+            # Every limit as a hard constraint g_i(q, v, a, tau) >= 0 at constraint_points
+            # evenly spaced times (t = 0 and T included).
+            constraints = limits.constraints(effort=system.cost != 'euclidean')
+            tc = np.linspace(0.0, 1.0, constraint_points or 8 * control_points)
+            Qc, Vc, Ac = ((unit.basis(tc, d) @ C) / T ** d for d in range(3))
+            qs, vs, as_ = (ca.SX.sym(x, n) for x in ('q', 'v', 'a'))
+            tau = system.motion_cost(qs, vs, as_, 1.0)[2]
+            margin = ca.Function('margins', [qs, vs, as_], [
+                constraint_margins(limits, constraints, qs, vs, as_, tau)])
+            G = margin.map(len(tc))(Qc.T, Vc.T, Ac.T)
+            g = ca.vertcat(g, ca.vec(G))
+            self._limit_rows = G.numel()
+        else:
+            self._limit_rows = 0
         self._stop = _StopCallback(control_points * n, g.shape[0])
         opts = {'ipopt.print_level': 0, 'print_time': False, 'ipopt.sb': 'yes',
                 'ipopt.tol': tol, 'ipopt.max_iter': max_iterations,
@@ -120,7 +143,9 @@ class DirectSolver:
             guess = spline.fit(tt, cubic_interpolation(start, goal, T, tt)[0])
         guess = np.clip(guess, lbx, ubx)
         self._stop.should_stop = should_stop
-        out = self._solver(x0=ca.vec(ca.DM(guess)), p=[T, s, mu], lbg=rhs, ubg=rhs,
+        lbg = np.concatenate([rhs, np.zeros(self._limit_rows)])
+        ubg = np.concatenate([rhs, np.full(self._limit_rows, np.inf)])
+        out = self._solver(x0=ca.vec(ca.DM(guess)), p=[T, s, mu], lbg=lbg, ubg=ubg,
                            lbx=lbx.reshape(-1, order='F'), ubx=ubx.reshape(-1, order='F'))
         self._stop.should_stop = None
         stats = self._solver.stats()

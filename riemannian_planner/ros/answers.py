@@ -9,10 +9,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ..exceptions import Cancelled, InvalidRequest, PlannerError, SolverFailed, TimedOut
+from ..exceptions import (Cancelled, InvalidRequest, LimitsInfeasible, PlannerError, SolverFailed,
+                          TimedOut)
 
 __all__ = ['E', 'Job', 'Answer', 'ERROR_CODES', 'error_code', 'SRV_EVENT', 'GOAL_TYPE',
-           'RESULT_TYPE']
+           'RESULT_TYPE', 'describe_active']
 
 E = PlanTrajectory.Response
 SRV_EVENT = 'riemannian_planner_interfaces/srv/PlanTrajectory_Event'
@@ -54,16 +55,21 @@ class Answer:
     certified: bool = False
     residual: float = float('nan')
     limits_exceeded: bool = False
+    limits_enforced: bool = False
+    active_constraints: list = dataclasses.field(default_factory=list)
+    shortest_feasible_duration: float = 0.0
 
     def fill(self, msg):
         for f in dataclasses.fields(self):
-            setattr(msg, f.name, getattr(self, f.name))
+            value = getattr(self, f.name)
+            setattr(msg, f.name, list(value) if isinstance(value, list) else value)
         return msg
 
 
 # The one table from library errors to the answer's error code: the first row whose exception
 # class matches (and whose field, for invalid requests, starts with the given prefix) wins.
 ERROR_CODES = (
+    (LimitsInfeasible, None, E.LIMITS_INFEASIBLE),
     (TimedOut, None, E.TIMED_OUT),
     (Cancelled, None, E.PREEMPTED),
     (InvalidRequest, 'start', E.START_STATE_INVALID),   # NotWithinLimits: field = which
@@ -81,3 +87,12 @@ def error_code(exc: Exception) -> int:
                                      getattr(exc, 'field', '').startswith(field)):
             return code
     return E.FAILURE
+
+
+def describe_active(active: list) -> list:
+    """The active constraints of a result as the answer's strings."""
+    out = []
+    for a in active:
+        spans = ', '.join(f'{t0:.3f}-{t1:.3f} s' for t0, t1 in a['intervals'])
+        out.append(f"{a['joint']} {a['kind']} {a['side']}: {spans}")
+    return out

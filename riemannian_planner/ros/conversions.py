@@ -20,6 +20,7 @@ from builtin_interfaces.msg import Duration
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..exceptions import InvalidRequest
+from ..limits import violations
 from ..search import wrap_angle
 from ..model import RobotModel
 from ..result import PlanResult
@@ -131,11 +132,13 @@ def result_to_joint_trajectory(result: PlanResult, with_effort: bool) -> JointTr
 
 def check_trajectory(result: PlanResult, model: RobotModel, start: np.ndarray,
                      goal: np.ndarray, tol: float = 1e-6,
-                     residual_tol: float = 1e-8) -> Optional[str]:
+                     residual_tol: float = 1e-8, limits=None) -> Optional[str]:
     """The checks a user would make before executing; returns None or what failed.
 
     Boundary conditions, finite values, strictly increasing times, position limits at every
-    sample, and the solver's own residual.
+    sample, and the solver's own residual; with ``limits`` (a JointLimits) and a result that
+    held them, every sample's position, velocity, acceleration and effort within them (to
+    1e-9 of the limit).
     """
     traj = result.trajectory
     n = model.n
@@ -160,4 +163,9 @@ def check_trajectory(result: PlanResult, model: RobotModel, start: np.ndarray,
     for k, name in enumerate(model.joint_names):
         if lo[k] < -1e-9 or hi[k] < -1e-9:
             return f'joint {name!r} leaves its position limits'
+    if limits is not None and result.limits_enforced:
+        found = violations(limits, limits.constraints(effort=result.cost_kind != 'euclidean'),
+                           traj.t, traj.q, traj.v, traj.a, traj.tau, tolerance=1e-9)
+        if found:
+            return 'the trajectory exceeds the ' + found[0].describe()
     return None

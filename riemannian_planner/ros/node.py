@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import collections
 import copy
+import json
 import sys
 import threading
 import time
@@ -63,8 +64,10 @@ from . import faults
 from .parameters import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig
 from .conversions import check_trajectory, joint_state_to_vectors, result_to_joint_trajectory
 from ..exceptions import InvalidRequest, ModelError, PlannerError, TimedOut
-from .answers import E, GOAL_TYPE, RESULT_TYPE, SRV_EVENT, Answer, Job, error_code
+from .answers import (E, GOAL_TYPE, RESULT_TYPE, SRV_EVENT, Answer, Job, describe_active,
+                      error_code)
 from .recording import QOS_TRANSIENT_LOCAL, PlanLog, recover_directory
+from ..limits import load_joint_limits
 from ..model import RobotModel, bundled_urdf, load_urdf_text
 from ..search import Planner, exceeded_limits
 from ..search.request import solve
@@ -186,6 +189,9 @@ class PlannerNode(Node):
                                              '(they need a model rebuild): restart the node')
             cfg = NodeConfig.from_parameters(self._parameter_values(changes))
             settings = cfg.planner_settings(self.planner.model.n)
+            limits = None
+            if 'joint_limits_file' in changes:
+                limits = load_joint_limits(self.planner.model, cfg.joint_limits_file)
         except Exception as exc:  # noqa: BLE001 - a bad value is refused, the node goes on
             return SetParametersResult(successful=False, reason=f'{type(exc).__name__}: {exc}')
         self.config = cfg
@@ -193,6 +199,8 @@ class PlannerNode(Node):
 
         def apply(planner=self.planner):
             planner.settings = settings  # between plans: a running plan keeps its own
+            if limits is not None:
+                planner.set_limits(limits)
         self.scheduler.call_between(apply)
         return SetParametersResult(successful=True)
 
@@ -221,7 +229,8 @@ class PlannerNode(Node):
         in the model builder's thread when the robot description changes.
         """
         model = RobotModel(urdf, **self.config.model_kwargs())
-        planner = Planner(model, self.config.planner_settings(model.n))
+        planner = Planner(model, self.config.planner_settings(model.n),
+                          load_joint_limits(model, self.config.joint_limits_file))
         planner.problem(planner.settings.cost)
         return planner
 
@@ -468,6 +477,7 @@ class PlannerNode(Node):
             result = solve(planner, q0, v0, qT, vT, job.duration, job.cost, job.search,
                            default_duration=cfg.default_duration,
                            duration_tolerance=cfg.duration_tolerance,
+                           duration_scale=cfg.duration_scale,
                            shortest_rotation=cfg.continuous_short_way, should_stop=should_stop,
                            feedback=feedback, deadline=job.deadline)
             if 'plan_delay' in self._faults:
@@ -479,12 +489,13 @@ class PlannerNode(Node):
                 self.stats['corruptions'] += 1
             start = np.concatenate([q0, v0])
             goal = np.concatenate([qT, vT])
-            problem = check_trajectory(result, model, start, goal)
+            problem = check_trajectory(result, model, start, goal, limits=planner.limits)
             if problem is not None:
                 return Answer(False, E.INVALID_MOTION_PLAN,
                                f'the solver returned a trajectory that fails a check: {problem}',
                                JointTrajectory()), start_msg
-            exceeded = exceeded_limits(result, model)
+            # Only in the opt-out mode can a returned trajectory exceed a limit.
+            exceeded = [] if result.limits_enforced else exceeded_limits(result, model)
             message = result.message
             if exceeded:
                 message += '; exceeds URDF limits at this duration: ' + ', '.join(exceeded)
@@ -495,14 +506,19 @@ class PlannerNode(Node):
                            iterations=result.iterations, search=result.search,
                            strategy=result.strategy, certified=result.certified,
                            residual=result.residual,
-                           limits_exceeded=bool(exceeded)), start_msg
+                           limits_exceeded=bool(exceeded),
+                           limits_enforced=result.limits_enforced,
+                           active_constraints=describe_active(result.active_constraints)
+                           ), start_msg
         except (PlannerError, ModelError) as exc:
             # A failure's solve time is the time spent before it (a time-out's is the limit
             # plus the step that was running when the limit passed).
             best = getattr(exc, 'best_duration', None)  # a duration search cut short
+            shortest = getattr(exc, 'shortest_feasible', None)  # infeasible at its duration
             return Answer(False, error_code(exc), str(exc), JointTrajectory(),
                            duration=float(best) if best is not None else 0.0,
-                           solve_time=time.monotonic() - t_plan), start_msg
+                           solve_time=time.monotonic() - t_plan,
+                           shortest_feasible_duration=float(shortest or 0.0)), start_msg
 
     def _publish_and_log(self, job: Job, answer: Answer, start_used):
         now = self._now_ns()
@@ -515,7 +531,10 @@ class PlannerNode(Node):
         status.stamp = self.get_clock().now().to_msg()
         self._status_pub.publish(status)
         name = self.get_fully_qualified_name()
-        records = []
+        # The limits in force with every plan (replay holds the same ones).
+        records = [(f'{name}/limits', 'std_msgs/msg/String', String(data=json.dumps(dict(
+            enforced=bool(self.config.enforce_limits),
+            joints=self.planner.limits.to_dict()))), job.received_ns)]
         published = None
         if job.source == 'topic':
             if start_used is not None:

@@ -51,6 +51,19 @@ PARAMETERS = {
                               'velocity or effort limits [s]', False, (0.01, 600.0)),
     'duration_tolerance': (0.05, 'relative tolerance of the shortest feasible duration', False,
                            (0.001, 0.5)),
+    'duration_scale': (1.0, 'a request with duration 0 gets the shortest feasible duration '
+                            'times this (>= 1; as MoveIt users scale velocities)', False,
+                       (1.0, 100.0)),
+    'enforce_limits': (_D.enforce_limits, 'hold every joint limit (position, velocity, '
+                                          'acceleration, effort) at every instant; false: the '
+                                          'unconstrained optimum, for research', False, None),
+    'interpolation_tolerance': (_D.interpolation_tolerance, 'returned points are chosen so '
+                                'that their quintic interpolation (joint_trajectory_controller'
+                                "'s) stays within this of the plan [rad or m], and within the "
+                                'limits', False, (1e-9, 1.0)),
+    'joint_limits_file': ('', "MoveIt joint_limits.yaml narrowing the URDF's velocity and "
+                              'effort limits and adding acceleration limits; empty: the URDF '
+                              'limits', False, None),
     'time_limit': (_D.time_limit, 'wall-clock limit of one request from its arrival, queue '
                                   'wait and duration search included [s]', False,
                    (0.01, 3600.0)),
@@ -102,6 +115,10 @@ class NodeConfig:
     limits: Tuple[Tuple[str, float, float], ...] = ()
     default_duration: float = 2.0
     duration_tolerance: float = 0.05
+    duration_scale: float = 1.0
+    enforce_limits: bool = _D.enforce_limits
+    joint_limits_file: str = ''
+    interpolation_tolerance: float = _D.interpolation_tolerance
     time_limit: float = _D.time_limit
     samples: int = _D.samples
     segments: int = _D.segments
@@ -155,6 +172,10 @@ class NodeConfig:
             limits=tuple((n, float(a), float(b)) for n, a, b in zip(lim_names, lo, hi)),
             default_duration=float(p['default_duration']),
             duration_tolerance=float(p['duration_tolerance']),
+            duration_scale=float(p['duration_scale']),
+            enforce_limits=bool(p['enforce_limits']),
+            joint_limits_file=str(p['joint_limits_file']),
+            interpolation_tolerance=float(p['interpolation_tolerance']),
             time_limit=float(p['time_limit']), samples=int(p['samples']),
             segments=int(p['segments']), starts=int(p['starts']), threads=int(p['threads']),
             continuous_short_way=bool(p['continuous_short_way']),
@@ -197,4 +218,5 @@ class NodeConfig:
                                frame_drag=self.frame_drag is not None,
                                segments=self.segments, time_limit=self.time_limit,
                                samples=self.samples, starts=self.starts,
-                               threads=self.threads)
+                               threads=self.threads, enforce_limits=self.enforce_limits,
+                               interpolation_tolerance=self.interpolation_tolerance)

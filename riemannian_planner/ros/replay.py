@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import sys
 import time
@@ -48,6 +49,7 @@ class LoggedPlan:
     search: str
     answer: object         # a PlanTrajectory Response / action Result / PlanStatus
     trajectory: object = None
+    limits: Optional[dict] = None   # the limits in force: {'enforced': bool, 'joints': {...}}
 
 
 @dataclasses.dataclass
@@ -101,8 +103,19 @@ def _assemble(messages, error) -> LogContents:
     plans, requests = [], {}
     urdf, params = None, None
     last_js, pending_goal, pending_action = None, None, None
+    limits = None
+    count = 0
     for topic, type_name, stamp, msg in messages:
-        if topic.endswith('/robot_description'):
+        if len(plans) > count:   # a plan just completed: the limits recorded before it
+            for plan in plans[count:]:
+                plan.limits = limits
+            count = len(plans)
+        if topic.endswith('/limits') and type_name == 'std_msgs/msg/String':
+            try:
+                limits = json.loads(msg.data)
+            except ValueError:
+                limits = None
+        elif topic.endswith('/robot_description'):
             urdf = urdf or msg.data
         elif topic.endswith('/parameters'):
             params = params or yaml.safe_load(msg.data)
@@ -133,6 +146,8 @@ def _assemble(messages, error) -> LogContents:
             pending_goal = None
         elif topic.endswith('/trajectory') and plans and plans[-1].source == 'topic':
             plans[-1].trajectory = msg
+    for plan in plans[count:]:
+        plan.limits = limits
     return LogContents(plans, urdf, params, messages, error)
 
 
@@ -157,6 +172,7 @@ def _replan(contents: LogContents, args):
     from .conversions import joint_state_to_vectors
     from ..exceptions import PlannerError
     from ..model import RobotModel, load_urdf_text
+    from ..limits import JointLimits
     from ..search import Planner
     from ..search.request import solve
 
@@ -174,6 +190,7 @@ def _replan(contents: LogContents, args):
         raise PlannerError('the log holds no robot description; give --urdf')
     model = RobotModel(urdf, **cfg.model_kwargs())
     planner = Planner(model, cfg.planner_settings(model.n))
+    urdf_limits = planner.limits
     from riemannian_planner_interfaces.srv import PlanTrajectory
     not_reproducible = {PlanTrajectory.Response.PREEMPTED: 'skipped (cancelled)',
                         PlanTrajectory.Response.TIMED_OUT: 'skipped (timed out)'}
@@ -188,12 +205,21 @@ def _replan(contents: LogContents, args):
             rows.append(row)
             continue
         try:
+            # The limits the log recorded with this plan (older logs: the URDF's).
+            if plan.limits is not None and not args.params_file:
+                planner.settings = dataclasses.replace(
+                    planner.settings, enforce_limits=bool(plan.limits.get('enforced', True)))
+                planner.set_limits(JointLimits.from_dict(model.joint_names,
+                                                         plan.limits.get('joints', {})))
+            else:
+                planner.set_limits(urdf_limits)
             start = plan.start if plan.start is not None else JointState()
             q0, v0 = joint_state_to_vectors(start, model, 'start')
             qT, vT = joint_state_to_vectors(plan.goal, model, 'goal')
             r = solve(planner, q0, v0, qT, vT, plan.duration, plan.cost_kind, plan.search,
                       default_duration=cfg.default_duration,
                       duration_tolerance=cfg.duration_tolerance,
+                      duration_scale=cfg.duration_scale,
                       shortest_rotation=cfg.continuous_short_way)
             row.update(success=True, cost=r.cost, duration=r.duration)
             if plan.trajectory is not None and len(plan.trajectory.points):

@@ -1,8 +1,9 @@
-"""The duration search (a request with duration 0): the shortest duration whose plan respects the
-URDF's velocity and effort limits, under one deadline for the whole search."""
+"""The duration search (a request with duration 0): the shortest duration at which the planned
+motion holds every joint limit, under one deadline for the whole search."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import TYPE_CHECKING, Callable, Optional
 
@@ -16,7 +17,7 @@ from .settings import PlanRequest
 if TYPE_CHECKING:
     from .planner import Planner
 
-__all__ = ['plan_shortest', 'exceeded_limits']
+__all__ = ['plan_shortest', 'exceeded_limits', 'lower_duration_bound']
 
 
 def exceeded_limits(result: PlanResult, model: RobotModel) -> list:
@@ -31,16 +32,35 @@ def exceeded_limits(result: PlanResult, model: RobotModel) -> list:
     return out
 
 
+def lower_duration_bound(planner: 'Planner', start, goal) -> float:
+    """A duration no feasible motion beats: each joint travels |dq| with |v| <= v_max (and,
+    with an acceleration limit, from rest to rest under |a| <= a_max: 2 sqrt(|dq| / a_max))."""
+    lim, n = planner.limits, planner.model.n
+    dq = np.abs(np.asarray(goal[:n], float) - np.asarray(start[:n], float))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        t_v = np.where(np.isfinite(lim.velocity), dq / lim.velocity, 0.0)
+        t_a = np.where(np.isfinite(lim.acceleration), 2 * np.sqrt(dq / lim.acceleration), 0.0)
+    return float(max(np.max(t_v, initial=0.0), np.max(t_a, initial=0.0)))
+
+
+def _feasible(result: PlanResult, model: RobotModel) -> bool:
+    return result.limits_enforced or not exceeded_limits(result, model)
+
+
 def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: float,
                   tolerance: float = 0.05,
                   should_stop: Optional[Callable[[], bool]] = None,
                   feedback: Optional[Callable[[dict], None]] = None,
-                  deadline: Optional[float] = None) -> PlanResult:
-    """The shortest duration (to ``tolerance``, relative) whose plan respects the URDF limits.
+                  deadline: Optional[float] = None,
+                  infeasible: Optional[float] = None, scale: float = 1.0) -> PlanResult:
+    """The shortest duration (to ``tolerance``, relative) at which every limit holds.
 
-    Feasible means: the plan converges and no sample exceeds a velocity or effort limit. The
-    search brackets from ``default_duration`` (halving or doubling) and bisects. Without any
-    finite velocity or effort limit the default duration is planned.
+    Feasible means: the plan succeeds with the limits held (or, without enforced limits, no
+    sample exceeds a velocity or effort limit). The search brackets from a lower bound
+    (:func:`lower_duration_bound`; or ``infeasible``, a duration known infeasible) by doubling,
+    then bisects. Without any finite velocity, acceleration or effort limit the default
+    duration is planned. ``scale`` >= 1 stretches the shortest feasible duration (planned
+    again there).
 
     The whole search ends by ``deadline`` (``time.monotonic()``; default: the planner's time
     limit from now): every attempt gets what is left of it.
@@ -55,15 +75,20 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
         deadline = t0 + planner.settings.time_limit
     limit = max(0.0, deadline - t0)
     m = planner.model
-    if not (np.any(np.isfinite(m.velocity_limit)) or np.any(np.isfinite(m.effort_limit))):
+    lim = planner.limits
+    if not (np.any(np.isfinite(lim.velocity)) or np.any(np.isfinite(lim.effort))
+            or np.any(np.isfinite(lim.acceleration))):
         return planner.plan(dataclasses.replace(request, duration=default_duration),
                             should_stop, feedback, deadline=deadline)
+    if not scale >= 1.0 or not math.isfinite(scale):
+        raise InvalidRequest(f'the duration scale must be at least 1, got {scale}',
+                             'duration_scale')
     iterations = 0
-    infeasible = None  # the longest duration tried and found infeasible
+    longest_infeasible = infeasible
 
     def attempt(T):
         """The plan at T when it is feasible, else None; TimedOut once the deadline passed."""
-        nonlocal iterations, infeasible
+        nonlocal iterations, longest_infeasible
         if time.monotonic() >= deadline:
             raise TimedOut(limit, iterations=iterations)
         r = None
@@ -71,7 +96,7 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
             r = planner.plan(dataclasses.replace(request, duration=T), should_stop, feedback,
                              deadline=deadline)
             iterations += r.total_iterations
-            if exceeded_limits(r, m):
+            if not _feasible(r, m):
                 r = None
         except TimedOut as exc:
             iterations += exc.iterations
@@ -79,35 +104,26 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
         except InvalidRequest as exc:
             if exc.field != 'duration':
                 raise
-        except SolverFailed as exc:
+        except SolverFailed as exc:   # LimitsInfeasible among them
             iterations += exc.iterations
         if r is None:
-            infeasible = T if infeasible is None else max(infeasible, T)
+            longest_infeasible = T if longest_infeasible is None else max(longest_infeasible, T)
         return r
 
     best = None  # the feasible plan of the shortest duration so far
     try:
-        T = float(default_duration)
-        best = attempt(T)
-        lo, hi = (None, T) if best is not None else (T, None)
-        while best is not None and lo is None:
-            T /= 2
-            if T < 1e-2:
-                lo = T
-                break
-            r = attempt(T)
-            if r is None:
-                lo = T
-            else:
-                best, hi = r, T
+        validated = planner.validate(dataclasses.replace(request, duration=default_duration))
+        bound = lower_duration_bound(planner, validated.start, validated.goal)
+        lo = max(bound, infeasible or 0.0, 1e-3)
+        T = max(lo * 1.25, 0.05) if bound > 0 or infeasible else float(default_duration)
+        hi = None
         while best is None:
-            T *= 2
             if T > planner.settings.max_duration:
                 raise SolverFailed(f'no duration up to {planner.settings.max_duration} s '
-                                   'respects the velocity and effort limits')
+                                   'holds the joint limits')
             best = attempt(T)
             if best is None:
-                lo = T
+                lo, T = T, T * 2.0
             else:
                 hi = T
         while (hi - lo) > tolerance * hi:
@@ -117,9 +133,14 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
                 lo = mid
             else:
                 best, hi = r, mid
+        if scale > 1.0:
+            stretched = attempt(best.duration * scale)
+            if stretched is not None:
+                best = stretched
     except TimedOut as exc:
-        raise DurationSearchTimedOut(limit, None if best is None else best.duration, infeasible,
-                                     exc.iterations) from None
-    best.message += f'; shortest duration within the URDF limits: {best.duration:.4g} s ' \
-                    f'(tolerance {tolerance:.0%})'
+        raise DurationSearchTimedOut(limit, None if best is None else best.duration,
+                                     longest_infeasible, exc.iterations) from None
+    best.message += f'; shortest duration holding every limit: {hi:.4g} s ' \
+                    f'(tolerance {tolerance:.0%})' + (f', stretched {scale:g} times'
+                                                      if scale > 1.0 else '')
     return best

@@ -13,11 +13,14 @@ import threadpoolctl
 from ..direct import cubic_interpolation
 from ..exceptions import (Cancelled, InvalidRequest, NotWithinLimits, SingularDynamics,
                           SolverFailed, TimedOut)
+from ..limits import JointLimits, limits_of
 from ..model import RobotModel
 from ..pmp import COSTS
 from ..result import PlanResult
+from ..sampling import output_times
 from .problem import Problem
 from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, ValidatedRequest, wrap_angle
+from .constrained import ConstrainedSearch
 from .strategies import SearchState, _Context
 
 __all__ = ['Planner']
@@ -66,11 +69,25 @@ class Planner:
     parallel).
     """
 
-    def __init__(self, model: RobotModel, settings: PlannerSettings = PlannerSettings()):
+    def __init__(self, model: RobotModel, settings: PlannerSettings = PlannerSettings(),
+                 limits: Optional[JointLimits] = None):
         self.model = model
         self.settings = settings
+        #: the limits in force (the URDF's as the model narrowed them, and a joint_limits.yaml)
+        self.limits = limits if limits is not None else limits_of(model)
         self._problems = {}
         self._plan_lock = threading.Lock()
+
+    def set_limits(self, limits: JointLimits):
+        """Hold these limits from the next plan on (waits for a plan in progress)."""
+        if tuple(limits.joint_names) != tuple(self.model.joint_names):
+            raise InvalidRequest('the limits are not those of the planning joints', 'limits')
+        if limits.same_as(self.limits):
+            return
+        with self._plan_lock:
+            self.limits = limits
+            for prob in self._problems.values():
+                prob.use_limits(limits)
 
     def retire(self):
         """Stop the background builds of this planner's functions (it is being replaced)."""
@@ -79,7 +96,7 @@ class Planner:
 
     def problem(self, cost: str) -> Problem:
         if cost not in self._problems:
-            self._problems[cost] = Problem(self.model, self.settings, cost)
+            self._problems[cost] = Problem(self.model, self.settings, cost, self.limits)
         return self._problems[cost]
 
     # --- request validation ----------------------------------------------------------------
@@ -113,10 +130,21 @@ class Planner:
             c = m.continuous
             qT = qT.copy()
             qT[c] = q0[c] + wrap_angle(qT[c] - q0[c])
+        lim = self.limits
+        enforce = self.settings.enforce_limits if request.enforce_limits is None \
+            else bool(request.enforce_limits)
+        lower, upper = (lim.lower, lim.upper) if enforce else (m.lower, m.upper)
         for which, q in (('start', q0), ('goal', qT)):
             for k, name in enumerate(m.joint_names):
-                if not m.lower[k] <= q[k] <= m.upper[k]:
-                    raise NotWithinLimits(which, name, q[k], m.lower[k], m.upper[k])
+                if not lower[k] <= q[k] <= upper[k]:
+                    raise NotWithinLimits(which, name, q[k], lower[k], upper[k])
+        if enforce:
+            for which, v in (('start', v0), ('goal', vT)):
+                for k, name in enumerate(m.joint_names):
+                    if abs(v[k]) > lim.velocity[k]:
+                        raise InvalidRequest(
+                            f'{which} velocity of {name!r} is {v[k]:.6g}, beyond its limit '
+                            f'{lim.velocity[k]:.6g}', f'{which} velocity')
         T = request.duration
         if not isinstance(T, (int, float)) or not math.isfinite(T) or T <= 0:
             raise InvalidRequest(f'duration must be a positive number of seconds, got {T!r}',
@@ -139,7 +167,7 @@ class Planner:
             raise InvalidRequest(f'samples must be between 2 and 100000, got {samples}',
                                  'samples')
         return ValidatedRequest(np.concatenate([q0, v0]), np.concatenate([qT, vT]), float(T),
-                                cost, search, int(samples))
+                                cost, search, int(samples), enforce)
 
     MAX_SEGMENTS = 200
 
@@ -203,6 +231,9 @@ class Planner:
                        self._stiff_segments(prob, start, goal, T))
         shooting = dataclasses.replace(self.settings.shooting, segments=segments)
         ctx = _Context(self, prob, start, goal, T, shooting, state)
+        if checked.enforce_limits:
+            return ConstrainedSearch(ctx, prob.limits, np.linspace(0.0, T, samples)).plan(
+                search, samples, t0, limit)
         candidates = []
         direct_cost = float('nan')
         if search == 'global' and cost != 'euclidean':
@@ -232,20 +263,30 @@ class Planner:
             raise SolverFailed(why, best_res, state.iterations)
         good.sort(key=lambda c: (not c.certified, c.cost))
         best = good[0]
-        traj = ctx.sample(best.solution, samples)
+        m = self.model
+
+        def inside(t, q, v, a):  # the interpolation stays inside the position limits
+            return bool(np.all(q >= m.lower - 1e-9) and np.all(q <= m.upper + 1e-9))
+        times, error, interpolated = output_times(
+            lambda t: ctx.motion_at(best.solution, t), T, samples,
+            self.settings.interpolation_tolerance, check=inside)
+        traj = ctx.sample(best.solution, times)
         boundary_error = float(max(np.abs(traj.q[0] - start[:self.model.n]).max(),
                                    np.abs(traj.v[0] - start[self.model.n:]).max(),
                                    np.abs(traj.q[-1] - goal[:self.model.n]).max(),
                                    np.abs(traj.v[-1] - goal[self.model.n:]).max()))
         return PlanResult(
-            converged=True, cost=best.cost, message=f'converged ({best.strategy})',
+            converged=True, cost=best.cost,
+            message=f'converged ({best.strategy}); {len(times)} points, interpolated within '
+                    f'{error:.2g}' + ('' if interpolated else ' (NOT within the interpolation '
+                                      'tolerance: at the largest sample count)'),
             solve_time=time.monotonic() - t0, iterations=best.solution.iterations,
             total_iterations=state.iterations, search=search, strategy=best.strategy,
             certified=best.certified, residual=best.solution.residual,
             joint_names=self.model.joint_names, duration=T, cost_kind=cost,
             interpolation_cost=ctx.interpolation_cost(), direct_cost=direct_cost,
             boundary_error=boundary_error, limit_penalty=best.solution.mu,
-            within_limits=best.within_limits,
+            within_limits=best.within_limits, limits=self.limits.to_dict(),
             candidates=[dict(strategy=c.strategy, converged=c.solution.converged,
                              cost=c.cost, certified=c.certified,
                              within_limits=c.within_limits, residual=c.solution.residual)

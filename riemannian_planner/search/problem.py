@@ -15,7 +15,8 @@ from ..compiled.banded import damped_cholesky_steps_library
 from ..compiled.codegen import (COMPILE_LIMIT, OPTIMISE_LIMIT, BufferedCall, CompileError,
                                 compile_groups, instructions, is_large)
 from ..compiled.vectorised import compile_vectorised
-from ..direct import DirectNewton, direct_point_functions
+from ..direct import DirectNewton, barrier_point_functions, direct_point_functions
+from ..limits import JointLimits, limits_of
 from ..model import RobotModel
 from ..pmp import OptimalControlSystem
 from ..shooting import ShootingKernels
@@ -30,7 +31,8 @@ _log.addHandler(logging.NullHandler())
 class Problem:
     """Per-cost machinery built once per model: system, shooting kernels, direct solver."""
 
-    def __init__(self, model: RobotModel, settings: PlannerSettings, cost: str):
+    def __init__(self, model: RobotModel, settings: PlannerSettings, cost: str,
+                 limits: Optional[JointLimits] = None):
         cometric = None if settings.cometric is None else np.asarray(settings.cometric, float)
         self.system = OptimalControlSystem(
             model, cost=cost, cometric=cometric, gravity=settings.gravity,
@@ -42,6 +44,13 @@ class Problem:
         q = ca.SX.sym('q', model.n)
         self.system_drag = ca.Function('drag', [q], [self.system.drag(q)])
         self.point_functions = self._sx_point_functions = direct_point_functions(self.system)
+        #: the limits held by the constrained search, and their constraints (no effort limits
+        #: for the Euclidean baseline: it has no dynamics)
+        self.limits = limits if limits is not None else limits_of(model)
+        self.constraints = self.limits.constraints(effort=cost != 'euclidean')
+        self._barrier_functions = None
+        self._barrier_direct = {}
+        self._compile_mode = settings.compile
         self._direct = {}
         self._mapped = {}
         self.coarse_points = settings.control_points
@@ -59,6 +68,8 @@ class Problem:
         if settings.compile == 'sync':
             self._compile()
             self.install_compiled()
+            if settings.enforce_limits:
+                self.barrier_functions()
         elif settings.compile == 'background':
             self._thread = threading.Thread(target=self._compile, daemon=True,
                                             name='riemannian_planner-compile')
@@ -194,6 +205,44 @@ class Problem:
                 self._mapped.clear()
             hit = self._mapped[key] = (function, BufferedCall(function.map(count)))
         return hit[1]
+
+    # Gauss-Lobatto points per knot interval of the barrier problems: the barrier holds at the
+    # knots (and at t = 0 and T, where an effort limit is often active) and at 4 points
+    # between them.
+    BARRIER_POINTS = 6
+
+    def use_limits(self, limits: JointLimits):
+        """Hold these limits from the next plan on (the barrier functions are rebuilt)."""
+        self.limits = limits
+        self.constraints = limits.constraints(effort=self.system.cost != 'euclidean')
+        self._barrier_functions = None
+        self._barrier_direct = {}
+
+    def barrier_functions(self):
+        """The direct method's per-point functions with the limits' barrier (built on first
+        use)."""
+        if self._barrier_functions is None:
+            point, value = barrier_point_functions(self.system, self.limits, self.constraints)
+            self._barrier_functions = (point, value)
+            group = {'barrier_point': point, 'barrier_value': value}
+            if self._compile_mode != 'off' and instructions(group) <= COMPILE_LIMIT:
+                # Built on first use (the limits are constants of the code; a change of
+                # limits builds it again, or loads it from the cache).
+                try:
+                    c = compile_groups([group])
+                    self._barrier_functions = (c['barrier_point'], c['barrier_value'])
+                except (CompileError, OSError, RuntimeError) as exc:
+                    _log.warning('keeping the interpreted barrier functions: %s', exc)
+        return self._barrier_functions
+
+    def barrier_direct(self, control_points: int) -> DirectNewton:
+        """The direct solver of the barrier problems with this many control points."""
+        if control_points not in self._barrier_direct:
+            self._barrier_direct[control_points] = DirectNewton(
+                self.system, control_points, quadrature_points=self.BARRIER_POINTS,
+                point_functions=self.barrier_functions(), threads=self.threads,
+                compiled_steps=self.compiled, rule='lobatto', scaled=True)
+        return self._barrier_direct[control_points]
 
     def direct(self, control_points: int) -> DirectNewton:
         """The direct solver with this many control points (built on first use)."""

@@ -9,7 +9,8 @@ from __future__ import annotations
 import math
 from typing import Callable, Optional, Sequence
 
-from ..exceptions import InvalidRequest
+from ..exceptions import (Cancelled, DurationSearchTimedOut, InvalidRequest, LimitsInfeasible,
+                          SolverFailed)
 from ..result import PlanResult
 from .duration import plan_shortest
 from .planner import Planner
@@ -20,13 +21,15 @@ __all__ = ['solve']
 
 def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequence[float],
           vT: Sequence[float], duration: float, cost: str = '', search: str = '', *,
-          default_duration: float, duration_tolerance: float,
+          default_duration: float, duration_tolerance: float, duration_scale: float = 1.0,
           shortest_rotation: bool = True,
           should_stop: Optional[Callable[[], bool]] = None,
           feedback: Optional[Callable[[dict], None]] = None,
           deadline: Optional[float] = None) -> PlanResult:
-    """Plan a request: at ``duration`` [s], or with ``duration = 0`` the shortest duration
-    within the URDF limits (to ``duration_tolerance``, searched from ``default_duration``).
+    """Plan a request: at ``duration`` [s], or with ``duration = 0`` the shortest duration at
+    which every limit holds (to ``duration_tolerance``, stretched by ``duration_scale``).
+    A request infeasible at its duration raises LimitsInfeasible with the shortest duration
+    found feasible in the time left.
 
     ``cost`` and ``search`` '' mean the planner's defaults. Raises what
     :meth:`Planner.plan` and :func:`plan_shortest` raise.
@@ -41,5 +44,19 @@ def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequen
                           shortest_rotation=shortest_rotation)
     if duration == 0:
         return plan_shortest(planner, request, default_duration, duration_tolerance,
-                             should_stop, feedback, deadline=deadline)
-    return planner.plan(request, should_stop, feedback, deadline=deadline)
+                             should_stop, feedback, deadline=deadline, scale=duration_scale)
+    try:
+        return planner.plan(request, should_stop, feedback, deadline=deadline)
+    except LimitsInfeasible as exc:
+        # Infeasible at this duration: the shortest feasible one, in what is left of the time,
+        # so that the client can retry with it.
+        try:
+            found = plan_shortest(planner, request, default_duration, duration_tolerance,
+                                  should_stop, feedback, deadline=deadline,
+                                  infeasible=duration)
+            shortest = found.duration
+        except DurationSearchTimedOut as timed_out:
+            shortest = timed_out.best_duration
+        except (SolverFailed, Cancelled):
+            shortest = None
+        raise exc.with_shortest(shortest) from None

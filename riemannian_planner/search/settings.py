@@ -47,6 +47,13 @@ class PlannerSettings:
             9-10 s with 'sync') or 'off'. Default: $RIEMANNIAN_PLANNER_COMPILE, else 'sync'.
         samples: samples of the returned trajectory.
         max_duration: longest duration accepted [s].
+        enforce_limits: hold every joint limit (position, velocity, acceleration, effort) as a
+            constraint of the problem (:mod:`riemannian_planner.search.constrained`); False
+            gives the unconstrained optimum (position limits held by a penalty), for research.
+        interpolation_tolerance: the returned samples are chosen (``samples`` of them or more,
+            evenly spaced) so that their quintic interpolation, as joint_trajectory_controller
+            makes it, stays within this [rad or m] of the plan, and within every limit held
+            (:func:`riemannian_planner.sampling.output_times`).
         threads: threads a plan's large CasADi maps are split over where the work pays
             (see DirectNewton.parallel_worthwhile): the direct method's per-point Hessians
             (of all exploration starts at once), the shooting segments with their
@@ -70,6 +77,8 @@ class PlannerSettings:
     time_limit: float = 30.0
     samples: int = 101
     max_duration: float = 600.0
+    enforce_limits: bool = True
+    interpolation_tolerance: float = 1e-3
     compile: str = dataclasses.field(
         default_factory=default_compile_mode)
     threads: int = dataclasses.field(default_factory=lambda: min(2, os.cpu_count() or 1))
@@ -87,6 +96,9 @@ class PlannerSettings:
                 or self.threads < 1:
             raise InvalidRequest('samples >= 2, segments >= 1, substeps >= 1, starts >= 0, '
                                  'threads >= 1')
+        if not self.interpolation_tolerance > 0:
+            raise InvalidRequest('the interpolation tolerance must be positive',
+                                 'interpolation_tolerance')
         if not self.time_limit > 0:
             raise InvalidRequest('the time limit must be positive', 'time_limit')
 
@@ -106,6 +118,7 @@ class PlanRequest:
         v0, vT: start and goal velocities (default zero).
         cost, search: override the planner's defaults.
         samples: override the number of samples.
+        enforce_limits: override the planner's ``enforce_limits`` setting.
         shortest_rotation: continuous joints (no position limits, the angle wraps) turn the
             short way round: the goal angle is taken modulo :math:`2\pi` to within
             :math:`\pi` of the start. False plans to the goal angle as given.
@@ -120,6 +133,7 @@ class PlanRequest:
     search: Optional[str] = None
     samples: Optional[int] = None
     shortest_rotation: bool = True
+    enforce_limits: Optional[bool] = None
 
 
 def wrap_angle(x):
@@ -137,6 +151,7 @@ class ValidatedRequest:
         duration: T [s].
         cost, search: the cost functional and the search mode.
         samples: samples of the returned trajectory.
+        enforce_limits: every joint limit is a constraint of the problem.
     """
 
     start: np.ndarray
@@ -145,3 +160,4 @@ class ValidatedRequest:
     cost: str
     search: str
     samples: int
+    enforce_limits: bool = True

@@ -355,9 +355,19 @@ class _Context:
 
     # --- results ---------------------------------------------------------------------------
 
-    def sample(self, sol: BVPSolution, samples: int) -> Trajectory:
+    def motion_at(self, sol: BVPSolution, t):
+        """(q, v, a) of a PMP solution at the times t."""
+        n = self.n
+        z, _ = dense_samples(self.prob.kernels, sol, np.asarray(t, dtype=float))
+        dz = self.prob.mapped(self.prob.kernels.field, len(z))(z.T, sol.s, sol.mu)[0].T
+        return z[:, :n], z[:, n:2 * n], dz[:, n:2 * n]
+
+    def sample(self, sol: BVPSolution, samples) -> Trajectory:
+        """The solution at ``samples`` evenly spaced times, or at the given times."""
         n, sysm = self.n, self.prob.system
-        t = np.linspace(0.0, self.T, samples)
+        t = np.linspace(0.0, self.T, samples) if np.isscalar(samples) else \
+            np.asarray(samples, dtype=float)
+        samples = len(t)
         z, cum = dense_samples(self.prob.kernels, sol, t)
         dz = self.prob.mapped(self.prob.kernels.field, samples)(z.T, sol.s, sol.mu)[0].T
         u, tau = self.prob.mapped(sysm.control, samples)(z.T, sol.s)

@@ -1,0 +1,354 @@
+r"""Joint limits as inequality constraints of the optimal control problem.
+
+The robot's limits, per planning joint :math:`j`:
+
+* position :math:`q^{lo}_j \le q_j \le q^{hi}_j` (URDF, narrowed by parameters);
+* velocity :math:`|v_j| \le \bar v_j` (URDF ``velocity``);
+* acceleration :math:`|\ddot q_j| \le \bar a_j` (only where a ``joint_limits.yaml`` gives one);
+* effort :math:`|\tau_j| \le \bar\tau_j` (URDF ``effort``), on the inverse-dynamics torque with
+  the planned gravity and friction.
+
+Each finite limit is one constraint :math:`g_i(q, v, \ddot q) \ge 0`, written as a *relative*
+margin (:math:`g = 1 - v_j/\bar v_j`, :math:`g = (q_j - q^{lo}_j)/(q^{hi}_j - q^{lo}_j)`, ...) so
+that a barrier weighs every kind of limit alike and a violation reads as a fraction of its limit.
+
+**The formulation (why a barrier).** Effort bounds are control bounds; velocity, position and
+acceleration bounds are state (or mixed) constraints of order 1 and 2, whose exact Pontryagin
+conditions carry measure-valued multipliers and junction conditions at every entry and exit of
+a boundary arc: hard to shoot. The planner solves instead the *interior barrier* problem
+
+.. math:: \min \int_0^T K(u, u) + \mu \sum_i \beta_\delta(g_i)\,dt
+
+for a decreasing barrier weight :math:`\mu` (continuation), where :math:`\beta_\delta` is the
+relaxed logarithmic barrier (J. Hauser and A. Saccon, "A barrier function method for the
+optimization of trajectory functionals with constraints", CDC 2006): :math:`-\log g` for
+:math:`g \ge \delta`, continued by the quadratic that matches it to second order below
+:math:`\delta`, so it is finite everywhere and an infeasible initial path still has a cost.
+Each barrier problem is an ordinary optimal control problem with a smooth running cost: its PMP
+is the paper's Hamiltonian system with :math:`\mu\sum\beta` added to the running cost, and its
+stationarity gives the multiplier of each constraint, :math:`\nu_i = \mu/g_i`, whose product with
+the margin is :math:`\mu` everywhere. So the barrier's share of the cost bounds the
+suboptimality: :math:`J_\mu - J^\star \le \mu T m` for :math:`m` constraints (the duality gap of
+the central path), and the continuation stops once it is below a tolerance of the cost. The
+constraints active at the optimum are those whose multiplier density :math:`\nu_i` does not
+vanish as :math:`\mu \to 0`: where their margin is of the order of :math:`\mu/\nu`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Mapping, Optional, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .exceptions import ModelError, UnknownJoint
+
+__all__ = ['KINDS', 'JointLimits', 'read_joint_limits_yaml', 'load_joint_limits',
+           'limits_of', 'relaxed_log_barrier',
+           'constraint_margins', 'Violation', 'ActiveConstraint']
+
+#: the kinds of limit, in the order of the constraint vector of :func:`constraint_margins`
+KINDS = ('position', 'velocity', 'acceleration', 'effort')
+
+
+def relaxed_log_barrier(g, delta):
+    r""":math:`\beta_\delta(g)`: :math:`-\log g` for :math:`g \ge \delta`, else
+    :math:`\tfrac12\big(((g - 2\delta)/\delta)^2 - 1\big) - \log\delta` (value, slope and
+    curvature continuous at :math:`\delta`). CasADi or NumPy."""
+    if isinstance(g, (ca.SX, ca.MX, ca.DM)):
+        inside = -ca.log(ca.fmax(g, delta))
+        outside = 0.5 * (((g - 2 * delta) / delta) ** 2 - 1) - ca.log(delta)
+        return ca.if_else(g >= delta, inside, outside)
+    g = np.asarray(g, dtype=float)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        inside = -np.log(np.maximum(g, delta))
+    return np.where(g >= delta, inside, 0.5 * (((g - 2 * delta) / delta) ** 2 - 1)
+                    - math.log(delta))
+
+
+@dataclasses.dataclass(frozen=True)
+class JointLimits:
+    """The limits in force for the planning joints, in their order (``inf`` where none).
+
+    Attributes:
+        joint_names: the planning joints.
+        lower, upper: position limits [rad or m].
+        velocity, acceleration, effort: symmetric bounds on the absolute value.
+    """
+
+    joint_names: tuple
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    effort: np.ndarray
+
+    def to_dict(self) -> dict:
+        """JSON-ready: per joint, its finite limits (what the plan log records)."""
+        out = {}
+        for k, name in enumerate(self.joint_names):
+            entry = {}
+            for key, arr in (('min_position', self.lower), ('max_position', self.upper),
+                             ('max_velocity', self.velocity),
+                             ('max_acceleration', self.acceleration),
+                             ('max_effort', self.effort)):
+                if math.isfinite(arr[k]):
+                    entry[key] = float(arr[k])
+            out[name] = entry
+        return out
+
+    def same_as(self, other: 'JointLimits') -> bool:
+        return tuple(self.joint_names) == tuple(other.joint_names) and all(
+            np.array_equal(getattr(self, k), getattr(other, k)) for k in (
+                'lower', 'upper', 'velocity', 'acceleration', 'effort'))
+
+    @classmethod
+    def from_dict(cls, joint_names, data: Mapping) -> 'JointLimits':
+        """The inverse of :meth:`to_dict` for these joints (a limit not given: none)."""
+        arrays = {key: np.full(len(joint_names), default) for key, default in (
+            ('min_position', -np.inf), ('max_position', np.inf), ('max_velocity', np.inf),
+            ('max_acceleration', np.inf), ('max_effort', np.inf))}
+        for k, name in enumerate(joint_names):
+            for key, value in (data.get(name) or {}).items():
+                if key in arrays:
+                    arrays[key][k] = float(value)
+        return cls(tuple(joint_names), arrays['min_position'], arrays['max_position'],
+                   arrays['max_velocity'], arrays['max_acceleration'], arrays['max_effort'])
+
+    def constraints(self, effort: bool = True) -> list:
+        """The finite constraints as (joint index, kind, side) with side -1 (lower) or +1."""
+        out = []
+        for k in range(len(self.joint_names)):
+            if math.isfinite(self.lower[k]) and math.isfinite(self.upper[k]):
+                out += [(k, 'position', -1), (k, 'position', 1)]
+            elif math.isfinite(self.lower[k]):
+                out.append((k, 'position', -1))
+            elif math.isfinite(self.upper[k]):
+                out.append((k, 'position', 1))
+            for kind, arr in (('velocity', self.velocity), ('acceleration', self.acceleration),
+                              ('effort', self.effort)):
+                if kind == 'effort' and not effort:
+                    continue
+                if math.isfinite(arr[k]):
+                    out += [(k, kind, -1), (k, kind, 1)]
+        return out
+
+
+_YAML_KEYS = {'velocity': ('has_velocity_limits', 'max_velocity'),
+              'acceleration': ('has_acceleration_limits', 'max_acceleration'),
+              'effort': ('has_effort_limits', 'max_effort')}
+_YAML_IGNORED = {'has_jerk_limits', 'max_jerk', 'has_deceleration_limits', 'max_deceleration',
+                 'has_soft_limits', 'k_position', 'k_velocity', 'soft_lower_limit',
+                 'soft_upper_limit', 'angle_wraparound'}
+
+
+def _number(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ModelError(f'joint limits: {where} must be a number, got {value!r}')
+    x = float(value)
+    if not math.isfinite(x):
+        raise ModelError(f'joint limits: {where} is not finite ({value!r})')
+    return x
+
+
+def read_joint_limits_yaml(data: Mapping, base: JointLimits,
+                           other_joints: Sequence[str] = ()) -> JointLimits:
+    """Narrow ``base`` (the URDF's limits) by MoveIt's ``joint_limits.yaml`` content.
+
+    ``data`` is the parsed YAML: ``{'joint_limits': {joint: {has_velocity_limits: true,
+    max_velocity: ..., has_acceleration_limits, max_acceleration, has_effort_limits,
+    max_effort, has_position_limits, min_position, max_position}}}`` (the top-level
+    ``default_*_scaling_factor`` keys are accepted). A value may only narrow the URDF's: a
+    wider one, an unknown joint, a negative, zero or non-finite value is refused by name
+    (:class:`~riemannian_planner.exceptions.ModelError`). Entries of ``other_joints`` (joints
+    of the robot that are not planned: a MoveIt file lists every joint) are checked for
+    well-formed values and otherwise left alone.
+    """
+    if not isinstance(data, Mapping):
+        raise ModelError('joint limits: the file must be a mapping with a joint_limits entry')
+    unknown_top = set(data) - {'joint_limits', 'default_velocity_scaling_factor',
+                               'default_acceleration_scaling_factor'}
+    if unknown_top:
+        raise ModelError(f'joint limits: unknown top-level keys {sorted(unknown_top)}')
+    table = data.get('joint_limits') or {}
+    if not isinstance(table, Mapping):
+        raise ModelError('joint limits: joint_limits must map joint names to their limits')
+    arrays = {kind: np.array(getattr(base, kind), dtype=float) for kind in _YAML_KEYS}
+    lower, upper = np.array(base.lower, float), np.array(base.upper, float)
+    names = list(base.joint_names)
+    for joint, entry in table.items():
+        if joint not in names and joint not in other_joints:
+            raise UnknownJoint(str(joint), list(names) + list(other_joints))
+        if not isinstance(entry, Mapping):
+            raise ModelError(f'joint limits of {joint!r} must be a mapping')
+        if joint not in names:
+            for flag, key in list(_YAML_KEYS.values()):
+                if entry.get(flag, False) and _number(entry.get(key), f'{key} of {joint!r}') <= 0:
+                    raise ModelError(f'joint limits: {key} of {joint!r} must be positive')
+            continue
+        k = names.index(joint)
+        known = {key for pair in _YAML_KEYS.values() for key in pair} | _YAML_IGNORED | {
+            'has_position_limits', 'min_position', 'max_position'}
+        extra = set(entry) - known
+        if extra:
+            raise ModelError(f'joint limits of {joint!r}: unknown keys {sorted(extra)}')
+        for kind, (flag, key) in _YAML_KEYS.items():
+            if not entry.get(flag, False):
+                continue
+            if key not in entry:
+                raise ModelError(f'joint limits of {joint!r}: {flag} is true but {key} is '
+                                 'missing')
+            x = _number(entry[key], f'{key} of {joint!r}')
+            if x <= 0:
+                raise ModelError(f'joint limits: {key} of {joint!r} must be positive, got {x}')
+            urdf = arrays[kind][k]
+            if x > urdf * (1 + 1e-12):
+                raise ModelError(f'joint limits: {key} of {joint!r} is {x:g}, wider than the '
+                                 f'URDF limit {urdf:g}: a joint_limits.yaml may only narrow '
+                                 'the URDF')
+            arrays[kind][k] = min(urdf, x)
+        if entry.get('has_position_limits', False):
+            lo = _number(entry.get('min_position', lower[k]), f'min_position of {joint!r}')
+            hi = _number(entry.get('max_position', upper[k]), f'max_position of {joint!r}')
+            if lo < lower[k] - 1e-12 or hi > upper[k] + 1e-12:
+                raise ModelError(f'joint limits: the position limits [{lo:g}, {hi:g}] of '
+                                 f'{joint!r} are wider than the URDF\'s [{lower[k]:g}, '
+                                 f'{upper[k]:g}]: a joint_limits.yaml may only narrow the URDF')
+            if not lo < hi:
+                raise ModelError(f'joint limits of {joint!r}: min_position {lo:g} is not below '
+                                 f'max_position {hi:g}')
+            lower[k], upper[k] = max(lower[k], lo), min(upper[k], hi)
+    return JointLimits(base.joint_names, lower, upper, arrays['velocity'],
+                       arrays['acceleration'], arrays['effort'])
+
+
+def constraint_margins(limits: JointLimits, constraints: Sequence[tuple], q, v, a, tau,
+                       shrink=0.0):
+    r"""The relative margins :math:`g_i \ge 0` of ``constraints`` (from
+    :meth:`JointLimits.constraints`) at one point (CasADi) or at many (NumPy rows).
+
+    ``shrink`` (one value, one per constraint, or for NumPy rows one per constraint and row,
+    shape (constraints, rows)) narrows the limits by that fraction (of the position range, or
+    of the bound), so a solution held inside the narrowed limits at its constraint points has
+    room between them.
+    """
+    symbolic = isinstance(q, (ca.SX, ca.MX))
+    if not isinstance(shrink, (ca.SX, ca.MX)) and np.ndim(shrink) < 2:
+        shrink = np.broadcast_to(np.asarray(shrink, dtype=float), (len(constraints),))
+    out = []
+    for i, (k, kind, side) in enumerate(constraints):
+        if kind == 'position':
+            lo, hi = limits.lower[k], limits.upper[k]
+            width = hi - lo if math.isfinite(hi - lo) else 1.0
+            x = q[k] if symbolic else q[:, k]
+            g = (x - lo) / width if side < 0 else (hi - x) / width
+        else:
+            bound = getattr(limits, kind)[k]
+            x = {'velocity': v, 'acceleration': a, 'effort': tau}[kind]
+            x = x[k] if symbolic else x[:, k]
+            g = 1 + x / bound if side < 0 else 1 - x / bound
+        out.append(g - shrink[i])
+    if symbolic:
+        return ca.vertcat(*out) if out else ca.SX(0, 1)
+    return np.stack(out, axis=1) if out else np.zeros((len(q), 0))
+
+
+@dataclasses.dataclass(frozen=True)
+class Violation:
+    """The largest excess of one limit: joint, kind ('velocity', ...), by how much (a fraction
+    of the limit, or of the position range), at which time [s]."""
+
+    joint: str
+    kind: str
+    excess: float
+    time: float
+
+    def describe(self) -> str:
+        return f'{self.joint} {self.kind} (exceeded by {self.excess:.3g} of its limit at ' \
+               f't = {self.time:.3g} s)'
+
+
+@dataclasses.dataclass(frozen=True)
+class ActiveConstraint:
+    """A limit that the trajectory rides on: joint, kind, side ('lower'/'upper' for positions,
+    '-'/'+' for the others), and the time intervals [s] where its margin is below the
+    tolerance."""
+
+    joint: str
+    kind: str
+    side: str
+    intervals: tuple
+
+    def to_dict(self) -> dict:
+        return dict(joint=self.joint, kind=self.kind, side=self.side,
+                    intervals=[list(map(float, iv)) for iv in self.intervals])
+
+
+def violations(limits: JointLimits, constraints, t, q, v, a, tau,
+               tolerance: float = 1e-9) -> list:
+    """One :class:`Violation` per constraint exceeded by more than ``tolerance`` on the samples
+    (relative to the limit), largest first."""
+    g = constraint_margins(limits, constraints, q, v, a, tau)
+    out = {}
+    for i, (k, kind, side) in enumerate(constraints):
+        worst = int(np.argmin(g[:, i]))
+        excess = -float(g[worst, i])
+        if excess > tolerance:
+            key = (k, kind)
+            if key not in out or out[key].excess < excess:
+                out[key] = Violation(limits.joint_names[k], kind, excess, float(t[worst]))
+    return sorted(out.values(), key=lambda x: -x.excess)
+
+
+def active_constraints(limits: JointLimits, constraints, t, q, v, a, tau,
+                       tolerance: float = 1e-3) -> list:
+    """The constraints whose relative margin is below ``tolerance`` somewhere, with the time
+    intervals where it is."""
+    g = constraint_margins(limits, constraints, q, v, a, tau)
+    t = np.asarray(t, dtype=float)
+    out = []
+    for i, (k, kind, side) in enumerate(constraints):
+        near = g[:, i] < tolerance
+        if not near.any():
+            continue
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], near.astype(int), [0]])))
+        intervals = tuple((float(t[b]), float(t[e - 1])) for b, e in zip(edges[::2],
+                                                                          edges[1::2]))
+        label = ('lower' if side < 0 else 'upper') if kind == 'position' else \
+            ('-' if side < 0 else '+')
+        out.append(ActiveConstraint(limits.joint_names[k], kind, label, intervals))
+    return out
+
+
+def limits_of(model, acceleration: Optional[np.ndarray] = None) -> JointLimits:
+    """The URDF limits of a :class:`~riemannian_planner.model.RobotModel` (as narrowed by its
+    parameters), with no acceleration limits unless given."""
+    n = model.n
+    acc = np.full(n, np.inf) if acceleration is None else np.asarray(acceleration, float)
+    return JointLimits(tuple(model.joint_names), np.array(model.lower, float),
+                       np.array(model.upper, float), np.array(model.velocity_limit, float),
+                       acc, np.array(model.effort_limit, float))
+
+
+def load_joint_limits(model, path: str = '', text: Optional[str] = None) -> JointLimits:
+    """The limits in force for a model: its URDF limits (as its parameters narrowed them),
+    narrowed by a MoveIt ``joint_limits.yaml`` file (``path``) or its text. Joints of the
+    URDF that are not planned may appear in the file. Raises ModelError naming the problem."""
+    base = limits_of(model)
+    if not path and text is None:
+        return base
+    import yaml  # PyYAML (rclpy's dependency)
+    if text is None:
+        try:
+            with open(path, encoding='utf-8') as f:
+                text = f.read()
+        except OSError as exc:
+            raise ModelError(f'joint limits: cannot read {path!r}: {exc}') from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ModelError(f'joint limits: {path or "the text"} is not YAML: {exc}') from exc
+    others = [name for name in getattr(model, 'joint_specs', {}) if name not in
+              model.joint_names]
+    return read_joint_limits_yaml(data or {}, base, others)

@@ -1,0 +1,384 @@
+r"""The constrained search: the optimum with every joint limit held, by barrier continuation.
+
+The formulation is that of :mod:`riemannian_planner.limits`: the interior barrier problem
+:math:`\min \int K(u, u) + \mu\sum_i\beta_\delta(g_i)\,dt`, followed for a decreasing barrier
+weight :math:`\mu` until its duality-gap bound :math:`\mu T m` is below ``GAP`` of the cost. Each
+barrier problem is solved by the direct transcription (:class:`~riemannian_planner.direct.
+DirectNewton` on :func:`~riemannian_planner.direct.barrier_point_functions`), warm-started from
+the previous one; the barrier is evaluated at the transcription's quadrature points, and a limit
+exceeded between them (checked at 1 ms spacing and at the output samples) is narrowed by that
+excess and the last problem solved again, until no sample exceeds any limit.
+
+Why the direct transcription carries the constrained solve: on an arc where a limit is active,
+the barrier problem's Hamiltonian flow has a boundary layer of width :math:`O(\mu)`, which shooting
+resolves only with segments that short; the direct method's Newton steps on the barrier are the
+interior-point method's. Where no limit is active at the optimum (every margin well away from
+zero), the barrier does nothing there, and the answer is the PMP solution by multiple shooting
+from it, as without limits (:meth:`ConstrainedSearch.pmp_polish`).
+
+Global search: the exploration's initial paths (:meth:`~riemannian_planner.search.strategies.
+_Context.initial_paths`) are solved on the coarse transcription at the first barrier weight, so
+an infeasible unconstrained basin is never preferred; the distinct optima, lowest barrier
+objective first, are followed to the end, and candidates are compared by their effort with
+every limit held.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Optional
+
+import numpy as np
+
+from ..direct import DirectSolution, cubic_interpolation
+from ..exceptions import Cancelled, LimitsInfeasible, SolverFailed, TimedOut
+from ..limits import (JointLimits, Violation, active_constraints, constraint_margins,
+                      violations)
+from ..result import PlanResult, Trajectory
+from ..sampling import output_times
+
+__all__ = ['ConstrainedSearch', 'ConstrainedCandidate']
+
+
+@dataclasses.dataclass
+class ConstrainedCandidate:
+    """One followed optimum: its direct solution, effort, what stopped it, its violations at the
+    check samples (empty when every limit holds) and the barrier weight it ended at."""
+
+    strategy: str
+    solution: DirectSolution
+    cost: float
+    violations: list
+    mu: float
+    gap: float
+    shrink: float
+    converged: bool
+
+    @property
+    def feasible(self) -> bool:
+        return self.converged and not self.violations
+
+
+class ConstrainedSearch:
+    """The barrier continuation of one request (shares the request's :class:`_Context`)."""
+
+    #: first barrier weight, in units of the interpolation's effort per constraint and second
+    MU_START = 1e-2
+    #: the weight's factor from one barrier problem to the next
+    DECREASE = 0.1
+    #: the relaxed barrier's quadratic continuation starts at this margin, and shrinks as
+    #: DECREASE**2 per stage (an infeasible start is pulled inside ever more steeply)
+    DELTA_START = 0.25
+    DELTA_MIN = 1e-14
+    #: the continuation ends once the duality-gap bound mu T m is below this share of the cost
+    GAP = 1e-6
+    MAX_STAGES = 12
+    #: a constraint whose relative margin is below this somewhere is reported active
+    ACTIVE = 1e-3
+    #: a limit exceeded between the barrier's points is narrowed by this many times its excess
+    NARROWING = 1.5
+    #: narrowing starts once the barrier's own points are inside (to within NEAR delta) and
+    #: the excess between them is below SMALL_EXCESS: early, where the barrier weight is still
+    #: large enough for the solve to move the path inside in a few steps
+    NEAR = 2.0
+    SMALL_EXCESS = 1e-2
+    #: excess tolerated at the check samples (relative to the limit)
+    TOLERANCE = 1e-9
+    #: the check samples' spacing [s]: between two of them a margin's curvature (at most
+    #: about 50 /s^2 on the UR5's active arcs, measured) bends it by h^2/8 * 50 = 4e-7 ...
+    CHECK_SPACING = 2.5e-4
+    #: ... which this narrowing of every limit everywhere covers: the plan holds every
+    #: limit at every instant, not only at the check samples (its cost: about 1e-6 relative)
+    SAFETY = 1e-6
+    #: distinct exploration optima followed to the end
+    REFINEMENTS = 3
+
+    def __init__(self, ctx, limits: JointLimits, sample_times: np.ndarray):
+        self.ctx, self.prob, self.limits = ctx, ctx.prob, limits
+        self.T, self.n = ctx.T, ctx.n
+        self.constraints = self.prob.constraints
+        self.m = max(1, len(self.constraints))
+        self.scale = max(ctx.interpolation_cost(), 1e-9)
+        self.mu0 = self.MU_START * self.scale / (self.T * self.m)
+        t = np.arange(0.0, self.T, self.CHECK_SPACING)
+        self.check_times = np.unique(np.concatenate([t, [self.T], sample_times]))
+
+    # --- checks -----------------------------------------------------------------------------
+
+    def motion(self, d: DirectSolution, t: np.ndarray):
+        """q, v, a and the effort limits' torque at the times t."""
+        q, v, a, _ = d.motion(t)
+        tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
+        return q, v, a, tau
+
+    def violations(self, d: DirectSolution) -> list:
+        q, v, a, tau = self.motion(d, self.check_times)
+        return violations(self.limits, self.constraints, self.check_times, q, v, a, tau,
+                          self.TOLERANCE)
+
+    def min_margin(self, d: DirectSolution) -> float:
+        q, v, a, tau = self.motion(d, self.check_times)
+        g = constraint_margins(self.limits, self.constraints, q, v, a, tau)
+        return float(g.min()) if g.size else math.inf
+
+    def active(self, t, q, v, a, tau) -> list:
+        return active_constraints(self.limits, self.constraints, t, q, v, a, tau, self.ACTIVE)
+
+    # --- the continuation -------------------------------------------------------------------
+
+    def explore(self):
+        """Coarse barrier solves of every initial path at the first weight: distinct optima,
+        lowest barrier objective first, as (name, control points, objective)."""
+        ctx = self.ctx
+        paths = ctx.initial_paths()
+        solver = self.prob.barrier_direct(ctx.coarse_points)
+        barrier = (self.mu0, self.DELTA_START, 0.0)
+        found = solver.solve_many(ctx.start, ctx.goal, self.T, [g for _, g in paths], s=1.0,
+                                  should_stop=ctx.stop, known_radius=ctx.KNOWN_RADIUS,
+                                  cost_tol=ctx.DIRECT_COST_TOL, barrier=barrier)
+        distinct = []
+        for (name, _), d in zip(paths, found):
+            ctx.state.iterations += d.iterations
+            if d.status not in ('Solve_Succeeded', 'maximum iterations reached'):
+                continue
+            objective = solver.cost(d.control_points, self.T, 1.0, 0.0, barrier)
+            if all(abs(objective - o) > 1e-6 * max(1.0, abs(objective))
+                   for _, _, o in distinct):
+                distinct.append((name, d, objective))
+        distinct.sort(key=lambda item: item[2])
+        return distinct
+
+    def follow(self, name: str, path, points: int) -> Optional[ConstrainedCandidate]:
+        """From a path (q(t) as a function of the times), the barrier problems of decreasing
+        weight on the fine transcription. None when stopped before the first was solved.
+
+        A limit exceeded between the barrier's points while the points themselves are inside
+        is narrowed *at the points around the excess* by NARROWING times it (``shrink``, one
+        value per constraint and point), and the same problem solved again: the rest of the
+        arc keeps the whole limit."""
+        ctx = self.ctx
+        solver = self.prob.barrier_direct(points)
+        tt = np.linspace(0.0, self.T, 4 * points)
+        C = solver.spline(self.T).fit(tt, path(tt))
+        points_t = solver.t_unit * self.T
+        mu, delta = self.mu0, self.DELTA_START
+        m = len(self.constraints)
+        shrink = np.full((max(1, m), len(points_t)), self.SAFETY)
+        d, found = None, []
+        stopped = False
+        for stage in range(self.MAX_STAGES):
+            if ctx.stop():
+                stopped = True
+                break
+            trial = solver.solve(ctx.start, ctx.goal, self.T, guess=C, s=1.0,
+                                 should_stop=ctx.stop, cost_tol=1e-12,
+                                 barrier=(mu, delta, shrink))
+            ctx.state.iterations += trial.iterations
+            if trial.status == 'User_Requested_Stop' and d is not None:
+                stopped = True
+                break
+            d, C = trial, trial.control_points
+            found = self.violations(d)
+            ctx.report(f'{name}+barrier', stage, trial.iterations, mu)
+            small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
+            if not found and small_gap:
+                break
+            if found:
+                q, v, a, tau = self.motion(d, points_t)
+                at_points = constraint_margins(self.limits, self.constraints, q, v, a, tau,
+                                               shrink[:m])
+                if at_points.size and at_points.min() >= -self.NEAR * max(delta, 1e-6) \
+                        and found[0].excess < self.SMALL_EXCESS:
+                    shrink[:m] += self.local_narrowing(d, points_t)
+                    continue  # the same weight again, with the narrowed limits
+            if not small_gap:
+                mu *= self.DECREASE
+            delta = max(delta * self.DECREASE ** 2, self.DELTA_MIN)
+        if d is None:
+            return None
+        converged = not stopped and d.status in ('Solve_Succeeded', 'no descent direction')
+        return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), found, mu,
+                                    mu * self.T * self.m, float(shrink.max()), converged)
+
+    def local_narrowing(self, d: DirectSolution, points_t: np.ndarray) -> np.ndarray:
+        """(constraints, points): NARROWING times the excess of each constraint at the check
+        samples, at the barrier points around each sample that exceeds it (within one point
+        spacing)."""
+        q, v, a, tau = self.motion(d, self.check_times)
+        g = constraint_margins(self.limits, self.constraints, q, v, a, tau)
+        out = np.zeros((g.shape[1], len(points_t)))
+        order = np.argsort(points_t, kind='stable')
+        sorted_t = points_t[order]
+        reach = float(np.max(np.diff(np.unique(sorted_t)))) if len(sorted_t) > 1 else self.T
+        for i in range(g.shape[1]):
+            over = np.flatnonzero(g[:, i] < -self.TOLERANCE)
+            for k in over:
+                t, excess = self.check_times[k], -g[k, i] + self.TOLERANCE
+                lo = np.searchsorted(sorted_t, t - reach, side='left')
+                hi = np.searchsorted(sorted_t, t + reach, side='right')
+                near = order[lo:hi]
+                out[i, near] = np.maximum(out[i, near], self.NARROWING * excess)
+        return out
+
+    def candidates(self, search: str) -> list:
+        """Global: the explored optima followed, cheapest first; local: the cubic's."""
+        ctx = self.ctx
+        points = ctx.fine_points
+        if search == 'local':
+            def cubic(t):
+                return cubic_interpolation(ctx.start, ctx.goal, self.T, t)[0]
+            c = self.follow('cubic', cubic, points)
+            return [c] if c is not None else []
+        out = []
+        for name, d, _ in self.explore()[:self.REFINEMENTS]:
+            if ctx.stop():
+                break
+            c = self.follow(f'direct[{name}]', d.positions, points)
+            if c is not None:
+                out.append(c)
+                if c.feasible:
+                    ctx.state.best = min(ctx.state.best, c.cost)
+        return out
+
+    # --- the answer -------------------------------------------------------------------------
+
+    #: the PMP solution replaces the direct one where every margin of the direct optimum is
+    #: at least this (no limit active: the barrier did nothing there)
+    INACTIVE = 1e-2
+
+    def pmp_polish(self, best: ConstrainedCandidate):
+        """The PMP solution by multiple shooting from a constrained optimum with no active
+        limit (:meth:`_Context.refine` from its path), when it converges inside every limit at
+        no higher cost: the paper's optimal spline, certified by its conjugate-point test.
+        None otherwise."""
+        ctx = self.ctx
+        if ctx.stop() or self.min_margin(best.solution) < self.INACTIVE:
+            return None
+        cand, _ = ctx.refine(best.solution.positions, f'{best.strategy}+newton', 0.0)
+        if cand is None or not cand.solution.converged or ctx.stop():
+            return None
+        # As many samples as the check times, evenly spaced: 1 ms apart or closer.
+        traj = ctx.sample(cand.solution, len(self.check_times))
+        found = violations(self.limits, self.constraints, traj.t, traj.q, traj.v, traj.a,
+                           traj.tau, self.TOLERANCE)
+        if found or cand.cost > best.cost * (1 + 1e-6):
+            return None
+        return cand
+
+    def interpolation_holds(self, t, q, v, a) -> bool:
+        """Whether a motion's samples (the controller's interpolation) hold every limit."""
+        tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
+        return not violations(self.limits, self.constraints, t, q, v, a, tau, self.TOLERANCE)
+
+    def output_times(self, motion, samples: int, breaks=()):
+        """Output times whose quintic interpolation follows the plan within the settings'
+        tolerance and holds every limit (:func:`riemannian_planner.sampling.output_times`)."""
+        return output_times(motion, self.T, samples,
+                            self.ctx.planner.settings.interpolation_tolerance,
+                            check=self.interpolation_holds, breaks=breaks)
+
+    def trajectory(self, d: DirectSolution, samples) -> Trajectory:
+        """The dense samples of a direct solution: its B-spline's motion, the inverse-dynamics
+        torque, the control and the costates of the motion (p_v = 2 K u; with an active
+        limit these are the direct optimum's estimates, not a PMP solution's), and the
+        cumulative effort."""
+        sysm = self.prob.system
+        t = np.linspace(0.0, self.T, samples) if np.isscalar(samples) else \
+            np.asarray(samples, dtype=float)
+        samples = len(t)
+        q, v, a, j = d.motion(t)
+        L, u, tau = self.prob.mapped(sysm.motion_cost, samples)(q.T, v.T, a.T, 1.0)
+        p_q, p_v = self.prob.mapped(sysm.costate, samples)(q.T, v.T, a.T, j.T, 1.0)
+        cum = self._cumulative_effort(d, t)
+        return Trajectory(t=t, q=q, v=v, a=a, tau=tau.T, u=u.T, p_q=p_q.T, p_v=p_v.T,
+                          cost=cum)
+
+    def _cumulative_effort(self, d: DirectSolution, t: np.ndarray) -> np.ndarray:
+        """int_0^t K(u, u) at the times t (Gauss-Legendre, 8 points on every interval of t)."""
+        x, w = np.polynomial.legendre.leggauss(8)
+        a_, b_ = t[:-1], t[1:]
+        tq = (0.5 * (b_ - a_)[:, None] * x[None] + 0.5 * (a_ + b_)[:, None]).ravel()
+        wq = (0.5 * (b_ - a_)[:, None] * w[None]).ravel()
+        q, v, a, _ = d.motion(tq)
+        L = self.prob.mapped(self.prob.system.motion_cost, len(tq))(q.T, v.T, a.T, 1.0)[0]
+        per = (L.ravel() * wq).reshape(len(a_), 8).sum(axis=1)
+        return np.concatenate([[0.0], np.cumsum(per)])
+
+    def plan(self, search: str, samples: int, t0: float, limit: float) -> PlanResult:
+        """The constrained optimum of the request, as a :class:`PlanResult`.
+
+        Raises:
+            LimitsInfeasible: every optimum followed still exceeds a limit (the binding one
+                named); Cancelled; TimedOut.
+        """
+        ctx, state = self.ctx, self.ctx.state
+        cands = self.candidates(search)
+        if state.cancelled:
+            raise Cancelled('planning was cancelled')
+        feasible = [c for c in cands if c.feasible]
+        if not feasible:
+            if state.timed_out:
+                raise TimedOut(limit, iterations=state.iterations)
+            binding = self.binding(cands)
+            if binding is None:
+                raise SolverFailed('the barrier continuation did not converge',
+                                   iterations=state.iterations)
+            raise LimitsInfeasible(binding.joint, binding.kind, binding.excess, self.T,
+                                   iterations=state.iterations)
+        best = min(feasible, key=lambda c: c.cost)
+        polished = self.pmp_polish(best)
+        model = ctx.model
+        if polished is not None:
+            times, error, ok = self.output_times(
+                lambda t: ctx.motion_at(polished.solution, t), samples)
+            traj = ctx.sample(polished.solution, times)
+            cost, strategy = polished.cost, polished.strategy
+            certified, residual = polished.certified, polished.solution.residual
+            iterations, gap = polished.solution.iterations, 0.0
+            message = f'converged ({strategy}; no limit active)'
+        else:
+            # The B-spline's knots are output points: between them the plan is one quintic,
+            # which the controller's quintic interpolation reproduces exactly.
+            times, error, ok = self.output_times(lambda t: best.solution.motion(t)[:3],
+                                                 samples,
+                                                 np.unique(best.solution.spline.knots))
+            traj = self.trajectory(best.solution, times)
+            cost, strategy = best.cost, best.strategy
+            residual = None  # the boundary error below: the transcription's equality residual
+            certified = best.gap <= self.GAP * max(abs(best.cost), 1e-12)
+            iterations, gap = best.solution.iterations, best.gap
+            message = (f'constrained optimum ({strategy}; barrier gap {gap:.2g}, every limit '
+                       'held at 1 ms spacing)')
+        q, v, a, tau = (self.motion(best.solution, self.check_times) if polished is None
+                        else (traj.q, traj.v, traj.a, traj.tau))
+        t_active = self.check_times if polished is None else traj.t
+        active = [c.to_dict() for c in self.active(t_active, q, v, a, tau)]
+        n = model.n
+        boundary_error = float(max(np.abs(traj.q[0] - ctx.start[:n]).max(),
+                                   np.abs(traj.v[0] - ctx.start[n:]).max(),
+                                   np.abs(traj.q[-1] - ctx.goal[:n]).max(),
+                                   np.abs(traj.v[-1] - ctx.goal[n:]).max()))
+        if residual is None:
+            residual = boundary_error
+        message += f'; {len(traj.t)} points, interpolated within {error:.2g}' + (
+            '' if ok else ' (NOT within the interpolation tolerance or the limits: at the '
+            'largest sample count)')
+        return PlanResult(
+            converged=True, cost=float(cost), message=message,
+            solve_time=time.monotonic() - t0, iterations=int(iterations),
+            total_iterations=state.iterations, search=search, strategy=strategy,
+            certified=bool(certified), residual=residual, joint_names=model.joint_names,
+            duration=self.T, cost_kind=self.prob.system.cost,
+            interpolation_cost=ctx.interpolation_cost(),
+            direct_cost=float(best.cost), boundary_error=boundary_error, within_limits=True,
+            candidates=[dict(strategy=c.strategy, converged=c.converged, cost=c.cost,
+                             certified=False, within_limits=not c.violations,
+                             residual=float('nan')) for c in cands],
+            trajectory=traj, limits_enforced=True, active_constraints=active,
+            barrier_gap=float(gap), limits=self.limits.to_dict())
+
+    def binding(self, candidates: list) -> Optional[Violation]:
+        """The limit that keeps the least-violating candidate infeasible."""
+        worst = [c.violations[0] for c in candidates if c.violations]
+        return min(worst, key=lambda v: v.excess) if worst else None

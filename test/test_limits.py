@@ -1,0 +1,226 @@
+"""Joint limits held at the requested duration: the constrained optimum, checked by independent
+dynamics (pinocchio's RNEA at 1 ms spacing), an independent solver with the limits as hard
+constraints (IPOPT), and admissible perturbations (no first-order descent)."""
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import scipy.integrate
+
+from riemannian_planner.direct import BSpline
+from riemannian_planner.exceptions import LimitsInfeasible, ModelError, UnknownJoint
+from riemannian_planner.limits import (constraint_margins, limits_of, read_joint_limits_yaml,
+                                       relaxed_log_barrier)
+from riemannian_planner.model import RobotModel
+from riemannian_planner.reference.ipopt import DirectSolver
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
+
+from conftest import PAPER_UR5, UR5_ARM, UR5_WRIST_LOCK, example_robot_data_ur5
+
+T_PAPER = 2.0
+
+
+def _simpson(y, t):
+    """Simpson's rule on the (not evenly spaced: the B-spline's knots are points) samples."""
+    return float(scipy.integrate.simpson(y, x=t))
+
+
+def _torque(model, q, v, a, friction=True):
+    """Inverse dynamics by pinocchio's RNEA on the reduced model (+ joint viscous friction)."""
+    data = model.model.createData()
+    model.model.gravity.linear = model.gravity
+    tau = np.array([model.from_pinocchio_velocity(pin.rnea(
+        model.model, data, model.to_pinocchio(q[k]), model.to_pinocchio_velocity(v[k]),
+        model.to_pinocchio_velocity(a[k]))) for k in range(len(q))])
+    return tau + v * model.damping if friction else tau
+
+
+@pytest.fixture(scope='module')
+def ur5_erd():
+    """example-robot-data's UR5, joints 1-3 (the issue's robot; its damping is zero)."""
+    return RobotModel(example_robot_data_ur5(), joints=UR5_ARM, locked=UR5_WRIST_LOCK)
+
+
+@pytest.fixture(scope='module')
+def limited_planner(ur5_erd):
+    # Compiled: the barrier problems' per-point Hessians run an order of magnitude faster.
+    return Planner(ur5_erd, PlannerSettings(compile='sync', joint_friction=False))
+
+
+@pytest.fixture(scope='module')
+def paper_limited(limited_planner):
+    q0, qT = PAPER_UR5
+    samples = int(T_PAPER / 1e-3) + 1  # 1 ms spacing
+    return limited_planner.plan(PlanRequest(q0, qT, T_PAPER, samples=samples))
+
+
+# --- the limits and their reading -------------------------------------------------------------
+
+def test_joint_limits_yaml_narrows_and_refuses_by_name(ur5_erd):
+    base = limits_of(ur5_erd)
+    data = {'joint_limits': {
+        'elbow_joint': {'has_velocity_limits': True, 'max_velocity': 2.0,
+                        'has_acceleration_limits': True, 'max_acceleration': 5.0,
+                        'has_effort_limits': True, 'max_effort': 100.0},
+        'wrist_1_joint': {'has_velocity_limits': True, 'max_velocity': 1.0}}}
+    lim = read_joint_limits_yaml(data, base, other_joints=['wrist_1_joint'])
+    k = ur5_erd.joint_names.index('elbow_joint')
+    assert lim.velocity[k] == 2.0 and lim.acceleration[k] == 5.0 and lim.effort[k] == 100.0
+    assert np.isinf(lim.acceleration[0]) and lim.velocity[0] == base.velocity[0]
+    wider = {'joint_limits': {'elbow_joint': {'has_velocity_limits': True,
+                                              'max_velocity': 10.0}}}
+    with pytest.raises(ModelError, match="max_velocity of 'elbow_joint'.*wider"):
+        read_joint_limits_yaml(wider, base)
+    with pytest.raises(UnknownJoint, match='no_such_joint'):
+        read_joint_limits_yaml({'joint_limits': {'no_such_joint': {}}}, base)
+    for bad in (-1.0, float('nan'), 'fast'):
+        with pytest.raises(ModelError, match="elbow_joint"):
+            read_joint_limits_yaml({'joint_limits': {'elbow_joint': {
+                'has_effort_limits': True, 'max_effort': bad}}}, base)
+    with pytest.raises(ModelError, match='wider'):
+        read_joint_limits_yaml({'joint_limits': {'elbow_joint': {
+            'has_position_limits': True, 'min_position': -4.0, 'max_position': 1.0}}}, base)
+
+
+def test_relaxed_barrier_is_twice_continuously_differentiable():
+    import casadi as ca
+    g, delta = ca.SX.sym('g'), 0.1
+    b = relaxed_log_barrier(g, delta)
+    f = ca.Function('b', [g], [b, ca.gradient(b, g), ca.hessian(b, g)[0]])
+    below = [float(x) for x in f(delta - 1e-9)]
+    above = [float(x) for x in f(delta + 1e-9)]
+    np.testing.assert_allclose(below, above, rtol=1e-6)
+    np.testing.assert_allclose(above, [-math.log(delta), -1 / delta, 1 / delta ** 2], rtol=1e-6)
+    # Finite outside (an infeasible path has a cost); numpy and CasADi agree.
+    xs = np.array([-1.0, 0.0, 0.05, 0.5, 2.0])
+    np.testing.assert_allclose(relaxed_log_barrier(xs, delta),
+                               [float(f(x)[0]) for x in xs], rtol=1e-12)
+    assert np.all(np.isfinite(relaxed_log_barrier(xs, delta)))
+
+
+# --- the constrained optimum ------------------------------------------------------------------
+
+def test_every_sample_holds_every_limit_by_independent_dynamics(paper_limited, ur5_erd):
+    r, m = paper_limited, ur5_erd
+    tr = r.trajectory
+    assert r.converged and r.limits_enforced and r.certified
+    assert np.max(np.diff(tr.t)) <= 1e-3 + 1e-12
+    q0, qT = PAPER_UR5
+    np.testing.assert_allclose(tr.q[[0, -1]], [q0, qT], atol=1e-9)
+    np.testing.assert_allclose(tr.v[[0, -1]], 0.0, atol=1e-9)
+    tau = _torque(m, tr.q, tr.v, tr.a, friction=False)
+    np.testing.assert_allclose(tau, tr.tau, atol=1e-8 * 150)
+    tol = 1e-9
+    assert np.all(tr.q >= m.lower - tol * (m.upper - m.lower))
+    assert np.all(tr.q <= m.upper + tol * (m.upper - m.lower))
+    assert np.all(np.abs(tr.v) <= m.velocity_limit * (1 + tol))
+    assert np.all(np.abs(tau) <= m.effort_limit * (1 + tol))
+    # The unconstrained optimum broke the velocity limit 4.4 times: this one rides on it.
+    assert np.max(np.abs(tr.v) / m.velocity_limit) > 0.999
+    # The reported cost, recomputed.
+    effort = _simpson(np.sum(tau ** 2, axis=1), tr.t)
+    assert abs(effort - r.cost) <= 1e-6 * r.cost
+    assert abs(tr.cost[-1] - r.cost) <= 1e-6 * r.cost
+
+
+def test_active_constraints_are_reported_with_their_intervals(paper_limited, ur5_erd):
+    r = paper_limited
+    assert r.active_constraints, 'the unconstrained optimum exceeds the velocity limit'
+    tr = r.trajectory
+    for a in r.active_constraints:
+        assert a['joint'] in ur5_erd.joint_names and a['kind'] in (
+            'position', 'velocity', 'acceleration', 'effort')
+        k = ur5_erd.joint_names.index(a['joint'])
+        for t0, t1 in a['intervals']:
+            assert 0.0 <= t0 <= t1 <= T_PAPER
+            inside = (tr.t >= t0) & (tr.t <= t1)
+            if a['kind'] == 'velocity':
+                assert np.all(np.abs(tr.v[inside, k]) >= ur5_erd.velocity_limit[k] * (1 - 2e-3))
+
+
+def test_cost_agrees_with_an_independent_solver_with_hard_limits(paper_limited, limited_planner,
+                                                                 ur5_erd):
+    """IPOPT on another transcription (50 control points, the limits as hard constraints at
+    500 times), started from the answer: within 0.5 %, and not lower by more than that."""
+    r = paper_limited
+    system = limited_planner.problem('torque').system
+    K = 50
+    ref = DirectSolver(system, control_points=K, limits=limits_of(ur5_erd),
+                       constraint_points=10 * K, tol=1e-10)
+    q0, qT = PAPER_UR5
+    start, goal = np.concatenate([q0, np.zeros(3)]), np.concatenate([qT, np.zeros(3)])
+    guess = BSpline(K, T_PAPER).fit(r.trajectory.t, r.trajectory.q)
+    d = ref.solve(start, goal, T_PAPER, guess=guess, limits=False)
+    assert d.success, d.status
+    assert abs(d.cost - r.cost) <= 5e-3 * d.cost
+    assert r.cost <= d.cost * (1 + 5e-3)
+
+
+def test_no_admissible_smooth_perturbation_lowers_the_cost(paper_limited, ur5_erd):
+    """Perturbations q + eps b(t) e_j with b vanishing with its slope at both ends; those that
+    keep every 1 ms sample inside every limit lower the cost by less than 1e-5 relative."""
+    r, m = paper_limited, ur5_erd
+    tr = r.trajectory
+    t, T = tr.t, T_PAPER
+
+    def effort(q, v, a):
+        tau = _torque(m, q, v, a, friction=False)
+        inside = (np.all(np.abs(v) <= m.velocity_limit * (1 + 1e-9))
+                  and np.all(np.abs(tau) <= m.effort_limit * (1 + 1e-9))
+                  and np.all(q >= m.lower) and np.all(q <= m.upper))
+        return _simpson(np.sum(tau ** 2, axis=1), t), inside
+
+    J0, inside0 = effort(tr.q, tr.v, tr.a)
+    assert inside0
+    w = np.pi / T
+    admissible = 0
+    for k in (1, 2, 3, 5):
+        # b = sin(k w t)^2 sin(w t)^2: zero with its slope at t = 0 and T.
+        s1, c1 = np.sin(k * w * t), np.cos(k * w * t)
+        s2, c2 = np.sin(w * t), np.cos(w * t)
+        b = s1 ** 2 * s2 ** 2
+        db = 2 * k * w * s1 * c1 * s2 ** 2 + 2 * w * s1 ** 2 * s2 * c2
+        d2b = (2 * (k * w) ** 2 * (c1 ** 2 - s1 ** 2) * s2 ** 2
+               + 8 * k * w ** 2 * s1 * c1 * s2 * c2
+               + 2 * w ** 2 * s1 ** 2 * (c2 ** 2 - s2 ** 2))
+        for j in range(m.n):
+            for eps in (1e-3, -1e-3, 1e-4, -1e-4):
+                dq = np.zeros_like(tr.q)
+                dq[:, j] = 1.0
+                J, inside = effort(tr.q + eps * b[:, None] * dq, tr.v + eps * db[:, None] * dq,
+                                   tr.a + eps * d2b[:, None] * dq)
+                if inside:
+                    admissible += 1
+                    assert J >= J0 * (1 - 1e-5), (k, j, eps, (J - J0) / J0)
+    assert admissible > 0
+
+
+def test_infeasible_duration_names_the_binding_limit(limited_planner):
+    q0, qT = PAPER_UR5
+    with pytest.raises(LimitsInfeasible) as info:
+        limited_planner.plan(PlanRequest(q0, qT, 0.3))
+    e = info.value
+    assert e.kind in ('velocity', 'effort') and e.joint in UR5_ARM and e.excess > 0
+    assert e.joint in str(e) and e.kind in str(e)
+
+
+def test_opting_out_gives_the_unconstrained_optimum(limited_planner, ur5_erd):
+    q0, qT = PAPER_UR5
+    r = limited_planner.plan(PlanRequest(q0, qT, T_PAPER, enforce_limits=False))
+    assert not r.limits_enforced and r.certified
+    assert np.max(np.abs(r.trajectory.v) / ur5_erd.velocity_limit) > 2.0
+
+
+def test_inactive_limits_give_the_pmp_solution(ur5_erd):
+    """Without gravity a short, slow motion rides on no limit: the answer is the PMP solution
+    by multiple shooting, as without limits. (Under gravity even short motions are cheapest
+    swinging the arm, on its velocity limits.)"""
+    planner = Planner(ur5_erd, PlannerSettings(gravity=False, joint_friction=False))
+    q0 = np.array(PAPER_UR5[0])
+    qT = q0 + np.array([0.2, -0.1, 0.1])
+    r = planner.plan(PlanRequest(q0, qT, 1.5))
+    assert r.limits_enforced and not r.active_constraints
+    assert r.residual < 1e-9 and r.certified and 'newton' in r.strategy
+    unconstrained = planner.plan(PlanRequest(q0, qT, 1.5, enforce_limits=False))
+    assert abs(r.cost - unconstrained.cost) <= 1e-6 * unconstrained.cost
