@@ -145,10 +145,11 @@ class LimitsInfeasible(SolverFailed):
     """
 
     def __init__(self, joint: str, kind: str, excess: float, duration: float,
-                 shortest_feasible=None, iterations: int = 0):
+                 shortest_feasible=None, iterations: int = 0, searched: bool = False):
         self.joint, self.kind, self.excess = joint, kind, excess
         self.duration = duration
         self.shortest_feasible = shortest_feasible
+        self.searched = searched or shortest_feasible is not None
         super().__init__('', iterations=iterations)
         self.args = (self.describe(),)
 
@@ -158,11 +159,11 @@ class LimitsInfeasible(SolverFailed):
                 f'it by {self.excess:.3g} of the limit)')
         if self.shortest_feasible is not None:
             text += f'; the shortest duration found feasible is {self.shortest_feasible:.4g} s'
-        else:
+        elif self.searched:
             text += '; no feasible duration was found in the time limit'
         return text
 
     def with_shortest(self, duration) -> 'LimitsInfeasible':
         """The same error with the shortest feasible duration found."""
         return LimitsInfeasible(self.joint, self.kind, self.excess, self.duration, duration,
-                                self.iterations)
+                                self.iterations, searched=True)

@@ -65,8 +65,12 @@ class Outputs:
     table: List[tuple] = dataclasses.field(default_factory=list)
 
 
-def _solve(label, model, q0, qT, T, samples, cost='torque', search='local', **effects):
-    settings = PlannerSettings(cost=cost, search=search, samples=samples, **effects)
+def _solve(label, model, q0, qT, T, samples, cost='torque', search='local',
+           enforce_limits=False, **effects):
+    """The paper's figures solve the paper's problem: no limits but the position limits'
+    penalty (``enforce_limits=False``), unless asked."""
+    settings = PlannerSettings(cost=cost, search=search, samples=samples,
+                               enforce_limits=enforce_limits, **effects)
     r = Planner(model, settings).plan(PlanRequest(q0=q0, qT=qT, duration=T))
     return Run(label, model, r)
 
@@ -297,6 +301,57 @@ def _ur5(out_dir, outputs, samples):
             'all-effects functional.')
 
 
+def _ur5_limits(out_dir, outputs, samples):
+    """The paper's UR5 scenario (T = 2 s, torque cost, gravity, no friction) with and without
+    the URDF limits: velocities and torques against their limits, both paths in configuration
+    space."""
+    q0, qT = np.array([0.1, 0.1, np.pi / 2]), np.array([np.pi / 2, -1.0, 1.0])
+    m = RobotModel(bundled_urdf('ur5'), joints=UR5_ARM, locked=UR5_LOCK, friction=0.0)
+    free = _solve('without limits', m, q0, qT, 2.0, samples, search='global')
+    held = _solve('every limit held', m, q0, qT, 2.0, samples, search='global',
+                  enforce_limits=True)
+    for run in (free, held):
+        _record(outputs, 'UR5 joints 1-3, gravity, no friction', run)
+    fig = plt.figure(figsize=(16, 10))
+    grid = fig.add_gridspec(2, 3)
+    ax3 = fig.add_subplot(grid[:, 2], projection='3d')
+    colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
+    for row, run in enumerate((free, held)):
+        tr = run.result.trajectory
+        ax_v, ax_t = fig.add_subplot(grid[row, 0]), fig.add_subplot(grid[row, 1])
+        for k, name in enumerate(UR5_ARM):
+            ax_v.plot(tr.t, tr.v[:, k], color=colors[k], label=name)
+            ax_t.plot(tr.t, tr.tau[:, k], color=colors[k], label=name)
+            for sign in (-1, 1):
+                ax_v.axhline(sign * m.velocity_limit[k], color=colors[k], ls=':', lw=1)
+                ax_t.axhline(sign * m.effort_limit[k], color=colors[k], ls=':', lw=1)
+        peak = np.max(np.abs(tr.v) / m.velocity_limit)
+        ax_v.set_title(f'{run.label}: velocities (peak {peak:.2f} x limit)')
+        ax_t.set_title(f'{run.label}: torques, effort {run.result.cost:.4g}')
+        ax_v.set_ylabel('v [rad/s]')
+        ax_t.set_ylabel('tau [N m]')
+        ax_v.set_xlabel('t [s]')
+        ax_t.set_xlabel('t [s]')
+        if row == 0:
+            ax_v.legend(fontsize=8, loc='best')
+        ax3.plot(tr.q[:, 0], tr.q[:, 1], tr.q[:, 2], lw=2,
+                 color='tab:red' if row == 0 else 'tab:blue', label=run.label)
+    ax3.scatter(*q0, color='k', marker='o')
+    ax3.scatter(*qT, color='k', marker='x')
+    ax3.set_xlabel('q1 [rad]')
+    ax3.set_ylabel('q2 [rad]')
+    ax3.set_zlabel('q3 [rad]')
+    ax3.legend(fontsize=8)
+    ax3.set_title('paths in configuration space')
+    fig.tight_layout()
+    active = ', '.join(f"{a['joint']} {a['kind']}" for a in held.result.active_constraints)
+    _save(fig, out_dir, 'ur5_limits', outputs,
+          f"The paper's UR5 scenario (T = 2 s, torque cost, gravity, no friction), global "
+          f'search, without limits (effort {free.result.cost:.4g}, top) and with every URDF '
+          f'limit held (effort {held.result.cost:.4g}, bottom); dotted: the limits. Active '
+          f'limits of the constrained optimum: {active or "none"}.')
+
+
 def _cumulative_torque_cost(model, tr):
     tau = np.array([np.array(model.inverse_dynamics(q, v, a)).ravel() + model.damping * v
                     for q, v, a in zip(tr.q, tr.v, tr.a)])
@@ -357,13 +412,15 @@ def make_figures(out_dir: str, samples: int = 101, grid: int = 60,
                  which: Optional[List[str]] = None) -> Outputs:
     os.makedirs(out_dir, exist_ok=True)
     outputs = Outputs()
-    which = which or ['two_link_gravity', 'two_link_drag', 'ur5', 'plan_summary']
+    which = which or ['two_link_gravity', 'two_link_drag', 'ur5', 'ur5_limits', 'plan_summary']
     if 'two_link_gravity' in which:
         _two_link_gravity(out_dir, outputs, samples, grid)
     if 'two_link_drag' in which:
         _two_link_drag(out_dir, outputs, samples)
     if 'ur5' in which:
         _ur5(out_dir, outputs, samples)
+    if 'ur5_limits' in which:
+        _ur5_limits(out_dir, outputs, samples)
     if 'plan_summary' in which:
         m = RobotModel(bundled_urdf('ur5'), joints=UR5_ARM, locked=UR5_LOCK)
         r = Planner(m, PlannerSettings(samples=samples)).plan(
@@ -373,7 +430,7 @@ def make_figures(out_dir: str, samples: int = 101, grid: int = 60,
         outputs.captions.append('### plan_summary\n\nA per-plan summary (what '
                                 '`riemannian-plan --plot` writes): the paper\'s UR5 scenario, '
                                 f'global search, cost {r.cost:.4g}, {r.strategy}.\n')
-        outputs.table.append(('UR5 joints 1-3, global search', 'all effects', r.cost,
+        outputs.table.append(('UR5 joints 1-3, global search', 'all effects, limits held', r.cost,
                               r.interpolation_cost, r.interpolation_cost / r.cost, r.duration,
                               r.solve_time, r.strategy))
     with open(os.path.join(out_dir, 'captions.md'), 'w') as f:
@@ -399,7 +456,8 @@ def main(argv=None) -> int:
     p.add_argument('--samples', type=int, default=101, help='samples per trajectory')
     p.add_argument('--grid', type=int, default=60, help='contour grid points per axis')
     p.add_argument('--only', default=None,
-                   help='comma-separated subset: two_link_gravity,two_link_drag,ur5,plan_summary')
+                   help='comma-separated subset: two_link_gravity,two_link_drag,ur5,ur5_limits,'
+                        'plan_summary')
     args = p.parse_args(argv)
     which = args.only.split(',') if args.only else None
     out = make_figures(args.out, args.samples, args.grid, which)

@@ -41,11 +41,11 @@ def quintic_interpolation(t_knots, q, v, a, t):
 
 def output_times(motion: Callable, duration: float, samples: int, tolerance: float = 1e-3,
                  check: Optional[Callable] = None, max_samples: int = 100_000,
-                 check_spacing: float = 1e-3, breaks=()):
+                 per_interval: int = 8, breaks=()):
     """Output times, ``samples`` evenly spaced ones or more (and the ``breaks``), whose quintic
     interpolation stays within ``tolerance`` [rad or m] of the plan at a dense check grid
-    (``check_spacing`` [s] and at least 8 points per output interval), and passes
-    ``check(t, q, v, a)`` (True: within every limit) there.
+    (``per_interval`` points in every output interval), and passes ``check(t, q, v, a)`` (True:
+    within every limit) there.
 
     ``breaks``: times that are always output points: a piecewise quintic plan (the direct
     method's B-spline) given its knots is reproduced exactly by the controller's quintic
@@ -65,8 +65,9 @@ def output_times(motion: Callable, duration: float, samples: int, tolerance: flo
             keep = ~near
             keep[[0, -1]] = True
             t_knots = np.unique(np.concatenate([t_knots[keep], np.clip(breaks, 0.0, T)]))
-        dense = max(int(np.ceil(T / check_spacing)), 8 * (len(t_knots) - 1)) + 1
-        t = np.linspace(0.0, T, dense)
+        # The check grid: per_interval evenly spaced points inside every output interval.
+        frac = np.arange(per_interval + 1) / per_interval
+        t = np.unique((t_knots[:-1, None] + np.diff(t_knots)[:, None] * frac[None]).ravel())
         qk, vk, ak = motion(t_knots)
         q_ref = motion(t)[0]
         qi, vi, ai = quintic_interpolation(t_knots, qk, vk, ak, t)

@@ -213,7 +213,9 @@ def test_duration_zero_picks_the_shortest_duration_within_the_urdf_limits(node):
     assert np.abs(v).max() <= 10.0 and np.abs(tau).max() <= 100.0  # two_link.urdf limits
     shorter = call(node['client'], request(duration=r.duration * 0.88))
     node['plans'] += 1
-    assert shorter.success and shorter.limits_exceeded  # the duration is (nearly) the shortest
+    # The duration is (nearly) the shortest: 12 % shorter, no trajectory holds the limits.
+    assert not shorter.success and shorter.error_code == E.LIMITS_INFEASIBLE, shorter.message
+    assert shorter.shortest_feasible_duration > r.duration * 0.88
 
 
 def test_time_limit_answers_timed_out_and_the_node_stays_free(node, ros):

@@ -6,7 +6,7 @@ weight :math:`\mu` until its duality-gap bound :math:`\mu T m` is below ``GAP`` 
 barrier problem is solved by the direct transcription (:class:`~riemannian_planner.direct.
 DirectNewton` on :func:`~riemannian_planner.direct.barrier_point_functions`), warm-started from
 the previous one; the barrier is evaluated at the transcription's quadrature points, and a limit
-exceeded between them (checked at 1 ms spacing and at the output samples) is narrowed by that
+exceeded between them (checked every 0.25 ms and at the output samples) is narrowed by that
 excess and the last problem solved again, until no sample exceeds any limit.
 
 Why the direct transcription carries the constrained solve: on an arc where a limit is active,
@@ -54,6 +54,11 @@ class ConstrainedCandidate:
     gap: float
     shrink: float
     converged: bool
+    #: stopped early: no limit was near (every margin above INACTIVE) at this weight, so the
+    #: PMP solution from it is the answer (followed to the end only if that fails)
+    inactive: bool = False
+    name: str = ''
+    path_points: int = 0
 
     @property
     def feasible(self) -> bool:
@@ -85,12 +90,20 @@ class ConstrainedSearch:
     SMALL_EXCESS = 1e-2
     #: excess tolerated at the check samples (relative to the limit)
     TOLERANCE = 1e-9
-    #: the check samples' spacing [s]: between two of them a margin's curvature (at most
-    #: about 50 /s^2 on the UR5's active arcs, measured) bends it by h^2/8 * 50 = 4e-7 ...
+    #: the check samples' spacing [s], at most T / CHECK_PER_DURATION: between two of them a
+    #: margin's curvature (at most about 50 /s^2 on the UR5's active arcs at T = 2 s,
+    #: measured; it scales as 1 / T^2 with the speed of a motion) bends it by
+    #: h^2/8 * 50 = 4e-7 ...
     CHECK_SPACING = 2.5e-4
+    CHECK_PER_DURATION = 8000
     #: ... which this narrowing of every limit everywhere covers: the plan holds every
     #: limit at every instant, not only at the check samples (its cost: about 1e-6 relative)
     SAFETY = 1e-6
+    CHECK_POINTS = 40_000
+    #: from this stage on, an excess above SMALL_EXCESS that shrank by less than STALL from
+    #: the previous stage (whose barrier was 100 times less steep) ends the follow: infeasible
+    STALL_STAGE = 3
+    STALL = 0.8
     #: distinct exploration optima followed to the end
     REFINEMENTS = 3
 
@@ -101,7 +114,11 @@ class ConstrainedSearch:
         self.m = max(1, len(self.constraints))
         self.scale = max(ctx.interpolation_cost(), 1e-9)
         self.mu0 = self.MU_START * self.scale / (self.T * self.m)
-        t = np.arange(0.0, self.T, self.CHECK_SPACING)
+        # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
+        # with the square of a time scaling while the spacing's square grows with it.
+        self.spacing = spacing = max(min(self.CHECK_SPACING, self.T / self.CHECK_PER_DURATION),
+                                     self.T / self.CHECK_POINTS)
+        t = np.arange(0.0, self.T, spacing)
         self.check_times = np.unique(np.concatenate([t, [self.T], sample_times]))
 
     # --- checks -----------------------------------------------------------------------------
@@ -149,7 +166,8 @@ class ConstrainedSearch:
         distinct.sort(key=lambda item: item[2])
         return distinct
 
-    def follow(self, name: str, path, points: int) -> Optional[ConstrainedCandidate]:
+    def follow(self, name: str, path, points: int,
+               early: bool = True) -> Optional[ConstrainedCandidate]:
         """From a path (q(t) as a function of the times), the barrier problems of decreasing
         weight on the fine transcription. None when stopped before the first was solved.
 
@@ -167,6 +185,7 @@ class ConstrainedSearch:
         shrink = np.full((max(1, m), len(points_t)), self.SAFETY)
         d, found = None, []
         stopped = False
+        previous = None
         for stage in range(self.MAX_STAGES):
             if ctx.stop():
                 stopped = True
@@ -181,9 +200,18 @@ class ConstrainedSearch:
             d, C = trial, trial.control_points
             found = self.violations(d)
             ctx.report(f'{name}+barrier', stage, trial.iterations, mu)
+            if early and stage >= 1 and not found and self.min_margin(d) >= self.INACTIVE \
+                    and d.status in ('Solve_Succeeded', 'no descent direction'):
+                return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), [], mu,
+                                            mu * self.T * self.m, self.SAFETY, True,
+                                            inactive=True, name=name, path_points=points)
             small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
             if not found and small_gap:
                 break
+            if found and stage >= self.STALL_STAGE and found[0].excess > self.SMALL_EXCESS \
+                    and previous is not None and found[0].excess > self.STALL * previous:
+                break   # the limits stay exceeded as the barrier steepens: infeasible
+            previous = found[0].excess if found else None
             if found:
                 q, v, a, tau = self.motion(d, points_t)
                 at_points = constraint_margins(self.limits, self.constraints, q, v, a, tau,
@@ -199,7 +227,8 @@ class ConstrainedSearch:
             return None
         converged = not stopped and d.status in ('Solve_Succeeded', 'no descent direction')
         return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), found, mu,
-                                    mu * self.T * self.m, float(shrink.max()), converged)
+                                    mu * self.T * self.m, float(shrink.max()), converged,
+                                    name=name, path_points=points)
 
     def local_narrowing(self, d: DirectSolution, points_t: np.ndarray) -> np.ndarray:
         """(constraints, points): NARROWING times the excess of each constraint at the check
@@ -246,6 +275,47 @@ class ConstrainedSearch:
     #: the PMP solution replaces the direct one where every margin of the direct optimum is
     #: at least this (no limit active: the barrier did nothing there)
     INACTIVE = 1e-2
+    POLISH_TOLERANCE = 1e-4
+
+    #: a motion whose interpolation uses less than these shares of every velocity (and
+    #: acceleration) limit and of every effort limit is tried without limits first
+    SLOW_VELOCITY = 0.25
+    SLOW_EFFORT = 0.5
+
+    def slow_motion(self) -> bool:
+        """Whether the cubic interpolation stays far inside every velocity, acceleration and
+        effort limit (``SLOW_VELOCITY``, ``SLOW_EFFORT``) and the position limits."""
+        t = np.linspace(0.0, self.T, 201)
+        q, v, a, _ = cubic_interpolation(self.ctx.start, self.ctx.goal, self.T, t)
+        tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
+        lim = self.limits
+        with np.errstate(divide='ignore', invalid='ignore'):
+            ratios = [np.max(np.abs(v) / lim.velocity), np.max(np.abs(a) / lim.acceleration)]
+            effort = np.max(np.abs(tau) / lim.effort) if self.prob.system.cost != 'euclidean' \
+                else 0.0
+        g = constraint_margins(self.limits, [c for c in self.constraints
+                                             if c[1] == 'position'], q, v, a, tau)
+        return bool(max(ratios) < self.SLOW_VELOCITY and effort < self.SLOW_EFFORT
+                    and (g.size == 0 or g.min() > self.INACTIVE))
+
+    def accept_unconstrained(self, result: PlanResult, sol) -> Optional[PlanResult]:
+        """The unconstrained search's result, marked as holding every limit, when its PMP
+        solution holds every limit with room (margins above INACTIVE at the check spacing and
+        at its output points); else None."""
+        if result.trajectory is None or not result.certified:
+            return None
+        count = max(len(self.check_times), 2)
+        dense = self.ctx.sample(sol, count)
+        for tr in (dense, result.trajectory):
+            g = constraint_margins(self.limits, self.constraints, tr.q, tr.v, tr.a, tr.tau)
+            if g.size and g.min() < self.INACTIVE:
+                return None
+        result.limits_enforced = True
+        result.active_constraints = []
+        result.barrier_gap = 0.0
+        result.limits = self.limits.to_dict()
+        result.message += '; every limit held, none active'
+        return result
 
     def pmp_polish(self, best: ConstrainedCandidate):
         """The PMP solution by multiple shooting from a constrained optimum with no active
@@ -262,7 +332,9 @@ class ConstrainedSearch:
         traj = ctx.sample(cand.solution, len(self.check_times))
         found = violations(self.limits, self.constraints, traj.t, traj.q, traj.v, traj.a,
                            traj.tau, self.TOLERANCE)
-        if found or cand.cost > best.cost * (1 + 1e-6):
+        # The transcription's quadrature can put the direct optimum's cost a little below
+        # the exact PMP solution's (1e-6 relative on the two-link arm).
+        if found or cand.cost > best.cost * (1 + self.POLISH_TOLERANCE):
             return None
         return cand
 
@@ -328,6 +400,22 @@ class ConstrainedSearch:
                                    iterations=state.iterations)
         best = min(feasible, key=lambda c: c.cost)
         polished = self.pmp_polish(best)
+        while polished is None and best.inactive and not ctx.stop():
+            # The PMP solution did not hold: follow this candidate to the end after all.
+            cands.remove(best)
+            again = self.follow(best.name, best.solution.positions, best.path_points,
+                                early=False)
+            if again is not None:
+                cands.append(again)
+            feasible = [c for c in cands if c.feasible]
+            if not feasible:
+                break
+            best = min(feasible, key=lambda c: c.cost)
+            polished = self.pmp_polish(best) if best.inactive else None
+        if state.cancelled:
+            raise Cancelled('planning was cancelled')
+        if polished is None and (best.inactive or not best.feasible):
+            raise TimedOut(limit, iterations=state.iterations)
         model = ctx.model
         if polished is not None:
             times, error, ok = self.output_times(
@@ -348,8 +436,8 @@ class ConstrainedSearch:
             residual = None  # the boundary error below: the transcription's equality residual
             certified = best.gap <= self.GAP * max(abs(best.cost), 1e-12)
             iterations, gap = best.solution.iterations, best.gap
-            message = (f'constrained optimum ({strategy}; barrier gap {gap:.2g}, every limit '
-                       'held at 1 ms spacing)')
+            message = (f'constrained optimum ({strategy}; barrier gap {gap:.2g}; every limit '
+                       f'held, checked every {self.spacing * 1e3:.3g} ms)')
         q, v, a, tau = (self.motion(best.solution, self.check_times) if polished is None
                         else (traj.q, traj.v, traj.a, traj.tau))
         t_active = self.check_times if polished is None else traj.t

@@ -232,8 +232,29 @@ class Planner:
         shooting = dataclasses.replace(self.settings.shooting, segments=segments)
         ctx = _Context(self, prob, start, goal, T, shooting, state)
         if checked.enforce_limits:
-            return ConstrainedSearch(ctx, prob.limits, np.linspace(0.0, T, samples)).plan(
-                search, samples, t0, limit)
+            constrained = ConstrainedSearch(ctx, prob.limits, np.linspace(0.0, T, samples))
+            if constrained.slow_motion():
+                # Far inside every limit (a slow motion): the unconstrained search first; its
+                # optimum is the answer when it holds every limit with room (then no limit is
+                # active at it, and the barrier continuation would end where it is).
+                try:
+                    result, sol = self._plan_pmp(ctx, checked, state, t0, limit)
+                    held = constrained.accept_unconstrained(result, sol)
+                    if held is not None:
+                        return held
+                except SolverFailed:
+                    if state.cancelled:
+                        raise Cancelled('planning was cancelled') from None
+                    if state.timed_out:
+                        raise
+            return constrained.plan(search, samples, t0, limit)
+        return self._plan_pmp(ctx, checked, state, t0, limit)[0]
+
+    def _plan_pmp(self, ctx, checked, state, t0, limit):
+        """The search without limits (the paper's problem; position limits by the penalty):
+        (PlanResult, the winning BVPSolution)."""
+        start, goal, T = checked.start, checked.goal, checked.duration
+        cost, search, samples = checked.cost, checked.search, checked.samples
         candidates = []
         direct_cost = float('nan')
         if search == 'global' and cost != 'euclidean':
@@ -291,4 +312,4 @@ class Planner:
                              cost=c.cost, certified=c.certified,
                              within_limits=c.within_limits, residual=c.solution.residual)
                         for c in candidates],
-            trajectory=traj)
+            trajectory=traj), best.solution
