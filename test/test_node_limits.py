@@ -35,8 +35,8 @@ def limited_node(tmp_path_factory, ros):
                           robot_description_timeout=0.0)
     proc = NodeProcess(params, d / 'node.log', env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'})
     client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
-    params_client, _ = connected_client(ros, SetParameters,
-                                        '/riemannian_planner/set_parameters', proc)
+    params_client = ros.create_client(SetParameters, '/riemannian_planner/set_parameters')
+    assert params_client.wait_for_service(timeout_sec=30)
     yield dict(proc=proc, client=client, params=params_client, dir=d)
     proc.kill()
 

@@ -21,6 +21,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..exceptions import InvalidRequest
 from ..limits import violations
+from ..sampling import quintic_interpolation
 from ..search import wrap_angle
 from ..model import RobotModel
 from ..result import PlanResult
@@ -164,8 +165,21 @@ def check_trajectory(result: PlanResult, model: RobotModel, start: np.ndarray,
         if lo[k] < -1e-9 or hi[k] < -1e-9:
             return f'joint {name!r} leaves its position limits'
     if limits is not None and result.limits_enforced:
-        found = violations(limits, limits.constraints(effort=result.cost_kind != 'euclidean'),
-                           traj.t, traj.q, traj.v, traj.a, traj.tau, tolerance=1e-9)
+        constraints = limits.constraints(effort=result.cost_kind != 'euclidean')
+        found = violations(limits, constraints, traj.t, traj.q, traj.v, traj.a, traj.tau,
+                           tolerance=1e-9)
         if found:
             return 'the trajectory exceeds the ' + found[0].describe()
+        if len(traj.t) > 1:
+            # What the controller executes: its quintic interpolation of the points, at three
+            # times inside every interval (positions, velocities, accelerations).
+            tm = (traj.t[:-1, None] + np.diff(traj.t)[:, None] * np.array([0.25, 0.5, 0.75])
+                  ).ravel()
+            qi, vi, ai = quintic_interpolation(traj.t, traj.q, traj.v, traj.a, tm)
+            kinematic = [c for c in constraints if c[1] != 'effort']
+            found = violations(limits, kinematic, tm, qi, vi, ai, np.zeros_like(qi),
+                               tolerance=1e-9)
+            if found:
+                return ("the controller's interpolation between the points exceeds the "
+                        + found[0].describe())
     return None
