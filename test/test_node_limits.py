@@ -23,7 +23,7 @@ EFFORT_LIMIT = 150.0
 
 @pytest.fixture(scope='module')
 def ros():
-    with ros_client_node('test_limits_client', 230 + os.getpid() % 10) as node:
+    with ros_client_node('test_limits_client', 90 + os.getpid() % 50) as node:
         yield node
 
 
