@@ -1,5 +1,8 @@
 """Benchmark: riemannian_planner against crocoddyl's FDDP on the same problems, in one run.
 
+The paper's problem, without joint limits (``enforce_limits=False``); bench/limits.py measures
+the constrained plans against crocoddyl's BoxFDDP and toppra.
+
 Problems (rest to rest, gravity, torque cost int tau^T tau dt, no viscous friction since
 crocoddyl's free-dynamics model has none): the paper's two-link scenario 1, the paper's UR5
 scenario (joints 1-3, wrist locked at 0.1 rad) and a full 6-joint UR5 motion.
@@ -140,14 +143,16 @@ def main(argv=None):
             req = dict(q0=q0, qT=qT, duration=T)
             # First plan of a fresh planner: build + compile (cold cache), then solve.
             t0 = time.perf_counter()
-            planner = Planner(model, PlannerSettings(compile='sync'))
+            planner = Planner(model, PlannerSettings(compile='sync',
+                                                     enforce_limits=False))
             planner.problem('torque')
             build = time.perf_counter() - t0
             first = _plan(planner, req, 'global')
             cold = time.perf_counter() - t0
             # Next start: the compiled functions come from the cache.
             t0 = time.perf_counter()
-            planner = Planner(model, PlannerSettings(compile='sync'))
+            planner = Planner(model, PlannerSettings(compile='sync',
+                                                     enforce_limits=False))
             planner.problem('torque')
             build_cached = time.perf_counter() - t0
             # Warm solves with the final (optimised) build.
@@ -155,7 +160,8 @@ def main(argv=None):
             row = dict(problem=name, n=model.n, build=build, first_plan_cold=cold,
                        build_cached=build_cached)
             # The same global search on one thread (crocoddyl is timed on one as well).
-            single = Planner(model, PlannerSettings(compile='sync', threads=1))
+            single = Planner(model, PlannerSettings(compile='sync', threads=1,
+                                                    enforce_limits=False))
             single.problem('torque').wait_compiled(optimised=True)
             timed = interleaved([lambda: _plan(planner, req, 'local'),
                                  lambda: _plan(planner, req, 'global'),

@@ -171,6 +171,27 @@ def toppra_straight(model: RobotModel, q0, qT, T):
     return out
 
 
+def summary(row) -> str:
+    """One line of the table."""
+    c, tp = row.get('crocoddyl', {}), row.get('toppra', {})
+    cost = row['cost'] if row.get('cost') is not None else float('nan')
+    text = (f"{row['problem']:22} T={row['duration']:4.2f}  ours {row['time']:6.2f} s "
+            f"cost {cost:10.2f}")
+    if row.get('cost') is not None:
+        text += (f"  (v {row['check_velocity_excess']:+.1e}, "
+                 f"tau {row['check_effort_excess']:+.1e})")
+    else:
+        text += f"  {row.get('error', '')[:60]}"
+    if c:
+        text += (f"  | BoxFDDP {c['time']:6.2f} s cost {c['cost']:10.2f} "
+                 f"v {c['velocity_excess']:+.3f} goal {c['goal_error']:.1e} "
+                 f"time ratio {c['time'] / row['time']:.2f}")
+    if tp:
+        text += (f"  | toppra: min T {tp.get('minimal_duration')}, effort at T "
+                 f"{tp.get('effort')}")
+    return text
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -205,16 +226,7 @@ def main(argv=None):
             except Exception as exc:  # noqa: BLE001 - the peer's failure is a row entry
                 row['toppra'] = dict(error=f'{type(exc).__name__}: {exc}')
         rows.append(row)
-        c = row.get('crocoddyl', {})
-        tp = row.get('toppra', {})
-        print(f"{name:22} T={T:4.2f}  ours {row['time']:6.2f} s cost "
-              f"{row['cost'] if row['cost'] is not None else float('nan'):10.2f}"
-              + (f"  (v {row['check_velocity_excess']:+.1e}, tau {row['check_effort_excess']:+.1e})"
-                 if row.get('cost') is not None else f"  {row.get('error', '')[:60]}")
-              + (f"  | BoxFDDP {c['time']:6.2f} s cost {c['cost']:10.2f} v {c['velocity_excess']:+.2f}"
-                 f" goal {c['goal_error']:.1e} ratio {c['time'] / row['time']:.2f}" if c else '')
-              + (f"  | toppra min T {tp.get('minimal_duration')} effort at T "
-                 f"{tp.get('effort')}" if tp else ''), flush=True)
+        print(summary(row), flush=True)
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump(rows, f, indent=1)

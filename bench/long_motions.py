@@ -24,7 +24,8 @@ from riemannian_planner.model import RobotModel, bundled_urdf
 from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
 T = float(sys.argv[1])
 t0 = time.monotonic()
-planner = Planner(RobotModel(bundled_urdf('two_link')), PlannerSettings(time_limit=3600.0))
+planner = Planner(RobotModel(bundled_urdf('two_link')),
+                  PlannerSettings(time_limit=3600.0, enforce_limits=False))
 try:
     r = planner.plan(PlanRequest(q0=[math.pi / 2, -3 * math.pi / 4],
                                  qT=[3 * math.pi / 4, -3 * math.pi / 4], duration=T,

@@ -27,7 +27,7 @@ def child(n: int):
     from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
     t0 = time.monotonic()
     model = RobotModel(urdfs.serial_chain(n))
-    planner = Planner(model, PlannerSettings(time_limit=30.0))
+    planner = Planner(model, PlannerSettings(time_limit=30.0, enforce_limits=False))
     prob = planner.problem('torque')
     built = time.monotonic() - t0
     sizes = [instructions(g) for g in prob._function_groups(segments=False)] \

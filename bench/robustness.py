@@ -39,7 +39,7 @@ def main(argv=None):
     print('|---|---|---|---|---|---|---|')
     for friction in (None, 0.0):
         model = RobotModel(bundled_urdf('ur5'), friction=friction)
-        planner = Planner(model, PlannerSettings(compile='sync'))
+        planner = Planner(model, PlannerSettings(compile='sync', enforce_limits=False))
         planner.problem('torque').wait_compiled(optimised=True)
         costs = {}
         for mode in ('local', 'global'):

@@ -10,7 +10,7 @@ import scipy.integrate
 
 from riemannian_planner.direct import BSpline
 from riemannian_planner.exceptions import LimitsInfeasible, ModelError, UnknownJoint
-from riemannian_planner.limits import (constraint_margins, limits_of, read_joint_limits_yaml,
+from riemannian_planner.limits import (limits_of, read_joint_limits_yaml,
                                        relaxed_log_barrier)
 from riemannian_planner.model import RobotModel
 from riemannian_planner.reference.ipopt import DirectSolver
