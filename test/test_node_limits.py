@@ -114,6 +114,21 @@ def test_joint_limits_file_narrows_and_a_bad_one_is_refused_by_name(limited_node
     v = np.array([p.velocities for p in r.trajectory.points])
     assert np.all(np.abs(v) <= 2.0 * (1 + 1e-9)) and np.max(np.abs(v)) > 1.99
     assert set_parameter(limited_node, 'joint_limits_file', '').successful
+    # The log recorded the limits of each plan; replay holds them again (the narrowed plan
+    # is re-planned at 2 rad/s, not at the URDF's 3.15, and costs what it cost).
+    import argparse
+    import glob
+    from riemannian_planner.ros.replay import _replan, read_log
+    time.sleep(0.5)
+    path = sorted(glob.glob(str(d / 'logs' / '*.mcap')))[-1]
+    contents = read_log(path)
+    narrowed = [p for p in contents.plans if p.limits and p.limits['joints'][
+        'elbow_joint'].get('max_velocity') == 2.0]
+    assert narrowed and abs(narrowed[-1].answer.cost - r.cost) < 1e-9
+    contents.plans = narrowed[-1:]
+    rows = _replan(contents, argparse.Namespace(params_file=None, urdf=None, cost_tol=1e-3,
+                                                q_tol=1e-3))
+    assert rows[0]['success'] and rows[0]['regression'] == '', rows
 
 
 def test_a_bad_joint_limits_file_stops_the_start_with_its_name(tmp_path):
