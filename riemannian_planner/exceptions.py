@@ -154,9 +154,9 @@ class LimitsInfeasible(SolverFailed):
         self.args = (self.describe(),)
 
     def describe(self) -> str:
-        text = (f'no trajectory of {self.duration:.4g} s holds the joint limits: the '
-                f'{self.kind} limit of {self.joint!r} binds (the best optimum found exceeds '
-                f'it by {self.excess:.3g} of the limit)')
+        text = (f'found no trajectory of {self.duration:.4g} s that holds the joint limits: '
+                f'the {self.kind} limit of {self.joint!r} binds (the optimum found closest to '
+                f'feasible exceeds it by {self.excess:.3g} of the limit)')
         if self.shortest_feasible is not None:
             text += f'; the shortest duration found feasible is {self.shortest_feasible:.4g} s'
         elif self.searched:

@@ -209,8 +209,10 @@ def read_joint_limits_yaml(data: Mapping, base: JointLimits,
                                  'the URDF')
             arrays[kind][k] = min(urdf, x)
         if entry.get('has_position_limits', False):
-            lo = _number(entry.get('min_position', lower[k]), f'min_position of {joint!r}')
-            hi = _number(entry.get('max_position', upper[k]), f'max_position of {joint!r}')
+            lo = _number(entry['min_position'], f'min_position of {joint!r}') \
+                if 'min_position' in entry else lower[k]
+            hi = _number(entry['max_position'], f'max_position of {joint!r}') \
+                if 'max_position' in entry else upper[k]
             if lo < lower[k] - 1e-12 or hi > upper[k] + 1e-12:
                 raise ModelError(f'joint limits: the position limits [{lo:g}, {hi:g}] of '
                                  f'{joint!r} are wider than the URDF\'s [{lower[k]:g}, '

@@ -533,7 +533,7 @@ class PlannerNode(Node):
         name = self.get_fully_qualified_name()
         # The limits in force with every plan (replay holds the same ones).
         records = [(f'{name}/limits', 'std_msgs/msg/String', String(data=json.dumps(dict(
-            enforced=bool(self.config.enforce_limits),
+            enforced=bool(self.planner.settings.enforce_limits),
             joints=self.planner.limits.to_dict()))), job.received_ns)]
         published = None
         if job.source == 'topic':

@@ -172,7 +172,8 @@ def _replan(contents: LogContents, args):
     from .conversions import joint_state_to_vectors
     from ..exceptions import PlannerError
     from ..model import RobotModel, load_urdf_text
-    from ..limits import JointLimits
+    from ..exceptions import ModelError
+    from ..limits import JointLimits, load_joint_limits
     from ..search import Planner
     from ..search.request import solve
 
@@ -189,8 +190,13 @@ def _replan(contents: LogContents, args):
     if urdf is None:
         raise PlannerError('the log holds no robot description; give --urdf')
     model = RobotModel(urdf, **cfg.model_kwargs())
-    planner = Planner(model, cfg.planner_settings(model.n))
-    urdf_limits = planner.limits
+    settings = cfg.planner_settings(model.n)
+    try:   # the limits the parameters name (a joint_limits.yaml, where it is found)
+        configured = load_joint_limits(model, cfg.joint_limits_file)
+    except ModelError:
+        configured = None
+    planner = Planner(model, settings, configured)
+    configured = planner.limits
     from riemannian_planner_interfaces.srv import PlanTrajectory
     not_reproducible = {PlanTrajectory.Response.PREEMPTED: 'skipped (cancelled)',
                         PlanTrajectory.Response.TIMED_OUT: 'skipped (timed out)'}
@@ -208,11 +214,12 @@ def _replan(contents: LogContents, args):
             # The limits the log recorded with this plan (older logs: the URDF's).
             if plan.limits is not None and not args.params_file:
                 planner.settings = dataclasses.replace(
-                    planner.settings, enforce_limits=bool(plan.limits.get('enforced', True)))
+                    settings, enforce_limits=bool(plan.limits.get('enforced', True)))
                 planner.set_limits(JointLimits.from_dict(model.joint_names,
                                                          plan.limits.get('joints', {})))
             else:
-                planner.set_limits(urdf_limits)
+                planner.settings = settings
+                planner.set_limits(configured)
             start = plan.start if plan.start is not None else JointState()
             q0, v0 = joint_state_to_vectors(start, model, 'start')
             qT, vT = joint_state_to_vectors(plan.goal, model, 'goal')

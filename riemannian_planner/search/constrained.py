@@ -79,6 +79,8 @@ class ConstrainedSearch:
     #: the continuation ends once the duality-gap bound mu T m is below this share of the cost
     GAP = 1e-6
     MAX_STAGES = 12
+    #: narrowing rounds (each solves the same barrier problem again; not counted as stages)
+    MAX_NARROWINGS = 6
     #: a constraint whose relative margin is below this somewhere is reported active
     ACTIVE = 1e-3
     #: a limit exceeded between the barrier's points is narrowed by this many times its excess
@@ -186,7 +188,8 @@ class ConstrainedSearch:
         d, found = None, []
         stopped = False
         previous = None
-        for stage in range(self.MAX_STAGES):
+        stage, narrowings = 0, 0
+        while stage < self.MAX_STAGES:
             if ctx.stop():
                 stopped = True
                 break
@@ -217,12 +220,16 @@ class ConstrainedSearch:
                 at_points = constraint_margins(self.limits, self.constraints, q, v, a, tau,
                                                shrink[:m])
                 if at_points.size and at_points.min() >= -self.NEAR * max(delta, 1e-6) \
-                        and found[0].excess < self.SMALL_EXCESS:
+                        and found[0].excess < self.SMALL_EXCESS \
+                        and narrowings < self.MAX_NARROWINGS:
                     shrink[:m] += self.local_narrowing(d, points_t)
+                    narrowings += 1
+                    previous = None
                     continue  # the same weight again, with the narrowed limits
             if not small_gap:
                 mu *= self.DECREASE
             delta = max(delta * self.DECREASE ** 2, self.DELTA_MIN)
+            stage += 1
         if d is None:
             return None
         converged = not stopped and d.status in ('Solve_Succeeded', 'no descent direction')
@@ -400,22 +407,17 @@ class ConstrainedSearch:
                                    iterations=state.iterations)
         best = min(feasible, key=lambda c: c.cost)
         polished = self.pmp_polish(best)
-        while polished is None and best.inactive and not ctx.stop():
-            # The PMP solution did not hold: follow this candidate to the end after all.
-            cands.remove(best)
+        if polished is None and best.inactive and not ctx.stop():
+            # The PMP solution did not hold: follow this candidate to the end after all (the
+            # early one stays a feasible answer, uncertified, if that is cut short).
             again = self.follow(best.name, best.solution.positions, best.path_points,
                                 early=False)
-            if again is not None:
+            if again is not None and again.feasible:
                 cands.append(again)
-            feasible = [c for c in cands if c.feasible]
-            if not feasible:
-                break
-            best = min(feasible, key=lambda c: c.cost)
-            polished = self.pmp_polish(best) if best.inactive else None
+                best = min([c for c in cands if c.feasible], key=lambda c: c.cost)
+                polished = self.pmp_polish(best) if best.inactive else None
         if state.cancelled:
             raise Cancelled('planning was cancelled')
-        if polished is None and (best.inactive or not best.feasible):
-            raise TimedOut(limit, iterations=state.iterations)
         model = ctx.model
         if polished is not None:
             times, error, ok = self.output_times(
@@ -447,6 +449,10 @@ class ConstrainedSearch:
                                    np.abs(traj.v[0] - ctx.start[n:]).max(),
                                    np.abs(traj.q[-1] - ctx.goal[:n]).max(),
                                    np.abs(traj.v[-1] - ctx.goal[n:]).max()))
+        if not ok:
+            raise SolverFailed(f'no output points up to 100000 whose quintic interpolation '
+                               f'stays within the interpolation tolerance and the limits '
+                               f'(error {error:.3g})', iterations=state.iterations)
         if residual is None:
             residual = boundary_error
         message += f'; {len(traj.t)} points, interpolated within {error:.2g}' + (

@@ -34,12 +34,15 @@ def exceeded_limits(result: PlanResult, model: RobotModel) -> list:
 
 def lower_duration_bound(planner: 'Planner', start, goal) -> float:
     """A duration no feasible motion beats: each joint travels |dq| with |v| <= v_max (and,
-    with an acceleration limit, from rest to rest under |a| <= a_max: 2 sqrt(|dq| / a_max))."""
+    with an acceleration limit, from rest to rest under |a| <= a_max: 2 sqrt(|dq| / a_max);
+    that part only for a rest-to-rest request)."""
     lim, n = planner.limits, planner.model.n
     dq = np.abs(np.asarray(goal[:n], float) - np.asarray(start[:n], float))
+    rest_to_rest = not (np.any(start[n:]) or np.any(goal[n:]))
     with np.errstate(divide='ignore', invalid='ignore'):
         t_v = np.where(np.isfinite(lim.velocity), dq / lim.velocity, 0.0)
-        t_a = np.where(np.isfinite(lim.acceleration), 2 * np.sqrt(dq / lim.acceleration), 0.0)
+        t_a = np.where(np.isfinite(lim.acceleration) & rest_to_rest,
+                       2 * np.sqrt(dq / lim.acceleration), 0.0)
     return float(max(np.max(t_v, initial=0.0), np.max(t_a, initial=0.0)))
 
 
@@ -133,14 +136,22 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
                 lo = mid
             else:
                 best, hi = r, mid
-        if scale > 1.0:
-            stretched = attempt(best.duration * scale)
-            if stretched is not None:
-                best = stretched
     except TimedOut as exc:
         raise DurationSearchTimedOut(limit, None if best is None else best.duration,
                                      longest_infeasible, exc.iterations) from None
-    best.message += f'; shortest duration holding every limit: {hi:.4g} s ' \
-                    f'(tolerance {tolerance:.0%})' + (f', stretched {scale:g} times'
-                                                      if scale > 1.0 else '')
+    shortest = best.duration
+    stretched = None
+    if scale > 1.0:
+        try:
+            stretched = attempt(shortest * scale)
+        except TimedOut:
+            stretched = None
+    note = f'; shortest duration holding every limit: {shortest:.4g} s ' \
+           f'(tolerance {tolerance:.0%})'
+    if stretched is not None:
+        best = stretched
+        note += f', stretched {scale:g} times'
+    elif scale > 1.0:
+        note += f' (stretched {scale:g} times it was not planned in time or not feasible)'
+    best.message += note
     return best

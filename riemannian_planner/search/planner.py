@@ -219,13 +219,18 @@ class Planner:
         checked = self.validate(request)
         start, goal, T = checked.start, checked.goal, checked.duration
         cost, search, samples = checked.cost, checked.search, checked.samples
+        # The functions are built (and compiled) before the time limit starts: the first plan
+        # of a robot (the 6-joint UR5's barrier functions take 16 s of gcc, once per machine)
+        # gets the whole limit for its search. A caller's deadline still counts it.
+        prob = self.problem(cost)
+        if checked.enforce_limits:
+            prob.barrier_functions()
         t0 = time.monotonic()
         limit = self.settings.time_limit
         if deadline is not None and deadline < t0 + limit:
             limit = max(0.0, deadline - t0)
         state = SearchState(deadline=t0 + limit, should_stop=should_stop, feedback=feedback)
 
-        prob = self.problem(cost)
         prob.install_compiled()
         segments = max(self.settings.shooting.segments_for(T),
                        self._stiff_segments(prob, start, goal, T))

@@ -7,10 +7,10 @@ else is planned at that duration.
 from __future__ import annotations
 
 import math
+import time
 from typing import Callable, Optional, Sequence
 
-from ..exceptions import (Cancelled, DurationSearchTimedOut, InvalidRequest, LimitsInfeasible,
-                          SolverFailed)
+from ..exceptions import DurationSearchTimedOut, InvalidRequest, LimitsInfeasible, SolverFailed
 from ..result import PlanResult
 from .duration import plan_shortest
 from .planner import Planner
@@ -35,6 +35,8 @@ def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequen
     :meth:`Planner.plan` and :func:`plan_shortest` raise.
     """
     duration = float(duration)
+    if deadline is None:   # one limit for the whole request, fallback search included
+        deadline = time.monotonic() + planner.settings.time_limit
     if not math.isfinite(duration) or duration < 0:
         raise InvalidRequest(f'duration must be positive or 0 (planner chooses), got {duration}',
                              'duration')
@@ -57,6 +59,6 @@ def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequen
             shortest = found.duration
         except DurationSearchTimedOut as timed_out:
             shortest = timed_out.best_duration
-        except (SolverFailed, Cancelled):
+        except SolverFailed:
             shortest = None
-        raise exc.with_shortest(shortest) from None
+        raise exc.with_shortest(shortest) from None   # (Cancelled propagates as it is)
