@@ -21,6 +21,10 @@ _Context.initial_paths`) are solved on the coarse transcription at the first bar
 an infeasible unconstrained basin is never preferred; the distinct optima, lowest barrier
 objective first, are followed to the end, and candidates are compared by their effort with
 every limit held.
+
+Size: one algorithm, the continuation with its checks (the request's check grid, limits and
+narrowing) and the answer assembled from them; split, each part would reach into the others'
+state.
 """
 from __future__ import annotations
 
