@@ -227,10 +227,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.plot:
         from .figures import plan_summary
         plan_summary(result, model, args.plot)
-    print(f'converged: {result.converged}  cost: {result.cost:.6g}  '
-          f'(interpolation {result.interpolation_cost:.6g})  strategy: {result.strategy}  '
-          f'certified: {result.certified}  solve time: {result.solve_time:.3f} s  '
-          f'iterations: {result.iterations}  residual: {result.residual:.2e}')
+    print(f'converged: {result.converged}  duration: {result.duration:.4g} s  '
+          f'cost: {result.cost:.6g}  (interpolation {result.interpolation_cost:.6g})  '
+          f'strategy: {result.strategy}  certified: {result.certified}  '
+          f'solve time: {result.solve_time:.3f} s  iterations: {result.iterations}  '
+          f'residual: {result.residual:.2e}')
+    if result.limits_enforced:
+        active = '; '.join(f"{a['joint']} {a['kind']} {a['side']}" for a in
+                           result.active_constraints) or 'none'
+        print(f'every joint limit held; active: {active}')
+    else:
+        print('joint limits not enforced (--no-enforce-limits)')
     if args.output:
         print(f'wrote {args.output}')
     return 0 if result.converged else 2

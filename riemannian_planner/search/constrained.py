@@ -110,6 +110,9 @@ class ConstrainedSearch:
     #: the previous stage (whose barrier was 100 times less steep) ends the follow: infeasible
     STALL_STAGE = 3
     STALL = 0.8
+    #: a follow whose control points come this close [rad] to an earlier follow's at the same
+    #: barrier weight stops: it is converging to the same optimum
+    SAME_PATH = 1e-2
     #: distinct exploration optima followed to the end
     REFINEMENTS = 3
 
@@ -120,6 +123,7 @@ class ConstrainedSearch:
         self.m = max(1, len(self.constraints))
         self.scale = max(ctx.interpolation_cost(), 1e-9)
         self.mu0 = self.MU_START * self.scale / (self.T * self.m)
+        self._trails = []  # per follow: its control points after each barrier weight
         # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
         # with the square of a time scaling while the spacing's square grows with it.
         self.spacing = spacing = max(min(self.CHECK_SPACING, self.T / self.CHECK_PER_DURATION),
@@ -192,6 +196,8 @@ class ConstrainedSearch:
         d, found = None, []
         stopped = False
         previous = None
+        trail_here = {}
+        self._trails.append(trail_here)
         stage, narrowings = 0, 0
         while stage < self.MAX_STAGES:
             if ctx.stop():
@@ -212,6 +218,13 @@ class ConstrainedSearch:
                 return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), [], mu,
                                             mu * self.T * self.m, self.SAFETY, True,
                                             inactive=True, name=name, path_points=points)
+            # A follow that meets an earlier one at the same barrier weight would end where it
+            # did: it stops (on the bench problems, 1 or 2 of every 3 follows did).
+            if early and stage >= 1 and narrowings == 0 and any(
+                    stage in trail and np.abs(trail[stage] - C).max() < self.SAME_PATH
+                    for trail in self._trails):
+                return None
+            trail_here[stage] = C.copy()
             small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
             if not found and small_gap:
                 break
