@@ -2,6 +2,7 @@
 dynamics (pinocchio's RNEA at 1 ms spacing), an independent solver with the limits as hard
 constraints (IPOPT), and admissible perturbations (no first-order descent)."""
 import math
+import time
 
 import numpy as np
 import pinocchio as pin
@@ -224,3 +225,21 @@ def test_inactive_limits_give_the_pmp_solution(ur5_erd):
     assert r.residual < 1e-9 and r.certified and 'newton' in r.strategy
     unconstrained = planner.plan(PlanRequest(q0, qT, 1.5, enforce_limits=False))
     assert abs(r.cost - unconstrained.cost) <= 1e-6 * unconstrained.cost
+
+
+def test_duration_zero_is_the_shortest_feasible_and_can_be_stretched(limited_planner):
+    """The paper's request with duration 0: at most toppra's 0.528 s for the straight path plus
+    5 % (issue #13), every limit held; a duration scale stretches it."""
+    from riemannian_planner.search.request import solve
+    q0, qT = PAPER_UR5
+    zero = np.zeros(3)
+    t0 = time.monotonic()
+    r = solve(limited_planner, q0, zero, qT, zero, 0.0, default_duration=2.0,
+              duration_tolerance=0.05)
+    assert time.monotonic() - t0 < limited_planner.settings.time_limit + 1.0
+    assert r.limits_enforced and 0.467 < r.duration <= 0.56, r.duration
+    assert 'shortest duration holding every limit' in r.message
+    s = solve(limited_planner, q0, zero, qT, zero, 0.0, default_duration=2.0,
+              duration_tolerance=0.05, duration_scale=1.5)
+    assert abs(s.duration - 1.5 * r.duration) < 1e-9 and 'stretched 1.5 times' in s.message
+    assert s.limits_enforced

@@ -120,7 +120,9 @@ def test_a_second_request_during_a_plan_waits_and_is_answered(node):
     fast.add_done_callback(lambda f: order.append('fast'))
     # The node keeps serving meanwhile: a third, invalid request is queued, not lost.
     bad = client.call_async(request(duration=-1.0))
-    assert wait_for(lambda: slow.done() and fast.done() and bad.done(), 120)
+    # (The done callbacks run on the client's executor, after done() turns true.)
+    assert wait_for(lambda: slow.done() and fast.done() and bad.done() and len(order) == 2,
+                    120)
     node['plans'] += 3
     assert order == ['slow', 'fast']  # the second waited for the first
     assert slow.result().success, slow.result().message
