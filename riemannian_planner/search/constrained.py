@@ -85,6 +85,10 @@ class ConstrainedSearch:
     MAX_STAGES = 12
     #: narrowing rounds (each solves the same barrier problem again; not counted as stages)
     MAX_NARROWINGS = 6
+    #: narrowing rounds after the last weight for a follow still slightly outside its limits
+    REPAIRS = 3
+    #: the final verification's samples per check interval
+    FINE = 4
     #: a constraint whose relative margin is below this somewhere is reported active
     ACTIVE = 1e-3
     #: a limit exceeded between the barrier's points is narrowed by this many times its excess
@@ -93,7 +97,7 @@ class ConstrainedSearch:
     #: the excess between them is below SMALL_EXCESS: early, where the barrier weight is still
     #: large enough for the solve to move the path inside in a few steps
     NEAR = 2.0
-    SMALL_EXCESS = 1e-2
+    SMALL_EXCESS = 5e-2
     #: excess tolerated at the check samples (relative to the limit)
     TOLERANCE = 1e-9
     #: the check samples' spacing [s], at most T / CHECK_PER_DURATION: between two of them a
@@ -110,8 +114,8 @@ class ConstrainedSearch:
     #: the previous stage (whose barrier was 100 times less steep) ends the follow: infeasible
     STALL_STAGE = 3
     STALL = 0.8
-    #: a follow whose control points come this close [rad] to an earlier follow's at the same
-    #: barrier weight stops: it is converging to the same optimum
+    #: a follow whose control points come this close [rad] to an earlier (feasible) follow's
+    #: at the same barrier weight stops: it is converging to the same optimum
     SAME_PATH = 1e-2
     #: distinct exploration optima followed to the end
     REFINEMENTS = 3
@@ -139,10 +143,17 @@ class ConstrainedSearch:
         tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
         return q, v, a, tau
 
-    def violations(self, d: DirectSolution) -> list:
-        q, v, a, tau = self.motion(d, self.check_times)
-        return violations(self.limits, self.constraints, self.check_times, q, v, a, tau,
-                          self.TOLERANCE)
+    def violations(self, d: DirectSolution, times=None) -> list:
+        times = self.check_times if times is None else times
+        q, v, a, tau = self.motion(d, times)
+        return violations(self.limits, self.constraints, times, q, v, a, tau, self.TOLERANCE)
+
+    def fine_times(self) -> np.ndarray:
+        """FINE times denser than the check samples (the final verification of a follow)."""
+        t = self.check_times
+        frac = np.arange(self.FINE) / self.FINE
+        return np.concatenate([(t[:-1, None] + np.diff(t)[:, None] * frac[None]).ravel(),
+                               t[-1:]])
 
     def min_margin(self, d: DirectSolution) -> float:
         q, v, a, tau = self.motion(d, self.check_times)
@@ -196,8 +207,7 @@ class ConstrainedSearch:
         d, found = None, []
         stopped = False
         previous = None
-        trail_here = {}
-        self._trails.append(trail_here)
+        trail_here = {}   # kept (for the duplicate test) only if this follow ends feasible
         stage, narrowings = 0, 0
         while stage < self.MAX_STAGES:
             if ctx.stop():
@@ -215,6 +225,7 @@ class ConstrainedSearch:
             ctx.report(f'{name}+barrier', stage, trial.iterations, mu)
             if early and stage >= 1 and not found and self.min_margin(d) >= self.INACTIVE \
                     and d.status in ('Solve_Succeeded', 'no descent direction'):
+                self._trails.append(trail_here)
                 return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), [], mu,
                                             mu * self.T * self.m, self.SAFETY, True,
                                             inactive=True, name=name, path_points=points)
@@ -228,9 +239,12 @@ class ConstrainedSearch:
             small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
             if not found and small_gap:
                 break
+            # The limits stay exceeded as the barrier steepens (and the solve converged: a
+            # solve cut short by its iteration limit says nothing): infeasible.
             if found and stage >= self.STALL_STAGE and found[0].excess > self.SMALL_EXCESS \
-                    and previous is not None and found[0].excess > self.STALL * previous:
-                break   # the limits stay exceeded as the barrier steepens: infeasible
+                    and previous is not None and found[0].excess > self.STALL * previous \
+                    and trial.status == 'Solve_Succeeded':
+                break
             previous = found[0].excess if found else None
             if found:
                 q, v, a, tau = self.motion(d, points_t)
@@ -249,16 +263,59 @@ class ConstrainedSearch:
             stage += 1
         if d is None:
             return None
-        converged = not stopped and d.status in ('Solve_Succeeded', 'no descent direction')
+        repairs = 0
+        while found and not stopped and found[0].excess < self.SMALL_EXCESS \
+                and repairs < self.REPAIRS and not ctx.stop():
+            # Nearly inside at the last weight (the points themselves may still be a little
+            # out: a stiff solve that stopped at its iteration limit): narrow where the limits
+            # are exceeded and solve again.
+            repairs += 1
+            shrink[:m] += self.local_narrowing(d, points_t)
+            trial = solver.solve(ctx.start, ctx.goal, self.T, guess=C, s=1.0,
+                                 should_stop=ctx.stop, cost_tol=1e-12,
+                                 barrier=(mu, delta, shrink))
+            ctx.state.iterations += trial.iterations
+            if trial.status == 'User_Requested_Stop':
+                stopped = True
+                break
+            d, C = trial, trial.control_points
+            found = self.violations(d)
+        # The final verification, FINE times denser than the check samples: a margin that
+        # bends more between them than SAFETY covers (a wrist joint's velocity: 2.6e-6 beyond
+        # its limit between 0.25 ms samples, measured; a quarter of the spacing leaves 1/16 of
+        # that) is narrowed there and solved again.
+        fine = self.fine_times()
+        rounds = 0
+        while not found and not stopped and not ctx.stop():
+            found = self.violations(d, fine)
+            if not found or rounds == self.REPAIRS:
+                break
+            rounds += 1
+            shrink[:m] += self.local_narrowing(d, points_t, fine)
+            trial = solver.solve(ctx.start, ctx.goal, self.T, guess=C, s=1.0,
+                                 should_stop=ctx.stop, cost_tol=1e-12,
+                                 barrier=(mu, delta, shrink))
+            ctx.state.iterations += trial.iterations
+            if trial.status == 'User_Requested_Stop':
+                stopped = True
+                break
+            d, C = trial, trial.control_points
+            found = self.violations(d)
+        converged = not stopped and d.status in ('Solve_Succeeded', 'no descent direction',
+                                                 'maximum iterations reached')
+        if converged and not found:
+            self._trails.append(trail_here)
         return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), found, mu,
                                     mu * self.T * self.m, float(shrink.max()), converged,
                                     name=name, path_points=points)
 
-    def local_narrowing(self, d: DirectSolution, points_t: np.ndarray) -> np.ndarray:
+    def local_narrowing(self, d: DirectSolution, points_t: np.ndarray,
+                        times=None) -> np.ndarray:
         """(constraints, points): NARROWING times the excess of each constraint at the check
-        samples, at the barrier points around each sample that exceeds it (within one point
-        spacing)."""
-        q, v, a, tau = self.motion(d, self.check_times)
+        samples (or ``times``), at the barrier points around each sample that exceeds it
+        (within one point spacing)."""
+        times = self.check_times if times is None else times
+        q, v, a, tau = self.motion(d, times)
         g = constraint_margins(self.limits, self.constraints, q, v, a, tau)
         out = np.zeros((g.shape[1], len(points_t)))
         order = np.argsort(points_t, kind='stable')
@@ -267,7 +324,7 @@ class ConstrainedSearch:
         for i in range(g.shape[1]):
             over = np.flatnonzero(g[:, i] < -self.TOLERANCE)
             for k in over:
-                t, excess = self.check_times[k], -g[k, i] + self.TOLERANCE
+                t, excess = times[k], -g[k, i] + self.TOLERANCE
                 lo = np.searchsorted(sorted_t, t - reach, side='left')
                 hi = np.searchsorted(sorted_t, t + reach, side='right')
                 near = order[lo:hi]
@@ -299,6 +356,9 @@ class ConstrainedSearch:
     #: the PMP solution replaces the direct one where every margin of the direct optimum is
     #: at least this (no limit active: the barrier did nothing there)
     INACTIVE = 1e-2
+    #: a constrained optimum's output points are at most this far apart [s] (up to MAX_POINTS)
+    POINT_SPACING = 4e-3
+    MAX_POINTS = 20_001
     POLISH_TOLERANCE = 1e-4
 
     #: a motion whose interpolation uses less than these shares of every velocity (and
@@ -447,13 +507,18 @@ class ConstrainedSearch:
         else:
             # The B-spline's knots are output points: between them the plan is one quintic,
             # which the controller's quintic interpolation reproduces exactly.
+            # At most POINT_SPACING apart, too: an active arc's torque changes within tens of
+            # milliseconds, and a user (or a check) integrating the points by Simpson's rule
+            # gets the effort to 1e-5 (at 18 ms spacing, 1e-2).
+            dense = min(int(np.ceil(self.T / self.POINT_SPACING)) + 1, self.MAX_POINTS)
             times, error, ok = self.output_times(lambda t: best.solution.motion(t)[:3],
-                                                 samples,
+                                                 max(samples, dense),
                                                  np.unique(best.solution.spline.knots))
             traj = self.trajectory(best.solution, times)
             cost, strategy = best.cost, best.strategy
             residual = None  # the boundary error below: the transcription's equality residual
-            certified = best.gap <= self.GAP * max(abs(best.cost), 1e-12)
+            certified = best.gap <= self.GAP * max(abs(best.cost), 1e-12) and \
+                best.solution.status in ('Solve_Succeeded', 'no descent direction')
             iterations, gap = best.solution.iterations, best.gap
             message = (f'constrained optimum ({strategy}; barrier gap {gap:.2g}; every limit '
                        f'held, checked every {self.spacing * 1e3:.3g} ms)')
