@@ -195,9 +195,18 @@ class Problem:
             self._optimiser.join(timeout)
         return self.install_compiled()
 
-    def mapped(self, function: ca.Function, count: int) -> BufferedCall:
+    #: maps over more points than this are evaluated in chunks of this many points by one
+    #: map per function (a map per count, for the constrained search's check grids of every
+    #: duration, grew a stormed node by 100 MB)
+    CHUNK = 4096
+
+    def mapped(self, function: ca.Function, count: int):
         """``function`` mapped over ``count`` points, on NumPy arrays (built once per function
-        and count: a map built and called through DMs in every plan cost milliseconds)."""
+        and count: a map built and called through DMs in every plan cost milliseconds; above
+        CHUNK points, one map of CHUNK points called chunk by chunk)."""
+        if count > self.CHUNK:
+            return _ChunkedCall(self.mapped(function, self.CHUNK), function, self.CHUNK,
+                                count)
         key = (id(function), count)
         hit = self._mapped.get(key)
         if hit is None or hit[0] is not function:
@@ -253,3 +262,39 @@ class Problem:
                 self.system, control_points, point_functions=self.point_functions,
                 threads=self.threads, compiled_steps=self.compiled)
         return self._direct[control_points]
+
+
+class _ChunkedCall:
+    """A map over ``count`` points evaluated by a map over ``chunk`` points, chunk after chunk
+    (the last one padded by repeating its last point). Inputs and outputs as BufferedCall's."""
+
+    def __init__(self, call: BufferedCall, function: ca.Function, chunk: int, count: int):
+        self.call, self.chunk, self.count = call, chunk, count
+        self.rows = [function.size1_in(i) for i in range(function.n_in())]
+        self.cols = [function.size2_in(i) for i in range(function.n_in())]
+
+    def __call__(self, *args):
+        arrays = []
+        for x, rows, cols in zip(args, self.rows, self.cols):
+            x = np.asarray(x, dtype=float)
+            arrays.append(x if x.size in (1, rows * cols) else
+                          x.reshape(rows, cols * self.count, order='F'))
+        parts = []
+        for start in range(0, self.count, self.chunk):
+            stop = min(start + self.chunk, self.count)
+            block = []
+            for x, cols in zip(arrays, self.cols):
+                if x.ndim < 2 or x.shape[1] != cols * self.count:
+                    block.append(x)
+                    continue
+                piece = x[:, start * cols:stop * cols]
+                if stop - start < self.chunk:  # pad with the last point
+                    pad = np.repeat(piece[:, -cols:], self.chunk - (stop - start), axis=1)
+                    piece = np.hstack([piece, pad])
+                block.append(piece)
+            parts.append((stop - start, self.call(*block)))
+        outs = []
+        for k in range(len(parts[0][1])):
+            cols_out = parts[0][1][k].shape[1] // self.chunk
+            outs.append(np.hstack([out[k][:, :n * cols_out] for n, out in parts]))
+        return outs
