@@ -88,6 +88,8 @@ class Planner:
             self.limits = limits
             for prob in self._problems.values():
                 prob.use_limits(limits)
+                if self.settings.enforce_limits:
+                    prob.barrier_functions()   # now, not inside the next plan's time limit
 
     def retire(self):
         """Stop the background builds of this planner's functions (it is being replaced)."""

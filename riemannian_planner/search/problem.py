@@ -68,8 +68,11 @@ class Problem:
         if settings.compile == 'sync':
             self._compile()
             self.install_compiled()
-            if settings.enforce_limits:
-                self.barrier_functions()
+        if settings.enforce_limits:
+            # Built here, with the others (the node builds a robot's functions before it
+            # serves): for a 20-joint chain the barrier's Hessian took about a second, which a
+            # first request paid inside its time limit.
+            self.barrier_functions()
         elif settings.compile == 'background':
             self._thread = threading.Thread(target=self._compile, daemon=True,
                                             name='riemannian_planner-compile')
@@ -234,7 +237,7 @@ class Problem:
             point, value = barrier_point_functions(self.system, self.limits, self.constraints)
             self._barrier_functions = (point, value)
             group = {'barrier_point': point, 'barrier_value': value}
-            if self._compile_mode != 'off' and instructions(group) <= COMPILE_LIMIT:
+            if self._compile_mode == 'sync' and instructions(group) <= COMPILE_LIMIT:
                 # Built on first use (the limits are constants of the code; a change of
                 # limits builds it again, or loads it from the cache).
                 try:
