@@ -291,7 +291,14 @@ def violations(limits: JointLimits, constraints, t, q, v, a, tau,
                tolerance: float = 1e-9) -> list:
     """One :class:`Violation` per constraint exceeded by more than ``tolerance`` on the samples
     (relative to the limit), largest first."""
-    g = constraint_margins(limits, constraints, q, v, a, tau)
+    return violations_from_margins(limits, constraints, t,
+                                   constraint_margins(limits, constraints, q, v, a, tau),
+                                   tolerance)
+
+
+def violations_from_margins(limits: JointLimits, constraints, t, g,
+                            tolerance: float = 1e-9) -> list:
+    """:func:`violations` from the margins ``g`` (samples, constraints) at the times t."""
     out = {}
     for i, (k, kind, side) in enumerate(constraints):
         worst = int(np.argmin(g[:, i]))

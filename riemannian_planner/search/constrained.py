@@ -38,7 +38,7 @@ import numpy as np
 from ..direct import DirectSolution, cubic_interpolation
 from ..exceptions import Cancelled, LimitsInfeasible, SolverFailed, TimedOut
 from ..limits import (JointLimits, Violation, active_constraints, constraint_margins,
-                      violations)
+                      violations, violations_from_margins)
 from ..result import PlanResult, Trajectory
 from ..sampling import output_times
 
@@ -143,10 +143,20 @@ class ConstrainedSearch:
         tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
         return q, v, a, tau
 
+    def margins(self, d: DirectSolution, times=None) -> np.ndarray:
+        """The constraints' relative margins at the check samples (or ``times``),
+        (samples, constraints)."""
+        q, v, a, tau = self.motion(d, self.check_times if times is None else times)
+        return constraint_margins(self.limits, self.constraints, q, v, a, tau)
+
+    def violations_of(self, g: np.ndarray, times=None) -> list:
+        """:func:`limits.violations` from margins at the check samples (or ``times``)."""
+        return violations_from_margins(self.limits, self.constraints,
+                                       self.check_times if times is None else times, g,
+                                       self.TOLERANCE)
+
     def violations(self, d: DirectSolution, times=None) -> list:
-        times = self.check_times if times is None else times
-        q, v, a, tau = self.motion(d, times)
-        return violations(self.limits, self.constraints, times, q, v, a, tau, self.TOLERANCE)
+        return self.violations_of(self.margins(d, times), times)
 
     def fine_times(self) -> np.ndarray:
         """FINE times denser than the check samples (the final verification of a follow)."""
@@ -156,8 +166,7 @@ class ConstrainedSearch:
                                t[-1:]])
 
     def min_margin(self, d: DirectSolution) -> float:
-        q, v, a, tau = self.motion(d, self.check_times)
-        g = constraint_margins(self.limits, self.constraints, q, v, a, tau)
+        g = self.margins(d)
         return float(g.min()) if g.size else math.inf
 
     def active(self, t, q, v, a, tau) -> list:
@@ -209,21 +218,43 @@ class ConstrainedSearch:
         previous = None
         trail_here = {}   # kept (for the duplicate test) only if this follow ends feasible
         stage, narrowings = 0, 0
-        while stage < self.MAX_STAGES:
-            if ctx.stop():
-                stopped = True
-                break
+
+        def solve():
+            """The barrier problem of the current weight and narrowing, from C."""
             trial = solver.solve(ctx.start, ctx.goal, self.T, guess=C, s=1.0,
                                  should_stop=ctx.stop, cost_tol=1e-12,
                                  barrier=(mu, delta, shrink))
             ctx.state.iterations += trial.iterations
+            return trial
+
+        def narrow_and_solve(times=None, at_times=None) -> bool:
+            """Narrow where the limits are exceeded at ``times`` (default: the check
+            samples; ``at_times``: d's margins there), solve again; False when stopped."""
+            nonlocal d, C, found, margins
+            shrink[:m] += self.local_narrowing(d, points_t, times, at_times)
+            trial = solve()
+            if trial.status == 'User_Requested_Stop':
+                return False
+            d, C = trial, trial.control_points
+            margins = self.margins(d)
+            found = self.violations_of(margins)
+            return True
+
+        margins = None
+        while stage < self.MAX_STAGES:
+            if ctx.stop():
+                stopped = True
+                break
+            trial = solve()
             if trial.status == 'User_Requested_Stop' and d is not None:
                 stopped = True
                 break
             d, C = trial, trial.control_points
-            found = self.violations(d)
+            margins = self.margins(d)
+            found = self.violations_of(margins)
             ctx.report(f'{name}+barrier', stage, trial.iterations, mu)
-            if early and stage >= 1 and not found and self.min_margin(d) >= self.INACTIVE \
+            if early and stage >= 1 and not found and \
+                    (margins.min() if margins.size else math.inf) >= self.INACTIVE \
                     and d.status in ('Solve_Succeeded', 'no descent direction'):
                 self._trails.append(trail_here)
                 return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), [], mu,
@@ -253,7 +284,7 @@ class ConstrainedSearch:
                 if at_points.size and at_points.min() >= -self.NEAR * max(delta, 1e-6) \
                         and found[0].excess < self.SMALL_EXCESS \
                         and narrowings < self.MAX_NARROWINGS:
-                    shrink[:m] += self.local_narrowing(d, points_t)
+                    shrink[:m] += self.local_narrowing(d, points_t, margins=margins)
                     narrowings += 1
                     previous = None
                     continue  # the same weight again, with the narrowed limits
@@ -270,16 +301,9 @@ class ConstrainedSearch:
             # out: a stiff solve that stopped at its iteration limit): narrow where the limits
             # are exceeded and solve again.
             repairs += 1
-            shrink[:m] += self.local_narrowing(d, points_t)
-            trial = solver.solve(ctx.start, ctx.goal, self.T, guess=C, s=1.0,
-                                 should_stop=ctx.stop, cost_tol=1e-12,
-                                 barrier=(mu, delta, shrink))
-            ctx.state.iterations += trial.iterations
-            if trial.status == 'User_Requested_Stop':
+            if not narrow_and_solve(None, margins):
                 stopped = True
                 break
-            d, C = trial, trial.control_points
-            found = self.violations(d)
         # The final verification, FINE times denser than the check samples: a margin that
         # bends more between them than SAFETY covers (a wrist joint's velocity: 2.6e-6 beyond
         # its limit between 0.25 ms samples, measured; a quarter of the spacing leaves 1/16 of
@@ -287,20 +311,14 @@ class ConstrainedSearch:
         fine = self.fine_times()
         rounds = 0
         while not found and not stopped and not ctx.stop():
-            found = self.violations(d, fine)
+            at_fine = self.margins(d, fine)
+            found = self.violations_of(at_fine, fine)
             if not found or rounds == self.REPAIRS:
                 break
             rounds += 1
-            shrink[:m] += self.local_narrowing(d, points_t, fine)
-            trial = solver.solve(ctx.start, ctx.goal, self.T, guess=C, s=1.0,
-                                 should_stop=ctx.stop, cost_tol=1e-12,
-                                 barrier=(mu, delta, shrink))
-            ctx.state.iterations += trial.iterations
-            if trial.status == 'User_Requested_Stop':
+            if not narrow_and_solve(fine, at_fine):
                 stopped = True
                 break
-            d, C = trial, trial.control_points
-            found = self.violations(d)
         converged = not stopped and d.status in ('Solve_Succeeded', 'no descent direction',
                                                  'maximum iterations reached')
         if converged and not found:
@@ -310,13 +328,12 @@ class ConstrainedSearch:
                                     name=name, path_points=points)
 
     def local_narrowing(self, d: DirectSolution, points_t: np.ndarray,
-                        times=None) -> np.ndarray:
+                        times=None, margins=None) -> np.ndarray:
         """(constraints, points): NARROWING times the excess of each constraint at the check
         samples (or ``times``), at the barrier points around each sample that exceeds it
-        (within one point spacing)."""
+        (within one point spacing). ``margins``: d's at those samples, if computed."""
+        g = self.margins(d, times) if margins is None else margins
         times = self.check_times if times is None else times
-        q, v, a, tau = self.motion(d, times)
-        g = constraint_margins(self.limits, self.constraints, q, v, a, tau)
         out = np.zeros((g.shape[1], len(points_t)))
         order = np.argsort(points_t, kind='stable')
         sorted_t = points_t[order]
