@@ -57,13 +57,18 @@ def problems():
     ]
 
 
-def effort(model: RobotModel, q, v, a, t):
-    """int tau^T tau dt by the trapezoidal rule on the samples, tau from pinocchio's RNEA."""
+def inverse_dynamics(model: RobotModel, q, v, a):
+    """tau at every sample by pinocchio's RNEA (no friction), (samples, n)."""
     data = model.model.createData()
     model.model.gravity.linear = model.gravity
-    tau = np.array([model.from_pinocchio_velocity(pin.rnea(
+    return np.array([model.from_pinocchio_velocity(pin.rnea(
         model.model, data, model.to_pinocchio(q[k]), model.to_pinocchio_velocity(v[k]),
-        model.to_pinocchio_velocity(a[k]))) for k in range(len(t))])
+        model.to_pinocchio_velocity(a[k]))) for k in range(len(q))])
+
+
+def effort(model: RobotModel, q, v, a, t):
+    """int tau^T tau dt by the trapezoidal rule on the samples, tau from pinocchio's RNEA."""
+    tau = inverse_dynamics(model, q, v, a)
     return float(np.trapezoid(np.sum(tau ** 2, axis=1), t))
 
 

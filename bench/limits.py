@@ -43,6 +43,9 @@ from riemannian_planner.exceptions import PlannerError  # noqa: E402
 from riemannian_planner.model import RobotModel  # noqa: E402
 from riemannian_planner.search import Planner, PlannerSettings, PlanRequest  # noqa: E402
 
+sys.path.insert(0, HERE)
+from bench_solvers import inverse_dynamics  # noqa: E402
+
 ARM = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint']
 WRIST = {'wrist_1_joint': 0.1, 'wrist_2_joint': 0.1, 'wrist_3_joint': 0.1}
 
@@ -64,14 +67,6 @@ def requests(count: int, seed: int = 13):
             out.append((f'random {n}-joint #{i + 1}', n, q0.tolist(), qT.tolist(),
                         float(rng.uniform(1.5, 3.0))))
     return out
-
-
-def inverse_dynamics(model: RobotModel, q, v, a):
-    data = model.model.createData()
-    model.model.gravity.linear = model.gravity
-    return np.array([model.from_pinocchio_velocity(pin.rnea(
-        model.model, data, model.to_pinocchio(q[k]), model.to_pinocchio_velocity(v[k]),
-        model.to_pinocchio_velocity(a[k]))) for k in range(len(q))])
 
 
 def check(model: RobotModel, result, q0, qT) -> dict:
