@@ -579,7 +579,8 @@ def direct_point_functions(system: OptimalControlSystem):
 
 def barrier_point_functions(system: OptimalControlSystem, limits, constraints):
     r"""(point, value) as :func:`direct_point_functions`, with the limits' barrier added:
-    inputs ``(q, q', q'', s, mu, mu_b, delta, shrink)``, running cost
+    inputs ``(q, q', q'', s, mu, mu_b, delta, shrink)`` (and ``scene``, the clearances'
+    workcell, when the limits hold clearances: :mod:`riemannian_planner.clearance`), running cost
     :math:`L + \mu B(q) + \mu_b \sum_i \beta_\delta(g_i - \text{shrink}_i)` over the
     ``constraints`` of ``limits`` (:mod:`riemannian_planner.limits`), the torque of the effort
     limits the inverse dynamics of the cost's effects (:meth:`OptimalControlSystem.motion_cost`).
@@ -590,12 +591,44 @@ def barrier_point_functions(system: OptimalControlSystem, limits, constraints):
     mu_b, delta = ca.SX.sym('mu_b'), ca.SX.sym('delta')
     shrink = ca.SX.sym('shrink', max(1, len(constraints)))  # per constraint
     L, _, tau = system.motion_cost(q, v, a, s)
-    g = constraint_margins(limits, constraints, q, v, a, tau, shrink[:len(constraints)])
+    joint = [i for i, c in enumerate(constraints) if c[1] != 'clearance']
+    clear = [i for i, c in enumerate(constraints) if c[1] == 'clearance']
+    g = constraint_margins(limits, [constraints[i] for i in joint], q, v, a, tau,
+                           ca.vertcat(*[shrink[i] for i in joint]) if joint else 0.0)
     B = sum(relaxed_log_barrier(g[i], delta) for i in range(g.shape[0])) if g.shape[0] else 0
     L = L + mu * system.penalty(q) + mu_b * B
     H, grad = ca.hessian(L, ca.vertcat(q, v, a))
+    if clear:
+        # The clearances' barrier by its Gauss-Newton Hessian: beta''(g) J^T J, without the
+        # distances' own curvature beta'(g) grad^2 g (a sum over every sphere of every shape:
+        # 20 times the instructions of the rest, measured on the UR5). The gradient is exact,
+        # so the optimum is; the barrier's curvature, which dominates near a limit, is kept.
+        gc = limits.clearance.symbolic(q) - ca.vertcat(*[shrink[i] for i in clear])
+        J = ca.jacobian(gc, q)
+        x, dx = ca.SX.sym('x'), ca.SX.sym('delta')
+        beta = relaxed_log_barrier(x, dx)
+        d1 = ca.Function('d1', [x, dx], [ca.jacobian(beta, x)])
+        d2 = ca.Function('d2', [x, dx], [ca.jacobian(ca.jacobian(beta, x), x)])
+        # The relaxed barrier lets a path through an obstacle (or the robot itself) while its
+        # weight is large and its delta wide, and such a path does not come back out (inside,
+        # the distance's gradient points to the nearest exit): a penalty rho max(-g, 0)^2
+        # (rho: the scene input's last entry, fixed through the continuation) keeps the paths
+        # out from the first weight on.
+        rho = limits.clearance.scene_symbol[-1]
+        over = ca.fmax(-gc, 0)
+        b1 = ca.vertcat(*[d1(gc[i], delta) for i in range(gc.shape[0])]) - 2 * rho / mu_b * over
+        b2 = ca.vertcat(*[d2(gc[i], delta) for i in range(gc.shape[0])]) + \
+            2 * rho / mu_b * ca.if_else(gc < 0, 1, 0)
+        L = L + mu_b * sum(relaxed_log_barrier(gc[i], delta)
+                           for i in range(gc.shape[0])) + rho * ca.sumsqr(over)
+        Hq = mu_b * (J.T @ ca.diag(b2) @ J)
+        H = H + ca.diagcat(Hq, ca.SX.zeros(2 * n, 2 * n))
+        grad = grad + ca.vertcat(mu_b * (J.T @ b1), ca.SX.zeros(2 * n))
     inputs = [q, v, a, s, mu, mu_b, delta, shrink]
     names = ['q', 'v', 'a', 's', 'mu', 'mu_b', 'delta', 'shrink']
+    if limits.clearance is not None:  # the workcell: an input, so it changes without a build
+        inputs.append(limits.clearance.scene_symbol)
+        names.append('scene')
     point = ca.Function('barrier_point', inputs, [L, ca.densify(grad), ca.densify(H)], names,
                         ['L', 'g', 'H'])
     value = ca.Function('barrier_value', inputs, [L], names, ['L'])

@@ -17,6 +17,9 @@ __all__ = [
     'SingularDynamics',
     'DurationSearchTimedOut',
     'LimitsInfeasible',
+    'StartInCollision',
+    'GoalInCollision',
+    'CollisionFound',
 ]
 
 
@@ -167,3 +170,39 @@ class LimitsInfeasible(SolverFailed):
         """The same error with the shortest feasible duration found."""
         return LimitsInfeasible(self.joint, self.kind, self.excess, self.duration, duration,
                                 self.iterations, searched=True)
+
+
+class _InCollision(InvalidRequest):
+    def __init__(self, which: str, contact, margin: float):
+        self.which, self.contact, self.margin = which, contact, margin
+        depth = -contact.distance
+        what = (f'penetrate by {depth * 1e3:.1f} mm' if depth > 0 else
+                f'are {contact.distance * 1e3:.1f} mm apart, within the clearance margin of '
+                f'{margin * 1e3:.1f} mm')
+        super().__init__(f'the {which} state is in collision: {contact.body_a} and '
+                         f'{contact.body_b} {what}', field=which)
+
+
+class StartInCollision(_InCollision):
+    """The start state is in collision (or nearer than the clearance margin): ``contact``
+    names the pair and their signed distance (MoveIt's START_STATE_IN_COLLISION)."""
+
+    def __init__(self, contact, margin: float):
+        super().__init__('start', contact, margin)
+
+
+class GoalInCollision(_InCollision):
+    """The goal state is in collision (MoveIt's GOAL_IN_COLLISION)."""
+
+    def __init__(self, contact, margin: float):
+        super().__init__('goal', contact, margin)
+
+
+class CollisionFound(SolverFailed):
+    """The exact check found the planned motion nearer than the clearance margin (``contact``:
+    the pair, signed distance and time); the plan is not returned."""
+
+    def __init__(self, contact, margin: float, iterations: int = 0):
+        self.contact, self.margin = contact, margin
+        super().__init__('', iterations=iterations)
+        self.args = (f'the exact collision check failed: {contact.describe(margin)}',)

@@ -83,6 +83,9 @@ class JointLimits:
     velocity: np.ndarray
     acceleration: np.ndarray
     effort: np.ndarray
+    #: the clearances held with the limits (:class:`~riemannian_planner.clearance.Clearance`:
+    #: the robot's own link pairs and its workcell), or None
+    clearance: Optional[object] = dataclasses.field(default=None, compare=False)
 
     def to_dict(self) -> dict:
         """JSON-ready: per joint, its finite limits (what the plan log records)."""
@@ -99,9 +102,25 @@ class JointLimits:
         return out
 
     def same_as(self, other: 'JointLimits') -> bool:
-        return tuple(self.joint_names) == tuple(other.joint_names) and all(
+        """The same limits and the same clearance constraints (their workcell may differ: it
+        is an input of the functions, not part of them)."""
+        same_clearance = (self.clearance is None and other.clearance is None) or (
+            self.clearance is not None and self.clearance.same_structure(other.clearance))
+        return same_clearance and tuple(self.joint_names) == tuple(other.joint_names) and all(
             np.array_equal(getattr(self, k), getattr(other, k)) for k in (
                 'lower', 'upper', 'velocity', 'acceleration', 'effort'))
+
+    def with_clearance(self, clearance) -> 'JointLimits':
+        return dataclasses.replace(self, clearance=clearance)
+
+    def label(self, k: int, kind: str) -> str:
+        """What constraint (k, kind) is about: a joint, or a clearance's pair of bodies."""
+        return self.clearance.label(k) if kind == 'clearance' else self.joint_names[k]
+
+    def scene_arguments(self, penalty: float = 0.0) -> tuple:
+        """The barrier functions' inputs after the limits' own: the workcell, if any (with
+        the clearances' exact penalty weight)."""
+        return (self.clearance.parameters(penalty),) if self.clearance is not None else ()
 
     @classmethod
     def from_dict(cls, joint_names, data: Mapping) -> 'JointLimits':
@@ -132,6 +151,8 @@ class JointLimits:
                     continue
                 if math.isfinite(arr[k]):
                     out += [(k, kind, -1), (k, kind, 1)]
+        if self.clearance is not None:
+            out += [(i, 'clearance', 1) for i in range(len(self.clearance.names))]
         return out
 
 
@@ -239,8 +260,13 @@ def constraint_margins(limits: JointLimits, constraints: Sequence[tuple], q, v, 
     if not isinstance(shrink, (ca.SX, ca.MX)) and np.ndim(shrink) < 2:
         shrink = np.broadcast_to(np.asarray(shrink, dtype=float), (len(constraints),))
     out = []
+    clear = None
+    if limits.clearance is not None and any(c[1] == 'clearance' for c in constraints):
+        clear = limits.clearance.symbolic(q) if symbolic else limits.clearance.margins(q)
     for i, (k, kind, side) in enumerate(constraints):
-        if kind == 'position':
+        if kind == 'clearance':
+            g = clear[k] if symbolic else clear[:, k]
+        elif kind == 'position':
             lo, hi = limits.lower[k], limits.upper[k]
             width = hi - lo if math.isfinite(hi - lo) else 1.0
             x = q[k] if symbolic else q[:, k]
@@ -267,6 +293,10 @@ class Violation:
     time: float
 
     def describe(self) -> str:
+        if self.kind == 'clearance':
+            from .clearance import SCALE
+            return f'{self.joint} clearance (short by {self.excess * SCALE * 1e3:.3g} mm at ' \
+                   f't = {self.time:.3g} s)'
         return f'{self.joint} {self.kind} (exceeded by {self.excess:.3g} of its limit at ' \
                f't = {self.time:.3g} s)'
 
@@ -306,7 +336,7 @@ def violations_from_margins(limits: JointLimits, constraints, t, g,
         if excess > tolerance:
             key = (k, kind)
             if key not in out or out[key].excess < excess:
-                out[key] = Violation(limits.joint_names[k], kind, excess, float(t[worst]))
+                out[key] = Violation(limits.label(k, kind), kind, excess, float(t[worst]))
     return sorted(out.values(), key=lambda x: -x.excess)
 
 
@@ -314,7 +344,13 @@ def active_constraints(limits: JointLimits, constraints, t, q, v, a, tau,
                        tolerance: float = 1e-3) -> list:
     """The constraints whose relative margin is below ``tolerance`` somewhere, with the time
     intervals where it is."""
-    g = constraint_margins(limits, constraints, q, v, a, tau)
+    return active_from_margins(limits, constraints, t,
+                               constraint_margins(limits, constraints, q, v, a, tau), tolerance)
+
+
+def active_from_margins(limits: JointLimits, constraints, t, g,
+                        tolerance: float = 1e-3) -> list:
+    """:func:`active_constraints` from the margins g (samples, constraints) at the times t."""
     t = np.asarray(t, dtype=float)
     out = []
     for i, (k, kind, side) in enumerate(constraints):
@@ -326,7 +362,7 @@ def active_constraints(limits: JointLimits, constraints, t, q, v, a, tau,
                                                                           edges[1::2]))
         label = ('lower' if side < 0 else 'upper') if kind == 'position' else \
             ('-' if side < 0 else '+')
-        out.append(ActiveConstraint(limits.joint_names[k], kind, label, intervals))
+        out.append(ActiveConstraint(limits.label(k, kind), kind, label, intervals))
     return out
 
 

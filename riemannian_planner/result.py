@@ -74,6 +74,7 @@ class PlanResult:
         barrier_gap: the barrier continuation's bound on the suboptimality, mu T m (0 for a
             PMP solution without active limits).
         limits: the limits in force, per joint (what the plan log records).
+        scene: the clearances held: ``{margin, scene: [obstacles]}``, or None (no geometry).
     """
 
     converged: bool
@@ -100,13 +101,15 @@ class PlanResult:
     active_constraints: list = dataclasses.field(default_factory=list)
     barrier_gap: float = 0.0
     limits: dict = dataclasses.field(default_factory=dict)
+    scene: Optional[dict] = None
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in (
             'converged', 'cost', 'interpolation_cost', 'direct_cost', 'message', 'solve_time',
             'iterations', 'total_iterations', 'search', 'strategy', 'certified', 'residual',
             'boundary_error', 'limit_penalty', 'within_limits', 'duration', 'cost_kind',
-            'candidates', 'limits_enforced', 'active_constraints', 'barrier_gap', 'limits')}
+            'candidates', 'limits_enforced', 'active_constraints', 'barrier_gap', 'limits',
+            'scene')}
         d['solve_time_s'] = self.solve_time
         d['joint_names'] = list(self.joint_names)
         d['samples'] = self.trajectory.to_dict() if self.trajectory is not None else None

@@ -37,8 +37,8 @@ import numpy as np
 
 from ..direct import DirectSolution, cubic_interpolation
 from ..exceptions import Cancelled, LimitsInfeasible, SolverFailed, TimedOut
-from ..limits import (JointLimits, Violation, active_constraints, constraint_margins,
-                      violations, violations_from_margins)
+from ..limits import (JointLimits, Violation, active_from_margins, constraint_margins,
+                      violations_from_margins)
 from ..result import PlanResult, Trajectory
 from ..sampling import output_times
 
@@ -119,13 +119,33 @@ class ConstrainedSearch:
     SAME_PATH = 1e-2
     #: distinct exploration optima followed to the end
     REFINEMENTS = 3
+    #: a clearance's margin at the start and the goal is at least this (relative)
+    BOUNDARY_ROOM = 1e-2
+    #: the clearances' exact penalty: its weight, of the interpolation cost per second, per
+    #: squared relative margin (1 mm inside a clearance costs 1e-2 of the cost)
+    PENALTY = 1e5
 
     def __init__(self, ctx, limits: JointLimits, sample_times: np.ndarray):
         self.ctx, self.prob, self.limits = ctx, ctx.prob, limits
         self.T, self.n = ctx.T, ctx.n
         self.constraints = self.prob.constraints
+        #: per constraint, how much its margin is widened (the barrier's ``shrink`` is
+        #: lowered by as much): the spheres that cover the links are larger than the links,
+        #: and a clearance that they find short at the start or the goal (which the exact
+        #: check passed) is widened to BOUNDARY_ROOM there. The exact check has the last word.
+        self.relax = np.zeros(max(1, len(self.constraints)))
+        clear = [i for i, c in enumerate(self.constraints) if c[1] == 'clearance']
+        if clear:
+            n = ctx.n
+            ends = np.vstack([ctx.start[:n], ctx.goal[:n]])
+            g = limits.clearance.margins(ends)
+            for i in clear:
+                k = self.constraints[i][0]
+                self.relax[i] = max(0.0, self.BOUNDARY_ROOM - float(g[:, k].min()))
         self.m = max(1, len(self.constraints))
         self.scale = max(ctx.interpolation_cost(), 1e-9)
+        #: the barrier functions' workcell input (when the limits hold clearances)
+        self.scene = limits.scene_arguments(self.PENALTY * self.scale / self.T)
         self.mu0 = self.MU_START * self.scale / (self.T * self.m)
         self._trails = []  # per follow: its control points after each barrier weight
         # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
@@ -143,11 +163,17 @@ class ConstrainedSearch:
         tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
         return q, v, a, tau
 
+    def margins_of(self, q, v, a, tau, shrink=0.0) -> np.ndarray:
+        """The constraints' relative margins at samples (rows), with the clearances'
+        allowance at the boundary states (:attr:`relax`)."""
+        g = constraint_margins(self.limits, self.constraints, q, v, a, tau, shrink)
+        return g + self.relax[None, :len(self.constraints)] if g.size else g
+
     def margins(self, d: DirectSolution, times=None) -> np.ndarray:
         """The constraints' relative margins at the check samples (or ``times``),
         (samples, constraints)."""
         q, v, a, tau = self.motion(d, self.check_times if times is None else times)
-        return constraint_margins(self.limits, self.constraints, q, v, a, tau)
+        return self.margins_of(q, v, a, tau)
 
     def violations_of(self, g: np.ndarray, times=None) -> list:
         """:func:`limits.violations` from margins at the check samples (or ``times``)."""
@@ -170,7 +196,8 @@ class ConstrainedSearch:
         return float(g.min()) if g.size else math.inf
 
     def active(self, t, q, v, a, tau) -> list:
-        return active_constraints(self.limits, self.constraints, t, q, v, a, tau, self.ACTIVE)
+        return active_from_margins(self.limits, self.constraints, t,
+                                   self.margins_of(q, v, a, tau), self.ACTIVE)
 
     # --- the continuation -------------------------------------------------------------------
 
@@ -180,7 +207,7 @@ class ConstrainedSearch:
         ctx = self.ctx
         paths = ctx.initial_paths()
         solver = self.prob.barrier_direct(ctx.coarse_points)
-        barrier = (self.mu0, self.DELTA_START, 0.0)
+        barrier = (self.mu0, self.DELTA_START, -self.relax[:, None]) + self.scene
         found = solver.solve_many(ctx.start, ctx.goal, self.T, [g for _, g in paths], s=1.0,
                                   should_stop=ctx.stop, known_radius=ctx.KNOWN_RADIUS,
                                   cost_tol=ctx.DIRECT_COST_TOL, barrier=barrier)
@@ -212,7 +239,7 @@ class ConstrainedSearch:
         points_t = solver.t_unit * self.T
         mu, delta = self.mu0, self.DELTA_START
         m = len(self.constraints)
-        shrink = np.full((max(1, m), len(points_t)), self.SAFETY)
+        shrink = np.full((max(1, m), len(points_t)), self.SAFETY) - self.relax[:, None]
         d, found = None, []
         stopped = False
         previous = None
@@ -223,7 +250,7 @@ class ConstrainedSearch:
             """The barrier problem of the current weight and narrowing, from C."""
             trial = solver.solve(ctx.start, ctx.goal, self.T, guess=C, s=1.0,
                                  should_stop=ctx.stop, cost_tol=1e-12,
-                                 barrier=(mu, delta, shrink))
+                                 barrier=(mu, delta, shrink) + self.scene)
             ctx.state.iterations += trial.iterations
             return trial
 
@@ -408,7 +435,7 @@ class ConstrainedSearch:
         count = max(len(self.check_times), 2)
         dense = self.ctx.sample(sol, count)
         for tr in (dense, result.trajectory):
-            g = constraint_margins(self.limits, self.constraints, tr.q, tr.v, tr.a, tr.tau)
+            g = self.margins_of(tr.q, tr.v, tr.a, tr.tau)
             if g.size and g.min() < self.INACTIVE:
                 return None
         result.limits_enforced = True
@@ -431,8 +458,9 @@ class ConstrainedSearch:
             return None
         # As many samples as the check times, evenly spaced: 1 ms apart or closer.
         traj = ctx.sample(cand.solution, len(self.check_times))
-        found = violations(self.limits, self.constraints, traj.t, traj.q, traj.v, traj.a,
-                           traj.tau, self.TOLERANCE)
+        found = violations_from_margins(
+            self.limits, self.constraints, traj.t,
+            self.margins_of(traj.q, traj.v, traj.a, traj.tau), self.TOLERANCE)
         # The transcription's quadrature can put the direct optimum's cost a little below
         # the exact PMP solution's (1e-6 relative on the two-link arm).
         if found or cand.cost > best.cost * (1 + self.POLISH_TOLERANCE):
@@ -442,7 +470,8 @@ class ConstrainedSearch:
     def interpolation_holds(self, t, q, v, a) -> bool:
         """Whether a motion's samples (the controller's interpolation) hold every limit."""
         tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
-        return not violations(self.limits, self.constraints, t, q, v, a, tau, self.TOLERANCE)
+        return not violations_from_margins(self.limits, self.constraints, t,
+                                           self.margins_of(q, v, a, tau), self.TOLERANCE)
 
     def output_times(self, motion, samples: int, breaks=()):
         """Output times whose quintic interpolation follows the plan within the settings'

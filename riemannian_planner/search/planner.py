@@ -11,13 +11,14 @@ import numpy as np
 import threadpoolctl
 
 from ..direct import cubic_interpolation
-from ..exceptions import (Cancelled, InvalidRequest, NotWithinLimits, SingularDynamics,
+from ..exceptions import (Cancelled, CollisionFound, GoalInCollision, InvalidRequest,
+                          StartInCollision, NotWithinLimits, SingularDynamics,
                           SolverFailed, TimedOut)
 from ..limits import JointLimits, limits_of
 from ..model import RobotModel
 from ..pmp import COSTS
 from ..result import PlanResult
-from ..sampling import output_times
+from ..sampling import output_times, quintic_interpolation
 from .problem import Problem
 from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, ValidatedRequest, wrap_angle
 from .constrained import ConstrainedSearch
@@ -77,14 +78,65 @@ class Planner:
         self.limits = limits if limits is not None else limits_of(model)
         self._problems = {}
         self._plan_lock = threading.Lock()
+        self._checkers = {}  # the exact collision checkers, by workcell
+
+    # --- geometry ---------------------------------------------------------------------------
+
+    def set_scene(self, scene, margin: Optional[float] = None):
+        """Hold the clearances in this workcell (a :class:`~riemannian_planner.collision.Scene`)
+        from the next plan on. The limits must hold clearances (:meth:`set_limits` with
+        :meth:`JointLimits.with_clearance`); no function is built unless the scene has more
+        shapes than the clearances' slots."""
+        if self.limits.clearance is None:
+            raise InvalidRequest('the planner holds no clearances (no robot geometry)', 'scene')
+        self.set_limits(self.limits.with_clearance(
+            self.limits.clearance.with_scene(scene, margin)))
+
+    def checker(self, limits: Optional[JointLimits] = None):
+        """The exact (coal) collision checker of the limits' clearances, or None."""
+        clearance = (limits or self.limits).clearance
+        if clearance is None:
+            return None
+        key = (id(clearance.scene), clearance.margin, tuple(
+            (o.id, id(o)) for o in clearance.scene.obstacles.values()))
+        hit = self._checkers.get(key)
+        if hit is None or hit[0] is not clearance.scene:
+            if len(self._checkers) > 8:
+                self._checkers.clear()
+            hit = self._checkers[key] = (clearance.scene, clearance.geometry.checker(
+                clearance.scene, clearance.margin))
+        return hit[1]
+
+    def request_limits(self, request: PlanRequest) -> JointLimits:
+        """The limits a request is held to: the planner's, in its workcell with the request's
+        own obstacles added."""
+        lim = self.limits
+        if not request.obstacles:
+            return lim
+        if lim.clearance is None:
+            raise InvalidRequest('the request carries obstacles, but the planner holds no '
+                                 'clearances (no robot geometry)', 'obstacles')
+        scene = lim.clearance.scene.merged(request.obstacles)
+        if len(scene.shapes) > lim.clearance.slots:
+            raise InvalidRequest(f'the workcell and the request\'s obstacles have '
+                                 f'{len(scene.shapes)} shapes, more than the '
+                                 f'{lim.clearance.slots} the functions take', 'obstacles')
+        return lim.with_clearance(lim.clearance.with_scene(scene))
 
     def set_limits(self, limits: JointLimits):
         """Hold these limits from the next plan on (waits for a plan in progress)."""
         if tuple(limits.joint_names) != tuple(self.model.joint_names):
             raise InvalidRequest('the limits are not those of the planning joints', 'limits')
         if limits.same_as(self.limits):
+            # The same functions (a workcell is their input): no build.
+            with self._plan_lock:
+                self.limits = limits
+                for prob in self._problems.values():
+                    prob.limits = limits
+                self._checkers.clear()
             return
         with self._plan_lock:
+            self._checkers.clear()
             self.limits = limits
             for prob in self._problems.values():
                 prob.use_limits(limits)
@@ -168,8 +220,15 @@ class Planner:
         if not 2 <= int(samples) <= 100000:
             raise InvalidRequest(f'samples must be between 2 and 100000, got {samples}',
                                  'samples')
+        limits = self.request_limits(request)
+        checker = self.checker(limits) if enforce else None
+        if checker is not None:
+            for error, q in ((StartInCollision, q0), (GoalInCollision, qT)):
+                contact = checker.violation(q)
+                if contact is not None:
+                    raise error(contact, checker.margin)
         return ValidatedRequest(np.concatenate([q0, v0]), np.concatenate([qT, vT]), float(T),
-                                cost, search, int(samples), enforce)
+                                cost, search, int(samples), enforce, limits)
 
     MAX_SEGMENTS = 200
 
@@ -239,7 +298,7 @@ class Planner:
         shooting = dataclasses.replace(self.settings.shooting, segments=segments)
         ctx = _Context(self, prob, start, goal, T, shooting, state)
         if checked.enforce_limits:
-            constrained = ConstrainedSearch(ctx, prob.limits, np.linspace(0.0, T, samples))
+            constrained = ConstrainedSearch(ctx, checked.limits, np.linspace(0.0, T, samples))
             if constrained.slow_motion():
                 # Far inside every limit (a slow motion): the unconstrained search first; its
                 # optimum is the answer when it holds every limit with room (then no limit is
@@ -248,14 +307,33 @@ class Planner:
                     result, sol = self._plan_pmp(ctx, checked, state, t0, limit)
                     held = constrained.accept_unconstrained(result, sol)
                     if held is not None:
-                        return held
+                        return self._checked(held, checked, state)
                 except SolverFailed:
                     if state.cancelled:
                         raise Cancelled('planning was cancelled') from None
                     if state.timed_out:
                         raise
-            return constrained.plan(search, samples, t0, limit)
+            return self._checked(constrained.plan(search, samples, t0, limit), checked, state)
         return self._plan_pmp(ctx, checked, state, t0, limit)[0]
+
+    def _checked(self, result: PlanResult, checked: ValidatedRequest, state) -> PlanResult:
+        """The result, once the exact collision check (coal, no point of the robot moving
+        more than 5 mm between checks) finds no pair nearer than the margin; else
+        CollisionFound naming the pair and the time."""
+        checker = self.checker(checked.limits)
+        if checker is None or result.trajectory is None:
+            return result
+        traj = result.trajectory
+        contact = checker.check(traj.t, traj.q, lambda t: quintic_interpolation(
+            traj.t, traj.q, traj.v, traj.a, t)[0])
+        if contact is not None:
+            raise CollisionFound(contact, checker.margin, iterations=state.iterations)
+        clearance = checked.limits.clearance
+        result.scene = clearance.to_dict()
+        result.message += (f'; clear of {len(clearance.scene)} obstacles and '
+                           f'{len(clearance.geometry.pairs)} link pairs by '
+                           f'{clearance.margin * 1e3:.3g} mm (coal)')
+        return result
 
     def _plan_pmp(self, ctx, checked, state, t0, limit):
         """The search without limits (the paper's problem; position limits by the penalty):

@@ -119,6 +119,8 @@ class PlanRequest:
         cost, search: override the planner's defaults.
         samples: override the number of samples.
         enforce_limits: override the planner's ``enforce_limits`` setting.
+        obstacles: :class:`~riemannian_planner.collision.Obstacle` s that apply to this
+            request alone, with the planner's workcell (held with the limits).
         shortest_rotation: continuous joints (no position limits, the angle wraps) turn the
             short way round: the goal angle is taken modulo :math:`2\pi` to within
             :math:`\pi` of the start. False plans to the goal angle as given.
@@ -134,6 +136,7 @@ class PlanRequest:
     samples: Optional[int] = None
     shortest_rotation: bool = True
     enforce_limits: Optional[bool] = None
+    obstacles: tuple = ()
 
 
 def wrap_angle(x):
@@ -161,3 +164,5 @@ class ValidatedRequest:
     search: str
     samples: int
     enforce_limits: bool = True
+    #: the limits (and clearances, in this request's workcell) held
+    limits: Optional[object] = None

@@ -1,0 +1,642 @@
+r"""The robot's collision geometry, its workcell, and the exact clearance check (coal).
+
+Three things live here, in the order a plan needs them:
+
+* :func:`read_collision_shapes` reads the URDF's ``<collision>`` elements (box, sphere, cylinder,
+  mesh). A mesh is read only through :class:`MeshResolver`: ``package://pkg/...`` resolves in
+  the directories a user allows (and an optional package lookup, the ament index in the node),
+  a relative name resolves beside the URDF file, and nothing else is read. An unresolvable,
+  oversized or malformed mesh is refused with its name (:class:`~.exceptions.ModelError`).
+* :class:`Scene` is the workcell: named obstacles made of primitives posed in the robot's base
+  frame, changed by ADD / REMOVE / MOVE as MoveIt's ``CollisionObject`` is, bounded in size,
+  each shape validated (finite pose, positive sizes, known type).
+* :class:`RobotGeometry` pairs the shapes with the planning model's frames, lists the
+  self-collision pairs (every pair of links except adjacent or rigidly joined links and the
+  pairs an SRDF's ``<disable_collisions>`` names), and :meth:`RobotGeometry.checker` builds a
+  :class:`CollisionChecker` on pinocchio's geometry model with coal: signed distances on the
+  exact shapes (meshes as BVH triangle models), checked along a trajectory densely enough that
+  no point of the robot moves more than :attr:`CollisionChecker.STEP` between checks.
+
+The smooth approximation that the optimiser sees is in :mod:`riemannian_planner.clearance`.
+Links not moved by any planning joint are not checked against the workcell: nothing a plan does
+changes their distance (a base bolted to its table touches it by design).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import xml.etree.ElementTree as ET
+from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from .exceptions import InvalidRequest, ModelError
+
+__all__ = ['PRIMITIVES', 'Shape', 'Obstacle', 'Scene', 'MeshResolver', 'read_collision_shapes',
+           'read_srdf_disabled', 'RobotGeometry', 'CollisionChecker', 'Contact']
+
+PRIMITIVES = ('box', 'sphere', 'cylinder')
+MESH_EXTENSIONS = ('.stl', '.obj', '.ply')
+MAX_MESH_BYTES = 20_000_000
+MAX_MESH_TRIANGLES = 200_000
+MAX_SIZE = 100.0  # [m]: larger obstacles are refused (a typo, or the world itself)
+
+
+def pose_matrix(xyz=(0, 0, 0), rpy=None, quaternion=None) -> np.ndarray:
+    """A 4x4 homogeneous pose from a translation and roll-pitch-yaw or a (x, y, z, w)
+    quaternion (normalised; a zero or non-finite one is refused)."""
+    T = np.eye(4)
+    T[:3, 3] = np.asarray(xyz, dtype=float)
+    if quaternion is not None:
+        qv = np.asarray(quaternion, dtype=float)
+        norm = float(np.linalg.norm(qv)) if np.all(np.isfinite(qv)) else float('nan')
+        if not (math.isfinite(norm) and norm > 1e-9):
+            raise InvalidRequest(f'orientation {qv.tolist()} is not a rotation quaternion',
+                                 'pose')
+        x, y, z, w = qv / norm
+        T[:3, :3] = pin.Quaternion(w, x, y, z).toRotationMatrix()
+    elif rpy is not None:
+        T[:3, :3] = pin.rpy.rpyToMatrix(*np.asarray(rpy, dtype=float))
+    return T
+
+
+@dataclasses.dataclass(frozen=True)
+class Shape:
+    """One collision shape: a primitive or a triangle mesh, posed in its parent's frame.
+
+    Attributes:
+        kind: 'box' (size: x, y, z lengths), 'sphere' (size: radius), 'cylinder' (size:
+            radius, length along z) or 'mesh' (size: scale x, y, z).
+        pose: 4x4 pose in the parent frame (a link, or the base frame for obstacles).
+        vertices, faces: the mesh (scaled), or None for a primitive.
+        source: where it came from (a link name and mesh file, or an obstacle id).
+    """
+
+    kind: str
+    size: Tuple[float, ...]
+    pose: np.ndarray
+    vertices: Optional[np.ndarray] = None
+    faces: Optional[np.ndarray] = None
+    source: str = ''
+
+    def __post_init__(self):
+        where = self.source or 'a shape'
+        if self.kind not in PRIMITIVES + ('mesh',):
+            raise InvalidRequest(f'{where}: unknown shape type {self.kind!r}; known are '
+                                 f'{", ".join(PRIMITIVES)} and mesh', 'type')
+        expect = {'box': 3, 'sphere': 1, 'cylinder': 2, 'mesh': 3}[self.kind]
+        size = tuple(float(x) for x in self.size)
+        if len(size) != expect:
+            raise InvalidRequest(f'{where}: a {self.kind} takes {expect} dimensions, got '
+                                 f'{len(size)}', 'dimensions')
+        if not all(math.isfinite(x) and 0 < x <= MAX_SIZE for x in size):
+            raise InvalidRequest(f'{where}: the {self.kind} dimensions {list(size)} must be '
+                                 f'finite, positive and at most {MAX_SIZE} m', 'dimensions')
+        pose = np.asarray(self.pose, dtype=float)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise InvalidRequest(f'{where}: the pose is not finite', 'pose')
+        object.__setattr__(self, 'size', size)
+        object.__setattr__(self, 'pose', pose)
+
+    def geometry(self):
+        """The coal collision geometry of this shape."""
+        if self.kind == 'box':
+            return coal.Box(*self.size)
+        if self.kind == 'sphere':
+            return coal.Sphere(self.size[0])
+        if self.kind == 'cylinder':
+            return coal.Cylinder(self.size[0], self.size[1])
+        bvh = coal.BVHModelOBBRSS()
+        bvh.beginModel(len(self.faces), len(self.vertices))
+        bvh.addVertices(np.asarray(self.vertices, dtype=float))
+        bvh.addTriangles(np.asarray(self.faces, dtype=int))
+        bvh.endModel()
+        return bvh
+
+    def points(self) -> np.ndarray:
+        """Points whose convex hull holds the shape, in the parent frame (for bounds)."""
+        if self.kind == 'mesh':
+            local = np.asarray(self.vertices)
+        elif self.kind == 'box':
+            h = np.asarray(self.size) / 2
+            local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
+                              for sz in (-1, 1)]) * h
+        elif self.kind == 'sphere':
+            r = self.size[0]
+            local = np.vstack([np.eye(3) * r, -np.eye(3) * r]) * math.sqrt(3)
+        else:
+            r, h = self.size[0] * math.sqrt(2), self.size[1] / 2
+            local = np.array([[sx * r, sy * r, sz * h] for sx in (-1, 1) for sy in (-1, 1)
+                              for sz in (-1, 1)])
+        return local @ self.pose[:3, :3].T + self.pose[:3, 3]
+
+    def to_dict(self) -> dict:
+        if self.kind == 'mesh':
+            raise InvalidRequest(f'{self.source}: meshes cannot be recorded', 'type')
+        return dict(type=self.kind, dimensions=list(self.size),
+                    pose=self.pose.tolist())
+
+
+@dataclasses.dataclass(frozen=True)
+class Obstacle:
+    """A named object of the workcell: primitives posed in the robot's base frame."""
+
+    id: str
+    shapes: Tuple[Shape, ...]
+
+    def __post_init__(self):
+        if not isinstance(self.id, str) or not self.id.strip():
+            raise InvalidRequest('an obstacle needs a non-empty id', 'id')
+        if not self.shapes:
+            raise InvalidRequest(f'obstacle {self.id!r} has no shapes', 'primitives')
+        object.__setattr__(self, 'shapes', tuple(self.shapes))
+
+    @classmethod
+    def from_dict(cls, data: dict) -> 'Obstacle':
+        """From ``{id, shapes: [{type, dimensions, pose (4x4) | position, orientation
+        (x, y, z, w)}]}`` (a parameters file, a log); a single shape may be given inline."""
+        if not isinstance(data, dict) or 'id' not in data:
+            raise InvalidRequest(f'an obstacle must be a mapping with an id, got {data!r}', 'id')
+        oid = str(data['id'])
+        shapes = data.get('shapes', [data] if 'type' in data else [])
+        out = []
+        for s in shapes:
+            if not isinstance(s, dict):
+                raise InvalidRequest(f'obstacle {oid!r}: a shape must be a mapping', 'shapes')
+            if 'pose' in s:
+                pose = np.asarray(s['pose'], dtype=float)
+            else:
+                pose = pose_matrix(s.get('position', (0, 0, 0)),
+                                   quaternion=s.get('orientation', (0, 0, 0, 1)))
+            dims = s.get('dimensions', ())
+            dims = [dims] if isinstance(dims, (int, float)) else list(dims)
+            out.append(Shape(str(s.get('type', '')), tuple(dims), pose, source=oid))
+        return cls(oid, tuple(out))
+
+    def to_dict(self) -> dict:
+        return dict(id=self.id, shapes=[s.to_dict() for s in self.shapes])
+
+    def moved(self, pose: np.ndarray) -> 'Obstacle':
+        """The obstacle with every shape moved by ``pose`` (MoveIt's MOVE: the new object
+        pose; the shapes keep their poses relative to it)."""
+        return Obstacle(self.id, tuple(dataclasses.replace(s, pose=pose @ s.pose)
+                                       for s in self.shapes))
+
+
+class Scene:
+    """The workcell: obstacles by id, in the robot's base frame, at most ``max_objects``."""
+
+    ADD, REMOVE, MOVE = 0, 1, 2
+
+    def __init__(self, obstacles: Iterable[Obstacle] = (), max_objects: int = 32):
+        self.max_objects = int(max_objects)
+        self.obstacles: Dict[str, Obstacle] = {}
+        for o in obstacles:
+            self.add(o)
+
+    def copy(self) -> 'Scene':
+        return Scene(self.obstacles.values(), self.max_objects)
+
+    def add(self, obstacle: Obstacle) -> None:
+        """Add an obstacle, or replace the one with its id (as MoveIt's ADD does)."""
+        if obstacle.id not in self.obstacles and len(self.obstacles) >= self.max_objects:
+            raise InvalidRequest(f'the scene holds {len(self.obstacles)} objects, the most '
+                                 f'allowed (max_scene_objects); {obstacle.id!r} not added',
+                                 'scene')
+        self.obstacles[obstacle.id] = obstacle
+
+    def remove(self, oid: str) -> None:
+        if oid not in self.obstacles:
+            raise InvalidRequest(f'no obstacle {oid!r} in the scene to remove; it holds '
+                                 f'{sorted(self.obstacles) or "nothing"}', 'id')
+        del self.obstacles[oid]
+
+    def move(self, oid: str, pose: np.ndarray) -> None:
+        if oid not in self.obstacles:
+            raise InvalidRequest(f'no obstacle {oid!r} in the scene to move', 'id')
+        self.obstacles[oid] = self.obstacles[oid].moved(pose)
+
+    def clear(self) -> None:
+        self.obstacles.clear()
+
+    def merged(self, extra: Iterable[Obstacle]) -> 'Scene':
+        """This scene with a request's own obstacles added (the request's win on an id)."""
+        out = Scene(self.obstacles.values(), self.max_objects + len(list(extra)))
+        for o in extra:
+            out.add(o)
+        return out
+
+    @property
+    def shapes(self) -> List[Shape]:
+        return [s for o in self.obstacles.values() for s in o.shapes]
+
+    def to_list(self) -> list:
+        return [o.to_dict() for o in self.obstacles.values()]
+
+    @classmethod
+    def from_list(cls, data, max_objects: int = 32) -> 'Scene':
+        if not isinstance(data, (list, tuple)):
+            raise InvalidRequest('a scene must be a list of obstacles', 'scene')
+        return cls([Obstacle.from_dict(d) for d in data], max_objects)
+
+    def __len__(self):
+        return len(self.obstacles)
+
+
+class MeshResolver:
+    """Where a URDF's mesh names may lead, and nowhere else.
+
+    Args:
+        urdf_dir: the URDF file's directory (relative names resolve here, and must stay inside
+            it), or '' for a URDF given as text.
+        package_dirs: directories holding packages: ``package://pkg/x`` is ``D/pkg/x``.
+        package_lookup: optional ``pkg -> share directory`` (the ament index); may raise
+            LookupError.
+    """
+
+    def __init__(self, urdf_dir: str = '', package_dirs: Sequence[str] = (),
+                 package_lookup: Optional[Callable[[str], str]] = None):
+        self.urdf_dir = os.path.realpath(urdf_dir) if urdf_dir else ''
+        self.package_dirs = [os.path.realpath(d) for d in package_dirs]
+        self.package_lookup = package_lookup
+
+    def resolve(self, name: str) -> str:
+        """The path of the mesh ``name``, or ModelError saying why not."""
+        if name.startswith('package://'):
+            rest = name[len('package://'):]
+            pkg, _, rel = rest.partition('/')
+            roots = [os.path.join(d, pkg) for d in self.package_dirs]
+            if self.package_lookup is not None:
+                try:
+                    roots.append(os.path.realpath(self.package_lookup(pkg)))
+                except (LookupError, ValueError, OSError):
+                    pass
+            for root in roots:
+                path = os.path.realpath(os.path.join(root, rel))
+                if _inside(path, root) and os.path.isfile(path):
+                    return path
+            raise ModelError(f'mesh {name!r}: package {pkg!r} is not found in the allowed '
+                             f'mesh directories ({", ".join(self.package_dirs) or "none"})'
+                             + (' or the ament index' if self.package_lookup else ''))
+        if name.startswith('file://') or os.path.isabs(name) or '://' in name:
+            raise ModelError(f'mesh {name!r}: only package:// names and names relative to the '
+                             'URDF file are read')
+        if not self.urdf_dir:
+            raise ModelError(f'mesh {name!r}: a relative mesh name needs the URDF as a file')
+        path = os.path.realpath(os.path.join(self.urdf_dir, name))
+        if not _inside(path, self.urdf_dir):
+            raise ModelError(f'mesh {name!r} leads outside the URDF\'s directory')
+        if not os.path.isfile(path):
+            raise ModelError(f'mesh {name!r} is not found beside the URDF')
+        return path
+
+    def load(self, name: str, scale=(1.0, 1.0, 1.0)) -> Tuple[np.ndarray, np.ndarray]:
+        """(vertices, faces) of the mesh ``name``, scaled; refused by name when it cannot be
+        resolved, is too large or is not a triangle mesh."""
+        import trimesh  # the mesh reader that yourdfpy uses; only needed for meshes
+
+        path = self.resolve(name)
+        ext = os.path.splitext(path)[1].lower()
+        if ext not in MESH_EXTENSIONS:
+            raise ModelError(f'mesh {name!r}: format {ext or "(none)"} is not read; use '
+                             f'{", ".join(MESH_EXTENSIONS)}')
+        size = os.path.getsize(path)
+        if size > MAX_MESH_BYTES:
+            raise ModelError(f'mesh {name!r} is {size} bytes, more than {MAX_MESH_BYTES}')
+        try:
+            with open(path, 'rb') as f:  # a file object: trimesh resolves no side files
+                mesh = trimesh.load(f, file_type=ext[1:], force='mesh', process=False)
+            vertices = np.asarray(mesh.vertices, dtype=float)
+            faces = np.asarray(mesh.faces, dtype=np.int64)
+        except Exception as exc:  # noqa: BLE001 - trimesh raises many types on bad files
+            raise ModelError(f'mesh {name!r} cannot be read: {exc}') from None
+        if len(faces) == 0 or vertices.ndim != 2 or vertices.shape[1] != 3:
+            raise ModelError(f'mesh {name!r} holds no triangles')
+        if len(faces) > MAX_MESH_TRIANGLES:
+            raise ModelError(f'mesh {name!r} has {len(faces)} triangles, more than '
+                             f'{MAX_MESH_TRIANGLES}')
+        if not np.all(np.isfinite(vertices)) or faces.min() < 0 or \
+                faces.max() >= len(vertices):
+            raise ModelError(f'mesh {name!r} is malformed (non-finite vertices or bad faces)')
+        return vertices * np.asarray(scale, dtype=float), faces
+
+
+def _inside(path: str, root: str) -> bool:
+    return os.path.commonpath([path, os.path.realpath(root)]) == os.path.realpath(root)
+
+
+def _numbers(text: Optional[str], count: int, default, where: str) -> list:
+    if text is None:
+        return list(default)
+    try:
+        vals = [float(x) for x in text.split()]
+    except ValueError:
+        raise ModelError(f'{where}: {text!r} is not {count} numbers') from None
+    if len(vals) != count or not all(math.isfinite(x) for x in vals):
+        raise ModelError(f'{where}: {text!r} is not {count} finite numbers')
+    return vals
+
+
+def read_collision_shapes(urdf_text: str, resolver: MeshResolver) -> Dict[str, List[Shape]]:
+    """The ``<collision>`` shapes of every link, posed in the link frame."""
+    root = ET.fromstring(urdf_text)
+    out: Dict[str, List[Shape]] = {}
+    for link in root.findall('link'):
+        name = link.get('name')
+        for i, col in enumerate(link.findall('collision')):
+            where = f'link {name!r} collision {i}'
+            origin = col.find('origin')
+            xyz = _numbers(origin.get('xyz') if origin is not None else None, 3, (0, 0, 0),
+                           f'{where} origin xyz')
+            rpy = _numbers(origin.get('rpy') if origin is not None else None, 3, (0, 0, 0),
+                           f'{where} origin rpy')
+            geom = col.find('geometry')
+            if geom is None or len(geom) != 1:
+                raise ModelError(f'{where}: <geometry> must hold exactly one shape')
+            g = geom[0]
+            pose = pose_matrix(xyz, rpy=rpy)
+            try:
+                if g.tag == 'box':
+                    shape = Shape('box', _numbers(g.get('size'), 3, (), f'{where} box size'),
+                                  pose, source=name)
+                elif g.tag == 'sphere':
+                    shape = Shape('sphere', _numbers(g.get('radius'), 1, (), f'{where} radius'),
+                                  pose, source=name)
+                elif g.tag == 'cylinder':
+                    shape = Shape('cylinder',
+                                  _numbers(g.get('radius'), 1, (), f'{where} radius')
+                                  + _numbers(g.get('length'), 1, (), f'{where} length'),
+                                  pose, source=name)
+                elif g.tag == 'mesh':
+                    fname = g.get('filename') or ''
+                    scale = _numbers(g.get('scale'), 3, (1, 1, 1), f'{where} mesh scale')
+                    vertices, faces = resolver.load(fname, scale)
+                    shape = Shape('mesh', [abs(s) for s in scale], pose, vertices, faces,
+                                  source=f'{name} ({fname})')
+                else:
+                    raise ModelError(f'{where}: unknown geometry <{g.tag}>')
+            except InvalidRequest as exc:
+                raise ModelError(f'{where}: {exc}') from None
+            out.setdefault(name, []).append(shape)
+    return out
+
+
+def read_srdf_disabled(srdf: str) -> set:
+    """The link pairs of an SRDF's ``<disable_collisions>``, as frozensets (text or a path)."""
+    if not srdf:
+        return set()
+    text = srdf
+    if not srdf.lstrip().startswith('<'):
+        if not os.path.isfile(srdf):
+            raise ModelError(f'SRDF file not found: {srdf}')
+        if os.path.getsize(srdf) > 5_000_000:
+            raise ModelError(f'SRDF file {srdf} is too large')
+        with open(srdf, encoding='utf-8') as f:
+            text = f.read()
+    if '<!doctype' in text.lower() or '<!entity' in text.lower():
+        raise ModelError('the SRDF contains a DOCTYPE or ENTITY declaration')
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise ModelError(f'the SRDF is not well-formed XML: {exc}') from None
+    out = set()
+    for d in root.iter('disable_collisions'):
+        a, b = d.get('link1'), d.get('link2')
+        if not a or not b:
+            raise ModelError('an SRDF <disable_collisions> needs link1 and link2')
+        out.add(frozenset((a, b)))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Contact:
+    """The closest approach below the clearance margin: the two bodies, their signed distance
+    [m] (negative: penetration), at which time [s]."""
+
+    body_a: str
+    body_b: str
+    distance: float
+    time: float = 0.0
+
+    def describe(self, margin: float = 0.0) -> str:
+        what = (f'penetrate by {-self.distance * 1000:.1f} mm' if self.distance < 0 else
+                f'come within {self.distance * 1000:.1f} mm (margin {margin * 1000:.1f} mm)')
+        return f'{self.body_a} and {self.body_b} {what} at t = {self.time:.3f} s'
+
+
+class RobotGeometry:
+    """The collision shapes of a planning model's links and its self-collision pairs.
+
+    Args:
+        model: the :class:`~riemannian_planner.model.RobotModel`.
+        shapes: link -> shapes (:func:`read_collision_shapes`); default: read from the model's
+            URDF through ``resolver``.
+        srdf: SRDF text or path whose ``<disable_collisions>`` pairs are not checked.
+        resolver: the :class:`MeshResolver` for meshes (default: none may be read).
+    """
+
+    def __init__(self, model, shapes: Optional[Dict[str, List[Shape]]] = None, srdf: str = '',
+                 resolver: Optional[MeshResolver] = None):
+        self.model = model
+        if shapes is None:
+            shapes = read_collision_shapes(model.urdf_text, resolver or MeshResolver())
+        red = model.model
+        self.links: List[str] = []
+        self.frames: Dict[str, int] = {}
+        for link in shapes:
+            if not red.existFrame(link):
+                continue  # a link the reduced model merged away keeps its frame; else skip
+            self.links.append(link)
+            self.frames[link] = red.getFrameId(link)
+        self.shapes = {link: list(shapes[link]) for link in self.links}
+        self.disabled = read_srdf_disabled(srdf)
+        unknown = {x for pair in self.disabled for x in pair} - set(self._urdf_links())
+        if unknown:
+            raise ModelError(f'the SRDF disables collisions of unknown links {sorted(unknown)}')
+        joint_of = {link: red.frames[self.frames[link]].parentJoint for link in self.links}
+        #: links that a planning joint moves (only these are checked against the workcell)
+        self.moving = [link for link in self.links if joint_of[link] != 0]
+        adjacent = self._adjacent_links()
+        self.pairs: List[Tuple[str, str]] = []
+        for i, a in enumerate(self.links):
+            for b in self.links[i + 1:]:
+                if joint_of[a] == joint_of[b] or frozenset((a, b)) in adjacent or \
+                        frozenset((a, b)) in self.disabled:
+                    continue  # rigidly joined, adjacent, or disabled by the SRDF
+                self.pairs.append((a, b))
+
+    def _urdf_links(self) -> List[str]:
+        return [lk.get('name') for lk in ET.fromstring(self.model.urdf_text).findall('link')]
+
+    def _adjacent_links(self) -> set:
+        root = ET.fromstring(self.model.urdf_text)
+        return {frozenset((j.find('parent').get('link'), j.find('child').get('link')))
+                for j in root.findall('joint')}
+
+    def checker(self, scene: Optional[Scene] = None, margin: float = 0.01) -> 'CollisionChecker':
+        return CollisionChecker(self, scene or Scene(), margin)
+
+    def link_placement(self, link: str) -> pin.SE3:
+        fr = self.model.model.frames[self.frames[link]]
+        return fr.placement
+
+
+class CollisionChecker:
+    """Signed distances on the exact shapes, by coal through pinocchio's geometry model.
+
+    The pairs are the robot's self-collision pairs and every moving link against every
+    obstacle shape. :meth:`check` walks a trajectory densely enough that no point of the robot
+    moves more than :attr:`STEP` between two checked configurations.
+    """
+
+    STEP = 0.005  # [m]: the most any point of the robot moves between two checks
+
+    def __init__(self, geometry: RobotGeometry, scene: Scene, margin: float):
+        if not (math.isfinite(margin) and margin >= 0):
+            raise InvalidRequest(f'the clearance margin must be finite and >= 0, got {margin}',
+                                 'clearance')
+        self.geometry, self.scene, self.margin = geometry, scene, float(margin)
+        model = geometry.model.model
+        gm = pin.GeometryModel()
+        self._body = []  # geometry object index -> body name
+        link_objects: Dict[str, List[int]] = {}
+        for link in geometry.links:
+            fid = geometry.frames[link]
+            fr = model.frames[fid]
+            for j, shape in enumerate(geometry.shapes[link]):
+                placement = fr.placement * pin.SE3(shape.pose)
+                obj = pin.GeometryObject(f'{link}/{j}', fr.parentJoint, fid, placement,
+                                         shape.geometry())
+                link_objects.setdefault(link, []).append(gm.addGeometryObject(obj))
+                self._body.append(link)
+        obstacle_objects = []
+        for o in scene.obstacles.values():
+            for j, shape in enumerate(o.shapes):
+                obj = pin.GeometryObject(f'{o.id}/{j}', 0, 0, pin.SE3(shape.pose),
+                                         shape.geometry())
+                obstacle_objects.append(gm.addGeometryObject(obj))
+                self._body.append(o.id)
+        for a, b in geometry.pairs:
+            for i in link_objects[a]:
+                for j in link_objects[b]:
+                    gm.addCollisionPair(pin.CollisionPair(i, j))
+        for link in geometry.moving:
+            for i in link_objects[link]:
+                for j in obstacle_objects:
+                    gm.addCollisionPair(pin.CollisionPair(i, j))
+        self.geometry_model = gm
+        self.data = model.createData()
+        self.geometry_data = pin.GeometryData(gm)
+        for request in self.geometry_data.collisionRequests:
+            # coal reports a collision when the distance is below the security margin: the
+            # boolean test (early exits in the BVH) is ~40x faster than the distances
+            request.security_margin = self.margin
+            request.enable_contact = False
+        # bounding radius of each moving link's shapes about its frame (for the step rule)
+        self._radius = {}
+        for link in geometry.links:
+            pts = np.vstack([s.points() for s in geometry.shapes[link]])
+            self._radius[link] = float(np.max(np.linalg.norm(pts, axis=1)))
+
+    @property
+    def pair_count(self) -> int:
+        return len(self.geometry_model.collisionPairs)
+
+    def distances(self, q: np.ndarray) -> np.ndarray:
+        """Signed distance [m] of every pair at the planning configuration q."""
+        model = self.geometry.model
+        qp = model.to_pinocchio(np.asarray(q, dtype=float))
+        pin.updateGeometryPlacements(model.model, self.data, self.geometry_model,
+                                     self.geometry_data, qp)
+        pin.computeDistances(self.geometry_model, self.geometry_data)
+        return np.array([r.min_distance for r in self.geometry_data.distanceResults])
+
+    def closest(self, q: np.ndarray, time: float = 0.0) -> Optional[Contact]:
+        """The closest pair at q, or None when there are no pairs."""
+        if not self.pair_count:
+            return None
+        d = self.distances(q)
+        i = int(np.argmin(d))
+        pair = self.geometry_model.collisionPairs[i]
+        return Contact(self._body[pair.first], self._body[pair.second], float(d[i]), time)
+
+    def violation(self, q: np.ndarray, time: float = 0.0) -> Optional[Contact]:
+        """The closest pair nearer than the margin at q, or None."""
+        if not self.pair_count:
+            return None
+        model = self.geometry.model
+        qp = model.to_pinocchio(np.asarray(q, dtype=float))
+        pin.updateGeometryPlacements(model.model, self.data, self.geometry_model,
+                                     self.geometry_data, qp)
+        if not pin.computeCollisions(self.geometry_model, self.geometry_data, False):
+            return None
+        best = None
+        for k, res in enumerate(self.geometry_data.collisionResults):
+            if res.isCollision():
+                pin.computeDistance(self.geometry_model, self.geometry_data, k)
+                d = float(self.geometry_data.distanceResults[k].min_distance)
+                if best is None or d < best[1]:
+                    best = (k, d)
+        if best is None or best[1] >= self.margin:
+            return None
+        pair = self.geometry_model.collisionPairs[best[0]]
+        return Contact(self._body[pair.first], self._body[pair.second], best[1], time)
+
+    def _motion_bound(self, qs: np.ndarray) -> np.ndarray:
+        """An upper bound on how far any point of the robot moves between consecutive rows."""
+        model = self.geometry.model
+        pos, rot = [], []
+        for q in qs:
+            pin.framesForwardKinematics(model.model, self.data, model.to_pinocchio(q))
+            pos.append([self.data.oMf[self.geometry.frames[lk]].translation.copy()
+                        for lk in self.geometry.moving])
+            rot.append([self.data.oMf[self.geometry.frames[lk]].rotation.copy()
+                        for lk in self.geometry.moving])
+        if not self.geometry.moving:
+            return np.zeros(max(0, len(qs) - 1))
+        pos, rot = np.array(pos), np.array(rot)
+        dp = np.linalg.norm(np.diff(pos, axis=0), axis=2)
+        rel = np.einsum('tlji,tljk->tlik', rot[:-1], rot[1:])
+        angle = np.arccos(np.clip((np.trace(rel, axis1=2, axis2=3) - 1) / 2, -1, 1))
+        radius = np.array([self._radius[lk] for lk in self.geometry.moving])
+        return np.max(dp + angle * radius, axis=1)
+
+    def check(self, t: np.ndarray, q: np.ndarray,
+              interpolate: Optional[Callable[[np.ndarray], np.ndarray]] = None
+              ) -> Optional[Contact]:
+        """The first configuration of the trajectory nearer than the margin, or None.
+
+        ``t``, ``q``: samples (rows of q in planning order). Between two samples that a point
+        of the robot may move more than :attr:`STEP` apart, ``interpolate(times)`` (default:
+        linear in q) gives the configurations in between, checked too.
+        """
+        if not self.pair_count:
+            return None
+        t = np.asarray(t, dtype=float)
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        bound = self._motion_bound(q)
+        for i in range(len(t)):
+            c = self.violation(q[i], t[i])
+            if c is not None:
+                return c
+            if i + 1 < len(t) and bound[i] > self.STEP:
+                count = int(math.ceil(bound[i] / self.STEP))
+                while True:  # the sub-steps of a curved motion may still be too long
+                    times = np.linspace(t[i], t[i + 1], count + 1)[1:-1]
+                    if interpolate is not None:
+                        qs = np.atleast_2d(interpolate(times))
+                    else:
+                        w = (times - t[i]) / (t[i + 1] - t[i])
+                        qs = q[i] + w[:, None] * (q[i + 1] - q[i])
+                    steps = self._motion_bound(np.vstack([q[i], qs, q[i + 1]]))
+                    if np.max(steps) <= self.STEP * 1.0001 or count >= 4096:
+                        break
+                    count *= 2
+                for tt, qq in zip(times, qs):
+                    c = self.violation(qq, tt)
+                    if c is not None:
+                        return c
+        return None
