@@ -203,7 +203,8 @@ def main(argv=None):
 
 def print_row(r):
     print(f"{r['problem']}: build {r['build']:.2f} s (cached {r['build_cached']:.2f} s), "
-          f"first plan incl. build {r['first_plan_cold']:.2f} s; local {r['local']['time'] * 1e3:.0f} ms cost "
+          f"first plan incl. build {r['first_plan_cold']:.2f} s; "
+          f"local {r['local']['time'] * 1e3:.0f} ms cost "
           f"{r['local']['cost']:.2f}; global {r['global']['time'] * 1e3:.0f} ms cost "
           f"{r['global']['cost']:.2f} (1 thread: {r['global_1_thread']['time'] * 1e3:.0f} ms); "
           f"crocoddyl {r['crocoddyl']['time'] * 1e3:.0f} ms "

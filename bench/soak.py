@@ -109,7 +109,10 @@ def soak(clients: int, requests: int, workdir: str) -> dict:
     results = [r for _, rs, _ in collected for r in rs]
     warmups = sum(w for _, _, w in collected)
     lat = sorted(r['latency'] for r in results)
-    pick = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] if lat else float('nan')
+
+    def pick(q):
+        return lat[min(len(lat) - 1, int(q * len(lat)))] if lat else float('nan')
+
     from riemannian_planner.ros.replay import read_log
     import glob
     statuses = 0

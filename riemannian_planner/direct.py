@@ -2,13 +2,13 @@ r"""A direct method for the same optimal control problem: warm starts and an ind
 
 The trajectory is a clamped B-spline of degree 5, :math:`q(t) = \sum_i c_i B_i(t)`; the cost
 :math:`\int_0^T K(u, u)\,dt` with :math:`u = \ddot q - a_{free}(q, \dot q)` (for the torque cost,
-:math:`\tau^T C \tau` with :math:`\tau` the inverse-dynamics torque) is integrated by Gauss-Legendre
-quadrature on every knot interval; the boundary states are linear equality constraints; the joint
-position limits bound the control points, so by the convex-hull property of B-splines the whole
-trajectory stays inside them (in :class:`DirectNewton`, the planner's solver, the limits enter
-through the penalty instead). :class:`DirectNewton` solves the transcription by a damped Newton
-method of its own on the banded Hessian; the IPOPT transcription of the same problem, an
-independent solver for the tests, is :class:`riemannian_planner.reference.ipopt.DirectSolver`.
+:math:`\tau^T C \tau` with :math:`\tau` the inverse-dynamics torque) is integrated by
+Gauss-Legendre quadrature on every knot interval; the boundary states are linear equality
+constraints; the joint position limits bound the control points, so by the convex-hull property of
+B-splines the whole trajectory stays inside them (in :class:`DirectNewton`, the planner's solver,
+the limits enter through the penalty instead). :class:`DirectNewton` solves the transcription by a
+damped Newton method of its own on the banded Hessian; the IPOPT transcription of the same problem,
+an independent solver for the tests, is :class:`riemannian_planner.reference.ipopt.DirectSolver`.
 
 Its solutions seed the indirect solver's costates (:meth:`OptimalControlSystem.costate`), explore
 the homotopy classes of the global search, and, in the tests, give the independent cost the
@@ -615,5 +615,3 @@ def cubic_interpolation(start: np.ndarray, goal: np.ndarray, duration: float, t)
     c3 = (2 * (q0 - qT) / T + v0 + vT) / T ** 2
     return (q0 + v0 * t + c2 * t ** 2 + c3 * t ** 3, v0 + 2 * c2 * t + 3 * c3 * t ** 2,
             2 * c2 + 6 * c3 * t, 6 * c3 + 0 * t)
-
-

@@ -44,7 +44,8 @@ from .search import PlannerSettings, PlanRequest, Planner  # noqa: E402
 __all__ = ['make_figures', 'plan_summary', 'main']
 
 TWO_LINK_SCENARIOS = [
-    ('scenario 1', np.array([np.pi / 2, -3 * np.pi / 4]), np.array([3 * np.pi / 4, -3 * np.pi / 4])),
+    ('scenario 1', np.array([np.pi / 2, -3 * np.pi / 4]),
+     np.array([3 * np.pi / 4, -3 * np.pi / 4])),
     ('scenario 2', np.array([2.0, -2.3]), np.array([2.0, -1.7])),
 ]
 UR5_ARM = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint']

@@ -323,7 +323,7 @@ def active_constraints(limits: JointLimits, constraints, t, q, v, a, tau,
             continue
         edges = np.flatnonzero(np.diff(np.concatenate([[0], near.astype(int), [0]])))
         intervals = tuple((float(t[b]), float(t[e - 1])) for b, e in zip(edges[::2],
-                                                                          edges[1::2]))
+                                                                         edges[1::2]))
         label = ('lower' if side < 0 else 'upper') if kind == 'position' else \
             ('-' if side < 0 else '+')
         out.append(ActiveConstraint(limits.joint_names[k], kind, label, intervals))

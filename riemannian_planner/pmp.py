@@ -283,7 +283,10 @@ class OptimalControlSystem:
                            ['q', 'v', 'lam', 'xi'], ['dq', 'dv', 'dlam', 'dxi'])
 
     def xi_from_pq(self) -> ca.Function:
-        r"""Map canonical to covariant costates: :math:`\xi_i = (p_q)_i - \Gamma^k_{ij}v^j\lambda_k`."""
+        r"""Map canonical to covariant costates.
+
+        :math:`\xi_i = (p_q)_i - \Gamma^k_{ij}v^j\lambda_k`.
+        """
         n = self.n
         q, v, pq, lam = (ca.SX.sym(x, n) for x in ('q', 'v', 'p_q', 'lam'))
         M = self.metric(q, 1.0)

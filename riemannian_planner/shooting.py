@@ -2,8 +2,8 @@ r"""Multiple shooting for the two-point boundary-value problem of the PMP system
 
 Unknowns: the costates at :math:`t_0` and the full state-costate :math:`z_k = (q, v, p_q, p_v)` at
 the start of every other segment. Equations: continuity :math:`\Phi_k(z_k) = z_{k+1}` and the goal
-state :math:`(q, v)(\Phi_{N-1}(z_{N-1})) = (q_T, v_T)`. Each flow :math:`\Phi_k` is a fixed number of
-RK4 steps of the canonical Hamiltonian vector field; its Jacobian comes from the variational
+state :math:`(q, v)(\Phi_{N-1}(z_{N-1})) = (q_T, v_T)`. Each flow :math:`\Phi_k` is a fixed number
+of RK4 steps of the canonical Hamiltonian vector field; its Jacobian comes from the variational
 equation integrated by the same RK4 stages, which is exactly the derivative of the discrete flow
 (so Newton converges quadratically). Segments are short: under gravity the flow of a UR5-sized arm
 amplifies errors roughly like :math:`e^{3t}`.

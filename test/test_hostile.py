@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from sensor_msgs.msg import JointState
 
 from riemannian_planner.ros.conversions import joint_state_to_vectors
-from riemannian_planner.exceptions import InvalidRequest, ModelError, PlannerError
+from riemannian_planner.exceptions import InvalidRequest, ModelError
 from riemannian_planner.model import RobotModel, bundled_urdf
 from riemannian_planner.search import PlanRequest
 

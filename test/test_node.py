@@ -5,13 +5,8 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
-from rclpy.action import ActionClient
 from sensor_msgs.msg import JointState
-from trajectory_msgs.msg import JointTrajectory
 
-from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
-from riemannian_planner_interfaces.msg import PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
 from ros_helpers import ros_client_node, NodeProcess, connected_client, two_link_params

@@ -9,7 +9,6 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -18,8 +17,9 @@ from trajectory_msgs.msg import JointTrajectory
 from riemannian_planner.ros.recording import PlanLog, is_finished
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import ros_client_node, ROOT, NodeProcess, connected_client, two_link_params, wait_for
-from test_node import NAMES, Q0, QT, call, request
+from ros_helpers import (ros_client_node, ROOT, NodeProcess, connected_client, two_link_params,
+                         wait_for)
+from test_node import NAMES, call, request
 
 sys.path.insert(0, os.path.join(ROOT, 'bench'))
 

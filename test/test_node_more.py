@@ -1,6 +1,5 @@
 """The node's action, topic replanning, queueing, MCAP log, replay and crash behaviour."""
 import glob
-import math
 import os
 import signal
 import subprocess
@@ -11,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.action import ActionClient
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -198,7 +196,8 @@ def _rosbags_read(path):
             # rosbags names service and action parts pkg/srv/msg/Name: alias the ROS name.
             if c.msgtype not in r.typestore.fielddefs:
                 pkg, kind, name = c.msgtype.split('/')
-                r.typestore.register({c.msgtype: r.typestore.fielddefs[f'{pkg}/{kind}/msg/{name}']})
+                r.typestore.register(
+                    {c.msgtype: r.typestore.fielddefs[f'{pkg}/{kind}/msg/{name}']})
         for c, t, raw in r.messages():
             out.append((c.topic, c.msgtype, r.deserialize(raw, c.msgtype)))
     return out
@@ -264,7 +263,8 @@ def test_mcap_log_is_readable_by_rosbags_and_replays(node):
     # test's plans plus the connection warm-up requests (answered errors, logged too).
     ids = [s.plan_id for s in statuses]
     assert ids == list(range(1, len(ids) + 1))
-    assert len([s for s in statuses if '__warmup__' not in s.message]) == plans, [(s.source, s.message[:50]) for s in statuses]
+    assert len([s for s in statuses if '__warmup__' not in s.message]) == plans, \
+        [(s.source, s.message[:50]) for s in statuses]
     events = [m for topic, _, m in msgs if topic.endswith('/plan/_service_event')]
     assert len(events) == 2 * sum(1 for s in statuses if s.source == 'service')
     assert any(t == '/joint_states' for t, _, _ in msgs)

@@ -1,5 +1,4 @@
 """The solver's answers, proved by independent recomputation, perturbation and other solvers."""
-import dataclasses
 import math
 import os
 
@@ -13,7 +12,7 @@ from riemannian_planner.reference.ipopt import DirectSolver
 from riemannian_planner.exceptions import InvalidRequest, NotWithinLimits, TimedOut
 from riemannian_planner.model import FrameDrag, RobotModel, bundled_urdf
 from riemannian_planner.search import (PlannerSettings, PlanRequest, Planner,
-                                        no_conjugate_point)
+                                       no_conjugate_point)
 from riemannian_planner.pmp import OptimalControlSystem
 from riemannian_planner.shooting import BVPSolution
 

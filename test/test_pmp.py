@@ -44,7 +44,9 @@ def test_proposition_1_matches_the_canonical_system(name, cost, effects, rng):
     xi_of = sysm.xi_from_pq()
     z0 = np.concatenate([rng.uniform(-1, 1, n), rng.normal(size=n), rng.normal(size=n),
                          rng.normal(size=n)])
-    canonical = lambda z: np.array(sysm.vector_field(z, 1.0, 0.0)[0]).ravel()
+
+    def canonical(z):
+        return np.array(sysm.vector_field(z, 1.0, 0.0)[0]).ravel()
 
     def covariant(y):
         return np.concatenate([np.array(x).ravel()
@@ -81,7 +83,10 @@ def test_euclidean_costates_of_the_cubic_are_exact(two_link, rng):
     q, v, a, j = cubic_interpolation(start, goal, T, t)
     pq0, pv0 = sysm.costate(q[0], v[0], a[0], j[0], 0.0)
     z0 = np.concatenate([q[0], v[0], np.array(pq0).ravel(), np.array(pv0).ravel()])
-    f = lambda z: np.array(sysm.vector_field(z, 0.0, 0.0)[0]).ravel()
+
+    def f(z):
+        return np.array(sysm.vector_field(z, 0.0, 0.0)[0]).ravel()
+
     z = _rk4(f, z0, T / 300, 300)
     np.testing.assert_allclose(z[:4], goal, atol=1e-10)
 

@@ -33,8 +33,8 @@ from typing import Dict
 import casadi as ca
 import numpy as np
 
-__all__ = ['cache_dir', 'compile_functions', 'compile_groups', 'compile_source', 'CompileError', 'BufferedCall',
-           'ParallelMap']
+__all__ = ['cache_dir', 'compile_functions', 'compile_groups', 'compile_source', 'CompileError',
+           'BufferedCall', 'ParallelMap']
 
 _log = logging.getLogger(__name__)
 _log.addHandler(logging.NullHandler())
@@ -448,8 +448,8 @@ class ParallelMap:
         """evaluate(call, *block_args) on every block (the first in this thread); the blocks'
         outputs, in order."""
         futures = submit(self._parts - 1, [(evaluate, (call, *self._slice(args, a, b)))
-                                            for call, (a, b) in zip(self._calls[1:],
-                                                                    self._blocks[1:])])
+                                           for call, (a, b) in zip(self._calls[1:],
+                                                                   self._blocks[1:])])
         a, b = self._blocks[0]
         return [evaluate(self._calls[0], *self._slice(args, a, b))] + \
             [f.result() for f in futures]

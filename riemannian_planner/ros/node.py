@@ -338,8 +338,8 @@ class PlannerNode(Node):
             self.stats['busy'] += 1
             q = self.config.max_queue
             return Answer(False, E.PLANNING_FAILED,
-                           f'busy: a plan is running and {self.scheduler.queued} requests are '
-                           f'waiting (max_queue {q}); try again later', JointTrajectory())
+                          f'busy: a plan is running and {self.scheduler.queued} requests are '
+                          f'waiting (max_queue {q}); try again later', JointTrajectory())
         return None
 
     # Answers go out at most one per ANSWER_SPACING seconds. DDS delivers every response of a
@@ -492,8 +492,8 @@ class PlannerNode(Node):
             problem = check_trajectory(result, model, start, goal, limits=planner.limits)
             if problem is not None:
                 return Answer(False, E.INVALID_MOTION_PLAN,
-                               f'the solver returned a trajectory that fails a check: {problem}',
-                               JointTrajectory()), start_msg
+                              f'the solver returned a trajectory that fails a check: {problem}',
+                              JointTrajectory()), start_msg
             # Only in the opt-out mode can a returned trajectory exceed a limit.
             exceeded = [] if result.limits_enforced else exceeded_limits(result, model)
             message = result.message
@@ -501,24 +501,24 @@ class PlannerNode(Node):
                 message += '; exceeds URDF limits at this duration: ' + ', '.join(exceeded)
             traj = result_to_joint_trajectory(result, with_effort=True)
             return Answer(True, E.SUCCESS, message, traj, cost=result.cost,
-                           interpolation_cost=result.interpolation_cost,
-                           duration=result.duration, solve_time=result.solve_time,
-                           iterations=result.iterations, search=result.search,
-                           strategy=result.strategy, certified=result.certified,
-                           residual=result.residual,
-                           limits_exceeded=bool(exceeded),
-                           limits_enforced=result.limits_enforced,
-                           active_constraints=describe_active(result.active_constraints)
-                           ), start_msg
+                          interpolation_cost=result.interpolation_cost,
+                          duration=result.duration, solve_time=result.solve_time,
+                          iterations=result.iterations, search=result.search,
+                          strategy=result.strategy, certified=result.certified,
+                          residual=result.residual,
+                          limits_exceeded=bool(exceeded),
+                          limits_enforced=result.limits_enforced,
+                          active_constraints=describe_active(result.active_constraints)
+                          ), start_msg
         except (PlannerError, ModelError) as exc:
             # A failure's solve time is the time spent before it (a time-out's is the limit
             # plus the step that was running when the limit passed).
             best = getattr(exc, 'best_duration', None)  # a duration search cut short
             shortest = getattr(exc, 'shortest_feasible', None)  # infeasible at its duration
             return Answer(False, error_code(exc), str(exc), JointTrajectory(),
-                           duration=float(best) if best is not None else 0.0,
-                           solve_time=time.monotonic() - t_plan,
-                           shortest_feasible_duration=float(shortest or 0.0)), start_msg
+                          duration=float(best) if best is not None else 0.0,
+                          solve_time=time.monotonic() - t_plan,
+                          shortest_feasible_duration=float(shortest or 0.0)), start_msg
 
     def _publish_and_log(self, job: Job, answer: Answer, start_used):
         now = self._now_ns()
@@ -597,7 +597,7 @@ class PlannerNode(Node):
         self.scheduler.stop()
         for job in self.scheduler.drain():
             self._answer(job, Answer(False, E.FAILURE, 'the node is shutting down',
-                                      JointTrajectory()))
+                                     JointTrajectory()))
         self.log.close()
         super().destroy_node()
 

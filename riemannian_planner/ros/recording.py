@@ -17,9 +17,9 @@ Crash safety: every plan's messages form one chunk (with its message indexes), w
 and fsync'ed when the plan is logged, so a killed node loses at most the plan in flight. What is
 on disk stays readable by a streaming reader (``mcap``'s StreamReader, ``riemannian-replay``);
 readers that need the summary at the end of the file (rosbags) read a finished copy that
-:func:`recover` writes (the node recovers the unfinished files of earlier runs at start). Files are created exclusively
-and never overwritten. Write failures (full or read-only disk) are reported once; logging resumes
-on a new file when writing works again.
+:func:`recover` writes (the node recovers the unfinished files of earlier runs at start). Files
+are created exclusively and never overwritten. Write failures (full or read-only disk) are reported
+once; logging resumes on a new file when writing works again.
 
 Size: the MCAP writer with ROS 2 conventions (schemas, CDR, rosbag2 metadata, crash-safe chunks)
 and its recovery of unfinished files are one file format.
