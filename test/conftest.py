@@ -11,8 +11,8 @@ import pytest
 # tests start inherit this too.
 os.environ.setdefault('RIEMANNIAN_PLANNER_COMPILE', 'off')
 
-from riemannian_planner.model import RobotModel, bundled_urdf
-from riemannian_planner.search import Planner, PlannerSettings
+from riemannian_planner.model import RobotModel, bundled_urdf  # noqa: E402 (after the setting)
+from riemannian_planner.search import Planner, PlannerSettings  # noqa: E402
 
 UR5_ARM = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint']
 UR5_WRIST_LOCK = {'wrist_1_joint': 0.1, 'wrist_2_joint': 0.1, 'wrist_3_joint': 0.1}
@@ -56,3 +56,8 @@ def rng():
 
 def pytest_configure(config):
     config.addinivalue_line('markers', 'slow: a test that takes more than a minute')
+    # The ament linters' tests (test_flake8.py, test_pep257.py); the ament_lint plugins register
+    # these too, when they are installed.
+    config.addinivalue_line('markers', 'linter: a linter run as a test')
+    config.addinivalue_line('markers', 'flake8: the ament_flake8 check')
+    config.addinivalue_line('markers', 'pep257: the ament_pep257 check')
