@@ -311,11 +311,14 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
 
     Args:
         kernels: the system's shooting kernels.
-        start: (q0, v0), shape (2n,). goal: (qT, vT), shape (2n,).
+        start: (q0, v0), shape (2n,).
+        goal: (qT, vT), shape (2n,).
         duration: T [s].
         guess: initial z at the N node times t_0..t_{N-1}, shape (N, 4n) (its first 2n entries
             of row 0 are replaced by ``start``).
-        s, mu: homotopy parameter and limit-penalty weight.
+        s: homotopy parameter.
+        mu: limit-penalty weight.
+        settings: the Newton solver's settings (RK4 steps per segment, tolerance, iterations).
         should_stop: polled between iterations; True stops the solve (not converged).
         on_iteration: called with (iteration, residual) after each iteration.
         levenberg_marquardt: when the Newton direction gives no descent, take
@@ -484,6 +487,7 @@ def fit_costates(kernels: ShootingKernels, guess: np.ndarray, goal: np.ndarray,
         iterations: Newton iterations at most. Two are enough to seed :func:`solve_bvp`: with
             8 instead, the bench problems and 10 random 6-joint UR5 problems needed the same
             Newton iterations afterwards and reached the same costs.
+
     Returns:
         The (N, 4n) node values with fitted costates.
     """

@@ -211,6 +211,7 @@ def read_joints(text: str) -> Dict[str, JointSpec]:
 
     Returns:
         ``{name: JointSpec}`` in document order.
+
     Raises:
         UnsupportedJoint: a floating, planar or unknown joint type (naming the joint).
         ModelError: anything a correct model could not be built from (naming it).

@@ -1,11 +1,11 @@
-"""``riemannian-warm-cache``: build a robot's compiled functions ahead of time.
+r"""``riemannian-warm-cache``: build a robot's compiled functions ahead of time.
 
 A robot's first plan after deployment otherwise waits for the quick build (seconds to a minute
 of gcc), and the optimised build runs beside its first plans. This builds both, for the costs
 asked, into the compile cache (``$RIEMANNIAN_PLANNER_CACHE``, else
 ``~/.cache/riemannian_planner``) that the node and the command line read::
 
-    riemannian-warm-cache --urdf ur5 --joints shoulder_pan_joint,shoulder_lift_joint,elbow_joint \\
+    riemannian-warm-cache --urdf ur5 --joints shoulder_pan_joint,shoulder_lift_joint,elbow_joint \
         --lock wrist_1_joint=0.1,wrist_2_joint=0.1,wrist_3_joint=0.1
 
 The robot and effect options are those of ``riemannian-plan`` (the same model and effects mean

@@ -120,7 +120,8 @@ class DirectSolver:
         """Minimise the cost over B-spline trajectories with the boundary states fixed.
 
         Args:
-            start, goal: (q, v) at t = 0 and t = T, shape (2n,).
+            start: (q, v) at t = 0, shape (2n,).
+            goal: (q, v) at t = T, shape (2n,).
             duration: T [s].
             guess: initial control points, shape (control_points, n); default: fit of the cubic.
             s: homotopy parameter (1: the robot; 0: Euclidean).

@@ -46,8 +46,10 @@ def joint_state_to_vectors(msg, model: RobotModel, which: str, lock_tolerance: f
         msg: the JointState.
         model: the planning model (its joint names, locked joints).
         which: 'start' or 'goal' (for the messages and the error field).
+
     Returns:
         (q, v), each shape (n,), in the model's joint order.
+
     Raises:
         InvalidRequest with ``field == which``.
     """

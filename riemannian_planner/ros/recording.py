@@ -369,6 +369,7 @@ class PlanLog:
 
         Args:
             records: iterable of (topic, type_name, msg, log_time_ns[, qos]).
+
         Returns:
             True when written; False when logging is (still) failing.
         """

@@ -201,6 +201,7 @@ class Planner:
             deadline: a ``time.monotonic()`` instant the plan must end by, if earlier than its
                 time limit from now (a caller's overall limit: the node's request deadline, the
                 duration search's).
+
         Raises:
             InvalidRequest: malformed request (NotWithinLimits for boundary states).
             SolverFailed: no candidate converged (SingularDynamics: the mass matrix was singular
