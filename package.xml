@@ -24,6 +24,8 @@
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
 
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-rosbags-pip</test_depend>
