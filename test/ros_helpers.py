@@ -7,6 +7,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import yaml
 
@@ -131,3 +132,49 @@ def ros_client_node(name: str, domain_id: int):
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+@contextlib.contextmanager
+def two_link_node(directory, ros_node):
+    """The two-link node (trajectories published without effort) in ``directory``, for tests.
+
+    Yields a dict: ``proc`` (:class:`NodeProcess`), ``client`` (a connected ``~/plan``
+    client), ``dir``, ``log_dir``, ``params`` (its parameter file), ``statuses`` and
+    ``trajectories`` (what it publishes on ``~/status`` and ``~/trajectory``, collected), and
+    ``plans``, the count of plans the tests asked of it (the log test checks the log's against
+    it).
+    """
+    from trajectory_msgs.msg import JointTrajectory
+
+    from riemannian_planner_interfaces.msg import PlanStatus
+    from riemannian_planner_interfaces.srv import PlanTrajectory
+    params = two_link_params(directory / 'params.yaml', directory / 'logs', publish_effort=False)
+    proc = NodeProcess(params, directory / 'node.log')
+    client, _ = connected_client(ros_node, PlanTrajectory, '/riemannian_planner/plan', proc)
+    statuses, trajectories = [], []
+    ros_node.create_subscription(PlanStatus, '/riemannian_planner/status', statuses.append, 50)
+    ros_node.create_subscription(JointTrajectory, '/riemannian_planner/trajectory',
+                                 trajectories.append, 50)
+    info = dict(proc=proc, client=client, dir=directory, log_dir=directory / 'logs',
+                statuses=statuses, trajectories=trajectories, plans=0, params=params)
+    try:
+        yield info
+    finally:
+        proc.kill()
+
+
+def rosbags_read(path):
+    """(topic, type name, message) of every message of an MCAP file, read by rosbags."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    out = []
+    with AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        for c in r.connections:
+            # rosbags names service and action parts pkg/srv/msg/Name: alias the ROS name.
+            if c.msgtype not in r.typestore.fielddefs:
+                pkg, kind, name = c.msgtype.split('/')
+                r.typestore.register(
+                    {c.msgtype: r.typestore.fielddefs[f'{pkg}/{kind}/msg/{name}']})
+        for c, t, raw in r.messages():
+            out.append((c.topic, c.msgtype, r.deserialize(raw, c.msgtype)))
+    return out

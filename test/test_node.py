@@ -50,6 +50,12 @@ def request(start=None, goal=None, duration=2.0, cost='', search=''):
     return r
 
 
+def long_request():
+    # 300 s: 3000 segments, about 4 s of planning; a cancellation or a time limit that were
+    # not honoured could not hide in it.
+    return request(duration=300.0, search='global')
+
+
 def _t(d):
     return d.sec + d.nanosec * 1e-9
 

@@ -8,15 +8,21 @@ import pytest
 
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import ros_client_node, NodeProcess, connected_client, two_link_params, wait_for
+from ros_helpers import (ros_client_node, NodeProcess, connected_client, rosbags_read,
+                         two_link_params, wait_for)
 from test_node import call, request
-from test_node_more import _rosbags_read, _slow_request
 
 
 @pytest.fixture(scope='module')
 def ros():
     with ros_client_node('test_crash', 100 + os.getpid() % 40) as node:
         yield node
+
+
+def _slow_request():
+    # A long duration needs many shooting segments (600), and global search explores: 0.2-0.4 s
+    # on this machine.
+    return request(duration=60.0, search='global')
 
 
 def test_sigkill_mid_plan_loses_only_the_plan_in_flight(tmp_path, ros):
@@ -52,7 +58,7 @@ def test_sigkill_mid_plan_loses_only_the_plan_in_flight(tmp_path, ros):
     finally:
         proc2.kill()
     assert open(files[0], 'rb').read() == before
-    statuses = [m for t, _, m in _rosbags_read(recovered) if t.endswith('/status')]
+    statuses = [m for t, _, m in rosbags_read(recovered) if t.endswith('/status')]
     assert len([s for s in statuses if '__warmup__' not in s.message]) == 2
     new = [f for f in glob.glob(str(tmp_path / 'logs' / '*.mcap'))
            if f != files[0] and not f.endswith('.recovered.mcap')]

@@ -10,9 +10,9 @@ import pytest
 
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import ros_client_node, NodeProcess, connected_client, two_link_params, wait_for
+from ros_helpers import (ros_client_node, NodeProcess, connected_client, rosbags_read,
+                         two_link_params, wait_for)
 from test_node import call, request
-from test_node_more import _rosbags_read
 
 E = PlanTrajectory.Response
 
@@ -93,7 +93,7 @@ def test_sigkill_while_writing_the_log(tmp_path, ros):
         statuses = [m for _, ch, m in make_reader(f).iter_messages()
                     if ch.topic.endswith('/status')]
     assert len(statuses) >= 1
-    bag = [m for t, _, m in _rosbags_read(recovered) if t.endswith('/status')]
+    bag = [m for t, _, m in rosbags_read(recovered) if t.endswith('/status')]
     assert len([s for s in bag if '__warmup__' not in s.message]) == 1
     new = [f for f in glob.glob(str(tmp_path / 'logs' / '*.mcap'))
            if f != path and not f.endswith('.recovered.mcap')]

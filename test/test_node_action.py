@@ -1,0 +1,77 @@
+"""The node's action ``~/plan_trajectory``: feedback while it plans, its result, and
+cancellation."""
+import os
+import time
+
+import pytest
+from rclpy.action import ActionClient
+from sensor_msgs.msg import JointState
+
+from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
+from riemannian_planner_interfaces.srv import PlanTrajectory
+
+from ros_helpers import ros_client_node, two_link_node, wait_for
+from test_node import NAMES, Q0, QT, long_request
+
+E = PlanTrajectory.Response
+
+
+@pytest.fixture(scope='module')
+def ros():
+    with ros_client_node('test_action', 10 + os.getpid() % 13) as node:
+        yield node
+
+
+@pytest.fixture(scope='module')
+def node(tmp_path_factory, ros):
+    with two_link_node(tmp_path_factory.mktemp('node_action'), ros) as info:
+        yield info
+
+
+def test_action_gives_feedback_and_result(node, ros):
+    client = ActionClient(ros, PlanAction, '/riemannian_planner/plan_trajectory')
+    assert client.wait_for_server(timeout_sec=30)
+    feedback = []
+    goal = PlanAction.Goal(start=JointState(name=NAMES, position=Q0),
+                           goal=JointState(name=NAMES, position=QT), duration=2.0,
+                           search='global')
+    fut = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback))
+    assert wait_for(fut.done, 30)
+    handle = fut.result()
+    assert handle.accepted
+    res_fut = handle.get_result_async()
+    assert wait_for(res_fut.done, 60)
+    result = res_fut.result().result
+    node['plans'] += 1
+    assert result.success and result.error_code == E.SUCCESS, result.message
+    assert len(result.trajectory.points) > 10
+    assert feedback and feedback[-1].strategy
+    assert any(f.iteration > 0 for f in feedback)
+
+
+def test_action_cancel_stops_the_solver_quickly(node, ros):
+    client = ActionClient(ros, PlanAction, '/riemannian_planner/plan_trajectory')
+    assert client.wait_for_server(timeout_sec=30)
+    r = long_request()
+    goal = PlanAction.Goal(start=r.start, goal=r.goal, duration=r.duration, search=r.search)
+    feedback = []
+    fut = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f))
+    assert wait_for(fut.done, 30)
+    accepted = time.monotonic()
+    handle = fut.result()
+    assert wait_for(lambda: len(feedback) > 0, 30)  # the solver is running
+    t0 = time.monotonic()
+    cancel = handle.cancel_goal_async()
+    res_fut = handle.get_result_async()
+    assert wait_for(res_fut.done, 30)
+    elapsed = time.monotonic() - t0
+    node['plans'] += 1
+    result = res_fut.result().result
+    assert cancel.done()
+    assert not result.success and result.error_code == E.PREEMPTED, result.message
+    # The plan (its solve time: from its start, about when the goal was accepted) stopped
+    # within a second of the cancel; the round trip adds the transport and the plan's log (the
+    # result waits for its fsync), with a looser bound (see the time-limit test).
+    latency = result.solve_time - (t0 - accepted)
+    assert latency < 1.0, f'the plan ran {latency:.2f} s past the cancel'
+    assert elapsed < 5.0, f'cancellation answered after {elapsed:.2f} s'
