@@ -448,7 +448,7 @@ class ConstrainedSearch:
         """Output times whose quintic interpolation follows the plan within the settings'
         tolerance and holds every limit (:func:`riemannian_planner.sampling.output_times`)."""
         return output_times(motion, self.T, samples,
-                            self.ctx.planner.settings.interpolation_tolerance,
+                            self.ctx.settings.interpolation_tolerance,
                             check=self.interpolation_holds, breaks=breaks)
 
     def trajectory(self, d: DirectSolution, samples) -> Trajectory:

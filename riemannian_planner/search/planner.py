@@ -21,7 +21,7 @@ from ..sampling import output_times
 from .problem import Problem
 from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, ValidatedRequest, wrap_angle
 from .constrained import ConstrainedSearch
-from .strategies import SearchState, _Context
+from .strategies import SearchRequest, SearchState, _Context
 
 __all__ = ['Planner']
 
@@ -238,7 +238,8 @@ class Planner:
         segments = max(self.settings.shooting.segments_for(T),
                        self._stiff_segments(prob, start, goal, T))
         shooting = dataclasses.replace(self.settings.shooting, segments=segments)
-        ctx = _Context(self, prob, start, goal, T, shooting, state)
+        ctx = _Context(SearchRequest(prob=prob, model=self.model, settings=self.settings,
+                                     start=start, goal=goal, T=T, shooting=shooting), state)
         if checked.enforce_limits:
             constrained = ConstrainedSearch(ctx, prob.limits, np.linspace(0.0, T, samples))
             if constrained.slow_motion():

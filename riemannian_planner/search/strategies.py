@@ -26,14 +26,19 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
 import numpy as np
 
 from ..direct import BSpline, cubic_interpolation
 from ..result import Trajectory
-from ..shooting import BVPSolution, dense_samples, fit_costates, solve_bvp
+from ..shooting import BVPSolution, ShootingSettings, dense_samples, fit_costates, solve_bvp
 from .certification import no_conjugate_point
+
+if TYPE_CHECKING:
+    from ..model import RobotModel
+    from .problem import Problem
+    from .settings import PlannerSettings
 
 
 @dataclasses.dataclass
@@ -89,17 +94,41 @@ class SearchState:
                                residual=float(res), best_cost=float(self.best)))
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class SearchRequest:
+    """What one request's search is about, fixed while it runs.
+
+    Attributes:
+        prob: the machinery of the request's cost (system, shooting kernels, direct solvers).
+        model: the robot model.
+        settings: the planner's settings (the search reads ``starts`` and
+            ``interpolation_tolerance``).
+        start: (q, v) at t = 0, shape (2n,).
+        goal: (q, v) at t = T, shape (2n,).
+        T: the duration [s].
+        shooting: the request's discretisation (its segments for the duration).
+    """
+
+    prob: Problem
+    model: RobotModel
+    settings: PlannerSettings
+    start: np.ndarray
+    goal: np.ndarray
+    T: float
+    shooting: ShootingSettings
+
+
 class _Context:
     """One request's solve: the pieces the strategies share."""
 
     COARSE_PER_SECOND = 2.0
     FINE_PER_SECOND = 6.0
 
-    def __init__(self, planner, prob, start, goal, T, shooting, state: 'SearchState'):
-        self.planner, self.prob = planner, prob
-        self.model = planner.model
-        self.n = planner.model.n
-        self.start, self.goal, self.T = start, goal, T
+    def __init__(self, request: SearchRequest, state: SearchState):
+        prob, T, shooting = request.prob, request.T, request.shooting
+        self.prob, self.model, self.settings = prob, request.model, request.settings
+        self.n = request.model.n
+        self.start, self.goal, self.T = request.start, request.goal, T
         self.shooting, self.state = shooting, state
         self.stop, self.report = state.stop, state.report
         self._penalty_scale = None
@@ -290,10 +319,10 @@ class _Context:
                 paths.append((f'bump {"+" if sign > 0 else "-"}pi/2 joint {j + 1}',
                               base + bump * d))
         rng = np.random.default_rng(12345)
-        while len(paths) < self.planner.settings.starts:
+        while len(paths) < self.settings.starts:
             d = rng.uniform(-np.pi / 2, np.pi / 2, n)
             paths.append((f'random bump {len(paths)}', base + bump * d))
-        paths = paths[:max(self.planner.settings.starts, 1)]
+        paths = paths[:max(self.settings.starts, 1)]
         # One least-squares fit of all the paths side by side.
         fitted = spline.fit(tt, np.hstack([path for _, path in paths]))
         return [(name, fitted[:, i * n:(i + 1) * n]) for i, (name, _) in enumerate(paths)]
