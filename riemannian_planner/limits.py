@@ -359,7 +359,7 @@ def active_from_margins(limits: JointLimits, constraints, t, g,
             continue
         edges = np.flatnonzero(np.diff(np.concatenate([[0], near.astype(int), [0]])))
         intervals = tuple((float(t[b]), float(t[e - 1])) for b, e in zip(edges[::2],
-                                                                          edges[1::2]))
+                                                                         edges[1::2]))
         label = ('lower' if side < 0 else 'upper') if kind == 'position' else \
             ('-' if side < 0 else '+')
         out.append(ActiveConstraint(limits.label(k, kind), kind, label, intervals))

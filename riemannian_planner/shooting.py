@@ -2,8 +2,8 @@ r"""Multiple shooting for the two-point boundary-value problem of the PMP system
 
 Unknowns: the costates at :math:`t_0` and the full state-costate :math:`z_k = (q, v, p_q, p_v)` at
 the start of every other segment. Equations: continuity :math:`\Phi_k(z_k) = z_{k+1}` and the goal
-state :math:`(q, v)(\Phi_{N-1}(z_{N-1})) = (q_T, v_T)`. Each flow :math:`\Phi_k` is a fixed number of
-RK4 steps of the canonical Hamiltonian vector field; its Jacobian comes from the variational
+state :math:`(q, v)(\Phi_{N-1}(z_{N-1})) = (q_T, v_T)`. Each flow :math:`\Phi_k` is a fixed number
+of RK4 steps of the canonical Hamiltonian vector field; its Jacobian comes from the variational
 equation integrated by the same RK4 stages, which is exactly the derivative of the discrete flow
 (so Newton converges quadratically). Segments are short: under gravity the flow of a UR5-sized arm
 amplifies errors roughly like :math:`e^{3t}`.
@@ -311,11 +311,14 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
 
     Args:
         kernels: the system's shooting kernels.
-        start: (q0, v0), shape (2n,). goal: (qT, vT), shape (2n,).
+        start: (q0, v0), shape (2n,).
+        goal: (qT, vT), shape (2n,).
         duration: T [s].
         guess: initial z at the N node times t_0..t_{N-1}, shape (N, 4n) (its first 2n entries
             of row 0 are replaced by ``start``).
-        s, mu: homotopy parameter and limit-penalty weight.
+        s: homotopy parameter.
+        mu: limit-penalty weight.
+        settings: the Newton solver's settings (RK4 steps per segment, tolerance, iterations).
         should_stop: polled between iterations; True stops the solve (not converged).
         on_iteration: called with (iteration, residual) after each iteration.
         levenberg_marquardt: when the Newton direction gives no descent, take
@@ -484,6 +487,7 @@ def fit_costates(kernels: ShootingKernels, guess: np.ndarray, goal: np.ndarray,
         iterations: Newton iterations at most. Two are enough to seed :func:`solve_bvp`: with
             8 instead, the bench problems and 10 random 6-joint UR5 problems needed the same
             Newton iterations afterwards and reached the same costs.
+
     Returns:
         The (N, 4n) node values with fitted costates.
     """

@@ -5,13 +5,8 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
-from rclpy.action import ActionClient
 from sensor_msgs.msg import JointState
-from trajectory_msgs.msg import JointTrajectory
 
-from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
-from riemannian_planner_interfaces.msg import PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
 from ros_helpers import ros_client_node, NodeProcess, connected_client, two_link_params
@@ -53,6 +48,12 @@ def request(start=None, goal=None, duration=2.0, cost='', search=''):
     r.start = start if start is not None else JointState(name=NAMES, position=Q0)
     r.goal = goal if goal is not None else JointState(name=NAMES, position=QT)
     return r
+
+
+def long_request():
+    # 300 s: 3000 segments, about 4 s of planning; a cancellation or a time limit that were
+    # not honoured could not hide in it.
+    return request(duration=300.0, search='global')
 
 
 def _t(d):
