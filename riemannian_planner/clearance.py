@@ -41,8 +41,9 @@ SCALE = 0.1        # [m]: a clearance margin of 1 is 10 cm
 SLOTS = 2          # obstacle shapes the functions take, at least (powers of two above)
 SOFT_MIN = 1e-3    # [m]: the soft minimum's k
 SMOOTH = 1e-4      # [m]: smoothing of |x| and max(x, 0) in the signed distances
-PARAMS = 17        # per slot: rotation (9, column-major), position (3), half sizes (3),
-                   # rounding radius (1), cylinder flag (1)
+#: per slot: rotation (9, column-major), position (3), half sizes (3), rounding radius (1),
+#: cylinder flag (1)
+PARAMS = 17
 FAR = 1e3          # [m]: where an empty slot sits
 MAX_SPHERES = 12   # per shape
 SLICES = 2.0       # slices per thickness of a shape along its axis
