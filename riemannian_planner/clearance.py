@@ -39,13 +39,15 @@ __all__ = ['SCALE', 'SLOTS', 'cover_with_spheres', 'Clearance']
 
 SCALE = 0.1        # [m]: a clearance margin of 1 is 10 cm
 SLOTS = 2          # obstacle shapes the functions take, at least (powers of two above)
-SOFT_MIN = 1e-3    # [m]: the soft minimum's k
 SMOOTH = 1e-4      # [m]: smoothing of |x| and max(x, 0) in the signed distances
 #: per slot: rotation (9, column-major), position (3), half sizes (3), rounding radius (1),
 #: cylinder flag (1)
 PARAMS = 17
 FAR = 1e3          # [m]: where an empty slot sits
 MAX_SPHERES = 12   # per shape
+PRUNE = 0.05      # [m]: sphere pairs of two links never this near are not terms
+PRUNE_SAMPLES = 4096
+MAX_ROWS = 1000    # margins at more rows than this are interpolated (Clearance.margins)
 SLICES = 2.0       # slices per thickness of a shape along its axis
 
 
@@ -117,15 +119,6 @@ def _relu(x):
     return 0.5 * (x + ca.sqrt(x * x + SMOOTH * SMOOTH))
 
 
-def _soft_min(values, k: float = SOFT_MIN):
-    """-k log sum exp(-x/k) <= min(x); shifted by the minimum (its derivatives cancel)."""
-    x = ca.vertcat(*values)
-    if x.shape[0] == 1:
-        return x[0]
-    m = ca.mmin(x)
-    return m - k * ca.log(ca.sum1(ca.exp(-(x - m) / k)))
-
-
 def _signed_distance(p, slot):
     """A smooth signed distance [m] of the point p to the obstacle shape of ``slot`` (PARAMS
     values): never far above the exact one (by about SMOOTH)."""
@@ -138,8 +131,41 @@ def _signed_distance(p, slot):
                    _sabs(x[2]) - h[2])
     outside = ca.sqrt(_relu(d[0]) ** 2 + _relu(d[1]) ** 2 + _relu(d[2]) ** 2
                       + SMOOTH * SMOOTH) - SMOOTH
-    inside = -_relu(_soft_min([-d[0], -d[1], -d[2]]))  # about min(max_i d_i, 0)
+    # min(max_i d_i, 0), smoothly: inside a shape every d_i < 0
+    m01 = 0.5 * (d[0] + d[1] + ca.sqrt((d[0] - d[1]) ** 2 + SMOOTH * SMOOTH))
+    m012 = 0.5 * (m01 + d[2] + ca.sqrt((m01 - d[2]) ** 2 + SMOOTH * SMOOTH))
+    inside = -_relu(-m012)
     return outside + inside - rho - 2 * SMOOTH
+
+
+def _reachable_sphere_pairs(model, geometry, spheres, centres, q) -> dict:
+    """Per self-collision pair of links, the pairs of their spheres that come within PRUNE
+    of each other somewhere in PRUNE_SAMPLES configurations (uniform within the position
+    limits, or a full turn): the others are left out of the optimiser's terms."""
+    links = [lk for lk in geometry.links if spheres[lk]]
+    flat = [centres[lk][i] for lk in links for i in range(len(spheres[lk]))]
+    if not flat or not geometry.pairs:
+        return {pair: [] for pair in geometry.pairs}
+    f = ca.Function('centres', [q], [ca.horzcat(*flat)])
+    rng = np.random.default_rng(0)
+    lo = np.where(np.isfinite(model.lower), model.lower, -np.pi)
+    hi = np.where(np.isfinite(model.upper), model.upper, np.pi)
+    Q = lo + (hi - lo) * rng.random((PRUNE_SAMPLES, model.n))
+    C = np.asarray(f.map(PRUNE_SAMPLES)(Q.T)).reshape(3, PRUNE_SAMPLES, len(flat))
+    index, k = {}, 0
+    for lk in links:
+        index[lk] = list(range(k, k + len(spheres[lk])))
+        k += len(spheres[lk])
+    out = {}
+    for a, b in geometry.pairs:
+        kept = []
+        for i, ia in enumerate(index.get(a, [])):
+            for j, ib in enumerate(index.get(b, [])):
+                d = np.linalg.norm(C[:, :, ia] - C[:, :, ib], axis=0).min()
+                if d - spheres[a][i][1] - spheres[b][j][1] < PRUNE:
+                    kept.append((i, j))
+        out[(a, b)] = kept
+    return out
 
 
 def _slot(shape: Shape) -> np.ndarray:
@@ -206,30 +232,48 @@ class Clearance:
         scene = ca.SX.sym('scene', slots * PARAMS + 2)
         fw = model._forward_pass(q, ca.SX.zeros(model.n), ca.SX.zeros(model.n), np.zeros(3))
         red = model.model
-        centres = {}
+        # The terms are written in the spheres' centres C (symbols), C(q) apart: the
+        # barrier's derivatives go through the chain rule (direct.barrier_point_functions).
+        fk, centres, flat_q, flat_c = {}, {}, [], []
         for link in geometry.links:
             fr = red.frames[geometry.frames[link]]
             jd = fw[fr.parentJoint]
             Rf, pf = ca.DM(fr.placement.rotation), ca.DM(fr.placement.translation)
-            centres[link] = [jd['op'] + jd['oR'] @ (pf + Rf @ ca.DM(c)) for c, _ in
-                             spheres[link]]
-        names, g = [], []
+            fk[link] = [jd['op'] + jd['oR'] @ (pf + Rf @ ca.DM(c)) for c, _ in spheres[link]]
+            centres[link] = [ca.SX.sym(f'c_{link}_{i}', 3) for i in range(len(spheres[link]))]
+            flat_q += fk[link]
+            flat_c += centres[link]
+        names, terms, owner = [], [], []
         margin = scene[slots * PARAMS]
         for link in geometry.moving:
-            values = [_signed_distance(c, scene[k * PARAMS:(k + 1) * PARAMS]) - r
-                      for c, (_, r) in zip(centres[link], spheres[link]) for k in range(slots)]
             names.append(f'{link}/scene')
-            g.append((_soft_min(values) - margin) / SCALE)
+            for c, (_, r) in zip(centres[link], spheres[link]):
+                for k in range(slots):
+                    terms.append(_signed_distance(c, scene[k * PARAMS:(k + 1) * PARAMS]) - r)
+                    owner.append(len(names) - 1)
+        near = _reachable_sphere_pairs(model, geometry, spheres, fk, q)
         for a, b in geometry.pairs:
-            values = [ca.sqrt(ca.sumsqr(ca_ - cb) + SMOOTH * SMOOTH) - ra - rb
-                      for ca_, (_, ra) in zip(centres[a], spheres[a])
-                      for cb, (_, rb) in zip(centres[b], spheres[b])]
+            kept = [(i, j) for i, j in near[(a, b)]]
+            if not kept:
+                continue  # never within PRUNE of each other: the exact check still checks
             names.append(f'{a}/{b}')
-            g.append((_soft_min(values) - margin) / SCALE)
-        g = ca.vertcat(*g) if g else ca.SX(0, 1)
-        function = ca.Function('clearance', [q, scene], [g], ['q', 'scene'], ['g'])
+            for i, j in kept:
+                ra, rb = spheres[a][i][1], spheres[b][j][1]
+                terms.append(ca.sqrt(ca.sumsqr(centres[a][i] - centres[b][j])
+                                     + SMOOTH * SMOOTH) - ra - rb)
+                owner.append(len(names) - 1)
+        t = (ca.vertcat(*terms) - margin) / SCALE if terms else ca.SX(0, 1)
+        C = ca.vertcat(*flat_c) if flat_c else ca.SX(0, 1)
+        Cq = ca.vertcat(*flat_q) if flat_q else ca.SX(0, 1)
+        of_centres = ca.Function('clearance_of_centres', [C, scene], [t], ['C', 'scene'], ['g'])
+        centre_fn = ca.Function('sphere_centres', [q], [Cq], ['q'], ['C'])
+        function = ca.Function('clearance_terms', [q, scene], [of_centres(Cq, scene)],
+                               ['q', 'scene'], ['g'])
+        owner = np.array(owner, dtype=int)
+        starts = np.flatnonzero(np.r_[True, np.diff(owner) != 0]) if len(owner) else owner
         return dict(slots=slots, names=tuple(names), spheres=spheres, q=q, scene=scene,
-                    expression=g, function=function, maps={})
+                    function=function, of_centres=of_centres, centres=centre_fn,
+                    owner=owner, starts=starts, maps={})
 
     def with_scene(self, scene: Scene, margin: Optional[float] = None) -> 'Clearance':
         """The same constraints in another workcell (no function is built again unless the
@@ -249,9 +293,25 @@ class Clearance:
         rows = [_slot(s) for s in shapes] + [_empty_slot()] * (self.slots - len(shapes))
         return np.concatenate(rows + [[self.margin, penalty]])
 
-    def symbolic(self, q) -> ca.SX:
-        """The margins as expressions of q (SX) and of :attr:`scene_symbol`."""
+    def symbolic_terms(self, q) -> ca.SX:
+        """The terms' margins (one per pair of a sphere and an obstacle shape or another
+        sphere) as expressions of q (SX) and of :attr:`scene_symbol`."""
         return self._shared['function'](q, self.scene_symbol)
+
+    @property
+    def centres(self) -> ca.Function:
+        """q -> the spheres' centres, stacked (3 per sphere) [m]."""
+        return self._shared['centres']
+
+    @property
+    def of_centres(self) -> ca.Function:
+        """(centres, scene) -> the terms' relative margins."""
+        return self._shared['of_centres']
+
+    @property
+    def owner(self) -> np.ndarray:
+        """The constraint (index into :attr:`names`) of each term."""
+        return self._shared['owner']
 
     @property
     def scene_symbol(self) -> ca.SX:
@@ -262,13 +322,24 @@ class Clearance:
         q = np.atleast_2d(np.asarray(q, dtype=float))
         if not self.names:
             return np.zeros((len(q), 0))
+        if len(q) > MAX_ROWS:
+            # Many rows are a dense time grid (the constrained search's check samples, 0.25 ms
+            # apart): every stride-th row, the margins linear in between. A clearance bends
+            # little over a few milliseconds, and the exact check has the last word.
+            stride = int(math.ceil(len(q) / MAX_ROWS))
+            keep = np.unique(np.concatenate([np.arange(0, len(q), stride), [len(q) - 1]]))
+            coarse = self.margins(q[keep])
+            rows = np.arange(len(q))
+            return np.stack([np.interp(rows, keep, coarse[:, k])
+                             for k in range(coarse.shape[1])], axis=1)
         maps = self._shared['maps']
         count = len(q)
         if count not in maps:
             if len(maps) > 16:
                 maps.clear()
             maps[count] = self._shared['function'].map(count)
-        return np.asarray(maps[count](q.T, self.parameters())).T
+        terms = np.asarray(maps[count](q.T, self.parameters())).T
+        return np.minimum.reduceat(terms, self._shared['starts'], axis=1)
 
     def label(self, k: int) -> str:
         return self.names[k]

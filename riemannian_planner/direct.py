@@ -577,6 +577,10 @@ def direct_point_functions(system: OptimalControlSystem):
     return point, value
 
 
+#: the clearances' penalty's smoothing (relative: 1e-3 of clearance.SCALE, 0.1 mm)
+PENALTY_WIDTH = 1e-3
+
+
 def barrier_point_functions(system: OptimalControlSystem, limits, constraints):
     r"""(point, value) as :func:`direct_point_functions`, with the limits' barrier added:
     inputs ``(q, q', q'', s, mu, mu_b, delta, shrink)`` (and ``scene``, the clearances'
@@ -599,31 +603,50 @@ def barrier_point_functions(system: OptimalControlSystem, limits, constraints):
     L = L + mu * system.penalty(q) + mu_b * B
     H, grad = ca.hessian(L, ca.vertcat(q, v, a))
     if clear:
-        # The clearances' barrier by its Gauss-Newton Hessian: beta''(g) J^T J, without the
-        # distances' own curvature beta'(g) grad^2 g (a sum over every sphere of every shape:
-        # 20 times the instructions of the rest, measured on the UR5). The gradient is exact,
-        # so the optimum is; the barrier's curvature, which dominates near a limit, is kept.
-        gc = limits.clearance.symbolic(q) - ca.vertcat(*[shrink[i] for i in clear])
-        J = ca.jacobian(gc, q)
-        x, dx = ca.SX.sym('x'), ca.SX.sym('delta')
-        beta = relaxed_log_barrier(x, dx)
-        d1 = ca.Function('d1', [x, dx], [ca.jacobian(beta, x)])
-        d2 = ca.Function('d2', [x, dx], [ca.jacobian(ca.jacobian(beta, x), x)])
+        # The clearances term by term (each pair of a sphere and an obstacle shape or another
+        # sphere: clearance.Clearance), shifted by its constraint's shrink. Their Hessian is
+        # assembled as beta''(g) J^T J + sum_j beta'(g_j) grad^2 g_j: CasADi's Hessian of the
+        # whole sum takes 30 s to build on the UR5.
+        clearance = limits.clearance
+        scene = clearance.scene_symbol
+        owner = clearance.owner
+        shift = ca.vertcat(*[shrink[clear[j]] for j in range(len(clear))])
+        # In the spheres' centres C first (each term depends on one or two spheres: sparse),
+        # then through C(q) by the chain rule: grad = Jc^T grad_C, and
+        # H = J^T diag(beta'') J + sum_k (grad_C)_k grad^2 C_k(q): the barrier's curvature and
+        # the multipliers' curvature through the kinematics (what bends a path sliding along
+        # an obstacle); the terms' own curvature in C (the obstacles' and the spheres' surfaces)
+        # is left out: 4 times the instructions of the rest, measured on the UR5.
+        C = ca.SX.sym('C', clearance.centres.size1_out(0))
+        gc = clearance.of_centres(C, scene) - ca.vertcat(*[shift[int(o)] for o in owner])
+        Jt = ca.jacobian(gc, C)
         # The relaxed barrier lets a path through an obstacle (or the robot itself) while its
         # weight is large and its delta wide, and such a path does not come back out (inside,
-        # the distance's gradient points to the nearest exit): a penalty rho max(-g, 0)^2
-        # (rho: the scene input's last entry, fixed through the continuation) keeps the paths
-        # out from the first weight on.
-        rho = limits.clearance.scene_symbol[-1]
-        over = ca.fmax(-gc, 0)
-        b1 = ca.vertcat(*[d1(gc[i], delta) for i in range(gc.shape[0])]) - 2 * rho / mu_b * over
-        b2 = ca.vertcat(*[d2(gc[i], delta) for i in range(gc.shape[0])]) + \
-            2 * rho / mu_b * ca.if_else(gc < 0, 1, 0)
-        L = L + mu_b * sum(relaxed_log_barrier(gc[i], delta)
-                           for i in range(gc.shape[0])) + rho * ca.sumsqr(over)
-        Hq = mu_b * (J.T @ ca.diag(b2) @ J)
+        # the distance's gradient points to the nearest exit): a penalty rho sp(-g)^2 (sp a
+        # smooth max(., 0) of width PENALTY_WIDTH; rho the scene input's last entry, fixed
+        # through the continuation) keeps the paths out from the first weight on.
+        x, xw, xd, xr = (ca.SX.sym(k) for k in ('x', 'mu_b', 'delta', 'rho'))
+        soft = 0.5 * (-x + ca.sqrt(x * x + PENALTY_WIDTH ** 2))
+        psi = xw * relaxed_log_barrier(x, xd) + xr * soft ** 2
+        d0 = ca.Function('psi', [x, xw, xd, xr], [psi])
+        d1 = ca.Function('d1', [x, xw, xd, xr], [ca.jacobian(psi, x)])
+        d2 = ca.Function('d2', [x, xw, xd, xr], [ca.jacobian(ca.jacobian(psi, x), x)])
+        rho = scene[-1]
+        count = gc.shape[0]
+        w1 = ca.vertcat(*[d1(gc[i], mu_b, delta, rho) for i in range(count)])
+        w2 = ca.vertcat(*[d2(gc[i], mu_b, delta, rho) for i in range(count)])
+        Lc = sum(d0(gc[i], mu_b, delta, rho) for i in range(count))
+        grad_C = Jt.T @ w1
+        Cq = clearance.centres(q)
+        Jc = ca.jacobian(Cq, q)
+        Jq = Jt @ Jc
+        held = ca.SX.sym('g_C', C.shape[0])
+        curvature = ca.substitute(ca.hessian(ca.dot(held, Cq), q)[0], held, grad_C)
+        Hq = Jq.T @ ca.diag(w2) @ Jq + curvature
+        Lc, grad_q, Hq = (ca.substitute(e, C, Cq) for e in (Lc, Jc.T @ grad_C, Hq))
+        L = L + Lc
         H = H + ca.diagcat(Hq, ca.SX.zeros(2 * n, 2 * n))
-        grad = grad + ca.vertcat(mu_b * (J.T @ b1), ca.SX.zeros(2 * n))
+        grad = grad + ca.vertcat(grad_q, ca.SX.zeros(2 * n))
     inputs = [q, v, a, s, mu, mu_b, delta, shrink]
     names = ['q', 'v', 'a', 's', 'mu', 'mu_b', 'delta', 'shrink']
     if limits.clearance is not None:  # the workcell: an input, so it changes without a build

@@ -261,11 +261,14 @@ def constraint_margins(limits: JointLimits, constraints: Sequence[tuple], q, v, 
         shrink = np.broadcast_to(np.asarray(shrink, dtype=float), (len(constraints),))
     out = []
     clear = None
-    if limits.clearance is not None and any(c[1] == 'clearance' for c in constraints):
-        clear = limits.clearance.symbolic(q) if symbolic else limits.clearance.margins(q)
+    if any(c[1] == 'clearance' for c in constraints):
+        if symbolic:
+            raise ValueError('clearances enter the barrier term by term '
+                             '(direct.barrier_point_functions), not as margins')
+        clear = limits.clearance.margins(q)
     for i, (k, kind, side) in enumerate(constraints):
         if kind == 'clearance':
-            g = clear[k] if symbolic else clear[:, k]
+            g = clear[:, k]
         elif kind == 'position':
             lo, hi = limits.lower[k], limits.upper[k]
             width = hi - lo if math.isfinite(hi - lo) else 1.0
