@@ -36,7 +36,8 @@ import pinocchio as pin
 from .exceptions import InvalidRequest, ModelError
 
 __all__ = ['PRIMITIVES', 'Shape', 'Obstacle', 'Scene', 'MeshResolver', 'read_collision_shapes',
-           'read_srdf_disabled', 'RobotGeometry', 'CollisionChecker', 'Contact']
+           'read_srdf_disabled', 'RobotGeometry', 'CollisionChecker', 'Contact',
+           'robot_geometry']
 
 PRIMITIVES = ('box', 'sphere', 'cylinder')
 MESH_EXTENSIONS = ('.stl', '.obj', '.ply')
@@ -409,6 +410,17 @@ def read_srdf_disabled(srdf: str) -> set:
             raise ModelError('an SRDF <disable_collisions> needs link1 and link2')
         out.add(frozenset((a, b)))
     return out
+
+
+def robot_geometry(model, srdf: str = '', mesh_directories: Sequence[str] = (),
+                   urdf_dir: str = '', package_lookup: Optional[Callable[[str], str]] = None
+                   ) -> Optional['RobotGeometry']:
+    """The collision geometry of a model (None when its URDF has no ``<collision>``): meshes
+    resolve through ``package://`` in ``mesh_directories`` and ``package_lookup``, or beside
+    the URDF file (``urdf_dir``); an SRDF (text or path) disables its pairs."""
+    geometry = RobotGeometry(model, srdf=srdf, resolver=MeshResolver(
+        urdf_dir, mesh_directories, package_lookup))
+    return geometry if geometry.links else None
 
 
 @dataclasses.dataclass(frozen=True)

@@ -45,6 +45,13 @@ DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
 _CONFIG_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'config')
 
 
+def bundled_srdf(name: str) -> str:
+    """Path of the SRDF shipped beside a bundled URDF (``config/srdf``), or ''."""
+    path = os.path.join(os.path.dirname(os.path.dirname(bundled_urdf(name))), 'srdf',
+                        f'{name}.srdf')
+    return path if os.path.isfile(path) else ''
+
+
 def bundled_urdf(name: str) -> str:
     """Path of a URDF shipped in ``config/urdf`` (``'ur5'``, ``'two_link'``)."""
     candidates = [os.path.join(_CONFIG_DIR, 'urdf', f'{name}.urdf')]

@@ -5,9 +5,16 @@
      shoulder offset 0.13585 m, elbow offset 0.1197 m; link masses 3.7, 8.393, 2.275, 1.219, 1.219,
      0.1879 kg. Joint names are Universal Robots' standard ones. Joint viscous friction (not in the
      published data; chosen for this project): 2.0 N m s/rad on the three large joints, 0.5 on the
-     wrists. Kinematics only, no meshes: the figures draw the links as segments. -->
+     wrists. No meshes: the figures draw the links as segments; the collision geometry is one
+     cylinder per link around example-robot-data's UR5 collision meshes (its SRDF:
+     config/srdf/ur5.srdf). -->
 <robot name="ur5">
   <link name="base_link">
+    <!-- collision: a cylinder around example-robot-data's UR5 collision mesh of this link -->
+    <collision>
+      <origin xyz="0 0 0.009" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.075" length="0.03"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="4.0"/>
@@ -23,6 +30,11 @@
     <dynamics damping="2.0" friction="0.0"/>
   </joint>
   <link name="shoulder_link">
+    <!-- collision: a cylinder around example-robot-data's UR5 collision mesh of this link -->
+    <collision>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.065" length="0.135"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="3.7"/>
@@ -38,6 +50,11 @@
     <dynamics damping="2.0" friction="0.0"/>
   </joint>
   <link name="upper_arm_link">
+    <!-- collision: a cylinder around example-robot-data's UR5 collision mesh of this link -->
+    <collision>
+      <origin xyz="0 0 0.2125" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.065" length="0.545"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0 0 0.28" rpy="0 0 0"/>
       <mass value="8.393"/>
@@ -53,6 +70,11 @@
     <dynamics damping="2.0" friction="0.0"/>
   </joint>
   <link name="forearm_link">
+    <!-- collision: a cylinder around example-robot-data's UR5 collision mesh of this link -->
+    <collision>
+      <origin xyz="0 0 0.1865" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.06" length="0.49"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0 0 0.25" rpy="0 0 0"/>
       <mass value="2.275"/>
@@ -68,6 +90,11 @@
     <dynamics damping="0.5" friction="0.0"/>
   </joint>
   <link name="wrist_1_link">
+    <!-- collision: a cylinder around example-robot-data's UR5 collision mesh of this link -->
+    <collision>
+      <origin xyz="0 0.09 -0.005" rpy="1.5707963267948966 0 0"/>
+      <geometry><cylinder radius="0.045" length="0.09"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="1.219"/>
@@ -83,6 +110,11 @@
     <dynamics damping="0.5" friction="0.0"/>
   </joint>
   <link name="wrist_2_link">
+    <!-- collision: a cylinder around example-robot-data's UR5 collision mesh of this link -->
+    <collision>
+      <origin xyz="0 -0.005 0.091" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.045" length="0.085"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="1.219"/>
@@ -98,6 +130,11 @@
     <dynamics damping="0.5" friction="0.0"/>
   </joint>
   <link name="wrist_3_link">
+    <!-- collision: a cylinder around example-robot-data's UR5 collision mesh of this link -->
+    <collision>
+      <origin xyz="0 0.065 0.0025" rpy="1.5707963267948966 0 0"/>
+      <geometry><cylinder radius="0.04" length="0.036"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="0.1879"/>

@@ -9,7 +9,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ..exceptions import (Cancelled, InvalidRequest, LimitsInfeasible, PlannerError, SolverFailed,
+from ..exceptions import (Cancelled, CollisionFound, GoalInCollision, InvalidRequest,
+                          LimitsInfeasible, PlannerError, SolverFailed, StartInCollision,
                           TimedOut)
 
 __all__ = ['E', 'Job', 'Answer', 'ERROR_CODES', 'error_code', 'SRV_EVENT', 'GOAL_TYPE',
@@ -29,6 +30,7 @@ class Job:
     duration: float
     cost: str
     search: str
+    obstacles: tuple = ()   # the request's own obstacles (collision.Obstacle)
     future: object = None   # an rclpy Future, answered once
     goal_handle: object = None
     received_ns: int = 0
@@ -72,6 +74,9 @@ ERROR_CODES = (
     (LimitsInfeasible, None, E.LIMITS_INFEASIBLE),
     (TimedOut, None, E.TIMED_OUT),
     (Cancelled, None, E.PREEMPTED),
+    (StartInCollision, None, E.START_STATE_IN_COLLISION),
+    (GoalInCollision, None, E.GOAL_IN_COLLISION),
+    (CollisionFound, None, E.INVALID_MOTION_PLAN),
     (InvalidRequest, 'start', E.START_STATE_INVALID),   # NotWithinLimits: field = which
     (InvalidRequest, 'goal', E.GOAL_STATE_INVALID),
     (InvalidRequest, 'joint_states', E.ROBOT_STATE_STALE),

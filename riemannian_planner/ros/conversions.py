@@ -135,13 +135,15 @@ def result_to_joint_trajectory(result: PlanResult, with_effort: bool) -> JointTr
 
 def check_trajectory(result: PlanResult, model: RobotModel, start: np.ndarray,
                      goal: np.ndarray, tol: float = 1e-6,
-                     residual_tol: float = 1e-8, limits=None) -> Optional[str]:
+                     residual_tol: float = 1e-8, limits=None, checker=None) -> Optional[str]:
     """The checks a user would make before executing; returns None or what failed.
 
     Boundary conditions, finite values, strictly increasing times, position limits at every
     sample, and the solver's own residual; with ``limits`` (a JointLimits) and a result that
     held them, every sample's position, velocity, acceleration and effort within them (to
-    1e-9 of the limit).
+    1e-9 of the limit); with ``checker`` (a collision.CollisionChecker), the clearances on the
+    exact geometry along the controller's interpolation, no point of the robot moving more than
+    5 mm between two checks.
     """
     traj = result.trajectory
     n = model.n
@@ -167,7 +169,9 @@ def check_trajectory(result: PlanResult, model: RobotModel, start: np.ndarray,
         if lo[k] < -1e-9 or hi[k] < -1e-9:
             return f'joint {name!r} leaves its position limits'
     if limits is not None and result.limits_enforced:
-        constraints = limits.constraints(effort=result.cost_kind != 'euclidean')
+        # The clearances by the exact check below, not by the optimiser's spheres.
+        constraints = [c for c in limits.constraints(effort=result.cost_kind != 'euclidean')
+                       if c[1] != 'clearance']
         found = violations(limits, constraints, traj.t, traj.q, traj.v, traj.a, traj.tau,
                            tolerance=1e-9)
         if found:
@@ -184,4 +188,9 @@ def check_trajectory(result: PlanResult, model: RobotModel, start: np.ndarray,
             if found:
                 return ("the controller's interpolation between the points exceeds the "
                         + found[0].describe())
+    if checker is not None and result.limits_enforced:
+        contact = checker.check(traj.t, traj.q, lambda t: quintic_interpolation(
+            traj.t, traj.q, traj.v, traj.a, t)[0])
+        if contact is not None:
+            return 'collision: ' + contact.describe(checker.margin)
     return None

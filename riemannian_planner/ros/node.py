@@ -8,7 +8,11 @@ Interfaces (``~`` is the node's name, ``/riemannian_planner`` by default):
   state, velocity included, to this goal) and ``robot_description`` (``std_msgs/String``,
   transient local: a new URDF replaces the model for later plans);
 * publications ``~/trajectory`` (``trajectory_msgs/JointTrajectory`` for a controller's
-  ``~/joint_trajectory`` input) and ``~/status`` (``PlanStatus``, one per plan).
+  ``~/joint_trajectory`` input) and ``~/status`` (``PlanStatus``, one per plan);
+* the workcell: topic ``~/collision_object`` and service ``~/apply_collision_objects``
+  (``CollisionObject``: ADD / REMOVE / MOVE), service ``~/clear_scene``; markers of the scene
+  (``~/scene_markers``, transient local) and of each plan's end-effector path
+  (``~/planned_path``), ``visualization_msgs/MarkerArray``.
 
 Concurrency: one planning worker thread solves one request at a time (its scheduler,
 :mod:`riemannian_planner.ros.scheduler`, supervises it: a worker that dies is restarted and the
@@ -34,6 +38,7 @@ from __future__ import annotations
 import collections
 import copy
 import json
+import os
 import sys
 import threading
 import time
@@ -57,18 +62,23 @@ from service_msgs.msg import ServiceEventInfo
 from trajectory_msgs.msg import JointTrajectory
 
 from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
-from riemannian_planner_interfaces.msg import PlanStatus
-from riemannian_planner_interfaces.srv import PlanTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from riemannian_planner_interfaces.msg import CollisionObject, PlanStatus
+from riemannian_planner_interfaces.srv import ApplyCollisionObjects, ClearScene, PlanTrajectory
 
 from . import faults
-from .parameters import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig
+from .parameters import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig, workcell_parameters
+from . import scene as scene_msgs
+from ..clearance import Clearance
+from ..collision import RobotGeometry, robot_geometry
 from .conversions import check_trajectory, joint_state_to_vectors, result_to_joint_trajectory
 from ..exceptions import InvalidRequest, ModelError, PlannerError, TimedOut
 from .answers import (E, GOAL_TYPE, RESULT_TYPE, SRV_EVENT, Answer, Job, describe_active,
                       error_code)
 from .recording import QOS_TRANSIENT_LOCAL, PlanLog, recover_directory
 from ..limits import load_joint_limits
-from ..model import RobotModel, bundled_urdf, load_urdf_text
+from ..model import RobotModel, bundled_srdf, bundled_urdf, load_urdf_text
 from ..search import Planner, exceeded_limits
 from ..search.request import solve
 from .scheduler import Scheduler
@@ -108,6 +118,10 @@ class PlannerNode(Node):
                              history=HistoryPolicy.KEEP_LAST)
         self.create_subscription(String, 'robot_description', self._on_robot_description,
                                  latched, callback_group=self._io_group)
+        self._urdf_dir = ''   # relative mesh names resolve here (a URDF file's directory)
+        self._default_srdf = ''   # the bundled UR5's, when it is the robot
+        #: the workcell in force (the parameters', then the topic's and services' changes)
+        self.scene = self.config.scene()
         urdf, source = self._initial_robot_description()
         self.planner = self._make_planner(urdf)
         self.get_logger().info(
@@ -146,6 +160,18 @@ class PlannerNode(Node):
                                     goal_service_qos_profile=REQUEST_QOS,
                                     result_service_qos_profile=REQUEST_QOS,
                                     cancel_service_qos_profile=REQUEST_QOS)
+        latched_markers = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                                     history=HistoryPolicy.KEEP_LAST)
+        self._scene_pub = self.create_publisher(MarkerArray, '~/scene_markers', latched_markers)
+        self._path_pub = self.create_publisher(MarkerArray, '~/planned_path', 10)
+        self.create_subscription(CollisionObject, '~/collision_object', self._on_collision_object,
+                                 100, callback_group=self._io_group)
+        self.create_service(ApplyCollisionObjects, '~/apply_collision_objects',
+                            self._on_apply_objects, callback_group=self._io_group)
+        self.create_service(ClearScene, '~/clear_scene', self._on_clear_scene,
+                            callback_group=self._io_group)
+        self._publish_scene()
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.scheduler = Scheduler(self._execute, self._abort, self.config.max_queue,
                                    report=self._report)
@@ -164,7 +190,18 @@ class PlannerNode(Node):
     # --- parameters ------------------------------------------------------------------------
 
     def _declare_parameters(self):
-        for name, (default, description, read_only, rng) in PARAMETERS.items():
+        table = dict(PARAMETERS)
+        self.declare_parameter('workcell_objects', PARAMETERS['workcell_objects'][0],
+                               ParameterDescriptor(description=PARAMETERS['workcell_objects'][1],
+                                                   read_only=True))
+        del table['workcell_objects']
+        ids = [x for x in self.get_parameter('workcell_objects').value if x]
+        #: the workcell objects' parameters, declared by the ids workcell_objects names
+        self._workcell_parameters = workcell_parameters(ids)
+        for name, default in self._workcell_parameters.items():
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description='a workcell object (see workcell_objects)', read_only=True))
+        for name, (default, description, read_only, rng) in table.items():
             d = ParameterDescriptor(description=description, read_only=read_only)
             if rng is not None and isinstance(default, float):
                 d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]),
@@ -175,7 +212,8 @@ class PlannerNode(Node):
             self.declare_parameter(name, default, d)
 
     def _parameter_values(self, overrides=None) -> dict:
-        values = {name: self.get_parameter(name).value for name in PARAMETERS}
+        values = {name: self.get_parameter(name).value for name in
+                  list(PARAMETERS) + list(self._workcell_parameters)}
         values.update(overrides or {})
         return values
 
@@ -199,8 +237,11 @@ class PlannerNode(Node):
 
         def apply(planner=self.planner):
             planner.settings = settings  # between plans: a running plan keeps its own
+            clearance = planner.limits.clearance
             if limits is not None:
-                planner.set_limits(limits)
+                planner.set_limits(limits.with_clearance(clearance))
+            if clearance is not None and clearance.margin != cfg.clearance:
+                planner.set_scene(self.scene, cfg.clearance)
         self.scheduler.call_between(apply)
         return SetParametersResult(successful=True)
 
@@ -216,8 +257,11 @@ class PlannerNode(Node):
         if self._robot_description_msg is not None:
             return self._robot_description_msg, 'the robot_description topic'
         if self.config.urdf_path:
+            self._urdf_dir = os.path.dirname(os.path.abspath(self.config.urdf_path))
             return load_urdf_text(self.config.urdf_path), f'urdf_path {self.config.urdf_path}'
         path = bundled_urdf('ur5')
+        self._urdf_dir = os.path.dirname(path)
+        self._default_srdf = bundled_srdf('ur5')
         return load_urdf_text(path), f'the bundled UR5 ({path})'
 
     def _make_planner(self, urdf: str) -> Planner:
@@ -229,10 +273,29 @@ class PlannerNode(Node):
         in the model builder's thread when the robot description changes.
         """
         model = RobotModel(urdf, **self.config.model_kwargs())
-        planner = Planner(model, self.config.planner_settings(model.n),
-                          load_joint_limits(model, self.config.joint_limits_file))
+        limits = load_joint_limits(model, self.config.joint_limits_file)
+        geometry = self._geometry(model)
+        if geometry is not None:
+            limits = limits.with_clearance(Clearance(geometry, self.scene, self.config.clearance))
+        planner = Planner(model, self.config.planner_settings(model.n), limits)
         planner.problem(planner.settings.cost)
         return planner
+
+    def _geometry(self, model) -> Optional[RobotGeometry]:
+        """The robot's collision geometry (None: collision_checking off, or no <collision>
+        in the URDF). Meshes resolve through package:// (mesh_directories, the ament index) or
+        beside the URDF file; an SRDF's disabled pairs are not checked."""
+        cfg = self.config
+        if not cfg.collision_checking:
+            return None
+        try:
+            from ament_index_python.packages import get_package_share_directory as lookup
+        except ImportError:  # pragma: no cover - rclpy brings it
+            lookup = None
+        srdf = cfg.robot_description_semantic or cfg.srdf_path or (
+            self._default_srdf if model.urdf_text == load_urdf_text(bundled_urdf('ur5'))
+            else '')
+        return robot_geometry(model, srdf, cfg.mesh_directories, self._urdf_dir, lookup)
 
     def _on_robot_description(self, msg: String):
         if not hasattr(self, 'planner'):
@@ -280,6 +343,58 @@ class PlannerNode(Node):
                               QOS_TRANSIENT_LOCAL)])
         self.get_logger().info(f'new robot_description: {planner.model.n} planning joints '
                                f'({", ".join(planner.model.joint_names)})')
+
+    # --- the workcell ----------------------------------------------------------------------
+
+    @property
+    def base_frame(self) -> str:
+        return scene_msgs.root_link(self._urdf_text)
+
+    def _set_scene(self, scene):
+        """Hold ``scene`` from the next plan on (applied between plans)."""
+        self.scene = scene
+
+        def apply(planner=self.planner):
+            if planner.limits.clearance is not None:
+                planner.set_scene(scene)
+        self.scheduler.call_between(apply)
+        self._publish_scene()
+
+    def _publish_scene(self):
+        self._scene_pub.publish(scene_msgs.scene_markers(self.scene, self.base_frame))
+
+    def _apply(self, objects) -> str:
+        """Apply CollisionObject messages (all or none); the error's text when refused."""
+        if self.planner.limits.clearance is None:
+            return 'the node holds no collision geometry (collision_checking is false or ' \
+                   'the URDF has no <collision> elements)'
+        try:
+            new = scene_msgs.apply_objects(self.scene, objects, self.base_frame)
+        except PlannerError as exc:
+            self.stats['scene_refused'] += 1
+            return str(exc)
+        self._set_scene(new)
+        return ''
+
+    def _on_collision_object(self, msg: CollisionObject):
+        error = self._apply([msg])
+        if error:
+            self.get_logger().warning(f'collision object refused: {error}')
+
+    def _on_apply_objects(self, request, response):
+        error = self._apply(request.objects)
+        response.success = not error
+        response.object_count = len(self.scene)
+        response.message = error or f'the scene holds {len(self.scene)} objects'
+        return response
+
+    def _on_clear_scene(self, request, response):
+        if self.planner.limits.clearance is None:
+            response.success, response.message = False, 'the node holds no collision geometry'
+            return response
+        self._set_scene(self.scene.__class__((), self.scene.max_objects))
+        response.success, response.message = True, 'the scene is empty'
+        return response
 
     # --- inputs ----------------------------------------------------------------------------
 
@@ -371,7 +486,8 @@ class PlannerNode(Node):
 
     async def _on_plan_service(self, request, response):
         job = self._new_job('service', request.start, request.goal, request.duration,
-                            request.cost, request.search, request_msg=request)
+                            request.cost, request.search, request_msg=request,
+                            obstacles=tuple(request.obstacles))
         busy = self._submit(job)
         answer = await self._paced(busy if busy is not None else await job.future)
         return answer.fill(response)
@@ -379,7 +495,8 @@ class PlannerNode(Node):
     async def _on_action_execute(self, goal_handle):
         g = goal_handle.request
         job = self._new_job('action', g.start, g.goal, g.duration, g.cost, g.search,
-                            goal_handle=goal_handle, request_msg=g)
+                            goal_handle=goal_handle, request_msg=g,
+                            obstacles=tuple(g.obstacles))
         busy = self._submit(job)
         answer = await self._paced(busy if busy is not None else await job.future)
         result = answer.fill(PlanAction.Result())
@@ -474,7 +591,10 @@ class PlannerNode(Node):
                 handle.publish_feedback(fb)
 
             cfg = self.config
+            obstacles = [scene_msgs.obstacle_from_msg(o, self.base_frame)
+                         for o in job.obstacles]
             result = solve(planner, q0, v0, qT, vT, job.duration, job.cost, job.search,
+                           obstacles=obstacles,
                            default_duration=cfg.default_duration,
                            duration_tolerance=cfg.duration_tolerance,
                            duration_scale=cfg.duration_scale,
@@ -489,7 +609,9 @@ class PlannerNode(Node):
                 self.stats['corruptions'] += 1
             start = np.concatenate([q0, v0])
             goal = np.concatenate([qT, vT])
-            problem = check_trajectory(result, model, start, goal, limits=planner.limits)
+            problem = check_trajectory(result, model, start, goal, limits=planner.limits,
+                                       checker=planner.checker(
+                                           planner.request_limits_of(obstacles)))
             if problem is not None:
                 return Answer(False, E.INVALID_MOTION_PLAN,
                               f'the solver returned a trajectory that fails a check: {problem}',
@@ -500,6 +622,7 @@ class PlannerNode(Node):
             if exceeded:
                 message += '; exceeds URDF limits at this duration: ' + ', '.join(exceeded)
             traj = result_to_joint_trajectory(result, with_effort=True)
+            self._publish_path(model, result)
             return Answer(True, E.SUCCESS, message, traj, cost=result.cost,
                           interpolation_cost=result.interpolation_cost,
                           duration=result.duration, solve_time=result.solve_time,
@@ -520,6 +643,15 @@ class PlannerNode(Node):
                           solve_time=time.monotonic() - t_plan,
                           shortest_feasible_duration=float(shortest or 0.0)), start_msg
 
+    def _publish_path(self, model, result):
+        frame = scene_msgs.end_effector_frame(model)
+        if frame is None or result.trajectory is None:
+            return
+        q = result.trajectory.q
+        step = max(1, len(q) // 200)
+        pts = np.asarray(model.frame_position(frame).map(len(q[::step]))(q[::step].T)).T
+        self._path_pub.publish(scene_msgs.path_markers(pts, self.base_frame))
+
     def _publish_and_log(self, job: Job, answer: Answer, start_used):
         now = self._now_ns()
         status = PlanStatus(plan_id=self.stats['plans'], source=job.source,
@@ -534,7 +666,14 @@ class PlannerNode(Node):
         # The limits in force with every plan (replay holds the same ones).
         records = [(f'{name}/limits', 'std_msgs/msg/String', String(data=json.dumps(dict(
             enforced=bool(self.planner.settings.enforce_limits),
-            joints=self.planner.limits.to_dict()))), job.received_ns)]
+            joints=self.planner.limits.to_dict()))), job.received_ns),
+            # The workcell in force (and the request's own obstacles): replay plans in it.
+            (f'{name}/scene', 'std_msgs/msg/String', String(data=json.dumps(dict(
+                enabled=self.planner.limits.clearance is not None,
+                margin=self.config.clearance, objects=self.scene.to_list(),
+                request_objects=[scene_msgs.obstacle_from_msg(o, self.base_frame).to_dict()
+                                 for o in job.obstacles] if self._valid(job) else []))),
+             job.received_ns)]
         published = None
         if job.source == 'topic':
             if start_used is not None:
@@ -563,6 +702,14 @@ class PlannerNode(Node):
                         status, now + 1))
         if not self.log.write_plan(records):
             self.stats['log_failures'] += 1
+
+    def _valid(self, job) -> bool:
+        try:
+            for o in job.obstacles:
+                scene_msgs.obstacle_from_msg(o, self.base_frame)
+            return True
+        except PlannerError:
+            return False
 
     def _log_preamble(self):
         """The robot description and the parameters, at the start of every log file."""

@@ -10,12 +10,14 @@ import math
 import os
 from typing import Optional, Tuple
 
+from ..collision import Scene
 from ..exceptions import InvalidRequest
 from ..model import FrameDrag
 from ..search import SEARCH_MODES, PlannerSettings
 from ..pmp import COSTS
 
-__all__ = ['PARAMETERS', 'NodeConfig', 'RUNTIME_PARAMETERS']
+__all__ = ['PARAMETERS', 'NodeConfig', 'RUNTIME_PARAMETERS', 'WORKCELL_KEYS',
+           'workcell_parameters']
 
 #: the planner's defaults: the parameters of the same meaning take theirs from it
 _D = PlannerSettings(compile='off')
@@ -64,6 +66,23 @@ PARAMETERS = {
     'joint_limits_file': ('', "MoveIt joint_limits.yaml narrowing the URDF's velocity and "
                               'effort limits and adding acceleration limits; empty: the URDF '
                               'limits', False, None),
+    'collision_checking': (True, 'hold a clearance from the robot\'s own links and the '
+                                 'workcell (the URDF\'s <collision> geometry; exact check by '
+                                 'coal); false: no geometry', True, None),
+    'clearance': (0.01, 'the least distance kept between link pairs and from obstacles [m]',
+                  False, (0.0, 1.0)),
+    'robot_description_semantic': ('', 'SRDF XML text: its <disable_collisions> pairs are not '
+                                       'checked (as MoveIt takes it)', True, None),
+    'srdf_path': ('', 'SRDF file, when robot_description_semantic is empty', True, None),
+    'mesh_directories': ([''], 'directories of packages whose package:// meshes may be read '
+                               '(besides the ament index and the URDF file\'s directory)',
+                         True, None),
+    'workcell_objects': ([''], 'ids of the workcell objects declared as workcell.<id>.type '
+                               '(box, sphere, cylinder), .dimensions (box: x y z; sphere: r; '
+                               'cylinder: radius length) [m], .position [m] and .orientation '
+                               '(x y z w), in the base frame', True, None),
+    'max_scene_objects': (32, 'objects the workcell may hold (parameters, topic and service)',
+                          True, (1, 1000)),
     'time_limit': (_D.time_limit, 'wall-clock limit of one request from its arrival, queue '
                                   'wait and duration search included [s]', False,
                    (0.01, 3600.0)),
@@ -94,6 +113,28 @@ RUNTIME_PARAMETERS = tuple(k for k, v in PARAMETERS.items() if not v[2])
 
 def _clean(names):
     return [x for x in names if x != '']
+
+
+#: per workcell object: its parameters (workcell.<id>.<key>) and their defaults
+WORKCELL_KEYS = {'type': '', 'dimensions': [0.0], 'position': [0.0, 0.0, 0.0],
+                 'orientation': [0.0, 0.0, 0.0, 1.0]}
+
+
+def workcell_parameters(ids) -> dict:
+    """The parameter names of the workcell objects ``ids``, with their defaults."""
+    return {f'workcell.{i}.{k}': v for i in ids for k, v in WORKCELL_KEYS.items()}
+
+
+def _workcell(p: dict) -> list:
+    out = []
+    for oid in _clean(p['workcell_objects']):
+        entry = {k: p.get(f'workcell.{oid}.{k}', v) for k, v in WORKCELL_KEYS.items()}
+        if not entry['type']:
+            raise InvalidRequest(f'workcell object {oid!r} has no workcell.{oid}.type')
+        out.append(dict(id=oid, type=entry['type'], dimensions=list(entry['dimensions']),
+                        position=list(entry['position']),
+                        orientation=list(entry['orientation'])))
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,6 +171,14 @@ class NodeConfig:
     max_queue: int = 16
     log_dir: str = ''
     log_max_bytes: int = 100_000_000
+    collision_checking: bool = True
+    clearance: float = 0.01
+    robot_description_semantic: str = ''
+    srdf_path: str = ''
+    mesh_directories: Tuple[str, ...] = ()
+    #: the parameters' workcell: obstacle dicts (collision.Obstacle.from_dict)
+    workcell: Tuple[dict, ...] = ()
+    max_scene_objects: int = 32
 
     @classmethod
     def from_parameters(cls, p: dict) -> 'NodeConfig':
@@ -182,11 +231,20 @@ class NodeConfig:
             publish_effort=bool(p['publish_effort']),
             joint_states_timeout=float(p['joint_states_timeout']),
             max_queue=int(p['max_queue']), log_dir=p['log_dir'],
-            log_max_bytes=int(p['log_max_bytes']))
+            log_max_bytes=int(p['log_max_bytes']),
+            collision_checking=bool(p['collision_checking']),
+            clearance=float(p['clearance']),
+            robot_description_semantic=str(p['robot_description_semantic']),
+            srdf_path=str(p['srdf_path']),
+            mesh_directories=tuple(_clean(p['mesh_directories'])),
+            workcell=tuple(_workcell(p)), max_scene_objects=int(p['max_scene_objects']))
         cfg.validate()
         return cfg
 
     def validate(self):
+        Scene.from_list(list(self.workcell), self.max_scene_objects)  # refuses a bad object
+        if not (math.isfinite(self.clearance) and self.clearance >= 0):
+            raise InvalidRequest(f'clearance must be finite and >= 0, got {self.clearance}')
         if self.cost not in COSTS:
             raise InvalidRequest(f'cost must be one of {", ".join(COSTS)}, not {self.cost!r}')
         if self.search not in SEARCH_MODES:
@@ -198,6 +256,10 @@ class NodeConfig:
             return os.path.expanduser(self.log_dir)
         home = os.environ.get('ROS_HOME', os.path.join(os.path.expanduser('~'), '.ros'))
         return os.path.join(home, 'riemannian_planner')
+
+    def scene(self) -> Scene:
+        """The parameters' workcell."""
+        return Scene.from_list(list(self.workcell), self.max_scene_objects)
 
     def model_kwargs(self) -> dict:
         friction = dict(self.friction) if self.friction else None

@@ -50,6 +50,7 @@ class LoggedPlan:
     answer: object         # a PlanTrajectory Response / action Result / PlanStatus
     trajectory: object = None
     limits: Optional[dict] = None   # the limits in force: {'enforced': bool, 'joints': {...}}
+    scene: Optional[dict] = None    # the workcell: {enabled, margin, objects, request_objects}
 
 
 @dataclasses.dataclass
@@ -103,18 +104,23 @@ def _assemble(messages, error) -> LogContents:
     plans, requests = [], {}
     urdf, params = None, None
     last_js, pending_goal, pending_action = None, None, None
-    limits = None
+    limits, scene = None, None
     count = 0
     for topic, type_name, stamp, msg in messages:
         if len(plans) > count:   # a plan just completed: the limits recorded before it
             for plan in plans[count:]:
-                plan.limits = limits
+                plan.limits, plan.scene = limits, scene
             count = len(plans)
         if topic.endswith('/limits') and type_name == 'std_msgs/msg/String':
             try:
                 limits = json.loads(msg.data)
             except ValueError:
                 limits = None
+        elif topic.endswith('/scene') and type_name == 'std_msgs/msg/String':
+            try:
+                scene = json.loads(msg.data)
+            except ValueError:
+                scene = None
         elif topic.endswith('/robot_description'):
             urdf = urdf or msg.data
         elif topic.endswith('/parameters'):
@@ -147,7 +153,7 @@ def _assemble(messages, error) -> LogContents:
         elif topic.endswith('/trajectory') and plans and plans[-1].source == 'topic':
             plans[-1].trajectory = msg
     for plan in plans[count:]:
-        plan.limits = limits
+        plan.limits, plan.scene = limits, scene
     return LogContents(plans, urdf, params, messages, error)
 
 
@@ -176,6 +182,8 @@ def _replan(contents: LogContents, args):
     from ..limits import JointLimits, load_joint_limits
     from ..search import Planner
     from ..search.request import solve
+    from ..clearance import Clearance
+    from ..collision import Obstacle, Scene, robot_geometry
 
     # The parameters the log recorded (the node's, defaults included), unless the user gives
     # a file: replay reproduces what was planned.
@@ -197,6 +205,17 @@ def _replan(contents: LogContents, args):
         configured = None
     planner = Planner(model, settings, configured)
     configured = planner.limits
+    geometry, geometry_error = None, ''
+    if cfg.collision_checking:
+        try:   # meshes through package:// (the logged mesh_directories, the ament index)
+            from ament_index_python.packages import get_package_share_directory
+            urdf_dir = os.path.dirname(os.path.abspath(args.urdf)) if args.urdf and \
+                not args.urdf.lstrip().startswith('<') else ''
+            geometry = robot_geometry(model, cfg.robot_description_semantic or cfg.srdf_path,
+                                      cfg.mesh_directories, urdf_dir,
+                                      get_package_share_directory)
+        except PlannerError as exc:
+            geometry_error = f'the robot geometry cannot be read: {exc}'
     from riemannian_planner_interfaces.srv import PlanTrajectory
     not_reproducible = {PlanTrajectory.Response.PREEMPTED: 'skipped (cancelled)',
                         PlanTrajectory.Response.TIMED_OUT: 'skipped (timed out)'}
@@ -220,6 +239,18 @@ def _replan(contents: LogContents, args):
             else:
                 planner.settings = settings
                 planner.set_limits(configured)
+            # The workcell the log recorded with this plan (and its request's obstacles).
+            obstacles = []
+            recorded = plan.scene or {}
+            if recorded.get('enabled', geometry is not None and not plan.scene):
+                if geometry is None:
+                    raise PlannerError(geometry_error or 'the log plans among obstacles but '
+                                       'the robot has no collision geometry here')
+                scene = Scene.from_list(recorded.get('objects', []), cfg.max_scene_objects)
+                clearance = Clearance(geometry, scene, float(recorded.get('margin',
+                                                                          cfg.clearance)))
+                planner.set_limits(planner.limits.with_clearance(clearance))
+                obstacles = [Obstacle.from_dict(o) for o in recorded.get('request_objects', [])]
             start = plan.start if plan.start is not None else JointState()
             q0, v0 = joint_state_to_vectors(start, model, 'start')
             qT, vT = joint_state_to_vectors(plan.goal, model, 'goal')
@@ -227,7 +258,7 @@ def _replan(contents: LogContents, args):
                       default_duration=cfg.default_duration,
                       duration_tolerance=cfg.duration_tolerance,
                       duration_scale=cfg.duration_scale,
-                      shortest_rotation=cfg.continuous_short_way)
+                      shortest_rotation=cfg.continuous_short_way, obstacles=obstacles)
             row.update(success=True, cost=r.cost, duration=r.duration)
             if plan.trajectory is not None and len(plan.trajectory.points):
                 t_old, q_old = _positions(plan.trajectory)

@@ -110,13 +110,17 @@ class Planner:
     def request_limits(self, request: PlanRequest) -> JointLimits:
         """The limits a request is held to: the planner's, in its workcell with the request's
         own obstacles added."""
+        return self.request_limits_of(request.obstacles)
+
+    def request_limits_of(self, obstacles) -> JointLimits:
+        """The planner's limits in its workcell with these obstacles added."""
         lim = self.limits
-        if not request.obstacles:
+        if not obstacles:
             return lim
         if lim.clearance is None:
             raise InvalidRequest('the request carries obstacles, but the planner holds no '
                                  'clearances (no robot geometry)', 'obstacles')
-        scene = lim.clearance.scene.merged(request.obstacles)
+        scene = lim.clearance.scene.merged(obstacles)
         if len(scene.shapes) > lim.clearance.slots:
             raise InvalidRequest(f'the workcell and the request\'s obstacles have '
                                  f'{len(scene.shapes)} shapes, more than the '

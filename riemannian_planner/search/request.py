@@ -25,13 +25,14 @@ def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequen
           shortest_rotation: bool = True,
           should_stop: Optional[Callable[[], bool]] = None,
           feedback: Optional[Callable[[dict], None]] = None,
-          deadline: Optional[float] = None) -> PlanResult:
+          deadline: Optional[float] = None, obstacles: Sequence = ()) -> PlanResult:
     """Plan a request: at ``duration`` [s], or with ``duration = 0`` the shortest duration at
     which every limit holds (to ``duration_tolerance``, stretched by ``duration_scale``).
     A request infeasible at its duration raises LimitsInfeasible with the shortest duration
     found feasible in the time left.
 
-    ``cost`` and ``search`` '' mean the planner's defaults. Raises what
+    ``cost`` and ``search`` '' mean the planner's defaults; ``obstacles`` apply to this request
+    alone, with the planner's workcell. Raises what
     :meth:`Planner.plan` and :func:`plan_shortest` raise.
     """
     duration = float(duration)
@@ -43,7 +44,7 @@ def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequen
     # A duration search's attempts replace the placeholder duration.
     request = PlanRequest(q0=q0, qT=qT, duration=duration or default_duration, v0=v0, vT=vT,
                           cost=cost or None, search=search or None,
-                          shortest_rotation=shortest_rotation)
+                          shortest_rotation=shortest_rotation, obstacles=tuple(obstacles))
     if duration == 0:
         return plan_shortest(planner, request, default_duration, duration_tolerance,
                              should_stop, feedback, deadline=deadline, scale=duration_scale)
