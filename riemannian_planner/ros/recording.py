@@ -83,9 +83,31 @@ def _interface_file(pkg: str, kind: str, name: str) -> str:
     raise FileNotFoundError(f'interface {pkg}/{kind}/{name} not found in {_share_dirs()}')
 
 
+def _qualified(pkg: str, text: str) -> str:
+    """A service's or an action's part with its package's own message types written
+    ``pkg/Name``: a reader resolves a bare name in the part's namespace (``pkg/srv/...``)."""
+    out = []
+    for line in text.splitlines():
+        body = line.split('#', 1)[0]
+        parts = body.split()
+        if len(parts) >= 2 and '=' not in parts[1]:
+            ftype = parts[0].split('[', 1)[0].split('<=', 1)[0]
+            if ftype not in _PRIMITIVES and ftype != 'Header' and '/' not in ftype and \
+                    not ftype.endswith(('_Request', '_Response')):
+                line = line.replace(parts[0], f'{pkg}/{parts[0]}', 1)
+        out.append(line)
+    return '\n'.join(out) + ('\n' if text.endswith('\n') else '')
+
+
 def _own_text(type_name: str) -> str:
     """The .msg text of a type; service parts and events are cut from the .srv."""
     pkg, kind, name = type_name.split('/')
+    if kind != 'msg':
+        return _qualified(pkg, _part_text(pkg, kind, name, type_name))
+    return _part_text(pkg, kind, name, type_name)
+
+
+def _part_text(pkg: str, kind: str, name: str, type_name: str) -> str:
     if kind == 'msg':
         with open(_interface_file(pkg, 'msg', name), encoding='utf-8') as f:
             return f.read()

@@ -1,0 +1,258 @@
+"""Collision geometry, the workcell and clearances (riemannian_planner.collision, .clearance).
+
+Cross-checks: the optimiser's sphere clearances against coal's exact distances on
+example-robot-data's UR5 meshes; coal's boolean test with a security margin against its
+distances; the trajectory check's step rule against a dense brute-force check; mesh loading
+confined to the directories a user allows, observed by an audit hook on open().
+"""
+import math
+import os
+import sys
+
+import numpy as np
+import pytest
+
+from riemannian_planner.clearance import SCALE, Clearance, cover_with_spheres
+from riemannian_planner.collision import (MeshResolver, Obstacle, RobotGeometry, Scene, Shape,
+                                          pose_matrix, read_collision_shapes, read_srdf_disabled,
+                                          robot_geometry)
+from riemannian_planner.exceptions import InvalidRequest, ModelError
+from riemannian_planner.model import RobotModel, bundled_srdf, bundled_urdf
+
+import example_robot_data  # noqa: F401 - the package whose share/ holds the UR5 meshes
+
+SHARE = os.path.join(os.path.dirname(example_robot_data.__file__), '..', '..', '..', '..',
+                     'share')
+SHARE = os.path.realpath(SHARE)
+ERD = os.path.join(SHARE, 'example-robot-data', 'robots', 'ur_description')
+ERD_URDF = os.path.join(ERD, 'urdf', 'ur5_robot.urdf')
+ERD_SRDF = os.path.join(ERD, 'srdf', 'ur5.srdf')
+ARM = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint']
+
+
+@pytest.fixture(scope='module')
+def erd_ur5():
+    model = RobotModel(ERD_URDF, joints=ARM)
+    return model, RobotGeometry(model, srdf=ERD_SRDF, resolver=MeshResolver('', [SHARE]))
+
+
+def _opened():
+    """Paths passed to open() while the returned list is live (an audit hook: a read that
+    file modes cannot hide, even from root)."""
+    seen = []
+    _opened.sinks.append(seen)
+    return seen
+
+
+_opened.sinks = []
+
+
+def _hook(event, args):
+    if event == 'open' and _opened.sinks:
+        for sink in _opened.sinks:
+            sink.append(str(args[0]))
+
+
+sys.addaudithook(_hook)
+
+
+def test_erd_ur5_shapes_pairs_and_srdf(erd_ur5):
+    model, geom = erd_ur5
+    assert 'upper_arm_link' in geom.links and geom.shapes['upper_arm_link'][0].kind == 'mesh'
+    pairs = {frozenset(p) for p in geom.pairs}
+    disabled = read_srdf_disabled(ERD_SRDF)
+    assert disabled and not pairs & disabled
+    # adjacent links are never a pair; links rigid on the same joint neither
+    assert frozenset(('upper_arm_link', 'forearm_link')) not in pairs
+    assert frozenset(('wrist_1_link', 'wrist_3_link')) not in pairs   # both on the elbow here
+    assert frozenset(('base_link', 'forearm_link')) in pairs
+    assert 'base_link' not in geom.moving
+
+
+def test_meshes_only_from_allowed_places(tmp_path):
+    pkg = tmp_path / 'share' / 'mypkg' / 'meshes'
+    pkg.mkdir(parents=True)
+    good = pkg / 'm.stl'
+    good.write_bytes(open(os.path.join(ERD, 'meshes', 'ur5', 'collision', 'wrist1.stl'),
+                          'rb').read())
+    secret = tmp_path / 'secret.stl'
+    secret.write_bytes(good.read_bytes())
+    (tmp_path / 'robot').mkdir()
+    resolver = MeshResolver(str(tmp_path / 'robot'), [str(tmp_path / 'share')])
+    seen = _opened()
+    try:
+        v, f = resolver.load('package://mypkg/meshes/m.stl')
+        assert len(f) > 10
+        for name, why in (('package://mypkg/../../secret.stl', 'not found'),
+                          ('package://other/m.stl', 'not found'),
+                          (str(secret), 'only package://'),
+                          ('file://' + str(secret), 'only package://'),
+                          ('../secret.stl', 'outside'),
+                          ('https://example.com/m.stl', 'only package://')):
+            with pytest.raises(ModelError, match=why) as err:
+                resolver.load(name)
+            assert name in str(err.value)
+        assert not [p for p in seen if 'secret' in p], seen
+    finally:
+        _opened.sinks.remove(seen)
+    bad = pkg / 'bad.stl'
+    bad.write_bytes(b'solid nonsense\n this is not an stl file \n')
+    with pytest.raises(ModelError, match='bad.stl'):
+        resolver.load('package://mypkg/meshes/bad.stl')
+    (pkg / 'm.dae').write_text('<COLLADA/>')
+    with pytest.raises(ModelError, match='not read'):
+        resolver.load('package://mypkg/meshes/m.dae')
+    import riemannian_planner.collision as col
+    old = col.MAX_MESH_BYTES
+    col.MAX_MESH_BYTES = 100
+    try:
+        with pytest.raises(ModelError, match='bytes'):
+            resolver.load('package://mypkg/meshes/m.stl')
+    finally:
+        col.MAX_MESH_BYTES = old
+
+
+def test_a_urdf_without_allowed_directories_reads_no_mesh():
+    seen = _opened()
+    try:
+        with pytest.raises(ModelError, match='ur5/collision/base.stl'):
+            RobotGeometry(RobotModel(ERD_URDF, joints=ARM))
+    finally:
+        _opened.sinks.remove(seen)
+    assert not [p for p in seen if p.endswith('.stl')]
+
+
+def test_srdf_refusals():
+    model = RobotModel(bundled_urdf('ur5'))
+    with pytest.raises(ModelError, match='unknown links'):
+        RobotGeometry(model, srdf='<robot><disable_collisions link1="base_link" '
+                                  'link2="nope"/></robot>')
+    with pytest.raises(ModelError, match='DOCTYPE'):
+        read_srdf_disabled('<!DOCTYPE x [<!ENTITY a "b">]><robot/>')
+    with pytest.raises(ModelError, match='not found'):
+        read_srdf_disabled('/nonexistent/robot.srdf')
+
+
+@pytest.mark.parametrize('bad, match', [
+    (dict(id='a', type='box', dimensions=[1, 1, -1], position=[0, 0, 0]), 'positive'),
+    (dict(id='a', type='box', dimensions=[1, 1, 1], position=[0, math.nan, 0]), 'not finite'),
+    (dict(id='a', type='cone', dimensions=[1, 1], position=[0, 0, 0]), 'unknown shape'),
+    (dict(id='a', type='sphere', dimensions=[0.1], orientation=[0, 0, 0, 0]), 'quaternion'),
+    (dict(id='a', type='sphere', dimensions=[0.1, 0.2]), '1 dimensions'),
+    (dict(id='', type='sphere', dimensions=[0.1]), 'non-empty id'),
+])
+def test_obstacles_refused_with_a_reason(bad, match):
+    with pytest.raises(InvalidRequest, match=match):
+        Obstacle.from_dict(bad)
+
+
+def test_scene_operations_and_bound():
+    s = Scene(max_objects=2)
+    s.add(Obstacle.from_dict(dict(id='a', type='sphere', dimensions=[0.1])))
+    s.add(Obstacle.from_dict(dict(id='b', type='sphere', dimensions=[0.1])))
+    s.add(Obstacle.from_dict(dict(id='a', type='sphere', dimensions=[0.2])))  # replaces
+    with pytest.raises(InvalidRequest, match='max_scene_objects'):
+        s.add(Obstacle.from_dict(dict(id='c', type='sphere', dimensions=[0.1])))
+    s.move('a', pose_matrix((1, 2, 3)))
+    assert np.allclose(s.obstacles['a'].shapes[0].pose[:3, 3], (1, 2, 3))
+    with pytest.raises(InvalidRequest, match="no obstacle 'zz'"):
+        s.remove('zz')
+    s.remove('a')
+    assert list(s.obstacles) == ['b']
+    again = Scene.from_list(s.to_list())
+    assert again.to_list() == s.to_list()
+
+
+def test_sphere_cover_holds_each_shape():
+    rng = np.random.default_rng(0)
+    for shape in (Shape('box', (0.4, 0.1, 0.05), pose_matrix((0.1, 0, 0), rpy=(0.3, 0, 1))),
+                  Shape('cylinder', (0.05, 0.6), pose_matrix((0, 0.2, 0), rpy=(1.2, 0, 0)))):
+        spheres = cover_with_spheres(shape)
+        # points sampled inside the shape lie in some sphere
+        local = rng.uniform(-0.5, 0.5, (4000, 3))
+        if shape.kind == 'box':
+            local *= np.asarray(shape.size)
+        else:
+            r, h = shape.size
+            local = local[np.hypot(local[:, 0], local[:, 1]) <= 0.5]
+            local *= np.array([2 * r, 2 * r, h])
+        pts = local @ shape.pose[:3, :3].T + shape.pose[:3, 3]
+        covered = np.zeros(len(pts), bool)
+        for c, rad in spheres:
+            covered |= np.linalg.norm(pts - c, axis=1) <= rad + 1e-9
+        assert covered.all()
+
+
+def test_sphere_clearances_never_above_coal_distances(erd_ur5):
+    """The optimiser's clearances (spheres around the meshes) against coal's exact distances:
+    where coal finds two bodies apart, the spheres never find them further apart (by more
+    than 1 mm); and they are not absurdly conservative."""
+    model, geom = erd_ur5
+    scene = Scene([Obstacle.from_dict(dict(id='table', type='box', dimensions=[2, 2, 0.1],
+                                           position=[0, 0, -0.06])),
+                   Obstacle.from_dict(dict(id='ball', type='sphere', dimensions=[0.1],
+                                           position=[0.4, 0.2, 0.3])),
+                   Obstacle.from_dict(dict(id='post', type='cylinder', dimensions=[0.05, 0.6],
+                                           position=[-0.3, 0.3, 0.3]))])
+    clearance = Clearance(geom, scene, 0.0)
+    checker = geom.checker(scene, 0.0)
+    rng = np.random.default_rng(1)
+    Q = rng.uniform(-math.pi, math.pi, (300, model.n))
+    G = clearance.margins(Q) * SCALE
+    names = [(checker._body[p.first], checker._body[p.second])
+             for p in checker.geometry_model.collisionPairs]
+    slack = []
+    for i, q in enumerate(Q):
+        exact = {}
+        for (a, b), d in zip(names, checker.distances(q)):
+            key = f'{a}/scene' if b in scene.obstacles else f'{a}/{b}'
+            exact[key] = min(exact.get(key, np.inf), d)
+        for j, name in enumerate(clearance.names):
+            if exact[name] > 1e-4:
+                assert G[i, j] <= exact[name] + 1e-3, (name, G[i, j], exact[name])
+                if exact[name] < 0.1:
+                    slack.append(exact[name] - G[i, j])
+    assert np.median(slack) < 0.05
+
+
+def test_security_margin_collisions_agree_with_distances(erd_ur5):
+    model, geom = erd_ur5
+    scene = Scene([Obstacle.from_dict(dict(id='table', type='box', dimensions=[2, 2, 0.1],
+                                           position=[0, 0, -0.06]))])
+    checker = geom.checker(scene, 0.02)
+    rng = np.random.default_rng(2)
+    for q in rng.uniform(-math.pi, math.pi, (100, model.n)):
+        d = checker.distances(q)
+        c = checker.violation(q)
+        assert (c is None) == (d.min() >= 0.02)
+        if c is not None:
+            assert c.distance == pytest.approx(d.min(), abs=1e-9)
+
+
+def test_trajectory_check_finds_a_pass_between_far_samples(erd_ur5):
+    """Two samples on either side of a post: the step rule checks the motion between them."""
+    model, geom = erd_ur5
+    scene = Scene([Obstacle.from_dict(dict(id='post', type='cylinder', dimensions=[0.04, 2.0],
+                                           position=[0.0, 0.55, 0.5]))])
+    checker = geom.checker(scene, 0.01)
+    q0, q1 = np.array([-0.5, -1.0, 0.8]), np.array([1.5, -1.0, 0.8])
+    assert checker.violation(q0) is None and checker.violation(q1) is None
+    contact = checker.check(np.array([0.0, 1.0]), np.vstack([q0, q1]))
+    assert contact is not None and contact.body_b == 'post' and 0 < contact.time < 1
+    # brute force agrees that the straight motion hits the post
+    dense = np.linspace(q0, q1, 2000)
+    assert any(checker.violation(q) is not None for q in dense)
+
+
+def test_bundled_ur5_has_collision_geometry():
+    model = RobotModel(bundled_urdf('ur5'))
+    geom = robot_geometry(model, bundled_srdf('ur5'))
+    assert set(geom.links) >= {'base_link', 'upper_arm_link', 'forearm_link', 'wrist_3_link'}
+    checker = geom.checker(Scene(), 0.01)
+    # the home poses are clear of self-collision
+    for q in (np.zeros(6), np.array([0, -1.57, 0, -1.57, 0, 0])):
+        assert checker.violation(q) is None
+    # a folded elbow is not
+    assert checker.violation(np.array([0, -1.0, 3.0, 0, 0, 0])) is not None
+    shapes = read_collision_shapes(model.urdf_text, MeshResolver())
+    assert all(s.kind == 'cylinder' for v in shapes.values() for s in v)
