@@ -28,6 +28,16 @@ riemannian_planner:
     duration_tolerance: 0.05      # duration 0: the shortest feasible duration to 5 %
     duration_scale: 1.0           # ... stretched by this factor
     interpolation_tolerance: 0.001  # the controller's quintic interpolation of the points
+    collision_checking: true      # clear of the robot's own links and the workcell (URDF <collision>)
+    clearance: 0.01               # [m] kept between link pairs and from obstacles
+    robot_description_semantic: ''   # SRDF text: its <disable_collisions> pairs are not checked
+    srdf_path: ''                 # ... or an SRDF file ('' with the bundled UR5: its own)
+    mesh_directories: ['']        # where package:// meshes may be read (besides the ament index)
+    workcell_objects: ['']        # e.g. [table]; each declared as below
+    # workcell:
+    #   table: {type: box, dimensions: [2.0, 2.0, 0.1], position: [0.0, 0.0, -0.051],
+    #           orientation: [0.0, 0.0, 0.0, 1.0]}
+    max_scene_objects: 32
     time_limit: 30.0
     samples: 101
     segments: 20

@@ -97,9 +97,13 @@ def cover_with_spheres(shape: Shape, max_spheres: int = MAX_SPHERES
     count = int(min(max_spheres, max(1, math.ceil(SLICES * length / thickness))))
     edges = np.linspace(s.min(), s.max(), count + 1)
     pad = 1e-3 if shape.kind == 'mesh' else 0.0
+    # Each slice takes the points up to one sampling gap beyond its ends: the surface between
+    # the last points of two slices is in one of the two spheres.
+    levels = np.unique(np.round(s, 9))
+    gap = float(np.max(np.diff(levels))) if len(levels) > 1 else 0.0
     out = []
     for i in range(count):
-        inside = (s >= edges[i] - 1e-12) & (s <= edges[i + 1] + 1e-12)
+        inside = (s >= edges[i] - gap - 1e-12) & (s <= edges[i + 1] + gap + 1e-12)
         if not inside.any():
             continue
         sub = pts[inside]

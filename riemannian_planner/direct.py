@@ -556,7 +556,7 @@ class DirectNewton:
                     break
                 J, G, band = derivatives
         # The effort alone: no penalty, no barrier (its weight zero, its other inputs kept).
-        efforts = self._costs(C, T, (s, 0.0) + ((0.0, *barrier[1:]) if barrier else ()))
+        efforts = self._costs(C, T, (s, 0.0) + (_effort_only(barrier) if barrier else ()))
         return [DirectSolution(spline=spline, control_points=C[i], cost=float(efforts[i]),
                                success=status[i] == 'Solve_Succeeded', status=status[i],
                                iterations=int(iterations[i]), duplicate_of=duplicate_of[i])
@@ -575,6 +575,17 @@ def direct_point_functions(system: OptimalControlSystem):
     point = ca.Function('direct_point', [q, v, a, s, mu], [L, ca.densify(g), ca.densify(H)])
     value = ca.Function('direct_value', [q, v, a, s, mu], [L])
     return point, value
+
+
+def _effort_only(barrier: Sequence) -> tuple:
+    """The barrier inputs with every weight zero (the barrier's, and the clearances' penalty:
+    the scene input's last entry)."""
+    out = [0.0, *barrier[1:]]
+    if len(out) > 3:
+        scene = np.array(out[3], dtype=float)
+        scene[-1] = 0.0
+        out[3] = scene
+    return tuple(out)
 
 
 #: the clearances' penalty's smoothing (relative: 1e-3 of clearance.SCALE, 0.1 mm)

@@ -164,23 +164,30 @@ def test_scene_operations_and_bound():
 
 
 def test_sphere_cover_holds_each_shape():
+    """Points on the surface of a box and a cylinder (where a contact begins) lie in some
+    sphere of the cover."""
     rng = np.random.default_rng(0)
     for shape in (Shape('box', (0.4, 0.1, 0.05), pose_matrix((0.1, 0, 0), rpy=(0.3, 0, 1))),
                   Shape('cylinder', (0.05, 0.6), pose_matrix((0, 0.2, 0), rpy=(1.2, 0, 0)))):
         spheres = cover_with_spheres(shape)
-        # points sampled inside the shape lie in some sphere
-        local = rng.uniform(-0.5, 0.5, (4000, 3))
+        u = rng.uniform(-1.0, 1.0, (6000, 3))
         if shape.kind == 'box':
-            local *= np.asarray(shape.size)
+            face = rng.integers(0, 3, len(u))
+            u[np.arange(len(u)), face] = np.sign(u[np.arange(len(u)), face])
+            local = u * np.asarray(shape.size) / 2
         else:
             r, h = shape.size
-            local = local[np.hypot(local[:, 0], local[:, 1]) <= 0.5]
-            local *= np.array([2 * r, 2 * r, h])
+            ang = rng.uniform(0, 2 * np.pi, len(u))
+            side = rng.random(len(u)) < 0.8
+            rad = np.where(side, r, r * np.sqrt(rng.random(len(u))))
+            z = np.where(side, u[:, 2] * h / 2, np.sign(u[:, 2]) * h / 2)
+            local = np.stack([rad * np.cos(ang), rad * np.sin(ang), z], axis=1)
         pts = local @ shape.pose[:3, :3].T + shape.pose[:3, 3]
         covered = np.zeros(len(pts), bool)
         for c, rad in spheres:
             covered |= np.linalg.norm(pts - c, axis=1) <= rad + 1e-9
-        assert covered.all()
+        assert covered.all(), (shape.kind, (~covered).sum())
+        assert len(spheres) > 1
 
 
 def test_sphere_clearances_never_above_coal_distances(erd_ur5):
@@ -208,7 +215,8 @@ def test_sphere_clearances_never_above_coal_distances(erd_ur5):
             key = f'{a}/scene' if b in scene.obstacles else f'{a}/{b}'
             exact[key] = min(exact.get(key, np.inf), d)
         for j, name in enumerate(clearance.names):
-            if exact[name] > 1e-4:
+            # (sphere pairs of two links never within 5 cm of each other are not terms)
+            if 1e-4 < exact[name] < 0.05:
                 assert G[i, j] <= exact[name] + 1e-3, (name, G[i, j], exact[name])
                 if exact[name] < 0.1:
                     slack.append(exact[name] - G[i, j])
@@ -235,7 +243,7 @@ def test_trajectory_check_finds_a_pass_between_far_samples(erd_ur5):
     scene = Scene([Obstacle.from_dict(dict(id='post', type='cylinder', dimensions=[0.04, 2.0],
                                            position=[0.0, 0.55, 0.5]))])
     checker = geom.checker(scene, 0.01)
-    q0, q1 = np.array([-0.5, -1.0, 0.8]), np.array([1.5, -1.0, 0.8])
+    q0, q1 = np.array([-0.5, -1.0, 0.8]), np.array([2.5, -1.0, 0.8])
     assert checker.violation(q0) is None and checker.violation(q1) is None
     contact = checker.check(np.array([0.0, 1.0]), np.vstack([q0, q1]))
     assert contact is not None and contact.body_b == 'post' and 0 < contact.time < 1

@@ -30,9 +30,10 @@ def ros():
 @pytest.fixture(scope='module')
 def limited_node(tmp_path_factory, ros):
     d = tmp_path_factory.mktemp('limits')
+    # The limits alone (the collision geometry's node tests: test_node_collision.py).
     params = write_params(d / 'params.yaml', urdf_path=example_robot_data_ur5(),
                           joint_friction=False, log_dir=str(d / 'logs'),
-                          robot_description_timeout=0.0)
+                          robot_description_timeout=0.0, collision_checking=False)
     proc = NodeProcess(params, d / 'node.log', env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'})
     client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
     params_client = ros.create_client(SetParameters, '/riemannian_planner/set_parameters')
@@ -137,7 +138,7 @@ def test_a_bad_joint_limits_file_stops_the_start_with_its_name(tmp_path):
         'shoulder_pan_joint': {'has_effort_limits': True, 'max_effort': float('nan')}}}))
     params = write_params(tmp_path / 'params.yaml', urdf_path=example_robot_data_ur5(),
                           log_dir=str(tmp_path / 'logs'), robot_description_timeout=0.0,
-                          joint_limits_file=str(bad))
+                          joint_limits_file=str(bad), collision_checking=False)
     proc = NodeProcess(params, tmp_path / 'node.log')
     try:
         code = proc.proc.wait(60)

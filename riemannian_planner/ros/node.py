@@ -295,7 +295,12 @@ class PlannerNode(Node):
         srdf = cfg.robot_description_semantic or cfg.srdf_path or (
             self._default_srdf if model.urdf_text == load_urdf_text(bundled_urdf('ur5'))
             else '')
-        return robot_geometry(model, srdf, cfg.mesh_directories, self._urdf_dir, lookup)
+        try:
+            return robot_geometry(model, srdf, cfg.mesh_directories, self._urdf_dir, lookup)
+        except ModelError as exc:
+            raise ModelError(f'{exc} (the collision geometry: give mesh_directories the '
+                             'directory that holds the package, or collision_checking false to '
+                             'plan without any geometry)') from None
 
     def _on_robot_description(self, msg: String):
         if not hasattr(self, 'planner'):

@@ -1,0 +1,95 @@
+"""Collision-free optimal motions: the UR5 of example-robot-data (its collision meshes and
+SRDF) on a table, reaching past a box. Checked by coal on the exact meshes at 1 ms spacing,
+by independent dynamics (pinocchio's RNEA) for the limits, and the reported cost recomputed."""
+import numpy as np
+import pytest
+
+from riemannian_planner.clearance import Clearance
+from riemannian_planner.collision import MeshResolver, Obstacle, RobotGeometry, Scene
+from riemannian_planner.exceptions import GoalInCollision, StartInCollision
+from riemannian_planner.limits import limits_of
+from riemannian_planner.model import RobotModel
+from riemannian_planner.sampling import quintic_interpolation
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
+
+from conftest import UR5_ARM, UR5_WRIST_LOCK
+from test_collision import ERD_SRDF, ERD_URDF, SHARE
+from test_limits import _simpson, _torque
+
+TABLE = Obstacle.from_dict(dict(id='table', type='box', dimensions=[2.0, 2.0, 0.1],
+                                position=[0.0, 0.0, -0.051]))
+BOX = Obstacle.from_dict(dict(id='box', type='box', dimensions=[0.2, 0.2, 0.3],
+                              position=[0.45, 0.0, 0.1]))
+Q0, QT = np.array([0.7, -1.0, 1.6]), np.array([-0.7, -1.0, 1.6])
+T = 2.0
+MARGIN = 0.01
+
+
+@pytest.fixture(scope='module')
+def cell():
+    model = RobotModel(ERD_URDF, joints=UR5_ARM, locked=UR5_WRIST_LOCK)
+    geometry = RobotGeometry(model, srdf=ERD_SRDF, resolver=MeshResolver('', [SHARE]))
+    clearance = Clearance(geometry, Scene([TABLE, BOX]), MARGIN)
+    planner = Planner(model, PlannerSettings(compile='sync', joint_friction=False),
+                      limits_of(model).with_clearance(clearance))
+    return model, geometry, planner
+
+
+@pytest.fixture(scope='module')
+def around_the_box(cell):
+    model, geometry, planner = cell
+    return planner.plan(PlanRequest(Q0, QT, T, samples=int(T / 1e-3) + 1))
+
+
+def test_start_or_goal_in_collision_is_refused_naming_the_pair(cell):
+    model, geometry, planner = cell
+    inside = np.array([0.0, -0.45, 1.6])   # the forearm through the box
+    assert geometry.checker(Scene([BOX]), 0.0).violation(inside) is not None
+    with pytest.raises(StartInCollision, match='box') as err:
+        planner.plan(PlanRequest(inside, QT, T))
+    assert err.value.contact.distance < MARGIN and 'penetrate' in str(err.value)
+    with pytest.raises(GoalInCollision, match='box'):
+        planner.plan(PlanRequest(Q0, inside, T))
+
+
+def test_the_plan_clears_every_body_on_the_exact_meshes(around_the_box, cell):
+    model, geometry, planner = cell
+    r = around_the_box
+    tr = r.trajectory
+    assert r.converged and r.limits_enforced and r.scene is not None
+    # The straight joint path, and the optimum without obstacles, go through the box.
+    free = Planner(model, planner.settings, limits_of(model)).plan(PlanRequest(Q0, QT, T))
+    box_only = geometry.checker(Scene([BOX]), 0.0)
+    for path in (np.linspace(Q0, QT, 200), free.trajectory.q):
+        assert min(box_only.closest(q).distance for q in path) < 0
+    # coal on the exact meshes, every pair (the SRDF's disabled ones aside), at 1 ms spacing
+    # along the controller's interpolation of the returned points
+    t = np.arange(0.0, T + 1e-12, 1e-3)
+    q = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0]
+    exact = geometry.checker(Scene([TABLE, BOX]), 0.0)
+    closest = min(exact.closest(x).distance for x in q)
+    assert closest >= MARGIN - 1e-9, closest
+    # the box is what shapes the motion: it comes near it
+    assert min(box_only.closest(x).distance for x in q[::10]) < 0.05
+    # every limit by independent dynamics, the boundary states, the cost recomputed
+    tau = _torque(model, tr.q, tr.v, tr.a, friction=False)
+    assert np.all(np.abs(tr.v) <= model.velocity_limit * (1 + 1e-9))
+    assert np.all(np.abs(tau) <= model.effort_limit * (1 + 1e-9))
+    np.testing.assert_allclose(tr.q[[0, -1]], [Q0, QT], atol=1e-9)
+    np.testing.assert_allclose(tr.v[[0, -1]], 0.0, atol=1e-9)
+    assert abs(_simpson(np.sum(tau ** 2, axis=1), tr.t) - r.cost) <= 1e-6 * r.cost
+    assert r.cost > free.cost
+
+
+def test_obstacles_of_a_request_apply_to_it_alone(cell, around_the_box):
+    model, geometry, planner = cell
+    planner.set_scene(Scene([TABLE]))
+    try:
+        alone = planner.plan(PlanRequest(Q0, QT, T, obstacles=(BOX,)))
+        table_only = planner.plan(PlanRequest(Q0, QT, T))
+    finally:
+        planner.set_scene(Scene([TABLE, BOX]))
+    assert alone.cost == pytest.approx(around_the_box.cost, rel=1e-6)
+    assert table_only.cost < alone.cost
+    box_only = geometry.checker(Scene([BOX]), 0.0)
+    assert min(box_only.closest(q).distance for q in table_only.trajectory.q) < MARGIN
