@@ -190,7 +190,8 @@ def _replan(contents: LogContents, args):
     values = {k: v[0] for k, v in PARAMETERS.items()}
     if args.params_file is None and contents.parameters:
         logged = next(iter(contents.parameters.values())).get('ros__parameters', {})
-        values.update({k: v for k, v in logged.items() if k in PARAMETERS})
+        values.update({k: v for k, v in logged.items()
+                       if k in PARAMETERS or k.startswith('workcell.')})
     else:
         values.update(_load_params(args.params_file))
     cfg = NodeConfig.from_parameters(values)

@@ -90,18 +90,23 @@ def apply_objects(scene: Scene, objects: Iterable[CollisionObject], base_frame: 
     is left alone: all or none). Raises InvalidRequest naming the object."""
     out = scene.copy()
     for msg in objects:
-        op = msg.operation if isinstance(msg.operation, int) else ord(msg.operation)
-        if op == CollisionObject.ADD:
+        op = _byte(msg.operation)
+        if op == _byte(CollisionObject.ADD):
             out.add(obstacle_from_msg(msg, base_frame))
-        elif op == CollisionObject.REMOVE:
+        elif op == _byte(CollisionObject.REMOVE):
             out.remove(msg.id)
-        elif op == CollisionObject.MOVE:
+        elif op == _byte(CollisionObject.MOVE):
             _check_frame(msg, base_frame)
             out.move(msg.id, _pose(msg.pose, f'obstacle {msg.id!r}'))
         else:
             raise InvalidRequest(f'obstacle {msg.id!r}: unknown operation {op} (ADD 0, '
                                  'REMOVE 1, MOVE 3)', 'operation')
     return out
+
+
+def _byte(value) -> int:
+    """A message byte (rclpy gives bytes of length 1) as an int."""
+    return value if isinstance(value, int) else ord(value)
 
 
 def _shape_marker(shape: Shape, frame: str, ns: str, mid: int, color) -> Marker:

@@ -1,0 +1,185 @@
+"""The node among obstacles: the two-link arm (links with collision cylinders) and a disc in its
+plane, from the parameters file and through the run-time interface; MoveIt's codes for a start
+or goal in collision; refusals with a reason; the log replays the scene."""
+import glob
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Pose
+from sensor_msgs.msg import JointState
+from shape_msgs.msg import SolidPrimitive
+
+from riemannian_planner.collision import Obstacle, RobotGeometry, Scene
+from riemannian_planner.model import RobotModel
+from riemannian_planner_interfaces.msg import CollisionObject
+from riemannian_planner_interfaces.srv import ApplyCollisionObjects, ClearScene, PlanTrajectory
+
+from ros_helpers import (ROOT, NodeProcess, connected_client, ros_client_node, two_link_params,
+                         wait_for)
+from test_node import NAMES, Q0, QT, call, request
+
+E = PlanTrajectory.Response
+# The disc: a cylinder whose axis is the arm's joint axis (y), above the straight motion.
+DISC = dict(id='disc', type='cylinder', dimensions=[0.25, 0.4], position=[0.2, 0.0, 1.45],
+            orientation=[math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)])
+
+
+def two_link_with_collisions(path):
+    """The paper's two-link arm with a cylinder of radius 5 cm around each link."""
+    text = open(os.path.join(ROOT, 'config', 'urdf', 'two_link.urdf')).read()
+    for link in ('link1', 'link2'):
+        text = text.replace(f'<link name="{link}">', f'''<link name="{link}">
+    <collision>
+      <origin xyz="0.5 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.05" length="1.0"/></geometry>
+    </collision>''')
+    path.write_text(text)
+    return str(path)
+
+
+def _disc_msg(oid='box', pose=(0.2, 0.0, 1.45), op=CollisionObject.ADD, frame='base_link',
+              size=(0.3, 0.4, 0.3)):
+    msg = CollisionObject(id=oid, operation=op)
+    msg.header.frame_id = frame
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = pose
+    msg.pose.orientation.w = 1.0
+    msg.primitives = [SolidPrimitive(type=SolidPrimitive.BOX, dimensions=list(size))]
+    msg.primitive_poses = [Pose()]
+    msg.primitive_poses[0].orientation.w = 1.0
+    return msg
+
+
+@pytest.fixture(scope='module')
+def ros():
+    with ros_client_node('test_collision_client', 20 + os.getpid() % 60) as node:
+        yield node
+
+
+@pytest.fixture(scope='module')
+def cell(tmp_path_factory, ros):
+    d = tmp_path_factory.mktemp('collision')
+    urdf = two_link_with_collisions(d / 'two_link.urdf')
+    params = two_link_params(d / 'params.yaml', d / 'logs', urdf_path=urdf,
+                             workcell_objects=['disc'], search='global')
+    import yaml
+    data = yaml.safe_load(open(params))
+    data['riemannian_planner']['ros__parameters']['workcell'] = {'disc': {
+        k: v for k, v in DISC.items() if k != 'id'}}
+    yaml.safe_dump(data, open(params, 'w'))
+    proc = NodeProcess(params, d / 'node.log')
+    client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
+    apply = ros.create_client(ApplyCollisionObjects, '/riemannian_planner/apply_collision_objects')
+    clear = ros.create_client(ClearScene, '/riemannian_planner/clear_scene')
+    assert apply.wait_for_service(timeout_sec=30) and clear.wait_for_service(timeout_sec=30)
+    model = RobotModel(urdf)
+    yield dict(proc=proc, client=client, apply=apply, clear=clear, dir=d, model=model,
+               geometry=RobotGeometry(model))
+    proc.kill()
+
+
+def _clearance(cell, answer, scene):
+    pts = answer.trajectory.points
+    q = np.array([p.positions for p in pts])
+    checker = cell['geometry'].checker(scene, 0.0)
+    return min(checker.closest(x).distance for x in q)
+
+
+def test_plans_around_the_workcell_and_obstacles_change_the_next_plan(cell):
+    client = cell['client']
+    disc = Scene([Obstacle.from_dict(DISC)])
+    first = call(client, request())
+    assert first.success, first.message
+    assert 'clear of 1 obstacles' in first.message
+    assert _clearance(cell, first, disc) >= 0.01 - 1e-6
+    # a box added at run time where the first motion went: the next plan goes round it
+    q = np.array([p.positions for p in first.trajectory.points])
+    tip = np.stack([np.cos(q[:, 0]) + np.cos(q[:, 0] + q[:, 1]),
+                    np.sin(q[:, 0]) + np.sin(q[:, 0] + q[:, 1])], axis=1)
+    ends = np.array([Q0, QT])
+    for frac in (0.5, 0.4, 0.6, 0.3, 0.7):   # on the tip's path, clear of the start and goal
+        mid = tip[int(frac * (len(tip) - 1))]
+        trial = Scene([Obstacle.from_dict(dict(id='box', type='box', dimensions=[0.1, 0.4, 0.1],
+                                               position=[mid[0], 0.0, mid[1]]))])
+        if all(cell['geometry'].checker(trial, 0.03).violation(x) is None for x in ends):
+            break
+    box = _disc_msg(pose=(float(mid[0]), 0.0, float(mid[1])), size=(0.1, 0.4, 0.1))
+    out = call(cell['apply'], ApplyCollisionObjects.Request(objects=[box]))
+    assert out.success and out.object_count == 2, out.message
+    second = call(client, request())
+    assert second.success, second.message
+    both = Scene([Obstacle.from_dict(DISC), Obstacle.from_dict(dict(
+        id='box', type='box', dimensions=[0.1, 0.4, 0.1], position=[mid[0], 0.0, mid[1]]))])
+    assert _clearance(cell, second, both) >= 0.01 - 1e-6
+    assert abs(second.cost - first.cost) > 1e-3 * first.cost
+    # removed again: the first plan comes back
+    gone = _disc_msg(op=CollisionObject.REMOVE)
+    assert call(cell['apply'], ApplyCollisionObjects.Request(objects=[gone])).success
+    third = call(client, request())
+    assert third.success and third.cost == pytest.approx(first.cost, rel=1e-6)
+    # cleared: the disc (a parameters' object) goes too
+    assert call(cell['clear'], ClearScene.Request()).success
+    free = call(client, request())
+    assert free.success and 'clear of 0 obstacles' in free.message
+    assert free.cost <= first.cost * (1 + 1e-9)
+    # a request's own obstacle: this request alone
+    req = request()
+    req.obstacles = [_disc_msg(pose=(float(mid[0]), 0.0, float(mid[1])), size=(0.1, 0.4, 0.1))]
+    own = call(client, req)
+    assert own.success and 'clear of 1 obstacles' in own.message
+    again = call(client, request())
+    assert again.cost == pytest.approx(free.cost, rel=1e-6)
+    # the disc back, for the tests below
+    disc_msg = _disc_msg(oid='disc', pose=tuple(DISC['position']))
+    disc_msg.pose.orientation.x, disc_msg.pose.orientation.w = math.sqrt(0.5), math.sqrt(0.5)
+    disc_msg.primitives = [SolidPrimitive(type=SolidPrimitive.CYLINDER, dimensions=[0.4, 0.25])]
+    assert call(cell['apply'], ApplyCollisionObjects.Request(objects=[disc_msg])).success
+    back = call(client, request())
+    assert back.cost == pytest.approx(first.cost, rel=1e-6)
+
+
+def test_start_or_goal_in_collision_gets_moveits_codes(cell):
+    client = cell['client']
+    inside = [1.434, 0.0]   # the arm stretched through the disc
+    disc = Scene([Obstacle.from_dict(DISC)])
+    assert cell['geometry'].checker(disc, 0.0).violation(np.array(inside)) is not None
+    r = call(client, request(start=JointState(name=NAMES, position=inside)))
+    assert not r.success and r.error_code == E.START_STATE_IN_COLLISION
+    assert 'disc' in r.message and 'penetrate' in r.message
+    r = call(client, request(goal=JointState(name=NAMES, position=inside)))
+    assert not r.success and r.error_code == E.GOAL_IN_COLLISION and 'disc' in r.message
+    assert call(client, request()).success   # it keeps serving
+
+
+@pytest.mark.parametrize('change, reason', [
+    (dict(frame='world'), "unknown frame 'world'"),
+    (dict(size=(0.2, -0.1, 0.2)), 'positive'),
+    (dict(pose=(math.nan, 0.0, 1.0)), 'not finite'),
+    (dict(op=CollisionObject.REMOVE, oid='nothing'), "no obstacle 'nothing'"),
+])
+def test_bad_obstacles_are_refused_with_a_reason(cell, change, reason):
+    kwargs = dict(oid='bad')
+    kwargs.update(change)
+    out = call(cell['apply'], ApplyCollisionObjects.Request(objects=[_disc_msg(**kwargs)]))
+    assert not out.success and reason in out.message, out.message
+    assert out.object_count == 1    # the scene is as it was
+    msg = _disc_msg(oid='weird')
+    msg.primitives[0].type = SolidPrimitive.CONE
+    msg.primitives[0].dimensions = [0.1, 0.1]
+    out = call(cell['apply'], ApplyCollisionObjects.Request(objects=[msg]))
+    assert not out.success and 'BOX, SPHERE and CYLINDER' in out.message
+    r = call(cell['client'], request())
+    assert r.success
+
+
+def test_the_log_replays_the_scene(cell):
+    files = sorted(glob.glob(str(cell['dir'] / 'logs' / '*.mcap')))
+    assert files
+    cell['proc'].kill()
+    out = subprocess.run([os.path.join(sys.prefix, 'bin', 'riemannian-replay'), *files],
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert ' 0 failed' in out.stdout and ' passed' in out.stdout, out.stdout
