@@ -18,8 +18,7 @@ from riemannian_planner.model import RobotModel
 from riemannian_planner_interfaces.msg import CollisionObject
 from riemannian_planner_interfaces.srv import ApplyCollisionObjects, ClearScene, PlanTrajectory
 
-from ros_helpers import (ROOT, NodeProcess, connected_client, ros_client_node, two_link_params,
-                         wait_for)
+from ros_helpers import ROOT, NodeProcess, connected_client, ros_client_node, two_link_params
 from test_node import NAMES, Q0, QT, call, request
 
 E = PlanTrajectory.Response
