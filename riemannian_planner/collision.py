@@ -102,14 +102,24 @@ class Shape:
         object.__setattr__(self, 'size', size)
         object.__setattr__(self, 'pose', pose)
 
-    def geometry(self):
-        """The coal collision geometry of this shape."""
+    def geometry(self, convex: bool = False):
+        """The coal collision geometry of this shape (a mesh as its triangles, or with
+        ``convex`` as its convex hull: a hull's distances are never above the mesh's)."""
         if self.kind == 'box':
             return coal.Box(*self.size)
         if self.kind == 'sphere':
             return coal.Sphere(self.size[0])
         if self.kind == 'cylinder':
             return coal.Cylinder(self.size[0], self.size[1])
+        if convex:
+            import trimesh
+            hull = trimesh.Trimesh(self.vertices, self.faces, process=False).convex_hull
+            points, triangles = coal.StdVec_Vec3s(), coal.StdVec_Triangle()
+            for v in np.asarray(hull.vertices, dtype=float):
+                points.append(v)
+            for f in np.asarray(hull.faces, dtype=int):
+                triangles.append(coal.Triangle(int(f[0]), int(f[1]), int(f[2])))
+            return coal.Convex(points, triangles)
         bvh = coal.BVHModelOBBRSS()
         bvh.beginModel(len(self.faces), len(self.vertices))
         bvh.addVertices(np.asarray(self.vertices, dtype=float))
@@ -506,7 +516,8 @@ class CollisionChecker:
 
     STEP = 0.005  # [m]: the most any point of the robot moves between two checks
 
-    def __init__(self, geometry: RobotGeometry, scene: Scene, margin: float):
+    def __init__(self, geometry: RobotGeometry, scene: Scene, margin: float,
+                 convex: bool = False):
         if not (math.isfinite(margin) and margin >= 0):
             raise InvalidRequest(f'the clearance margin must be finite and >= 0, got {margin}',
                                  'clearance')
@@ -521,7 +532,7 @@ class CollisionChecker:
             for j, shape in enumerate(geometry.shapes[link]):
                 placement = fr.placement * pin.SE3(shape.pose)
                 obj = pin.GeometryObject(f'{link}/{j}', fr.parentJoint, fid, placement,
-                                         shape.geometry())
+                                         shape.geometry(convex))
                 link_objects.setdefault(link, []).append(gm.addGeometryObject(obj))
                 self._body.append(link)
         obstacle_objects = []
@@ -552,6 +563,48 @@ class CollisionChecker:
         for link in geometry.links:
             pts = np.vstack([s.points() for s in geometry.shapes[link]])
             self._radius[link] = float(np.max(np.linalg.norm(pts, axis=1)))
+
+    @property
+    def convex(self) -> 'CollisionChecker':
+        """The same pairs with every mesh as its convex hull: distances never above these
+        (a link's hull holds it), 20-100 times faster on the UR5's meshes."""
+        if not hasattr(self, '_convex'):
+            self._convex = CollisionChecker(self.geometry, self.scene, self.margin, convex=True)
+        return self._convex
+
+    def constraint_distances(self, q: np.ndarray, names: Sequence[str],
+                             near: Optional[np.ndarray] = None) -> np.ndarray:
+        """Exact distances [m] per clearance constraint (``'<link>/scene'``: the link to the
+        nearest obstacle; ``'<a>/<b>'``: two links) at the rows of q: (rows, len(names)).
+        Only where ``near`` (rows, len(names)) is True; inf elsewhere."""
+        model = self.geometry.model
+        q = np.atleast_2d(q)
+        index = {n: i for i, n in enumerate(names)}
+        if not hasattr(self, '_owner_of_pair'):
+            owner = []
+            for pair in self.geometry_model.collisionPairs:
+                a, b = self._body[pair.first], self._body[pair.second]
+                owner.append(index.get(f'{a}/scene' if b in self.scene.obstacles else
+                                       f'{a}/{b}', -1))
+            self._owner_of_pair = (tuple(names), np.array(owner, dtype=int))
+        if self._owner_of_pair[0] != tuple(names):
+            del self._owner_of_pair
+            return self.constraint_distances(q, names, near)
+        owner = self._owner_of_pair[1]
+        out = np.full((len(q), len(names)), np.inf)
+        for r, x in enumerate(q):
+            wanted = np.flatnonzero(near[r]) if near is not None else np.arange(len(names))
+            if not len(wanted):
+                continue
+            pin.updateGeometryPlacements(model.model, self.data, self.geometry_model,
+                                         self.geometry_data,
+                                         model.to_pinocchio(np.asarray(x, dtype=float)))
+            for k in np.flatnonzero(np.isin(owner, wanted)):
+                pin.computeDistance(self.geometry_model, self.geometry_data, int(k))
+                d = self.geometry_data.distanceResults[int(k)].min_distance
+                if d < out[r, owner[k]]:
+                    out[r, owner[k]] = d
+        return out
 
     @property
     def pair_count(self) -> int:

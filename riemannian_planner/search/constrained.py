@@ -63,6 +63,8 @@ class ConstrainedCandidate:
     inactive: bool = False
     name: str = ''
     path_points: int = 0
+    #: the clearances' exact correction it ended with (ConstrainedSearch.correct)
+    correction: object = None
 
     @property
     def feasible(self) -> bool:
@@ -125,8 +127,11 @@ class ConstrainedSearch:
     #: squared relative margin (1 mm inside a clearance costs 1e-2 of the cost)
     PENALTY = 1e5
 
-    def __init__(self, ctx, limits: JointLimits, sample_times: np.ndarray):
+    def __init__(self, ctx, limits: JointLimits, sample_times: np.ndarray, checker=None):
         self.ctx, self.prob, self.limits = ctx, ctx.prob, limits
+        #: the exact (coal) checker of the clearances, or None
+        self.checker = checker if limits.clearance is not None else None
+        self._correction = None   # (times, widening per clearance constraint name)
         self.T, self.n = ctx.T, ctx.n
         self.constraints = self.prob.constraints
         #: per constraint, how much its margin is widened (the barrier's ``shrink`` is
@@ -163,17 +168,67 @@ class ConstrainedSearch:
         tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
         return q, v, a, tau
 
-    def margins_of(self, q, v, a, tau, shrink=0.0) -> np.ndarray:
-        """The constraints' relative margins at samples (rows), with the clearances'
-        allowance at the boundary states (:attr:`relax`)."""
+    def widening(self, times) -> np.ndarray:
+        """(len(times), constraints): how much each margin is widened at these times: the
+        clearances' exact correction (:meth:`correct`), interpolated between the barrier
+        points it was computed at, or before any the boundary allowance :attr:`relax`."""
+        times = np.atleast_1d(np.asarray(times, dtype=float))
+        out = np.broadcast_to(self.relax[None, :len(self.constraints)],
+                              (len(times), len(self.constraints))).copy()
+        if self._correction is not None:
+            t, corr = self._correction
+            for i, c in enumerate(self.constraints):
+                if c[1] == 'clearance':
+                    out[:, i] = np.interp(times, t, corr[:, c[0]])
+        return out
+
+    def margins_of(self, q, v, a, tau, times, shrink=0.0) -> np.ndarray:
+        """The constraints' relative margins at samples (rows) at ``times``, the clearances'
+        corrected to the exact distances (:meth:`widening`)."""
         g = constraint_margins(self.limits, self.constraints, q, v, a, tau, shrink)
-        return g + self.relax[None, :len(self.constraints)] if g.size else g
+        return g + self.widening(times) if g.size else g
+
+    #: the exact correction is computed where a clearance's sphere margin is below this
+    #: (relative: 5 cm); elsewhere it is zero
+    CORRECT_NEAR = 0.5
+    #: the correction is iterated until it changes by less than this (relative: 10 um)
+    CORRECT_TOL = 1e-4
+    CORRECT_ROUNDS = 4
+
+    def correct(self, q: np.ndarray, t: np.ndarray) -> float:
+        """The clearances' exact correction from the path q at the times t: at each time,
+        the exact margin (coal, on the links' convex hulls: never above the meshes' distances,
+        and 20-100 times faster) minus the spheres' margin, for every clearance within
+        CORRECT_NEAR. The barrier then holds the exact clearances at its
+        points, with the spheres' gradients (their conservatism, 1 to 4 cm on the UR5's
+        meshes, cost 4 % on a box-passing motion). Returns the largest change."""
+        if self.checker is None:
+            return 0.0
+        from ..clearance import SCALE
+        clearance = self.limits.clearance
+        order = np.argsort(t, kind='stable')
+        t, q = np.asarray(t)[order], np.asarray(q)[order]
+        keep = np.r_[True, np.diff(t) > 1e-12]
+        t, q = t[keep], q[keep]
+        sphere = clearance.margins(q)
+        near = sphere < self.CORRECT_NEAR
+        exact = self.checker.convex.constraint_distances(q, clearance.names, near)
+        corr = np.where(near, (exact - clearance.margin) / SCALE - sphere, 0.0)
+        corr = np.where(np.isfinite(corr), corr, 0.0)
+        change = np.inf
+        if self._correction is not None:
+            old = np.stack([np.interp(t, self._correction[0], self._correction[1][:, k])
+                            for k in range(corr.shape[1])], axis=1)
+            change = float(np.abs(corr - old).max()) if corr.size else 0.0
+        self._correction = (t, corr)
+        return change
 
     def margins(self, d: DirectSolution, times=None) -> np.ndarray:
         """The constraints' relative margins at the check samples (or ``times``),
         (samples, constraints)."""
-        q, v, a, tau = self.motion(d, self.check_times if times is None else times)
-        return self.margins_of(q, v, a, tau)
+        times = self.check_times if times is None else times
+        q, v, a, tau = self.motion(d, times)
+        return self.margins_of(q, v, a, tau, times)
 
     def violations_of(self, g: np.ndarray, times=None) -> list:
         """:func:`limits.violations` from margins at the check samples (or ``times``)."""
@@ -197,7 +252,7 @@ class ConstrainedSearch:
 
     def active(self, t, q, v, a, tau) -> list:
         return active_from_margins(self.limits, self.constraints, t,
-                                   self.margins_of(q, v, a, tau), self.ACTIVE)
+                                   self.margins_of(q, v, a, tau, t), self.ACTIVE)
 
     # --- the continuation -------------------------------------------------------------------
 
@@ -239,7 +294,15 @@ class ConstrainedSearch:
         points_t = solver.t_unit * self.T
         mu, delta = self.mu0, self.DELTA_START
         m = len(self.constraints)
-        shrink = np.full((max(1, m), len(points_t)), self.SAFETY) - self.relax[:, None]
+        narrow = np.full((max(1, m), len(points_t)), self.SAFETY)
+        self._correction = None
+        self.correct(path(points_t), points_t)
+
+        def barrier_shrink():
+            """The narrowing, less the clearances' widening at the barrier points."""
+            out = narrow.copy()
+            out[:m] -= self.widening(points_t).T
+            return out
         d, found = None, []
         stopped = False
         previous = None
@@ -250,7 +313,7 @@ class ConstrainedSearch:
             """The barrier problem of the current weight and narrowing, from C."""
             trial = solver.solve(ctx.start, ctx.goal, self.T, guess=C, s=1.0,
                                  should_stop=ctx.stop, cost_tol=1e-12,
-                                 barrier=(mu, delta, shrink) + self.scene)
+                                 barrier=(mu, delta, barrier_shrink()) + self.scene)
             ctx.state.iterations += trial.iterations
             return trial
 
@@ -258,11 +321,17 @@ class ConstrainedSearch:
             """Narrow where the limits are exceeded at ``times`` (default: the check
             samples; ``at_times``: d's margins there), solve again; False when stopped."""
             nonlocal d, C, found, margins
-            shrink[:m] += self.local_narrowing(d, points_t, times, at_times)
+            narrow[:m] += self.local_narrowing(d, points_t, times, at_times)
+            return solve_again()
+
+        def solve_again() -> bool:
+            """Solve again (the narrowing or the correction changed); False when stopped."""
+            nonlocal d, C, found, margins
             trial = solve()
             if trial.status == 'User_Requested_Stop':
                 return False
             d, C = trial, trial.control_points
+            self.correct(d.motion(points_t)[0], points_t)
             margins = self.margins(d)
             found = self.violations_of(margins)
             return True
@@ -277,6 +346,7 @@ class ConstrainedSearch:
                 stopped = True
                 break
             d, C = trial, trial.control_points
+            change = self.correct(d.motion(points_t)[0], points_t)
             margins = self.margins(d)
             found = self.violations_of(margins)
             ctx.report(f'{name}+barrier', stage, trial.iterations, mu)
@@ -286,7 +356,8 @@ class ConstrainedSearch:
                 self._trails.append(trail_here)
                 return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), [], mu,
                                             mu * self.T * self.m, self.SAFETY, True,
-                                            inactive=True, name=name, path_points=points)
+                                            inactive=True, name=name, path_points=points,
+                                            correction=self._correction)
             # A follow that meets an earlier one at the same barrier weight would end where it
             # did: it stops (on the bench problems, 1 or 2 of every 3 follows did).
             if early and stage >= 1 and narrowings == 0 and any(
@@ -307,11 +378,11 @@ class ConstrainedSearch:
             if found:
                 q, v, a, tau = self.motion(d, points_t)
                 at_points = constraint_margins(self.limits, self.constraints, q, v, a, tau,
-                                               shrink[:m])
+                                               barrier_shrink()[:m])
                 if at_points.size and at_points.min() >= -self.NEAR * max(delta, 1e-6) \
                         and found[0].excess < self.SMALL_EXCESS \
                         and narrowings < self.MAX_NARROWINGS:
-                    shrink[:m] += self.local_narrowing(d, points_t, margins=margins)
+                    narrow[:m] += self.local_narrowing(d, points_t, margins=margins)
                     narrowings += 1
                     previous = None
                     continue  # the same weight again, with the narrowed limits
@@ -321,6 +392,16 @@ class ConstrainedSearch:
             stage += 1
         if d is None:
             return None
+        # The clearances' exact correction to its fixed point: solved again while it moves.
+        rounds = 0
+        while self.checker is not None and not stopped and change > self.CORRECT_TOL \
+                and rounds < self.CORRECT_ROUNDS and not ctx.stop():
+            rounds += 1
+            old = self._correction
+            if not solve_again():
+                stopped = True
+                break
+            change = self._change_from(old)
         repairs = 0
         while found and not stopped and found[0].excess < self.SMALL_EXCESS \
                 and repairs < self.REPAIRS and not ctx.stop():
@@ -340,7 +421,26 @@ class ConstrainedSearch:
         while not found and not stopped and not ctx.stop():
             at_fine = self.margins(d, fine)
             found = self.violations_of(at_fine, fine)
-            if not found or rounds == self.REPAIRS:
+            if not found:
+                # The exact check (coal, no point moving more than 5 mm between checks): a
+                # clearance short between the corrected points is narrowed around there.
+                contact = self.exact_contact(d, points_t)
+                if contact is None:
+                    break
+                row, deficit = contact
+                if rounds == self.REPAIRS:
+                    found = [Violation(self.limits.label(self.constraints[row][0], 'clearance'),
+                                       'clearance', deficit, self._contact.time)]
+                    break
+                rounds += 1
+                reach = float(np.max(np.diff(np.unique(points_t))))
+                near = np.abs(points_t - self._contact.time) <= 2 * reach
+                narrow[row, near] += self.NARROWING * deficit + self.CORRECT_TOL
+                if not solve_again():
+                    stopped = True
+                    break
+                continue
+            if rounds == self.REPAIRS:
                 break
             rounds += 1
             if not narrow_and_solve(fine, at_fine):
@@ -351,8 +451,43 @@ class ConstrainedSearch:
         if converged and not found:
             self._trails.append(trail_here)
         return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), found, mu,
-                                    mu * self.T * self.m, float(shrink.max()), converged,
-                                    name=name, path_points=points)
+                                    mu * self.T * self.m, float(narrow.max()), converged,
+                                    name=name, path_points=points,
+                                    correction=self._correction)
+
+    def _change_from(self, old) -> float:
+        if old is None or self._correction is None:
+            return np.inf
+        t, corr = self._correction
+        prev = np.stack([np.interp(t, old[0], old[1][:, k]) for k in range(corr.shape[1])],
+                        axis=1)
+        return float(np.abs(corr - prev).max()) if corr.size else 0.0
+
+    def exact_contact(self, d: DirectSolution, points_t: np.ndarray):
+        """The exact check of a solution's motion: None, or (constraint row, deficit
+        relative) of the first contact nearer than the margin (kept in ``_contact``)."""
+        if self.checker is None:
+            return None
+        from ..clearance import SCALE
+        t = np.unique(np.concatenate([points_t, [0.0, self.T]]))
+        contact = self.checker.check(t, d.motion(t)[0], lambda tt: d.motion(tt)[0])
+        if contact is None:
+            return None
+        self._contact = contact
+        scene = self.limits.clearance.scene.obstacles
+        names = [f'{contact.body_a}/scene' if contact.body_b in scene else
+                 f'{contact.body_a}/{contact.body_b}', f'{contact.body_b}/{contact.body_a}']
+        deficit = (self.checker.margin - contact.distance) / SCALE
+        for i, c in enumerate(self.constraints):
+            if c[1] == 'clearance' and self.limits.clearance.names[c[0]] in names:
+                return i, deficit
+        # a pair the optimiser does not hold (its spheres never come near): the first row
+        # of its link
+        for i, c in enumerate(self.constraints):
+            if c[1] == 'clearance' and self.limits.clearance.names[c[0]].startswith(
+                    contact.body_a + '/'):
+                return i, deficit
+        return None
 
     def local_narrowing(self, d: DirectSolution, points_t: np.ndarray,
                         times=None, margins=None) -> np.ndarray:
@@ -435,7 +570,7 @@ class ConstrainedSearch:
         count = max(len(self.check_times), 2)
         dense = self.ctx.sample(sol, count)
         for tr in (dense, result.trajectory):
-            g = self.margins_of(tr.q, tr.v, tr.a, tr.tau)
+            g = self.margins_of(tr.q, tr.v, tr.a, tr.tau, tr.t)
             if g.size and g.min() < self.INACTIVE:
                 return None
         result.limits_enforced = True
@@ -460,7 +595,7 @@ class ConstrainedSearch:
         traj = ctx.sample(cand.solution, len(self.check_times))
         found = violations_from_margins(
             self.limits, self.constraints, traj.t,
-            self.margins_of(traj.q, traj.v, traj.a, traj.tau), self.TOLERANCE)
+            self.margins_of(traj.q, traj.v, traj.a, traj.tau, traj.t), self.TOLERANCE)
         # The transcription's quadrature can put the direct optimum's cost a little below
         # the exact PMP solution's (1e-6 relative on the two-link arm).
         if found or cand.cost > best.cost * (1 + self.POLISH_TOLERANCE):
@@ -471,7 +606,7 @@ class ConstrainedSearch:
         """Whether a motion's samples (the controller's interpolation) hold every limit."""
         tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
         return not violations_from_margins(self.limits, self.constraints, t,
-                                           self.margins_of(q, v, a, tau), self.TOLERANCE)
+                                           self.margins_of(q, v, a, tau, t), self.TOLERANCE)
 
     def output_times(self, motion, samples: int, breaks=()):
         """Output times whose quintic interpolation follows the plan within the settings'
@@ -529,6 +664,7 @@ class ConstrainedSearch:
             raise LimitsInfeasible(binding.joint, binding.kind, binding.excess, self.T,
                                    iterations=state.iterations)
         best = min(feasible, key=lambda c: c.cost)
+        self._correction = best.correction
         polished = self.pmp_polish(best)
         if polished is None and best.inactive and not ctx.stop():
             # The PMP solution did not hold: follow this candidate to the end after all (the
@@ -538,6 +674,7 @@ class ConstrainedSearch:
             if again is not None and again.feasible:
                 cands.append(again)
                 best = min([c for c in cands if c.feasible], key=lambda c: c.cost)
+                self._correction = best.correction
                 polished = self.pmp_polish(best) if best.inactive else None
         if state.cancelled:
             raise Cancelled('planning was cancelled')

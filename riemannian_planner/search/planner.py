@@ -304,7 +304,8 @@ class Planner:
         ctx = _Context(SearchRequest(prob=prob, model=self.model, settings=self.settings,
                                      start=start, goal=goal, T=T, shooting=shooting), state)
         if checked.enforce_limits:
-            constrained = ConstrainedSearch(ctx, checked.limits, np.linspace(0.0, T, samples))
+            constrained = ConstrainedSearch(ctx, checked.limits, np.linspace(0.0, T, samples),
+                                            checker=self.checker(checked.limits))
             if constrained.slow_motion():
                 # Far inside every limit (a slow motion): the unconstrained search first; its
                 # optimum is the answer when it holds every limit with room (then no limit is
