@@ -14,7 +14,9 @@ duration and the solve time).
 3. ``ur5``: the UR5's first three joints (paper Figs. 1 and 4): inertia only, + gravity,
    + friction, all effects, and the Euclidean interpolation, in configuration space (with
    indicatrix ellipsoids and a potential level set) and in task space, and the cost against time.
-4. :func:`plan_summary`: joint positions, velocities and torques of any plan with the URDF limits
+4. ``ur5_limits``: the paper's UR5 scenario with and without the URDF limits.
+5. ``two_link_disc`` and ``ur5_box`` (:mod:`.collision_figures`): motions among obstacles.
+6. :func:`plan_summary`: joint positions, velocities and torques of any plan with the URDF limits
    (``riemannian-plan --plot FILE.png``).
 
 Masses and lengths of the two-link arm (the paper gives none): m = 1 kg, l = 1 m per link,
@@ -413,7 +415,8 @@ def make_figures(out_dir: str, samples: int = 101, grid: int = 60,
                  which: Optional[List[str]] = None) -> Outputs:
     os.makedirs(out_dir, exist_ok=True)
     outputs = Outputs()
-    which = which or ['two_link_gravity', 'two_link_drag', 'ur5', 'ur5_limits', 'plan_summary']
+    which = which or ['two_link_gravity', 'two_link_drag', 'ur5', 'ur5_limits', 'two_link_disc',
+                      'ur5_box', 'plan_summary']
     if 'two_link_gravity' in which:
         _two_link_gravity(out_dir, outputs, samples, grid)
     if 'two_link_drag' in which:
@@ -422,6 +425,12 @@ def make_figures(out_dir: str, samples: int = 101, grid: int = 60,
         _ur5(out_dir, outputs, samples)
     if 'ur5_limits' in which:
         _ur5_limits(out_dir, outputs, samples)
+    if 'two_link_disc' in which:
+        from .collision_figures import two_link_disc
+        two_link_disc(out_dir, outputs, samples, grid, _save, _record, _ellipse, _arm_points)
+    if 'ur5_box' in which:
+        from .collision_figures import ur5_box
+        ur5_box(out_dir, outputs, samples, _save, _record)
     if 'plan_summary' in which:
         m = RobotModel(bundled_urdf('ur5'), joints=UR5_ARM, locked=UR5_LOCK)
         r = Planner(m, PlannerSettings(samples=samples)).plan(
@@ -458,7 +467,7 @@ def main(argv=None) -> int:
     p.add_argument('--grid', type=int, default=60, help='contour grid points per axis')
     p.add_argument('--only', default=None,
                    help='comma-separated subset: two_link_gravity,two_link_drag,ur5,ur5_limits,'
-                        'plan_summary')
+                        'two_link_disc,ur5_box,plan_summary')
     args = p.parse_args(argv)
     which = args.only.split(',') if args.only else None
     out = make_figures(args.out, args.samples, args.grid, which)

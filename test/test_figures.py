@@ -17,6 +17,8 @@ def _png_size(path):
                                        ('two_link_drag', (1430, 660)),
                                        ('ur5', (1760, 1210)),
                                        ('ur5_limits', (1760, 1100)),
+                                       ('two_link_disc', (1430, 660)),
+                                       ('ur5_box', (1320, 770)),
                                        ('plan_summary', (990, 990))])
 def test_figure_renders(tmp_path, name, size):
     out = make_figures(str(tmp_path), samples=31, grid=15, which=[name])

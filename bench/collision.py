@@ -1,0 +1,133 @@
+"""Benchmark: plans among obstacles against the same plans without geometry, in one run.
+
+Robot: example-robot-data's UR5, all 6 joints (its collision meshes and SRDF; no joint
+friction), rest to rest, gravity, torque cost. Scene: a table under the base (its top 1 mm
+below the base) and two boxes in front of the robot. Requests: seeded random starts and goals
+above the table, both clear of the boxes and of the robot itself by the margin (1 cm), of
+1.5 to 3 s.
+
+For each request, warm (functions built and compiled before any timing):
+
+* **with geometry**: the planner with self-collision, the table and the boxes (default
+  options), and the node's exact check of its answer (coal along the controller's quintic
+  interpolation, no point moving more than 5 mm between checks), timed together;
+* **without geometry**: the same planner without any (the limits alone).
+
+The issue's target: the median time with geometry at most 3 times the median without. Also
+printed: each answer's closest approach (coal on the meshes, at 1 ms) and how far the plan
+without geometry goes into the obstacles.
+
+    .venv/bin/python bench/collision.py [--count 5] [--seed 7] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+from riemannian_planner.clearance import Clearance  # noqa: E402
+from riemannian_planner.collision import (MeshResolver, Obstacle, RobotGeometry,  # noqa: E402
+                                          Scene)
+from riemannian_planner.exceptions import PlannerError  # noqa: E402
+from riemannian_planner.limits import limits_of  # noqa: E402
+from riemannian_planner.model import RobotModel  # noqa: E402
+from riemannian_planner.sampling import quintic_interpolation  # noqa: E402
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest  # noqa: E402
+
+sys.path.insert(0, HERE)
+from limits import erd_ur5  # noqa: E402
+
+MARGIN = 0.01
+SCENE = [dict(id='table', type='box', dimensions=[2.0, 2.0, 0.1], position=[0, 0, -0.051]),
+         dict(id='box_a', type='box', dimensions=[0.2, 0.2, 0.3], position=[0.45, 0.25, 0.15]),
+         dict(id='box_b', type='box', dimensions=[0.15, 0.3, 0.2], position=[0.4, -0.35, 0.1])]
+
+
+def cell():
+    path = erd_ur5()
+    share = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
+        os.path.dirname(path)))))
+    srdf = os.path.join(os.path.dirname(os.path.dirname(path)), 'srdf', 'ur5.srdf')
+    model = RobotModel(path)
+    geometry = RobotGeometry(model, srdf=srdf, resolver=MeshResolver('', [share]))
+    return model, geometry, Scene([Obstacle.from_dict(o) for o in SCENE])
+
+
+def requests(model, checker, count: int, seed: int):
+    """Random rest-to-rest requests whose start and goal clear everything by the margin."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        q = rng.uniform(-1.0, 1.0, (2, 6)) * np.array([2.5, 1.5, 2.5, 2.5, 2.5, 2.5])
+        q[:, 1] -= 1.0   # the upper arm above the table
+        if all(checker.violation(x) is None for x in q):
+            out.append((q[0], q[1], float(rng.uniform(1.5, 3.0))))
+    return out
+
+
+def closest(checker, result) -> float:
+    tr = result.trajectory
+    t = np.arange(0.0, tr.t[-1] + 1e-12, 1e-3)
+    q = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0]
+    return min(checker.closest(x).distance for x in q)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p.add_argument('--count', type=int, default=5)
+    p.add_argument('--seed', type=int, default=7)
+    p.add_argument('--json', default='')
+    args = p.parse_args(argv)
+    model, geometry, scene = cell()
+    settings = PlannerSettings(compile='sync', joint_friction=False)
+    with_geometry = Planner(model, settings, limits_of(model).with_clearance(
+        Clearance(geometry, scene, MARGIN)))
+    without = Planner(model, settings, limits_of(model))
+    checker = geometry.checker(scene, MARGIN)
+    exact = geometry.checker(scene, 0.0)
+    reqs = requests(model, checker, args.count, args.seed)
+    # warm: build and compile both planners' functions
+    for planner in (with_geometry, without):
+        planner.problem('torque').barrier_functions()
+    rows = []
+    for i, (q0, qT, T) in enumerate(reqs):
+        row = dict(request=i, duration=T)
+        for name, planner in (('without', without), ('with', with_geometry)):
+            t0 = time.perf_counter()
+            try:
+                r = planner.plan(PlanRequest(q0, qT, T))
+                if name == 'with':   # the node's check, as the node runs it
+                    tr = r.trajectory
+                    contact = checker.check(tr.t, tr.q, lambda t: quintic_interpolation(
+                        tr.t, tr.q, tr.v, tr.a, t)[0])
+                    assert contact is None, contact
+                row[f'{name}_time'] = time.perf_counter() - t0
+                row[f'{name}_cost'] = r.cost
+                row[f'{name}_closest'] = closest(exact, r)
+            except PlannerError as exc:
+                row[f'{name}_time'] = time.perf_counter() - t0
+                row[f'{name}_error'] = f'{type(exc).__name__}: {exc}'[:160]
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    tw = [r['with_time'] for r in rows if 'with_cost' in r]
+    to = [r['without_time'] for r in rows if 'without_cost' in r]
+    if tw and to:
+        ratio = float(np.median(tw) / np.median(to))
+        print(f'median time with geometry {np.median(tw):.2f} s, without {np.median(to):.2f} s: '
+              f'ratio {ratio:.2f} (target <= 3); {len(tw)}/{len(rows)} planned with geometry, '
+              f'closest approach {min(r["with_closest"] for r in rows if "with_cost" in r):.4f}'
+              f' m (margin {MARGIN})')
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(rows, f, indent=1)
+
+
+if __name__ == '__main__':
+    main()
