@@ -48,7 +48,7 @@ MAX_SPHERES = 12   # per shape
 PRUNE = 0.05      # [m]: sphere pairs of two links never this near are not terms
 PRUNE_SAMPLES = 4096
 MAX_ROWS = 1000    # margins at more rows than this are interpolated (Clearance.margins)
-SLICES = 2.0       # slices per thickness of a shape along its axis
+SLICES = 1.0       # slices per thickness of a shape along its axis
 
 
 def _surface_points(shape: Shape) -> np.ndarray:

@@ -417,7 +417,7 @@ class ConstrainedSearch:
         # its limit between 0.25 ms samples, measured; a quarter of the spacing leaves 1/16 of
         # that) is narrowed there and solved again.
         fine = self.fine_times()
-        rounds = 0
+        rounds, contact_rounds = 0, 0
         while not found and not stopped and not ctx.stop():
             at_fine = self.margins(d, fine)
             found = self.violations_of(at_fine, fine)
@@ -428,17 +428,23 @@ class ConstrainedSearch:
                 if contact is None:
                     break
                 row, deficit = contact
-                if rounds == self.REPAIRS:
+                if contact_rounds == self.REPAIRS:
                     found = [Violation(self.limits.label(self.constraints[row][0], 'clearance'),
                                        'clearance', deficit, self._contact.time)]
                     break
-                rounds += 1
+                contact_rounds += 1
                 reach = float(np.max(np.diff(np.unique(points_t))))
                 near = np.abs(points_t - self._contact.time) <= 2 * reach
                 narrow[row, near] += self.NARROWING * deficit + self.CORRECT_TOL
                 if not solve_again():
                     stopped = True
                     break
+                again = 0   # the solve may leave a limit a little out: repaired as above
+                while found and again < self.REPAIRS and found[0].excess < self.SMALL_EXCESS:
+                    again += 1
+                    if not narrow_and_solve(None, margins):
+                        stopped = True
+                        break
                 continue
             if rounds == self.REPAIRS:
                 break
