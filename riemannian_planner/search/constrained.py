@@ -417,41 +417,44 @@ class ConstrainedSearch:
         # its limit between 0.25 ms samples, measured; a quarter of the spacing leaves 1/16 of
         # that) is narrowed there and solved again.
         fine = self.fine_times()
-        rounds, contact_rounds = 0, 0
-        while not found and not stopped and not ctx.stop():
-            at_fine = self.margins(d, fine)
-            found = self.violations_of(at_fine, fine)
-            if not found:
-                # The exact check (coal, no point moving more than 5 mm between checks): a
-                # clearance short between the corrected points is narrowed around there.
-                contact = self.exact_contact(d, points_t)
-                if contact is None:
+        rounds, contact_rounds, grid_rounds = 0, 0, 0
+        verify = not found   # a follow that ends out of a limit is not verified further
+        while verify and not stopped and not ctx.stop():
+            if found:
+                # A re-solve below left a limit a little out at the check samples: repaired
+                # as above.
+                if grid_rounds == self.REPAIRS or found[0].excess >= self.SMALL_EXCESS:
                     break
-                row, deficit = contact
-                if contact_rounds == self.REPAIRS:
-                    found = [Violation(self.limits.label(self.constraints[row][0], 'clearance'),
-                                       'clearance', deficit, self._contact.time)]
-                    break
-                contact_rounds += 1
-                reach = float(np.max(np.diff(np.unique(points_t))))
-                near = np.abs(points_t - self._contact.time) <= 2 * reach
-                narrow[row, near] += self.NARROWING * deficit + self.CORRECT_TOL
-                if not solve_again():
+                grid_rounds += 1
+                if not narrow_and_solve(None, margins):
                     stopped = True
-                    break
-                again = 0   # the solve may leave a limit a little out: repaired as above
-                while found and again < self.REPAIRS and found[0].excess < self.SMALL_EXCESS:
-                    again += 1
-                    if not narrow_and_solve(None, margins):
-                        stopped = True
-                        break
                 continue
-            if rounds == self.REPAIRS:
+            at_fine = self.margins(d, fine)
+            fine_found = self.violations_of(at_fine, fine)
+            if fine_found:
+                if rounds == self.REPAIRS:
+                    found = fine_found
+                    break
+                rounds += 1
+                if not narrow_and_solve(fine, at_fine):
+                    stopped = True
+                continue
+            # The exact check (coal, no point moving more than 5 mm between checks): a
+            # clearance short between the corrected points is narrowed around there.
+            contact = self.exact_contact(d, points_t)
+            if contact is None:
                 break
-            rounds += 1
-            if not narrow_and_solve(fine, at_fine):
+            row, deficit = contact
+            if contact_rounds == self.REPAIRS:
+                found = [Violation(self.limits.label(self.constraints[row][0], 'clearance'),
+                                   'clearance', deficit, self._contact.time)]
+                break
+            contact_rounds += 1
+            reach = float(np.max(np.diff(np.unique(points_t))))
+            near = np.abs(points_t - self._contact.time) <= 2 * reach
+            narrow[row, near] += self.NARROWING * deficit + self.CORRECT_TOL
+            if not solve_again():
                 stopped = True
-                break
         converged = not stopped and d.status in ('Solve_Succeeded', 'no descent direction',
                                                  'maximum iterations reached')
         if converged and not found:
