@@ -20,6 +20,10 @@ Three things live here, in the order a plan needs them:
 The smooth approximation that the optimiser sees is in :mod:`riemannian_planner.clearance`.
 Links not moved by any planning joint are not checked against the workcell: nothing a plan does
 changes their distance (a base bolted to its table touches it by design).
+
+Size: the exact geometry is one concept in three steps (reading it, the workcell, the check),
+whose types (Shape, Obstacle, Scene, Contact) each step uses; the smooth approximation is
+apart (:mod:`.clearance`).
 """
 from __future__ import annotations
 

@@ -28,10 +28,11 @@ before the queued requests, but never twice in a row while requests wait.
 A new ``robot_description`` is built in a thread of its own while the current model keeps
 serving; it replaces the model between two plans, or is refused (logged with its reason).
 
-Size: the node's callbacks (service, action, topics, parameters, robot descriptions) and their
-hand-over to the scheduler; the scheduling itself (:mod:`.scheduler`), the answers and error
-codes (:mod:`.answers`), the request solving (:mod:`riemannian_planner.search.request`) and the
-log (:mod:`.recording`) are modules of their own.
+Size: the node's callbacks (service, action, topics, parameters, robot descriptions, the
+workcell's topic and services) and their hand-over to the scheduler; the scheduling itself
+(:mod:`.scheduler`), the answers and error codes (:mod:`.answers`), the request solving
+(:mod:`riemannian_planner.search.request`), the workcell's messages and markers (:mod:`.scene`)
+and the log (:mod:`.recording`) are modules of their own.
 """
 from __future__ import annotations
 
