@@ -19,7 +19,7 @@ from matplotlib.patches import Circle  # noqa: E402
 from .clearance import Clearance  # noqa: E402
 from .collision import Obstacle, Scene, robot_geometry  # noqa: E402
 from .limits import limits_of  # noqa: E402
-from .model import RobotModel, bundled_srdf, bundled_urdf  # noqa: E402
+from .model import RobotModel, bundled_urdf, default_srdf  # noqa: E402
 from .search import Planner, PlannerSettings, PlanRequest  # noqa: E402
 
 __all__ = ['two_link_with_collisions', 'two_link_disc', 'ur5_box']
@@ -42,8 +42,7 @@ def two_link_with_collisions() -> str:
 
 def _planners(model, scene, samples, search):
     settings = PlannerSettings(samples=samples, search=search)
-    geometry = robot_geometry(model, bundled_srdf('ur5') if model.n == 3 and
-                              'shoulder_pan_joint' in model.joint_names else '')
+    geometry = robot_geometry(model, default_srdf(model.urdf_text))
     held = Planner(model, settings, limits_of(model).with_clearance(
         Clearance(geometry, scene, MARGIN)))
     free = Planner(model, settings, limits_of(model))

@@ -52,6 +52,18 @@ def bundled_srdf(name: str) -> str:
     return path if os.path.isfile(path) else ''
 
 
+def default_srdf(urdf_text: str) -> str:
+    """The SRDF that goes with a robot description when nobody gives one: a bundled robot's
+    own (``config/srdf``), else ''."""
+    for name in ('ur5', 'two_link'):
+        try:
+            if urdf_text == load_urdf_text(bundled_urdf(name)):
+                return bundled_srdf(name)
+        except (ModelError, FileNotFoundError):
+            continue
+    return ''
+
+
 def bundled_urdf(name: str) -> str:
     """Path of a URDF shipped in ``config/urdf`` (``'ur5'``, ``'two_link'``)."""
     candidates = [os.path.join(_CONFIG_DIR, 'urdf', f'{name}.urdf')]

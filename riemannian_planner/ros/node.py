@@ -79,7 +79,7 @@ from .answers import (E, GOAL_TYPE, RESULT_TYPE, SRV_EVENT, Answer, Job, describ
                       error_code)
 from .recording import QOS_TRANSIENT_LOCAL, PlanLog, recover_directory
 from ..limits import load_joint_limits
-from ..model import RobotModel, bundled_srdf, bundled_urdf, load_urdf_text
+from ..model import RobotModel, bundled_urdf, default_srdf, load_urdf_text
 from ..search import Planner, exceeded_limits
 from ..search.request import solve
 from .scheduler import Scheduler
@@ -120,7 +120,6 @@ class PlannerNode(Node):
         self.create_subscription(String, 'robot_description', self._on_robot_description,
                                  latched, callback_group=self._io_group)
         self._urdf_dir = ''   # relative mesh names resolve here (a URDF file's directory)
-        self._default_srdf = ''   # the bundled UR5's, when it is the robot
         #: the workcell in force (the parameters', then the topic's and services' changes)
         self.scene = self.config.scene()
         urdf, source = self._initial_robot_description()
@@ -262,7 +261,6 @@ class PlannerNode(Node):
             return load_urdf_text(self.config.urdf_path), f'urdf_path {self.config.urdf_path}'
         path = bundled_urdf('ur5')
         self._urdf_dir = os.path.dirname(path)
-        self._default_srdf = bundled_srdf('ur5')
         return load_urdf_text(path), f'the bundled UR5 ({path})'
 
     def _make_planner(self, urdf: str) -> Planner:
@@ -293,9 +291,7 @@ class PlannerNode(Node):
             from ament_index_python.packages import get_package_share_directory as lookup
         except ImportError:  # pragma: no cover - rclpy brings it
             lookup = None
-        srdf = cfg.robot_description_semantic or cfg.srdf_path or (
-            self._default_srdf if model.urdf_text == load_urdf_text(bundled_urdf('ur5'))
-            else '')
+        srdf = cfg.robot_description_semantic or cfg.srdf_path or default_srdf(model.urdf_text)
         try:
             return robot_geometry(model, srdf, cfg.mesh_directories, self._urdf_dir, lookup)
         except ModelError as exc:

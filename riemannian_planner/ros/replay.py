@@ -212,8 +212,9 @@ def _replan(contents: LogContents, args):
             from ament_index_python.packages import get_package_share_directory
             urdf_dir = os.path.dirname(os.path.abspath(args.urdf)) if args.urdf and \
                 not args.urdf.lstrip().startswith('<') else ''
-            geometry = robot_geometry(model, cfg.robot_description_semantic or cfg.srdf_path,
-                                      cfg.mesh_directories, urdf_dir,
+            from ..model import default_srdf
+            srdf = cfg.robot_description_semantic or cfg.srdf_path or default_srdf(urdf)
+            geometry = robot_geometry(model, srdf, cfg.mesh_directories, urdf_dir,
                                       get_package_share_directory)
         except PlannerError as exc:
             geometry_error = f'the robot geometry cannot be read: {exc}'
