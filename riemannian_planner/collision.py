@@ -555,6 +555,7 @@ class CollisionChecker:
                 for j in obstacle_objects:
                     gm.addCollisionPair(pin.CollisionPair(i, j))
         self.geometry_model = gm
+        self._owner_of_pair = {}   # constraint names -> each pair's constraint index
         self.data = model.createData()
         self.geometry_data = pin.GeometryData(gm)
         for request in self.geometry_data.collisionRequests:
@@ -583,18 +584,14 @@ class CollisionChecker:
         Only where ``near`` (rows, len(names)) is True; inf elsewhere."""
         model = self.geometry.model
         q = np.atleast_2d(q)
-        index = {n: i for i, n in enumerate(names)}
-        if not hasattr(self, '_owner_of_pair'):
-            owner = []
-            for pair in self.geometry_model.collisionPairs:
-                a, b = self._body[pair.first], self._body[pair.second]
-                owner.append(index.get(f'{a}/scene' if b in self.scene.obstacles else
-                                       f'{a}/{b}', -1))
-            self._owner_of_pair = (tuple(names), np.array(owner, dtype=int))
-        if self._owner_of_pair[0] != tuple(names):
-            del self._owner_of_pair
-            return self.constraint_distances(q, names, near)
-        owner = self._owner_of_pair[1]
+        names = tuple(names)
+        if self._owner_of_pair.get(names) is None:   # pair -> its constraint (-1: none)
+            index = {n: i for i, n in enumerate(names)}
+            self._owner_of_pair[names] = np.array([index.get(
+                f'{self._body[p.first]}/scene' if self._body[p.second] in self.scene.obstacles
+                else f'{self._body[p.first]}/{self._body[p.second]}', -1)
+                for p in self.geometry_model.collisionPairs], dtype=int)
+        owner = self._owner_of_pair[names]
         out = np.full((len(q), len(names)), np.inf)
         for r, x in enumerate(q):
             wanted = np.flatnonzero(near[r]) if near is not None else np.arange(len(names))

@@ -178,3 +178,29 @@ def rosbags_read(path):
         for c, t, raw in r.messages():
             out.append((c.topic, c.msgtype, r.deserialize(raw, c.msgtype)))
     return out
+
+
+def plan_topic_goal(ros_node, node, names, state, goal, timeout=60):
+    """Publish /joint_states (``state``) at 50 Hz, then ``goal`` on ~/goal, and wait for the
+    node's next trajectory (``node['trajectories']``: the two_link_node fixture's)."""
+    from sensor_msgs.msg import JointState
+    js_pub = ros_node.create_publisher(JointState, '/joint_states', 10)
+    goal_pub = ros_node.create_publisher(JointState, '/riemannian_planner/goal', 10)
+    stop = threading.Event()
+
+    def publish_states():
+        while not stop.is_set():
+            js_pub.publish(state)
+            time.sleep(0.02)
+
+    th = threading.Thread(target=publish_states, daemon=True)
+    th.start()
+    try:
+        time.sleep(1.0)
+        before = len(node['trajectories'])
+        goal_pub.publish(JointState(name=names, position=goal))
+        assert wait_for(lambda: len(node['trajectories']) > before, timeout)
+        node['plans'] += 1
+    finally:
+        stop.set()
+        th.join()

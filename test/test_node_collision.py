@@ -13,12 +13,13 @@ from geometry_msgs.msg import Pose
 from sensor_msgs.msg import JointState
 from shape_msgs.msg import SolidPrimitive
 
+from riemannian_planner import collision_figures
 from riemannian_planner.collision import Obstacle, RobotGeometry, Scene
 from riemannian_planner.model import RobotModel
 from riemannian_planner_interfaces.msg import CollisionObject
 from riemannian_planner_interfaces.srv import ApplyCollisionObjects, ClearScene, PlanTrajectory
 
-from ros_helpers import ROOT, NodeProcess, connected_client, ros_client_node, two_link_params
+from ros_helpers import NodeProcess, connected_client, ros_client_node, two_link_params
 from test_node import NAMES, Q0, QT, call, request
 
 E = PlanTrajectory.Response
@@ -28,15 +29,8 @@ DISC = dict(id='disc', type='cylinder', dimensions=[0.25, 0.4], position=[0.2, 0
 
 
 def two_link_with_collisions(path):
-    """The paper's two-link arm with a cylinder of radius 5 cm around each link."""
-    text = open(os.path.join(ROOT, 'config', 'urdf', 'two_link.urdf')).read()
-    for link in ('link1', 'link2'):
-        text = text.replace(f'<link name="{link}">', f'''<link name="{link}">
-    <collision>
-      <origin xyz="0.5 0 0" rpy="0 1.5707963267948966 0"/>
-      <geometry><cylinder radius="0.05" length="1.0"/></geometry>
-    </collision>''')
-    path.write_text(text)
+    """The paper's two-link arm with a cylinder of radius 5 cm around each link, as a file."""
+    path.write_text(collision_figures.two_link_with_collisions())
     return str(path)
 
 

@@ -5,8 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
-import time
 
 import pytest
 from rclpy.action import ActionClient
@@ -15,7 +13,8 @@ from sensor_msgs.msg import JointState
 from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import ros_client_node, rosbags_read, two_link_node, wait_for
+from ros_helpers import (plan_topic_goal, ros_client_node, rosbags_read, two_link_node,
+                         wait_for)
 from test_node import NAMES, call, long_request, request
 
 E = PlanTrajectory.Response
@@ -89,27 +88,8 @@ def _plan_one_of_each_kind(node, ros):
     finally:
         set_param('time_limit', 30.0)
 
-    js_pub = ros.create_publisher(JointState, '/joint_states', 10)
-    goal_pub = ros.create_publisher(JointState, '/riemannian_planner/goal', 10)
-    state = JointState(name=NAMES, position=[1.0, -1.5], velocity=[0.3, -0.2])
-    stop = threading.Event()
-
-    def publish_states():
-        while not stop.is_set():
-            js_pub.publish(state)
-            time.sleep(0.02)
-
-    th = threading.Thread(target=publish_states, daemon=True)
-    th.start()
-    try:
-        time.sleep(1.0)
-        before = len(node['trajectories'])
-        goal_pub.publish(JointState(name=NAMES, position=[0.5, -1.0]))
-        assert wait_for(lambda: len(node['trajectories']) > before, 60)
-        node['plans'] += 1
-    finally:
-        stop.set()
-        th.join()
+    plan_topic_goal(ros, node, NAMES, JointState(name=NAMES, position=[1.0, -1.5],
+                                                 velocity=[0.3, -0.2]), [0.5, -1.0])
 
 
 def test_mcap_log_is_readable_by_rosbags_and_replays(node):

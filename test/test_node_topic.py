@@ -1,13 +1,11 @@
 """Topic replanning: a goal on ``~/goal`` is planned from the state measured on /joint_states."""
 import os
-import threading
-import time
 
 import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
 
-from ros_helpers import ros_client_node, two_link_node, wait_for
+from ros_helpers import plan_topic_goal, ros_client_node, two_link_node, wait_for
 from test_node import NAMES
 
 
@@ -24,27 +22,8 @@ def node(tmp_path_factory, ros):
 
 
 def test_topic_goal_replans_from_the_measured_state(node, ros):
-    js_pub = ros.create_publisher(JointState, '/joint_states', 10)
-    goal_pub = ros.create_publisher(JointState, '/riemannian_planner/goal', 10)
-    state = JointState(name=NAMES, position=[1.0, -1.5], velocity=[0.3, -0.2])
-    stop = threading.Event()
-
-    def publish_states():
-        while not stop.is_set():
-            js_pub.publish(state)
-            time.sleep(0.02)
-
-    th = threading.Thread(target=publish_states, daemon=True)
-    th.start()
-    try:
-        time.sleep(1.0)
-        before = len(node['trajectories'])
-        goal_pub.publish(JointState(name=NAMES, position=[0.5, -1.0]))
-        assert wait_for(lambda: len(node['trajectories']) > before, 60)
-        node['plans'] += 1
-    finally:
-        stop.set()
-        th.join()
+    plan_topic_goal(ros, node, NAMES, JointState(name=NAMES, position=[1.0, -1.5],
+                                                 velocity=[0.3, -0.2]), [0.5, -1.0])
     traj = node['trajectories'][-1]
     first, last = traj.points[0], traj.points[-1]
     np.testing.assert_allclose(first.positions, [1.0, -1.5], atol=1e-8)

@@ -88,13 +88,10 @@ def _qualified(pkg: str, text: str) -> str:
     ``pkg/Name``: a reader resolves a bare name in the part's namespace (``pkg/srv/...``)."""
     out = []
     for line in text.splitlines():
-        body = line.split('#', 1)[0]
-        parts = body.split()
-        if len(parts) >= 2 and '=' not in parts[1]:
-            ftype = parts[0].split('[', 1)[0].split('<=', 1)[0]
-            if ftype not in _PRIMITIVES and ftype != 'Header' and '/' not in ftype and \
-                    not ftype.endswith(('_Request', '_Response')):
-                line = line.replace(parts[0], f'{pkg}/{parts[0]}', 1)
+        ftype = _field_type(line)
+        if ftype and ftype not in _PRIMITIVES and ftype != 'Header' and '/' not in ftype and \
+                not ftype.endswith(('_Request', '_Response')):
+            line = line.replace(line.split()[0], f'{pkg}/{line.split()[0]}', 1)
         out.append(line)
     return '\n'.join(out) + ('\n' if text.endswith('\n') else '')
 
@@ -127,18 +124,21 @@ def _part_text(pkg: str, kind: str, name: str, type_name: str) -> str:
     return request.strip('\n') + '\n' if part == 'Request' else response.strip('\n') + '\n'
 
 
+def _field_type(line: str) -> str:
+    """The type of the field a definition line declares ('' for a comment or a constant),
+    without its array bounds."""
+    parts = line.split('#', 1)[0].split()
+    if len(parts) < 2 or '=' in parts[1]:
+        return ''
+    return parts[0].split('[', 1)[0].split('<=', 1)[0]
+
+
 def _dependencies(type_name: str, text: str):
     pkg, kind, _ = type_name.split('/')
     out = []
     for line in text.splitlines():
-        line = line.split('#', 1)[0].strip()
-        if not line:
-            continue
-        parts = line.split()
-        if len(parts) < 2 or '=' in parts[1]:  # a constant
-            continue
-        ftype = parts[0].split('[', 1)[0].split('<=', 1)[0]
-        if ftype in _PRIMITIVES:
+        ftype = _field_type(line)
+        if not ftype or ftype in _PRIMITIVES:
             continue
         if ftype == 'Header':
             out.append('std_msgs/msg/Header')

@@ -215,13 +215,8 @@ class ConstrainedSearch:
         exact = self.checker.convex.constraint_distances(q, clearance.names, near)
         corr = np.where(near, (exact - clearance.margin) / SCALE - sphere, 0.0)
         corr = np.where(np.isfinite(corr), corr, 0.0)
-        change = np.inf
-        if self._correction is not None:
-            old = np.stack([np.interp(t, self._correction[0], self._correction[1][:, k])
-                            for k in range(corr.shape[1])], axis=1)
-            change = float(np.abs(corr - old).max()) if corr.size else 0.0
-        self._correction = (t, corr)
-        return change
+        old, self._correction = self._correction, (t, corr)
+        return self._change_from(old)
 
     def margins(self, d: DirectSolution, times=None) -> np.ndarray:
         """The constraints' relative margins at the check samples (or ``times``),
