@@ -7,6 +7,7 @@ import sys
 from typing import Optional, Sequence
 
 
+from .console import PlanProgress, add_quiet, example_epilog, floats as _floats, parse_args
 from .exceptions import PlannerError
 from .model import FrameDrag, RobotModel, bundled_urdf
 from .pmp import COSTS
@@ -20,41 +21,13 @@ DEFAULTS = PlannerSettings(compile='off')
 __all__ = ['main', 'build_parser', 'plan_from_args', 'add_robot_arguments',
            'settings_from_args']
 
-
-# Options whose value is a vector: ``--start -0.5,1.2`` must not read as an option "-0.5,1.2"
-# (argparse takes a value that begins with a minus sign for an option).
-VECTOR_OPTIONS = ('--start', '--goal', '--start-vel', '--goal-vel', '--gravity')
-
-
-def _join_negative_vectors(argv: Sequence[str]) -> list:
-    """``['--start', '-0.5,1']`` -> ``['--start=-0.5,1']`` for the vector options."""
-    out, args = [], list(argv)
-    i = 0
-    while i < len(args):
-        a = args[i]
-        if a in VECTOR_OPTIONS and i + 1 < len(args) and args[i + 1].startswith('-') and \
-                _looks_numeric(args[i + 1]):
-            out.append(f'{a}={args[i + 1]}')
-            i += 2
-            continue
-        out.append(a)
-        i += 1
-    return out
-
-
-def _looks_numeric(text: str) -> bool:
-    try:
-        float(text.split(',')[0])
-        return True
-    except ValueError:
-        return False
-
-
-def _floats(text: str):
-    try:
-        return [float(x) for x in text.split(',') if x.strip() != '']
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected comma-separated numbers, got {text!r}')
+EXAMPLES = example_epilog(
+    'riemannian-plan --urdf two_link --start 1.5708,-2.3562 --goal 2.3562,-2.3562 --duration 2',
+    'riemannian-plan --joints shoulder_pan_joint,shoulder_lift_joint,elbow_joint \\\n'
+    '      --lock wrist_1_joint=0.1,wrist_2_joint=0.1,wrist_3_joint=0.1 \\\n'
+    '      --start -0.5,-1.2,1.5708 --goal 1.5708,-1,1 --duration 2 --output plan.json',
+    'riemannian-plan --urdf ur5 --start 0,0,0,0,0,0 --goal 1,-1,1,0,0,0 --duration 0  '
+    '# shortest feasible')
 
 
 def _assignments(text: str):
@@ -106,7 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog='riemannian-plan',
         description='Plan an optimal trajectory (Pontryagin optimal spline equation, solved by '
                     'multiple shooting) for a robot arm described by a URDF. Angles in rad, '
-                    'prismatic positions in m, times in s.')
+                    'prismatic positions in m, times in s. A summary goes to stdout; '
+                    '--output writes the whole result as JSON.',
+        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_robot_arguments(p)
     p.add_argument('--start', type=_floats, required=True,
                    help='start positions q0 [rad], comma-separated, in --joints order')
@@ -150,8 +125,11 @@ def build_parser() -> argparse.ArgumentParser:
                         'way round, the goal taken modulo 2 pi)')
     p.add_argument('--time-limit', type=float, default=DEFAULTS.time_limit,
                    help='solver time limit [s]')
-    p.add_argument('--output', default=None, help='write the result as JSON to this file')
+    p.add_argument('--output', default=None,
+                   help='write the result as JSON to this file ("-": to stdout, and the '
+                        'summary to stderr)')
     p.add_argument('--plot', default=None, help='write a summary figure (PNG) to this file')
+    add_quiet(p)
     return p
 
 
@@ -187,8 +165,11 @@ def _model_from_args(args) -> RobotModel:
                       frame_drag=drag, limits=limits)
 
 
-def plan_from_args(args):
-    """Build the model and planner from parsed arguments and plan. Returns (model, result)."""
+def plan_from_args(args, feedback=None):
+    """Build the model and planner from parsed arguments and plan. Returns (model, result).
+
+    ``feedback``: the planner's progress callback (see :class:`console.PlanProgress`).
+    """
     model = _model_from_args(args)
     settings = settings_from_args(args, cost=args.cost, search=args.search,
                                   time_limit=args.time_limit, samples=args.samples,
@@ -200,46 +181,60 @@ def plan_from_args(args):
                    args.goal_vel or [0.0] * n, args.duration, default_duration=2.0,
                    duration_tolerance=args.duration_tolerance,
                    duration_scale=args.duration_scale,
-                   shortest_rotation=not args.exact_angles)
+                   shortest_rotation=not args.exact_angles, feedback=feedback)
     return model, result
 
 
+def _write_json(path: str, payload: dict):
+    if path == '-':
+        json.dump(payload, sys.stdout)
+        sys.stdout.write('\n')
+        return
+    with open(path, 'w', encoding='utf-8') as f:
+        json.dump(payload, f)
+
+
+def summary(result) -> str:
+    """The human-readable summary of a result (what ``riemannian-plan`` prints)."""
+    lines = [f'converged: {result.converged}  duration: {result.duration:.4g} s  '
+             f'cost: {result.cost:.6g}  (interpolation {result.interpolation_cost:.6g})  '
+             f'strategy: {result.strategy}  certified: {result.certified}  '
+             f'solve time: {result.solve_time:.3f} s  iterations: {result.iterations}  '
+             f'residual: {result.residual:.2e}']
+    if result.limits_enforced:
+        active = '; '.join(f"{a['joint']} {a['kind']} {a['side']}" for a in
+                           result.active_constraints) or 'none'
+        lines.append(f'every joint limit held; active: {active}')
+    else:
+        lines.append('joint limits not enforced (--no-enforce-limits)')
+    return '\n'.join(lines)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(_join_negative_vectors(sys.argv[1:] if argv is None else argv))
+    args = parse_args(build_parser(), argv)
+    # With --output -, stdout carries the JSON alone and the summary goes to stderr.
+    out = sys.stderr if args.output == '-' else sys.stdout
     try:
-        model, result = plan_from_args(args)
+        with PlanProgress(quiet=args.quiet) as shown:
+            model, result = plan_from_args(args, feedback=shown)
     except PlannerError as exc:
         payload = {'converged': False, 'message': str(exc), 'error': type(exc).__name__}
         if args.output:
-            with open(args.output, 'w', encoding='utf-8') as f:
-                json.dump(payload, f, indent=1)
+            _write_json(args.output, payload)
         print(f'riemannian-plan: {exc}', file=sys.stderr)
         return 1
     except Exception as exc:  # noqa: BLE001 - a bug is reported in one line, not a traceback
         print(f'riemannian-plan: internal error: {type(exc).__name__}: {exc} (please report '
               'it with the command line)', file=sys.stderr)
         return 3
-    d = result.to_dict()
     if args.output:
-        with open(args.output, 'w', encoding='utf-8') as f:
-            json.dump(d, f)
+        _write_json(args.output, result.to_dict())
     if args.plot:
         from .figures import plan_summary
         plan_summary(result, model, args.plot)
-    print(f'converged: {result.converged}  duration: {result.duration:.4g} s  '
-          f'cost: {result.cost:.6g}  (interpolation {result.interpolation_cost:.6g})  '
-          f'strategy: {result.strategy}  certified: {result.certified}  '
-          f'solve time: {result.solve_time:.3f} s  iterations: {result.iterations}  '
-          f'residual: {result.residual:.2e}')
-    if result.limits_enforced:
-        active = '; '.join(f"{a['joint']} {a['kind']} {a['side']}" for a in
-                           result.active_constraints) or 'none'
-        print(f'every joint limit held; active: {active}')
-    else:
-        print('joint limits not enforced (--no-enforce-limits)')
-    if args.output:
-        print(f'wrote {args.output}')
+    print(summary(result), file=out)
+    if args.output and args.output != '-':
+        print(f'wrote {args.output}', file=out)
     return 0 if result.converged else 2
 
 

@@ -18,9 +18,9 @@ import sys
 import time
 from typing import Optional, Sequence
 
-from .cli import (_join_negative_vectors, _model_from_args, add_robot_arguments,
-                  settings_from_args)
+from .cli import _model_from_args, add_robot_arguments, settings_from_args
 from .compiled.codegen import cache_dir
+from .console import example_epilog, parse_args
 from .exceptions import PlannerError
 from .pmp import COSTS
 from .search import Planner
@@ -29,8 +29,10 @@ __all__ = ['main']
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog='riemannian-warm-cache', description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog='riemannian-warm-cache', description=__doc__,
+        epilog=example_epilog('riemannian-warm-cache --urdf two_link --costs torque,acceleration'),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_robot_arguments(p)
     p.add_argument('--costs', default='torque',
                    help=f'costs, comma-separated ({", ".join(COSTS)})')
@@ -39,8 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = build_parser().parse_args(
-        _join_negative_vectors(sys.argv[1:] if argv is None else argv))
+    args = parse_args(build_parser(), argv)
     try:
         model = _model_from_args(args)
         planner = Planner(model, settings_from_args(args, compile='sync'))

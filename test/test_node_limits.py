@@ -128,7 +128,7 @@ def test_joint_limits_file_narrows_and_a_bad_one_is_refused_by_name(limited_node
     assert narrowed and abs(narrowed[-1].answer.cost - r.cost) < 1e-9
     contents.plans = narrowed[-1:]
     rows = _replan(contents, argparse.Namespace(params_file=None, urdf=None, cost_tol=1e-3,
-                                                q_tol=1e-3))
+                                                q_tol=1e-3, quiet=True))
     assert rows[0]['success'] and rows[0]['regression'] == '', rows
 
 

@@ -13,15 +13,17 @@ from sensor_msgs.msg import JointState
 
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
+from ..console import example_epilog, floats as _floats, parse_args
+
 UR5_ARM = 'shoulder_pan_joint,shoulder_lift_joint,elbow_joint'
 
 
-def _floats(text):
-    return [float(x) for x in text.split(',') if x.strip()]
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog='riemannian-plan-client', description=__doc__)
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog='riemannian-plan-client', description=__doc__,
+        epilog=example_epilog('riemannian-plan-client --start -0.5,-1.2,1.5708 --goal '
+                              '1.5708,-1,1 --duration 2'),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--service', default='/riemannian_planner/plan')
     p.add_argument('--joints', default=UR5_ARM, help='joint names, comma-separated')
     p.add_argument('--start', type=_floats, default=[0.1, 0.1, 1.5707963267948966],
@@ -32,7 +34,11 @@ def main(argv=None) -> int:
     p.add_argument('--cost', default='', help='torque, acceleration, euclidean or "" (default)')
     p.add_argument('--search', default='', help='global, local or "" (the node\'s default)')
     p.add_argument('--timeout', type=float, default=120.0, help='[s] to wait for the answer')
-    args, ros_args = p.parse_known_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    args, ros_args = parse_args(build_parser(), argv, known=True)
     rclpy.init(args=ros_args)
     node = rclpy.create_node('riemannian_plan_client')
     try:

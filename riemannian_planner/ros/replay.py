@@ -31,6 +31,8 @@ from typing import List, Optional
 import numpy as np
 import yaml
 
+from ..console import add_quiet, example_epilog, progress
+
 __all__ = ['read_log', 'LoggedPlan', 'main']
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -222,7 +224,7 @@ def _replan(contents: LogContents, args):
     not_reproducible = {PlanTrajectory.Response.PREEMPTED: 'skipped (cancelled)',
                         PlanTrajectory.Response.TIMED_OUT: 'skipped (timed out)'}
     rows = []
-    for plan in contents.plans:
+    for plan in progress(contents.plans, desc='re-planning', quiet=args.quiet):
         row = dict(source=plan.source, logged_success=bool(plan.answer.success),
                    logged_cost=float(plan.answer.cost), logged_duration=float(
                        plan.answer.duration), success=False, cost=float('nan'),
@@ -348,8 +350,13 @@ def play(contents: LogContents, node_name: str, rate: float = 1.0) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog='riemannian-replay', description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog='riemannian-replay', description=__doc__,
+        epilog=example_epilog('riemannian-replay log/plans/plans_20261216T101500.mcap '
+                              '--output replay.json',
+                              'riemannian-replay --play log/plans/plans_20261216T101500.mcap '
+                              '--rate 2'),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('logs', nargs='+', help='MCAP plan logs')
     p.add_argument('--play', action='store_true',
                    help='publish the logged /joint_states and goals into a running node')
@@ -359,8 +366,11 @@ def main(argv=None) -> int:
     p.add_argument('--urdf', default=None, help='robot to re-plan with (default: the logged)')
     p.add_argument('--cost-tol', type=float, default=1e-3, help='relative cost tolerance')
     p.add_argument('--q-tol', type=float, default=1e-3, help='joint deviation tolerance [rad]')
+    p.add_argument('--output', default=None,
+                   help='also write the comparison as JSON (one object per log) to this file')
+    add_quiet(p)
     args = p.parse_args(argv)
-    status = 0
+    status, report = 0, []
     for path in args.logs:
         if not os.path.isfile(path):
             print(f'riemannian-replay: {path}: no such file', file=sys.stderr)
@@ -380,6 +390,9 @@ def main(argv=None) -> int:
             print(f'riemannian-replay: {path}: cannot re-plan: {exc}', file=sys.stderr)
             return 2
         _print_table(rows)
+        report.append(dict(log=path, error=contents.error, rows=[
+            {k: None if isinstance(v, float) and not np.isfinite(v) else v for k, v in r.items()}
+            for r in rows]))
         bad = [r for r in rows if r['regression']]
         skipped = sum(1 for r in rows if r.get('skipped'))
         print(f'{len(rows) - len(bad) - skipped} passed, {len(bad)} failed, {skipped} skipped')
@@ -387,6 +400,9 @@ def main(argv=None) -> int:
             status = max(status, 1)
         if contents.error:
             status = max(status, 2)
+    if args.output:
+        with open(args.output, 'w', encoding='utf-8') as f:
+            json.dump(report, f, indent=1, allow_nan=False)
     return status
 
 
