@@ -93,3 +93,75 @@ def test_obstacles_of_a_request_apply_to_it_alone(cell, around_the_box):
     assert table_only.cost < alone.cost
     box_only = geometry.checker(Scene([BOX]), 0.0)
     assert min(box_only.closest(q).distance for q in table_only.trajectory.q) < MARGIN
+
+
+# --- the lazy clearances: the limits without them first, when the straight path is clear ---
+
+def _two_link(scene):
+    from riemannian_planner.collision import robot_geometry
+    from riemannian_planner.collision_figures import two_link_with_collisions
+    model = RobotModel(two_link_with_collisions())
+    geometry = robot_geometry(model)
+    limits = limits_of(model).with_clearance(Clearance(geometry, Scene(scene), MARGIN))
+    return model, geometry, Planner(model, PlannerSettings(search='global'), limits)
+
+
+TWO_LINK_Q0, TWO_LINK_QT = np.array([np.pi / 2, -3 * np.pi / 4]), \
+    np.array([3 * np.pi / 4, -3 * np.pi / 4])
+
+
+def _disc(x, z):
+    return Obstacle.from_dict(dict(id='disc', type='cylinder', dimensions=[0.08, 0.4],
+                                   position=[x, 0.0, z],
+                                   orientation=[np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)]))
+
+
+def test_inactive_clearances_give_the_optimum_with_them(monkeypatch):
+    """An obstacle out of reach: the optimum without clearances, checked clear, is the one
+    the search with every clearance term finds (two formulations that must agree)."""
+    model, geometry, planner = _two_link([_disc(2.5, -1.0)])
+    request = PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0)
+    lazy = planner.plan(request)
+    assert 'no clearance active' in lazy.message and lazy.scene is not None
+    monkeypatch.setattr(Planner, '_straight_path_clear', lambda *a: False)
+    full = planner.plan(request)
+    assert 'no clearance active' not in full.message
+    assert lazy.cost == pytest.approx(full.cost, rel=1e-5)
+    t = np.linspace(0.0, 2.0, 201)
+    q_lazy = quintic_interpolation(lazy.trajectory.t, lazy.trajectory.q, lazy.trajectory.v,
+                                   lazy.trajectory.a, t)[0]
+    q_full = quintic_interpolation(full.trajectory.t, full.trajectory.q, full.trajectory.v,
+                                   full.trajectory.a, t)[0]
+    assert np.abs(q_lazy - q_full).max() < 1e-3
+
+
+def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances():
+    """A disc on the unconstrained optimum's path but off the straight one: the optimum
+    without clearances hits it, so the search with them runs, and its answer is clear."""
+    model, geometry, free_planner = _two_link([])
+    free = Planner(model, PlannerSettings(search='global')).plan(
+        PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
+    straight = np.linspace(TWO_LINK_Q0, TWO_LINK_QT, 100)
+    from riemannian_planner.figures import _arm_points
+    placed = None   # the disc at the tip of the free optimum, away from the straight path
+    for frac in np.linspace(0.2, 0.8, 13):
+        q = free.trajectory.q[int(frac * (len(free.trajectory.q) - 1))]
+        x, z = _arm_points(model, q)[-1]
+        check = geometry.checker(Scene([_disc(x, z)]), 3 * MARGIN)
+        if all(check.violation(x) is None for x in straight):
+            placed = _disc(x, z)
+            break
+    assert placed is not None, 'no place for the disc on the optimum and off the straight path'
+    model, geometry, planner = _two_link([placed])
+    placed = Scene([placed])
+    r = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
+    # the lazy way was tried (the straight path is clear), and its optimum refused
+    assert planner._straight_path_clear(planner.checker(), np.r_[TWO_LINK_Q0, 0.0, 0.0],
+                                        np.r_[TWO_LINK_QT, 0.0, 0.0], 2.0)
+    assert 'no clearance active' not in r.message
+    exact = geometry.checker(placed, 0.0)
+    t = np.arange(0.0, 2.0 + 1e-12, 1e-3)
+    q = quintic_interpolation(r.trajectory.t, r.trajectory.q, r.trajectory.v, r.trajectory.a,
+                              t)[0]
+    assert min(exact.closest(x).distance for x in q[::5]) >= MARGIN - 1e-6
+    assert r.cost > free.cost

@@ -146,6 +146,8 @@ class Planner:
                 prob.use_limits(limits)
                 if self.settings.enforce_limits:
                     prob.barrier_functions()   # now, not inside the next plan's time limit
+                    if limits.clearance is not None:
+                        prob.without_clearances().barrier_functions()
 
     def retire(self):
         """Stop the background builds of this planner's functions (it is being replaced)."""
@@ -289,8 +291,14 @@ class Planner:
         # of a robot (the 6-joint UR5's barrier functions take 16 s of gcc, once per machine)
         # gets the whole limit for its search. A caller's deadline still counts it.
         prob = self.problem(cost)
+        checker = self.checker(checked.limits) if checked.enforce_limits else None
+        # Clearances are held lazily: the limits without them first, when the straight path
+        # is clear (see _plan_clear).
+        lazy = checker is not None and self._straight_path_clear(checker, start, goal, T)
         if checked.enforce_limits:
             prob.barrier_functions()
+            if lazy:
+                prob.without_clearances().barrier_functions()
         t0 = time.monotonic()
         limit = self.settings.time_limit
         if deadline is not None and deadline < t0 + limit:
@@ -301,38 +309,89 @@ class Planner:
         segments = max(self.settings.shooting.segments_for(T),
                        self._stiff_segments(prob, start, goal, T))
         shooting = dataclasses.replace(self.settings.shooting, segments=segments)
-        ctx = _Context(SearchRequest(prob=prob, model=self.model, settings=self.settings,
-                                     start=start, goal=goal, T=T, shooting=shooting), state)
-        if checked.enforce_limits:
-            constrained = ConstrainedSearch(ctx, checked.limits, np.linspace(0.0, T, samples),
-                                            checker=self.checker(checked.limits))
-            if constrained.slow_motion():
-                # Far inside every limit (a slow motion): the unconstrained search first; its
-                # optimum is the answer when it holds every limit with room (then no limit is
-                # active at it, and the barrier continuation would end where it is).
-                try:
-                    result, sol = self._plan_pmp(ctx, checked, state, t0, limit)
-                    held = constrained.accept_unconstrained(result, sol)
-                    if held is not None:
-                        return self._checked(held, checked, state)
-                except SolverFailed:
-                    if state.cancelled:
-                        raise Cancelled('planning was cancelled') from None
-                    if state.timed_out:
-                        raise
-            return self._checked(constrained.plan(search, samples, t0, limit), checked, state)
-        return self._plan_pmp(ctx, checked, state, t0, limit)[0]
 
-    def _checked(self, result: PlanResult, checked: ValidatedRequest, state) -> PlanResult:
+        def context(problem):
+            return _Context(SearchRequest(prob=problem, model=self.model, settings=self.settings,
+                                          start=start, goal=goal, T=T, shooting=shooting), state)
+        ctx = context(prob)
+        if not checked.enforce_limits:
+            return self._plan_pmp(ctx, checked, state, t0, limit)[0]
+        if lazy:
+            held = self._plan_clear(context(prob.without_clearances()), checked, checker,
+                                    state, t0, limit)
+            if held is not None:
+                return held
+            state.best = math.inf   # the best so far was not clear of everything
+        return self._checked(self._plan_constrained(ctx, checked, checked.limits, checker,
+                                                    state, t0, limit), checked, state)
+
+    def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit) -> PlanResult:
+        """The optimum with the limits held (ConstrainedSearch), or, for a slow motion, the
+        unconstrained optimum when it holds them with room."""
+        T, search, samples = checked.duration, checked.search, checked.samples
+        constrained = ConstrainedSearch(ctx, limits, np.linspace(0.0, T, samples),
+                                        checker=checker)
+        if constrained.slow_motion():
+            # Far inside every limit (a slow motion): the unconstrained search first; its
+            # optimum is the answer when it holds every limit with room (then no limit is
+            # active at it, and the barrier continuation would end where it is).
+            try:
+                result, sol = self._plan_pmp(ctx, checked, state, t0, limit)
+                held = constrained.accept_unconstrained(result, sol)
+                if held is not None:
+                    return held
+            except SolverFailed:
+                if state.cancelled:
+                    raise Cancelled('planning was cancelled') from None
+                if state.timed_out:
+                    raise
+        return constrained.plan(search, samples, t0, limit)
+
+    #: the straight path's exact check before the lazy clearances: at most this many samples
+    STRAIGHT_SAMPLES = 200
+
+    def _straight_path_clear(self, checker, start, goal, T) -> bool:
+        """Whether the cubic interpolation is clear of everything by the margin (sampled at
+        STRAIGHT_SAMPLES points: a quick test that the obstacles are not in the way)."""
+        n = self.model.n
+        t = np.linspace(0.0, T, self.STRAIGHT_SAMPLES)
+        q = cubic_interpolation(start, goal, T, t)[0]
+        return all(checker.violation(q[i, :n]) is None for i in range(len(t)))
+
+    def _plan_clear(self, ctx, checked, checker, state, t0, limit) -> Optional[PlanResult]:
+        """The lazy clearances: the optimum with every joint limit held but no clearance
+        (ctx's problem is :meth:`Problem.without_clearances`). When the exact check finds it
+        clear of every obstacle and link pair by the margin, it is the answer: the clearances
+        are inactive at it, so it is an optimum with them too (their feasible set is a subset
+        of its). None when it is not clear: the search with the clearances follows.
+
+        Why: each clearance term costs as much to evaluate as the dynamics (the bundled UR5's
+        16 clearances made the paper's request 12 times slower), and most requests never come
+        near an obstacle or the robot's own links. A request infeasible without clearances
+        is infeasible with them (LimitsInfeasible propagates)."""
+        result = self._plan_constrained(ctx, checked, checked.limits.with_clearance(None),
+                                        None, state, t0, limit)
+        traj = result.trajectory
+        contact = checker.check(traj.t, traj.q, lambda t: quintic_interpolation(
+            traj.t, traj.q, traj.v, traj.a, t)[0])
+        if contact is not None:
+            return None
+        result.message += '; no clearance active (solved without them, then checked)'
+        return self._checked(result, checked, state, checked_already=True)
+
+    def _checked(self, result: PlanResult, checked: ValidatedRequest, state,
+                 checked_already: bool = False) -> PlanResult:
         """The result, once the exact collision check (coal, no point of the robot moving
         more than 5 mm between checks) finds no pair nearer than the margin; else
-        CollisionFound naming the pair and the time."""
+        CollisionFound naming the pair and the time. ``checked_already``: the caller ran
+        that check on this result."""
         checker = self.checker(checked.limits)
         if checker is None or result.trajectory is None:
             return result
         traj = result.trajectory
-        contact = checker.check(traj.t, traj.q, lambda t: quintic_interpolation(
-            traj.t, traj.q, traj.v, traj.a, t)[0])
+        contact = None if checked_already else checker.check(
+            traj.t, traj.q, lambda t: quintic_interpolation(traj.t, traj.q, traj.v, traj.a,
+                                                            t)[0])
         if contact is not None:
             raise CollisionFound(contact, checker.margin, iterations=state.iterations)
         clearance = checked.limits.clearance

@@ -4,6 +4,7 @@ staged builds of their compiled code (quick build before the first plan, the opt
 and the vector code after it, each installed between plans)."""
 from __future__ import annotations
 
+import copy
 import logging
 import threading
 from typing import Optional
@@ -50,6 +51,9 @@ class Problem:
         self.constraints = self.limits.constraints(effort=cost != 'euclidean')
         self._barrier_functions = None
         self._barrier_direct = {}
+        #: the barrier functions and solvers of the same limits without their clearances
+        #: (:meth:`without_clearances`), kept here so that every plan's view shares them
+        self._unclear = [None, {}]
         self._compile_mode = settings.compile
         self._direct = {}
         self._mapped = {}
@@ -225,10 +229,25 @@ class Problem:
 
     def use_limits(self, limits: JointLimits):
         """Hold these limits from the next plan on (the barrier functions are rebuilt)."""
+        unclear = self.limits.with_clearance(None).same_as(limits.with_clearance(None))
         self.limits = limits
         self.constraints = limits.constraints(effort=self.system.cost != 'euclidean')
         self._barrier_functions = None
         self._barrier_direct = {}
+        if not unclear:
+            self._unclear = [None, {}]
+
+    def without_clearances(self) -> 'Problem':
+        """This problem with the same limits but no clearances: a view that shares the
+        system, the compiled functions and the maps, with barrier functions of its own (built
+        once, kept by this problem). The planner solves it first when the limits hold
+        clearances (:meth:`~riemannian_planner.search.planner.Planner._plan`)."""
+        view = copy.copy(self)
+        view.limits = self.limits.with_clearance(None)
+        view.constraints = view.limits.constraints(effort=self.system.cost != 'euclidean')
+        view._barrier_functions, view._barrier_direct = self._unclear
+        view._parent = self
+        return view
 
     def barrier_functions(self):
         """The direct method's per-point functions with the limits' barrier (built on first
@@ -247,6 +266,9 @@ class Problem:
                     self._barrier_functions = (c['barrier_point'], c['barrier_value'])
                 except (CompileError, OSError, RuntimeError) as exc:
                     _log.warning('keeping the interpreted barrier functions: %s', exc)
+            parent = getattr(self, '_parent', None)
+            if parent is not None:   # a view: its parent keeps them for the next view
+                parent._unclear[0] = self._barrier_functions
         return self._barrier_functions
 
     def barrier_direct(self, control_points: int) -> DirectNewton:
