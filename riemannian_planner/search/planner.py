@@ -286,7 +286,7 @@ class Planner:
     def _plan(self, request, should_stop, feedback, deadline=None) -> PlanResult:
         checked = self.validate(request)
         start, goal, T = checked.start, checked.goal, checked.duration
-        cost, search, samples = checked.cost, checked.search, checked.samples
+        cost = checked.cost
         # The functions are built (and compiled) before the time limit starts: the first plan
         # of a robot (the 6-joint UR5's barrier functions take 16 s of gcc, once per machine)
         # gets the whole limit for its search. A caller's deadline still counts it.
