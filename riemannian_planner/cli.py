@@ -2,8 +2,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
+import threading
 from typing import Optional, Sequence
 
 
@@ -117,7 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
                         'cubic interpolation)')
     p.add_argument('--search', choices=SEARCH_MODES, default=DEFAULTS.search,
                    help='global: lowest-cost solution over several homotopy classes; local: '
-                        'continuation from the Euclidean interpolation')
+                        'continuation from the Euclidean interpolation; exhaustive: keeps '
+                        'exploring new initial paths until --time-budget, and answers with '
+                        'the best solution found (Ctrl-C stops it early with that answer)')
+    p.add_argument('--time-budget', type=float, default=None,
+                   help=f'an exhaustive search\'s budget [s] (default '
+                        f'{DEFAULTS.time_budget:g})')
     p.add_argument('--samples', type=int, default=DEFAULTS.samples,
                    help='number of output samples')
     p.add_argument('--exact-angles', action='store_true',
@@ -165,10 +173,11 @@ def _model_from_args(args) -> RobotModel:
                       frame_drag=drag, limits=limits)
 
 
-def plan_from_args(args, feedback=None):
+def plan_from_args(args, feedback=None, should_stop=None):
     """Build the model and planner from parsed arguments and plan. Returns (model, result).
 
-    ``feedback``: the planner's progress callback (see :class:`console.PlanProgress`).
+    ``feedback``: the planner's progress callback (see :class:`console.PlanProgress`);
+    ``should_stop``: its cancellation poll.
     """
     model = _model_from_args(args)
     settings = settings_from_args(args, cost=args.cost, search=args.search,
@@ -181,7 +190,8 @@ def plan_from_args(args, feedback=None):
                    args.goal_vel or [0.0] * n, args.duration, default_duration=2.0,
                    duration_tolerance=args.duration_tolerance,
                    duration_scale=args.duration_scale,
-                   shortest_rotation=not args.exact_angles, feedback=feedback)
+                   shortest_rotation=not args.exact_angles, feedback=feedback,
+                   should_stop=should_stop, time_budget=args.time_budget)
     return model, result
 
 
@@ -200,7 +210,10 @@ def summary(result) -> str:
              f'cost: {result.cost:.6g}  (interpolation {result.interpolation_cost:.6g})  '
              f'strategy: {result.strategy}  certified: {result.certified}  '
              f'solve time: {result.solve_time:.3f} s  iterations: {result.iterations}  '
-             f'residual: {result.residual:.2e}']
+             f'residual: {result.residual:.2e}',
+             f'basins found: {result.basins}' + (
+                 f"  (lowest costs: {', '.join(f'{c:.6g}' for c in result.basin_costs)})"
+                 if result.basin_costs else '')]
     if result.limits_enforced:
         active = '; '.join(f"{a['joint']} {a['kind']} {a['side']}" for a in
                            result.active_constraints) or 'none'
@@ -210,13 +223,31 @@ def summary(result) -> str:
     return '\n'.join(lines)
 
 
+@contextlib.contextmanager
+def _interrupt_sets(flag: list, search: str):
+    """For an exhaustive search, SIGINT (Ctrl-C) appends to ``flag`` instead of raising."""
+    if search != 'exhaustive' or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, lambda *_: flag.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parse_args(build_parser(), argv)
     # With --output -, stdout carries the JSON alone and the summary goes to stderr.
     out = sys.stderr if args.output == '-' else sys.stdout
+    interrupted = []
+
+    def should_stop():   # Ctrl-C ends an exhaustive search with the best it found
+        return bool(interrupted)
     try:
-        with PlanProgress(quiet=args.quiet) as shown:
-            model, result = plan_from_args(args, feedback=shown)
+        with PlanProgress(quiet=args.quiet) as shown, _interrupt_sets(interrupted,
+                                                                      args.search):
+            model, result = plan_from_args(args, feedback=shown, should_stop=should_stop)
     except PlannerError as exc:
         payload = {'converged': False, 'message': str(exc), 'error': type(exc).__name__}
         if args.output:

@@ -75,6 +75,9 @@ class PlanResult:
             PMP solution without active limits).
         limits: the limits in force, per joint (what the plan log records).
         scene: the clearances held: ``{margin, scene: [obstacles]}``, or None (no geometry).
+        basins: how many distinct optima (converged, inside the limits) the search found: how
+            contested the answer was. basin_costs: the lowest of their costs, ascending (at
+            most BASINS_REPORTED).
     """
 
     converged: bool
@@ -102,6 +105,19 @@ class PlanResult:
     barrier_gap: float = 0.0
     limits: dict = dataclasses.field(default_factory=dict)
     scene: Optional[dict] = None
+    basins: int = 0
+    basin_costs: list = dataclasses.field(default_factory=list)
+
+    #: the lowest basin costs a result reports
+    BASINS_REPORTED = 5
+
+    def count_basins(self, costs):
+        """Set :attr:`basins` and :attr:`basin_costs` from the costs of the distinct optima
+        the search found (converged, inside the limits; one per basin)."""
+        costs = sorted(float(c) for c in costs)
+        self.basins = len(costs)
+        self.basin_costs = costs[:self.BASINS_REPORTED]
+        return self
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in (
@@ -109,7 +125,7 @@ class PlanResult:
             'iterations', 'total_iterations', 'search', 'strategy', 'certified', 'residual',
             'boundary_error', 'limit_penalty', 'within_limits', 'duration', 'cost_kind',
             'candidates', 'limits_enforced', 'active_constraints', 'barrier_gap', 'limits',
-            'scene')}
+            'scene', 'basins', 'basin_costs')}
         d['solve_time_s'] = self.solve_time
         d['joint_names'] = list(self.joint_names)
         d['samples'] = self.trajectory.to_dict() if self.trajectory is not None else None

@@ -121,6 +121,9 @@ class ConstrainedSearch:
     SAME_PATH = 1e-2
     #: distinct exploration optima followed to the end
     REFINEMENTS = 3
+    #: an exhaustive search explores for this share of its budget
+    EXPLORE_SHARE = 0.85
+    explore_until = math.inf
     #: a clearance's margin at the start and the goal is at least this (relative)
     BOUNDARY_ROOM = 1e-2
     #: the clearances' exact penalty: its weight, of the interpolation cost per second, per
@@ -251,11 +254,12 @@ class ConstrainedSearch:
 
     # --- the continuation -------------------------------------------------------------------
 
-    def explore(self):
-        """Coarse barrier solves of every initial path at the first weight: distinct optima,
-        lowest barrier objective first, as (name, control points, objective)."""
+    def explore(self, round_: int = 0):
+        """Coarse barrier solves of every initial path (of this round: see
+        :meth:`_Context.initial_paths`) at the first weight: distinct optima, lowest barrier
+        objective first, as (name, control points, objective)."""
         ctx = self.ctx
-        paths = ctx.initial_paths()
+        paths = ctx.initial_paths(round_)
         solver = self.prob.barrier_direct(ctx.coarse_points)
         barrier = (self.mu0, self.DELTA_START, -self.relax[:, None]) + self.scene
         found = solver.solve_many(ctx.start, ctx.goal, self.T, [g for _, g in paths], s=1.0,
@@ -524,15 +528,35 @@ class ConstrainedSearch:
             c = self.follow('cubic', cubic, points)
             return [c] if c is not None else []
         out = []
+        if search == 'exhaustive':
+            # Rounds of exploration until the budget or a cancel: every distinct optimum of
+            # each round that no earlier round found is followed (a follow that meets an
+            # earlier one stops early: SAME_PATH).
+            seen = []
+            while not ctx.stop() and time.monotonic() < self.explore_until:
+                explored = self.explore(ctx.state.rounds)
+                ctx.state.rounds += 1
+                for name, d, objective in explored:
+                    if ctx.stop() or time.monotonic() >= self.explore_until:
+                        break
+                    if any(abs(objective - o) <= 1e-6 * max(1.0, abs(o)) for o in seen):
+                        continue
+                    seen.append(objective)
+                    self._follow_into(out, f'direct[{name}]', d.positions, points)
+            return out
         for name, d, _ in self.explore()[:self.REFINEMENTS]:
             if ctx.stop():
                 break
-            c = self.follow(f'direct[{name}]', d.positions, points)
-            if c is not None:
-                out.append(c)
-                if c.feasible:
-                    ctx.state.best = min(ctx.state.best, c.cost)
+            self._follow_into(out, f'direct[{name}]', d.positions, points)
         return out
+
+    def _follow_into(self, out: list, name: str, path, points: int):
+        c = self.follow(name, path, points)
+        if c is not None:
+            out.append(c)
+            if c.feasible:
+                self.ctx.state.found(c.cost)
+                self.ctx.report(c.strategy, 0, c.solution.iterations, c.gap)
 
     # --- the answer -------------------------------------------------------------------------
 
@@ -654,10 +678,15 @@ class ConstrainedSearch:
                 named); Cancelled; TimedOut.
         """
         ctx, state = self.ctx, self.ctx.state
+        if search == 'exhaustive':
+            # Exploration ends EXPLORE_SHARE into the budget: the rest is the best optimum's
+            # PMP polish and output.
+            self.explore_until = t0 + self.EXPLORE_SHARE * limit
         cands = self.candidates(search)
-        if state.cancelled:
-            raise Cancelled('planning was cancelled')
         feasible = [c for c in cands if c.feasible]
+        # A cancelled exhaustive search answers with the best it found.
+        if state.cancelled and not (search == 'exhaustive' and feasible):
+            raise Cancelled('planning was cancelled')
         if not feasible:
             if state.timed_out:
                 raise TimedOut(limit, iterations=state.iterations)
@@ -680,7 +709,7 @@ class ConstrainedSearch:
                 best = min([c for c in cands if c.feasible], key=lambda c: c.cost)
                 self._correction = best.correction
                 polished = self.pmp_polish(best) if best.inactive else None
-        if state.cancelled:
+        if state.cancelled and search != 'exhaustive':
             raise Cancelled('planning was cancelled')
         model = ctx.model
         if polished is not None:
@@ -739,7 +768,7 @@ class ConstrainedSearch:
                              certified=False, within_limits=not c.violations,
                              residual=float('nan')) for c in cands],
             trajectory=traj, limits_enforced=True, active_constraints=active,
-            barrier_gap=float(gap), limits=self.limits.to_dict())
+            barrier_gap=float(gap), limits=self.limits.to_dict()).count_basins(state.basins)
 
     def binding(self, candidates: list) -> Optional[Violation]:
         """The limit that keeps the least-violating candidate infeasible."""

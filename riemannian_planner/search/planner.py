@@ -220,8 +220,17 @@ class Planner:
                                  'cost')
         search = request.search or self.settings.search
         if search not in SEARCH_MODES:
-            raise InvalidRequest(f'unknown search mode {search!r}; expected global or local',
-                                 'search')
+            raise InvalidRequest(f'unknown search mode {search!r}; expected one of '
+                                 f'{", ".join(SEARCH_MODES)}', 'search')
+        time_limit = self.settings.time_limit
+        if search == 'exhaustive':
+            budget = request.time_budget or self.settings.time_budget
+            if not isinstance(budget, (int, float)) or not math.isfinite(budget) or \
+                    not 0 < budget <= self.settings.max_time_budget:
+                raise InvalidRequest(f'the time budget must be a positive number of seconds up '
+                                     f'to {self.settings.max_time_budget}, got {budget!r}',
+                                     'time_budget')
+            time_limit = float(budget)
         samples = request.samples or self.settings.samples
         if not 2 <= int(samples) <= 100000:
             raise InvalidRequest(f'samples must be between 2 and 100000, got {samples}',
@@ -234,7 +243,7 @@ class Planner:
                 if contact is not None:
                     raise error(contact, checker.margin)
         return ValidatedRequest(np.concatenate([q0, v0]), np.concatenate([qT, vT]), float(T),
-                                cost, search, int(samples), enforce, limits)
+                                cost, search, int(samples), enforce, limits, time_limit)
 
     MAX_SEGMENTS = 200
 
@@ -294,13 +303,15 @@ class Planner:
         checker = self.checker(checked.limits) if checked.enforce_limits else None
         # Clearances are held lazily: the limits without them first, when the straight path
         # is clear (see _plan_clear).
-        lazy = checker is not None and self._straight_path_clear(checker, start, goal, T)
+        # (Not for an exhaustive search: the first pass would spend its whole budget.)
+        lazy = checker is not None and checked.search != 'exhaustive' and \
+            self._straight_path_clear(checker, start, goal, T)
         if checked.enforce_limits:
             prob.barrier_functions()
             if lazy:
                 prob.without_clearances().barrier_functions()
         t0 = time.monotonic()
-        limit = self.settings.time_limit
+        limit = checked.time_limit
         if deadline is not None and deadline < t0 + limit:
             limit = max(0.0, deadline - t0)
         state = SearchState(deadline=t0 + limit, should_stop=should_stop, feedback=feedback)
@@ -314,16 +325,24 @@ class Planner:
             return _Context(SearchRequest(prob=problem, model=self.model, settings=self.settings,
                                           start=start, goal=goal, T=T, shooting=shooting), state)
         ctx = context(prob)
+
+        def answer(result: PlanResult) -> PlanResult:
+            if checked.search == 'exhaustive':
+                why = 'a cancel' if state.cancelled else 'its time budget'
+                result.message += (f'; exhaustive search: {state.rounds} rounds, '
+                                   f'{result.basins} basins, stopped by {why}')
+            return result
         if not checked.enforce_limits:
-            return self._plan_pmp(ctx, checked, state, t0, limit)[0]
+            return answer(self._plan_pmp(ctx, checked, state, t0, limit)[0])
         if lazy:
             held = self._plan_clear(context(prob.without_clearances()), checked, checker,
                                     state, t0, limit)
             if held is not None:
-                return held
-            state.best = math.inf   # the best so far was not clear of everything
-        return self._checked(self._plan_constrained(ctx, checked, checked.limits, checker,
-                                                    state, t0, limit), checked, state)
+                return answer(held)
+            # the best so far was not clear of everything
+            state.best, state.basins, state.rounds = math.inf, [], 0
+        return answer(self._checked(self._plan_constrained(
+            ctx, checked, checked.limits, checker, state, t0, limit), checked, state))
 
     def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit) -> PlanResult:
         """The optimum with the limits held (ConstrainedSearch), or, for a slow motion, the
@@ -408,7 +427,10 @@ class Planner:
         cost, search, samples = checked.cost, checked.search, checked.samples
         candidates = []
         direct_cost = float('nan')
-        if search == 'global' and cost != 'euclidean':
+        if search == 'exhaustive' and cost != 'euclidean':
+            found, direct_cost = ctx.exhaustive_candidates()
+            candidates.extend(found)
+        elif search == 'global' and cost != 'euclidean':
             found, direct_cost = ctx.global_candidates()
             candidates.extend(found)
         # The continuation is the local mode's answer; in global mode it is the fallback when
@@ -419,9 +441,11 @@ class Planner:
             local = ctx.continuation()
             if local is not None:
                 candidates.append(local)
-        if state.cancelled:
-            raise Cancelled('planning was cancelled')
         good = [c for c in candidates if c.solution.converged and c.within_limits]
+        # A cancelled exhaustive search answers with the best it found (a client cancels it
+        # when satisfied).
+        if state.cancelled and not (search == 'exhaustive' and good):
+            raise Cancelled('planning was cancelled')
         if not good:
             if state.timed_out:
                 raise TimedOut(limit, iterations=state.iterations)
@@ -435,6 +459,8 @@ class Planner:
             raise SolverFailed(why, best_res, state.iterations)
         good.sort(key=lambda c: (not c.certified, c.cost))
         best = good[0]
+        for c in good:
+            state.found(c.cost)
         m = self.model
 
         def inside(t, q, v, a):  # the interpolation stays inside the position limits
@@ -463,4 +489,4 @@ class Planner:
                              cost=c.cost, certified=c.certified,
                              within_limits=c.within_limits, residual=c.solution.residual)
                         for c in candidates],
-            trajectory=traj), best.solution
+            trajectory=traj).count_basins(state.basins), best.solution

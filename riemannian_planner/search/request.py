@@ -25,26 +25,32 @@ def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequen
           shortest_rotation: bool = True,
           should_stop: Optional[Callable[[], bool]] = None,
           feedback: Optional[Callable[[dict], None]] = None,
-          deadline: Optional[float] = None, obstacles: Sequence = ()) -> PlanResult:
+          deadline: Optional[float] = None, obstacles: Sequence = (),
+          time_budget: Optional[float] = None) -> PlanResult:
     """Plan a request: at ``duration`` [s], or with ``duration = 0`` the shortest duration at
     which every limit holds (to ``duration_tolerance``, stretched by ``duration_scale``).
     A request infeasible at its duration raises LimitsInfeasible with the shortest duration
     found feasible in the time left.
 
     ``cost`` and ``search`` '' mean the planner's defaults; ``obstacles`` apply to this request
-    alone, with the planner's workcell. Raises what
+    alone, with the planner's workcell; ``time_budget`` is an exhaustive search's (which
+    replaces the time limit; None: the planner's). Raises what
     :meth:`Planner.plan` and :func:`plan_shortest` raise.
     """
     duration = float(duration)
     if deadline is None:   # one limit for the whole request, fallback search included
-        deadline = time.monotonic() + planner.settings.time_limit
+        exhaustive = (search or planner.settings.search) == 'exhaustive'
+        deadline = time.monotonic() + (
+            (time_budget or planner.settings.time_budget) if exhaustive
+            else planner.settings.time_limit)
     if not math.isfinite(duration) or duration < 0:
         raise InvalidRequest(f'duration must be positive or 0 (planner chooses), got {duration}',
                              'duration')
     # A duration search's attempts replace the placeholder duration.
     request = PlanRequest(q0=q0, qT=qT, duration=duration or default_duration, v0=v0, vT=vT,
                           cost=cost or None, search=search or None,
-                          shortest_rotation=shortest_rotation, obstacles=tuple(obstacles))
+                          shortest_rotation=shortest_rotation, obstacles=tuple(obstacles),
+                          time_budget=time_budget)
     if duration == 0:
         return plan_shortest(planner, request, default_duration, duration_tolerance,
                              should_stop, feedback, deadline=deadline, scale=duration_scale)

@@ -16,7 +16,7 @@ from ..shooting import ShootingSettings
 
 __all__ = ['PlannerSettings', 'PlanRequest', 'ValidatedRequest', 'SEARCH_MODES', 'wrap_angle']
 
-SEARCH_MODES = ('global', 'local')
+SEARCH_MODES = ('global', 'local', 'exhaustive')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,7 +25,11 @@ class PlannerSettings:
 
     Attributes:
         cost: default cost functional ('torque', 'acceleration', 'euclidean').
-        search: default search mode ('global' or 'local').
+        search: default search mode: 'global' (the lowest-cost optimum of several explored
+            basins), 'local' (the continuation from the cubic interpolation) or 'exhaustive'
+            (an anytime search for research and offline use: rounds of exploration from
+            ever new initial paths, every distinct basin refined, until ``time_budget``;
+            the best solution found is the answer).
         cometric: actuation cometric C for the torque cost (row tuples), default identity.
         gravity, joint_friction, frame_drag: effects switched on.
         segments, substeps, tol, max_iterations: multiple shooting (see ShootingSettings).
@@ -37,6 +41,8 @@ class PlannerSettings:
             [rad or m].
         time_limit: wall-clock limit of one plan [s] (the node counts it from a request's
             arrival).
+        time_budget: an exhaustive search's default budget [s] (a request may give its own,
+            up to ``max_time_budget``); it replaces the time limit for that search.
         compile: 'sync' (before the first plan, a quick build: large functions at -O0, a few
             seconds; the optimised -O2 -march=native build, then the vector code of
             riemannian_planner.vectorised (-O3; the 6-joint UR5's takes about 35 s), run at
@@ -75,6 +81,8 @@ class PlannerSettings:
     starts: int = 8
     limit_margin: float = 0.05
     time_limit: float = 30.0
+    time_budget: float = 60.0
+    max_time_budget: float = 3600.0
     samples: int = 101
     max_duration: float = 600.0
     enforce_limits: bool = True
@@ -90,8 +98,8 @@ class PlannerSettings:
             raise InvalidRequest(f'unknown cost {self.cost!r}; expected one of '
                                  f'{", ".join(COSTS)}', 'cost')
         if self.search not in SEARCH_MODES:
-            raise InvalidRequest(f'unknown search mode {self.search!r}; expected global or local',
-                                 'search')
+            raise InvalidRequest(f'unknown search mode {self.search!r}; expected one of '
+                                 f'{", ".join(SEARCH_MODES)}', 'search')
         if self.samples < 2 or self.segments < 1 or self.substeps < 1 or self.starts < 0 \
                 or self.threads < 1:
             raise InvalidRequest('samples >= 2, segments >= 1, substeps >= 1, starts >= 0, '
@@ -101,6 +109,9 @@ class PlannerSettings:
                                  'interpolation_tolerance')
         if not self.time_limit > 0:
             raise InvalidRequest('the time limit must be positive', 'time_limit')
+        if not 0 < self.time_budget <= self.max_time_budget:
+            raise InvalidRequest('the time budget must be positive and at most '
+                                 f'max_time_budget ({self.max_time_budget} s)', 'time_budget')
 
     @property
     def shooting(self) -> ShootingSettings:
@@ -121,6 +132,7 @@ class PlanRequest:
         enforce_limits: override the planner's ``enforce_limits`` setting.
         obstacles: :class:`~riemannian_planner.collision.Obstacle` s that apply to this
             request alone, with the planner's workcell (held with the limits).
+        time_budget: an exhaustive search's budget [s] (None or 0: the planner's).
         shortest_rotation: continuous joints (no position limits, the angle wraps) turn the
             short way round: the goal angle is taken modulo :math:`2\pi` to within
             :math:`\pi` of the start. False plans to the goal angle as given.
@@ -137,6 +149,7 @@ class PlanRequest:
     shortest_rotation: bool = True
     enforce_limits: Optional[bool] = None
     obstacles: tuple = ()
+    time_budget: Optional[float] = None
 
 
 def wrap_angle(x):
@@ -155,6 +168,8 @@ class ValidatedRequest:
         cost, search: the cost functional and the search mode.
         samples: samples of the returned trajectory.
         enforce_limits: every joint limit is a constraint of the problem.
+        time_limit: the plan's wall-clock limit [s]: the settings' time limit, or for an
+            exhaustive search its budget.
     """
 
     start: np.ndarray
@@ -166,3 +181,4 @@ class ValidatedRequest:
     enforce_limits: bool = True
     #: the limits (and clearances, in this request's workcell) held
     limits: Optional[object] = None
+    time_limit: float = 30.0

@@ -69,6 +69,8 @@ class SearchState:
         iterations: Newton (and direct-method) iterations of every attempt.
         best: the lowest cost of a converged candidate inside the limits so far.
         fold: where the continuation's homotopy path folded, if it did.
+        basins: the distinct optima found so far (converged, inside the limits), by cost.
+        rounds: the exploration rounds an exhaustive search has run.
     """
 
     deadline: float
@@ -79,6 +81,8 @@ class SearchState:
     iterations: int = 0
     best: float = math.inf
     fold: Optional[float] = None
+    basins: list = dataclasses.field(default_factory=list)
+    rounds: int = 0
 
     def stop(self) -> bool:
         """Poll the caller and the clock; True once either says stop."""
@@ -91,7 +95,19 @@ class SearchState:
     def report(self, strategy: str, step: int, it: int, res: float):
         if self.feedback is not None:
             self.feedback(dict(strategy=strategy, continuation_step=step, iteration=it,
-                               residual=float(res), best_cost=float(self.best)))
+                               residual=float(res), best_cost=float(self.best),
+                               basins=len(self.basins)))
+
+    #: two optima whose costs differ by less than this (relative) are one basin
+    SAME_BASIN = 1e-6
+
+    def found(self, cost: float):
+        """Count an optimum (converged, inside the limits): a new basin unless its cost is
+        an earlier one's, and the best so far."""
+        cost = float(cost)
+        if all(abs(cost - c) > self.SAME_BASIN * max(1.0, abs(c)) for c in self.basins):
+            self.basins.append(cost)
+        self.best = min(self.best, cost)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -304,25 +320,41 @@ class _Context:
             path = d.positions
         return (self.enforce_limits(cand) if cand is not None else None), best_direct
 
-    def initial_paths(self):
-        """Initial control points for the direct method: the cubic, then bumped cubics."""
+    def initial_paths(self, round_: int = 0):
+        """Initial control points for the direct method: the cubic, then bumped cubics.
+
+        ``round_`` > 0 (the exhaustive search's later rounds): as many new paths, each the
+        cubic plus a random one-hump bump (amplitudes up to pi) or two-hump wave (up to
+        pi / 2) on every joint, from a random generator seeded by the round."""
         n, T = self.n, self.T
         spline = BSpline(self.coarse_points, T)
         tt = np.linspace(0, T, 4 * self.coarse_points)
         base = cubic_interpolation(self.start, self.goal, T, tt)[0]
         bump = np.sin(np.pi * tt / T)[:, None] ** 2
-        paths = [('cubic', base)]
-        for j in range(n):
-            for sign in (1, -1):
-                d = np.zeros(n)
-                d[j] = sign * np.pi / 2
-                paths.append((f'bump {"+" if sign > 0 else "-"}pi/2 joint {j + 1}',
-                              base + bump * d))
-        rng = np.random.default_rng(12345)
-        while len(paths) < self.settings.starts:
-            d = rng.uniform(-np.pi / 2, np.pi / 2, n)
-            paths.append((f'random bump {len(paths)}', base + bump * d))
-        paths = paths[:max(self.settings.starts, 1)]
+        if round_ > 0:
+            rng = np.random.default_rng((12345, round_))
+            wave = (np.sin(np.pi * tt / T) * np.sin(2 * np.pi * tt / T))[:, None]
+            paths = []
+            for i in range(max(self.settings.starts, 2 * n)):
+                if i % 2 == 0:
+                    paths.append((f'round {round_} bump {i}',
+                                  base + bump * rng.uniform(-np.pi, np.pi, n)))
+                else:
+                    paths.append((f'round {round_} wave {i}',
+                                  base + wave * rng.uniform(-np.pi / 2, np.pi / 2, n)))
+        else:
+            paths = [('cubic', base)]
+            for j in range(n):
+                for sign in (1, -1):
+                    d = np.zeros(n)
+                    d[j] = sign * np.pi / 2
+                    paths.append((f'bump {"+" if sign > 0 else "-"}pi/2 joint {j + 1}',
+                                  base + bump * d))
+            rng = np.random.default_rng(12345)
+            while len(paths) < self.settings.starts:
+                d = rng.uniform(-np.pi / 2, np.pi / 2, n)
+                paths.append((f'random bump {len(paths)}', base + bump * d))
+            paths = paths[:max(self.settings.starts, 1)]
         # One least-squares fit of all the paths side by side.
         fitted = spline.fit(tt, np.hstack([path for _, path in paths]))
         return [(name, fitted[:, i * n:(i + 1) * n]) for i, (name, _) in enumerate(paths)]
@@ -337,11 +369,11 @@ class _Context:
     # it.
     KNOWN_RADIUS = 1e-2
 
-    def explore(self, mu: float):
-        """The coarse direct solve of every initial path, all in lockstep
+    def explore(self, mu: float, round_: int = 0):
+        """The coarse direct solve of every initial path (of this round), all in lockstep
         (:meth:`DirectNewton.solve_many`). A start stops at an optimum another start has
         already converged to."""
-        paths = self.initial_paths()
+        paths = self.initial_paths(round_)
         solver = self.prob.direct(self.coarse_points)
         found = solver.solve_many(self.start, self.goal, self.T, [guess for _, guess in paths],
                                   s=1.0, mu=mu, should_stop=self.stop,
@@ -380,6 +412,43 @@ class _Context:
             best_direct = _lowest(best_direct, reached)
             if cand is not None:
                 found.append(cand)
+                self._count(cand)
+        return found, best_direct
+
+    def _count(self, cand: '_Candidate'):
+        if cand.solution.converged and cand.within_limits:
+            self.state.found(cand.cost)
+
+    def exhaustive_candidates(self):
+        """The anytime search: rounds of exploration (round 0 is the global search's initial
+        paths, later rounds new random ones), every direct optimum not seen before refined,
+        until the time (the request's budget) runs out or the caller stops it. Returns what
+        :meth:`global_candidates` returns, over every round."""
+        mu = self.penalty_scale()
+        found, seen = [], []
+        best_direct = float('nan')
+        while not self.stop():
+            new = []
+            for name, d in self.explore(mu, self.state.rounds):
+                self.state.iterations += d.iterations
+                if not d.success:
+                    continue
+                best_direct = _lowest(best_direct, d.cost)
+                if all(abs(d.cost - c) > 1e-6 * max(1.0, abs(d.cost)) for c in seen):
+                    seen.append(d.cost)
+                    new.append((name, d))
+            self.state.rounds += 1
+            for name, d in sorted(new, key=lambda item: item[1].cost):
+                if self.stop():
+                    break
+                cand, reached = self.refine(d.positions, f'direct[{name}]+newton', mu,
+                                            fallback=d)
+                best_direct = _lowest(best_direct, reached)
+                if cand is not None:
+                    found.append(cand)
+                    self._count(cand)
+                    self.report(cand.strategy, 0, cand.solution.iterations,
+                                cand.solution.residual)
         return found, best_direct
 
     # --- results ---------------------------------------------------------------------------
