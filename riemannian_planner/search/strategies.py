@@ -384,9 +384,12 @@ class _Context:
         """Direct solutions from several initial paths, refined by the indirect solver.
 
         The direct problems carry the same limit penalty as the indirect one (weight
-        :meth:`penalty_scale`), so the costates estimated from them are consistent. Distinct
-        direct optima are refined cheapest first; refinement stops after ``refinements`` of
-        them, or once a certified solution is cheaper than every remaining direct optimum.
+        :meth:`penalty_scale`), so the costates estimated from them are consistent. The
+        ``refinements`` cheapest distinct direct optima are all refined: a coarse cost does not
+        predict the refined one (on the paper's UR5 request without limits, the cubic's coarse
+        optimum, 400.4, refines to the swing-through optimum 70.3, and the cheapest coarse one,
+        327.8, to 158.9; stopping once a certified solution was cheaper than every remaining
+        coarse optimum returned 158.9).
         """
         mu = self.penalty_scale()
         direct = []
@@ -403,9 +406,6 @@ class _Context:
         found = []
         for name, d in direct[:refinements]:
             if self.stop():
-                break
-            if any(c.certified and c.within_limits and c.cost <= d.cost * (1 - 1e-3)
-                   for c in found):
                 break
             cand, reached = self.refine(d.positions, f'direct[{name}]+newton',
                                         mu, fallback=d)
