@@ -350,7 +350,8 @@ class Planner:
         T, search, samples = checked.duration, checked.search, checked.samples
         constrained = ConstrainedSearch(ctx, limits, np.linspace(0.0, T, samples),
                                         checker=checker)
-        if constrained.slow_motion():
+        # (Not for an exhaustive search: the unconstrained one would spend its whole budget.)
+        if search != 'exhaustive' and constrained.slow_motion():
             # Far inside every limit (a slow motion): the unconstrained search first; its
             # optimum is the answer when it holds every limit with room (then no limit is
             # active at it, and the barrier continuation would end where it is).

@@ -1,0 +1,253 @@
+"""Benchmark: how often the default global search finds the cheapest basin (issue #17).
+
+40 seeded random problems, rest to rest, gravity, torque cost, durations 1 to 4 s:
+
+* robots: the paper's two-link arm (bundled), example-robot-data's UR5 with 3 joints (wrist
+  locked at 0.1 rad) and with 6, and example-robot-data's Panda (7 joints, fingers locked);
+* unconstrained (``enforce_limits=False``: position limits by the penalty only) and with every
+  limit held (the default);
+* 5 problems per robot and mode.
+
+Each problem has a reference, the lowest cost found by a long search, stored with how it was
+found in ``bench/global_search_references.json``: this project's exhaustive search (its time
+budget) and an independent one, IPOPT (``riemannian_planner.reference.ipopt``: the B-spline
+transcription with exact Hessians, every limit a hard constraint) from many starts of its own
+(the cubic and random bumps of up to pi on every joint, from another random generator).
+``--references`` computes them (long: about a minute or more per problem); a problem whose
+stored reference is missing is skipped, and said so.
+
+The benchmark plans each problem with the default options (warm: the functions are built
+before any timing) and prints, per robot and mode, how often the answer lands within 1 % of
+the reference (or below it), and the median and worst plan times.
+
+    .venv/bin/python bench/global_search.py [--only ur5-3] [--json out.json]
+    .venv/bin/python bench/global_search.py --references [--budget 40] [--ipopt-starts 6]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+from riemannian_planner.direct import BSpline, cubic_interpolation  # noqa: E402
+from riemannian_planner.exceptions import PlannerError  # noqa: E402
+from riemannian_planner.model import RobotModel, bundled_urdf  # noqa: E402
+from riemannian_planner.reference.ipopt import DirectSolver  # noqa: E402
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest  # noqa: E402
+
+REFERENCES = os.path.join(HERE, 'global_search_references.json')
+PER_CLASS = 5
+SEED = 2026
+WITHIN = 0.01
+MODES = ('unconstrained', 'limits')
+
+
+def _erd(path: str) -> str:
+    import example_robot_data
+    return os.path.join(example_robot_data.getModelPath(path), path)
+
+
+def robots():
+    """name -> (model factory, the range [lo, hi] of the random joint positions)."""
+    ur5 = 'ur_description/urdf/ur5_robot.urdf'
+    wrist = {'wrist_1_joint': 0.1, 'wrist_2_joint': 0.1, 'wrist_3_joint': 0.1}
+    arm = ['shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint']
+    panda = 'panda_description/urdf/panda.urdf'
+    return {
+        'two_link': (lambda: RobotModel(bundled_urdf('two_link')),
+                     (np.array([-np.pi, -np.pi]), np.array([np.pi, np.pi]))),
+        'ur5-3': (lambda: RobotModel(_erd(ur5), joints=arm, locked=wrist),
+                  (np.array([-np.pi, -np.pi, -2.5]), np.array([np.pi, 0.0, 2.5]))),
+        'ur5-6': (lambda: RobotModel(_erd(ur5)),
+                  (np.array([-np.pi, -np.pi, -2.5, -2.5, -2.5, -2.5]),
+                   np.array([np.pi, 0.0, 2.5, 2.5, 2.5, 2.5]))),
+        'panda-7': (lambda: RobotModel(_erd(panda), joints=[f'panda_joint{k}'
+                                                            for k in range(1, 8)],
+                                       locked={'panda_finger_joint1': 0.0}),
+                    None),   # inside its (narrow) position limits, 5 % from them
+    }
+
+
+def problems():
+    """The 40 problems: dicts with id, robot, mode, q0, qT, T (seeded: always the same)."""
+    rng = np.random.default_rng(SEED)
+    out = []
+    for name, (make, box) in robots().items():
+        model = None
+        for mode in MODES:
+            for i in range(PER_CLASS):
+                if box is None:
+                    model = model or make()
+                    lo, hi = np.asarray(model.lower), np.asarray(model.upper)
+                    pad = 0.05 * (hi - lo)
+                    box_ = (lo + pad, hi - pad)
+                else:
+                    box_ = box
+                q0, qT = rng.uniform(*box_), rng.uniform(*box_)
+                out.append(dict(id=f'{name}/{mode}/{i}', robot=name, mode=mode,
+                                q0=q0.tolist(), qT=qT.tolist(),
+                                T=round(float(rng.uniform(1.0, 4.0)), 3)))
+    return out
+
+
+def planner_for(robot: str, mode: str, cache={}):
+    key = (robot, mode)
+    if key not in cache:
+        model = robots()[robot][0]()
+        cache[key] = Planner(model, PlannerSettings(enforce_limits=mode == 'limits'))
+    return cache[key]
+
+
+def request(p: dict, **kw) -> PlanRequest:
+    return PlanRequest(np.array(p['q0']), np.array(p['qT']), p['T'], **kw)
+
+
+# --- references ----------------------------------------------------------------------------
+
+def ipopt_reference(p: dict, starts: int, budget: float):
+    """The lowest cost IPOPT reaches from ``starts`` initial paths (the cubic first, then
+    random bumps), within ``budget`` seconds: (cost, how)."""
+    planner = planner_for(p['robot'], p['mode'])
+    model = planner.model
+    system = planner.problem('torque').system
+    n, T = model.n, p['T']
+    K = max(20, int(math.ceil(8 * T)))
+    limits = planner.limits if p['mode'] == 'limits' else None
+    solver = DirectSolver(system, control_points=K, limits=limits)
+    start, goal = np.r_[p['q0'], np.zeros(n)], np.r_[p['qT'], np.zeros(n)]
+    tt = np.linspace(0, T, 4 * K)
+    base = cubic_interpolation(start, goal, T, tt)[0]
+    bump = np.sin(np.pi * tt / T)[:, None] ** 2
+    rng = np.random.default_rng((SEED, 7))
+    spline = BSpline(K, T)
+    best, how = math.inf, ''
+    end = time.monotonic() + budget
+    for i in range(starts):
+        if time.monotonic() > end:
+            break
+        path = base if i == 0 else base + bump * rng.uniform(-np.pi, np.pi, n)
+        d = solver.solve(start, goal, T, guess=spline.fit(tt, path), limits=True,
+                         should_stop=lambda: time.monotonic() > end)
+        if d.success and d.cost < best:
+            best, how = float(d.cost), f'IPOPT start {i} of {starts} ({K} control points)'
+    return best, how
+
+
+def make_references(budget: float, ipopt_starts: int, only: str = ''):
+    stored = _load()
+    for p in problems():
+        if only and not p['id'].startswith(only):
+            continue
+        planner = planner_for(p['robot'], p['mode'])
+        planner.plan(request(p, search='local'))   # build before the budget counts
+        entry = dict(q0=p['q0'], qT=p['qT'], T=p['T'], found=[])
+        t0 = time.monotonic()
+        try:
+            r = planner.plan(request(p, search='exhaustive', time_budget=budget))
+            entry['found'].append(dict(method='exhaustive', cost=r.cost, budget=budget,
+                                       basins=r.basins, basin_costs=r.basin_costs,
+                                       strategy=r.strategy, certified=r.certified))
+        except PlannerError as exc:
+            entry['found'].append(dict(method='exhaustive', error=str(exc)))
+        try:
+            cost, how = ipopt_reference(p, ipopt_starts, budget)
+            entry['found'].append(dict(method='ipopt', cost=cost, how=how))
+        except Exception as exc:  # noqa: BLE001 - recorded, the others go on
+            entry['found'].append(dict(method='ipopt', error=f'{type(exc).__name__}: {exc}'))
+        costs = [f['cost'] for f in entry['found'] if math.isfinite(f.get('cost', math.inf))]
+        entry['reference'] = min(costs) if costs else None
+        stored[p['id']] = entry
+        _save(stored)
+        print(f"{p['id']:24s} reference {entry['reference']}  "
+              f"({', '.join(f['method'] + ' ' + format(f.get('cost', float('nan')), '.6g') for f in entry['found'])}; "
+              f'{time.monotonic() - t0:.0f} s)', flush=True)
+
+
+def _load() -> dict:
+    if not os.path.exists(REFERENCES):
+        return {}
+    with open(REFERENCES) as f:
+        return json.load(f)
+
+
+def _save(stored: dict):
+    with open(REFERENCES + '.tmp', 'w') as f:
+        json.dump(stored, f, indent=1, sort_keys=True)
+    os.replace(REFERENCES + '.tmp', REFERENCES)
+
+
+# --- the benchmark -------------------------------------------------------------------------
+
+def run(only: str = ''):
+    stored = _load()
+    rows = []
+    for p in problems():
+        if only and not p['id'].startswith(only):
+            continue
+        ref = stored.get(p['id'], {})
+        if ref.get('q0') != p['q0'] or ref.get('reference') is None:
+            print(f"{p['id']:24s} no reference stored: skipped")
+            continue
+        planner = planner_for(p['robot'], p['mode'])
+        planner.plan(request(p, search='local'))   # warm: built and compiled
+        t0 = time.monotonic()
+        try:
+            r = planner.plan(request(p))
+            cost, error = r.cost, ''
+        except PlannerError as exc:
+            cost, error = math.nan, f'{type(exc).__name__}: {exc}'
+        took = time.monotonic() - t0
+        reference = ref['reference']
+        ok = math.isfinite(cost) and cost <= reference * (1 + WITHIN)
+        rows.append(dict(id=p['id'], robot=p['robot'], mode=p['mode'], cost=cost,
+                         reference=reference, within=ok, time=took, error=error))
+        print(f"{p['id']:24s} T {p['T']:5.2f}  cost {cost:12.6g}  reference {reference:12.6g}"
+              f"  {'ok' if ok else 'ABOVE' if not error else 'FAILED'}  {took:6.2f} s"
+              + (f'  {error[:80]}' if error else ''), flush=True)
+    print()
+    print(f'{"robot":8s} {"mode":13s} {"within 1 %":>11s} {"median s":>9s} {"worst s":>8s}')
+    for robot in robots():
+        for mode in MODES:
+            sel = [r for r in rows if r['robot'] == robot and r['mode'] == mode]
+            if not sel:
+                continue
+            times = [r['time'] for r in sel]
+            print(f'{robot:8s} {mode:13s} {sum(r["within"] for r in sel):>5d} / {len(sel):<3d} '
+                  f'{statistics.median(times):9.2f} {max(times):8.2f}')
+    if rows:
+        print(f'all: {sum(r["within"] for r in rows)} / {len(rows)} within 1 % of the reference')
+    return rows
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--references', action='store_true',
+                   help='compute and store the references (long)')
+    p.add_argument('--budget', type=float, default=40.0,
+                   help='time budget [s] of each reference search (exhaustive, IPOPT)')
+    p.add_argument('--ipopt-starts', type=int, default=6)
+    p.add_argument('--only', default='', help='problems whose id starts with this')
+    p.add_argument('--json', default=None, help='write the rows as JSON')
+    args = p.parse_args(argv)
+    if args.references:
+        make_references(args.budget, args.ipopt_starts, args.only)
+        return 0
+    rows = run(args.only)
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(rows, f, indent=1)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
