@@ -10,7 +10,7 @@ riemannian_planner:
     locked_joint_names: [wrist_1_joint, wrist_2_joint, wrist_3_joint]
     locked_joint_positions: [0.1, 0.1, 0.1]
     cost: torque                  # torque | acceleration | euclidean
-    search: global                # global | local
+    search: global                # global | local | exhaustive
     cometric: [0.0]               # row-major n*n; [0.0] = identity
     gravity: [0.0, 0.0, -9.81]
     joint_friction: true          # URDF <dynamics damping>, overridden below
@@ -39,6 +39,7 @@ riemannian_planner:
     #           orientation: [0.0, 0.0, 0.0, 1.0]}
     max_scene_objects: 32
     time_limit: 30.0
+    time_budget: 60.0             # search: exhaustive explores this long [s] (or the request's)
     samples: 101
     segments: 20
     starts: 8

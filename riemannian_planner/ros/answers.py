@@ -60,6 +60,8 @@ class Answer:
     limits_enforced: bool = False
     active_constraints: list = dataclasses.field(default_factory=list)
     shortest_feasible_duration: float = 0.0
+    basins: int = 0
+    basin_costs: list = dataclasses.field(default_factory=list)
 
     def fill(self, msg):
         for f in dataclasses.fields(self):

@@ -35,7 +35,8 @@ PARAMETERS = {
     'locked_joint_names': ([''], 'joints held fixed (not planned)', True, None),
     'locked_joint_positions': ([0.0], 'their positions [rad or m], same order', True, None),
     'cost': (_D.cost, 'default cost: torque, acceleration or euclidean', False, None),
-    'search': (_D.search, 'default search mode: global or local', False, None),
+    'search': (_D.search, 'default search mode: global, local or exhaustive (an anytime '
+                          'search until time_budget)', False, None),
     'cometric': ([0.0], 'actuation cometric C, row-major n*n; [0.0]: identity', True, None),
     'gravity': ([0.0, 0.0, -9.81], 'gravity vector in the world frame [m/s^2]', True, None),
     'joint_friction': (True, 'include joint viscous friction', True, None),
@@ -86,6 +87,9 @@ PARAMETERS = {
     'time_limit': (_D.time_limit, 'wall-clock limit of one request from its arrival, queue '
                                   'wait and duration search included [s]', False,
                    (0.01, 3600.0)),
+    'time_budget': (_D.time_budget, 'an exhaustive search\'s default budget [s] (a request '
+                                    'may give its own, up to 3600 s); it replaces time_limit '
+                                    'for that search', False, (0.01, 3600.0)),
     'samples': (_D.samples, 'points of a returned trajectory', False, (2, 10000)),
     'segments': (_D.segments, 'multiple-shooting segments (at least; more for long durations)',
                  True, (1, 1000)),
@@ -161,6 +165,7 @@ class NodeConfig:
     joint_limits_file: str = ''
     interpolation_tolerance: float = _D.interpolation_tolerance
     time_limit: float = _D.time_limit
+    time_budget: float = _D.time_budget
     samples: int = _D.samples
     segments: int = _D.segments
     starts: int = _D.starts
@@ -225,7 +230,8 @@ class NodeConfig:
             enforce_limits=bool(p['enforce_limits']),
             joint_limits_file=str(p['joint_limits_file']),
             interpolation_tolerance=float(p['interpolation_tolerance']),
-            time_limit=float(p['time_limit']), samples=int(p['samples']),
+            time_limit=float(p['time_limit']), time_budget=float(p['time_budget']),
+            samples=int(p['samples']),
             segments=int(p['segments']), starts=int(p['starts']), threads=int(p['threads']),
             continuous_short_way=bool(p['continuous_short_way']),
             publish_effort=bool(p['publish_effort']),
@@ -248,7 +254,8 @@ class NodeConfig:
         if self.cost not in COSTS:
             raise InvalidRequest(f'cost must be one of {", ".join(COSTS)}, not {self.cost!r}')
         if self.search not in SEARCH_MODES:
-            raise InvalidRequest(f'search must be global or local, not {self.search!r}')
+            raise InvalidRequest(f'search must be one of {", ".join(SEARCH_MODES)}, not '
+                                 f'{self.search!r}')
 
     @property
     def resolved_log_dir(self) -> str:
@@ -279,6 +286,7 @@ class NodeConfig:
                                joint_friction=self.joint_friction,
                                frame_drag=self.frame_drag is not None,
                                segments=self.segments, time_limit=self.time_limit,
+                               time_budget=self.time_budget,
                                samples=self.samples, starts=self.starts,
                                threads=self.threads, enforce_limits=self.enforce_limits,
                                interpolation_tolerance=self.interpolation_tolerance)
