@@ -165,3 +165,51 @@ def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances()
                               t)[0]
     assert min(exact.closest(x).distance for x in q[::5]) >= MARGIN - 1e-6
     assert r.cost > free.cost
+
+
+def test_no_admissible_smooth_perturbation_lowers_the_cost_among_obstacles(around_the_box,
+                                                                          cell):
+    """The KKT check with clearances: perturbations q + eps b(t) e_j (b vanishing with its
+    slope at both ends) that keep every sample inside every limit and clear of the exact
+    meshes by the margin lower the cost by less than 1e-4 relative.
+
+    Not 1e-5, as for the joint limits: one of them (one hump on the elbow, +1e-4 rad) lowers
+    it by 3.3e-5. The barrier holds the spheres' margins corrected to the exact values at its
+    points, so the exact clearance's value is right there but its gradient is the spheres'
+    (and the plan keeps 0.06 mm more than the margin)."""
+    model, geometry, planner = cell
+    tr = around_the_box.trajectory
+    t = tr.t
+    clear = geometry.checker(Scene([TABLE, BOX]), MARGIN)
+
+    def effort(q, v, a):
+        tau = _torque(model, q, v, a, friction=False)
+        inside = (np.all(np.abs(v) <= model.velocity_limit * (1 + 1e-9))
+                  and np.all(np.abs(tau) <= model.effort_limit * (1 + 1e-9))
+                  and np.all(q >= model.lower) and np.all(q <= model.upper))
+        if inside:
+            inside = all(clear.violation(x) is None for x in q)
+        return _simpson(np.sum(tau ** 2, axis=1), t), inside
+
+    J0, inside0 = effort(tr.q, tr.v, tr.a)
+    assert inside0
+    w = np.pi / T
+    admissible = 0
+    for k in (1, 2, 3):
+        s1, c1 = np.sin(k * w * t), np.cos(k * w * t)
+        s2, c2 = np.sin(w * t), np.cos(w * t)
+        b = s1 ** 2 * s2 ** 2
+        db = 2 * k * w * s1 * c1 * s2 ** 2 + 2 * w * s1 ** 2 * s2 * c2
+        d2b = (2 * (k * w) ** 2 * (c1 ** 2 - s1 ** 2) * s2 ** 2
+               + 8 * k * w ** 2 * s1 * c1 * s2 * c2
+               + 2 * w ** 2 * s1 ** 2 * (c2 ** 2 - s2 ** 2))
+        for j in range(model.n):
+            for eps in (1e-3, -1e-3, 1e-4, -1e-4):
+                dq = np.zeros_like(tr.q)
+                dq[:, j] = 1.0
+                J, inside = effort(tr.q + eps * b[:, None] * dq, tr.v + eps * db[:, None] * dq,
+                                   tr.a + eps * d2b[:, None] * dq)
+                if inside:
+                    admissible += 1
+                    assert J >= J0 * (1 - 1e-4), (k, j, eps, (J - J0) / J0)
+    assert admissible > 0
