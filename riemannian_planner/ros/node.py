@@ -28,6 +28,15 @@ before the queued requests, but never twice in a row while requests wait.
 A new ``robot_description`` is built in a thread of its own while the current model keeps
 serving; it replaces the model between two plans, or is refused (logged with its reason).
 
+Lifecycle (a managed node, ``rclpy.lifecycle``; ``~/change_state`` and the other services of
+lifecycle_msgs): ``configure`` loads the model and builds and compiles its functions and starts
+the worker; ``activate`` starts serving; ``deactivate`` stops: the plan under way stops at its
+next solver step, it and every waiting request are answered ``NOT_ACTIVE``, and later requests
+(service, action, topic goal) are refused with that code; ``cleanup`` stops the worker and
+releases the model (the plan log's file is finished); ``shutdown`` does what is needed of these
+from any state. ``autostart`` (default true) configures and activates at start. The node
+publishes its health on ``/diagnostics`` (:mod:`.diagnostics`) every second and on a change.
+
 Size: the node's callbacks (service, action, topics, parameters, robot descriptions, the
 workcell's topic and services) and their hand-over to the scheduler; the scheduling itself
 (:mod:`.scheduler`), the answers and error codes (:mod:`.answers`), the request solving
@@ -38,12 +47,14 @@ from __future__ import annotations
 
 import collections
 import copy
+import datetime
 import json
 import os
 import sys
 import threading
 import time
 import traceback
+import xml.etree.ElementTree as ET
 from typing import Optional
 
 import numpy as np
@@ -52,11 +63,12 @@ import yaml
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, HistoryPolicy
 from rclpy.task import Future
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from service_msgs.msg import ServiceEventInfo
@@ -68,13 +80,14 @@ from visualization_msgs.msg import MarkerArray
 from riemannian_planner_interfaces.msg import CollisionObject, PlanStatus
 from riemannian_planner_interfaces.srv import ApplyCollisionObjects, ClearScene, PlanTrajectory
 
+from . import diagnostics
 from . import faults
 from .parameters import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig, workcell_parameters
 from . import scene as scene_msgs
 from ..clearance import Clearance
 from ..collision import RobotGeometry, robot_geometry
 from .conversions import check_trajectory, joint_state_to_vectors, result_to_joint_trajectory
-from ..exceptions import InvalidRequest, ModelError, PlannerError, TimedOut
+from ..exceptions import Cancelled, InvalidRequest, ModelError, PlannerError, TimedOut
 from .answers import (E, GOAL_TYPE, RESULT_TYPE, SRV_EVENT, Answer, Job, describe_active,
                       error_code)
 from .recording import QOS_TRANSIENT_LOCAL, PlanLog, recover_directory
@@ -97,7 +110,17 @@ def _crash_answer(exc: BaseException) -> Answer:
                   JointTrajectory())
 
 
-class PlannerNode(Node):
+def _code_name(code: int) -> str:
+    names = [k for k, v in vars(E).items() if k.isupper() and v == code]
+    return f'{names[0] if names else "CODE"} ({code})'
+
+
+# How long a deactivation waits for the plan under way to stop at its next solver step (a
+# step of the 6-joint UR5's barrier search takes up to a second or so).
+STOP_WAIT = 10.0
+
+
+class PlannerNode(LifecycleNode):
     """The planning node. See the module docstring for its interfaces."""
 
     def __init__(self, **kwargs):
@@ -108,6 +131,20 @@ class PlannerNode(Node):
         self._plan_group = ReentrantCallbackGroup()
         self._robot_description_msg = None
         self.stats = collections.Counter()
+        #: set while the node is active: requests are planned (see on_activate)
+        self._serving = threading.Event()
+        self._stop_reason = 'not active'   # what the last _stop_serving said
+        # Held while a request is admitted and while serving stops (no request slips past a
+        # deactivation's drain).
+        self._state_lock = threading.Lock()
+        #: the planner (None while unconfigured) and its scheduler (None: not configured)
+        self.planner: Optional[Planner] = None
+        self.scheduler: Optional[Scheduler] = None
+        self._generation = 0   # counts configurations: a model built for an earlier one waits
+        self._configure_error = None
+        self._robot_name = ''
+        self._last_plan = None   # (wall-clock ns, answer) of the last finished plan
+        self._last_error = ''
         self._answer_lock = threading.Lock()
         self._answer_next = 0.0
         self._faults = faults.active()
@@ -122,13 +159,7 @@ class PlannerNode(Node):
         self._urdf_dir = ''   # relative mesh names resolve here (a URDF file's directory)
         #: the workcell in force (the parameters', then the topic's and services' changes)
         self.scene = self.config.scene()
-        urdf, source = self._initial_robot_description()
-        self.planner = self._make_planner(urdf)
-        self.get_logger().info(
-            f'robot model from {source}: {self.planner.model.n} planning joints '
-            f'({", ".join(self.planner.model.joint_names)}), cost {self.config.cost}, '
-            f'search {self.config.search}')
-        self._urdf_text = self.planner.model.urdf_text
+        self._urdf_text = ''
         self._latest_js = None
         self._latest_js_time = 0.0
         self._js_lock = threading.Lock()
@@ -146,10 +177,40 @@ class PlannerNode(Node):
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, 10,
                                  callback_group=self._io_group)
         self._joint_states_topic = self.resolve_topic_name('joint_states')
-        self.create_subscription(JointState, '~/goal', self._on_goal, 10,
-                                 callback_group=self._io_group)
         self._traj_pub = self.create_publisher(JointTrajectory, '~/trajectory', 10)
         self._status_pub = self.create_publisher(PlanStatus, '~/status', 10)
+        latched_markers = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                                     history=HistoryPolicy.KEEP_LAST)
+        self._scene_pub = self.create_publisher(MarkerArray, '~/scene_markers', latched_markers)
+        self._path_pub = self.create_publisher(MarkerArray, '~/planned_path', 10)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        # Absolute: the robot's diagnostics aggregate there whatever the node's namespace.
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diag_lock = threading.Lock()
+        self._diag_last = None
+        self.create_timer(1.0, lambda: self.publish_diagnostics(force=True),
+                          callback_group=MutuallyExclusiveCallbackGroup())
+        if self.config.autostart:
+            # As before the lifecycle: a start that cannot configure stops with the reason,
+            # and the requests' interfaces appear once the node serves.
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise self._configure_error or ModelError('configure failed')
+            if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+                raise PlannerError('activate failed')
+        else:
+            self.get_logger().info(
+                f'unconfigured (autostart false): configure and activate it through '
+                f'{self.resolve_service_name("~/change_state")} (ros2 lifecycle set '
+                f'{self.get_fully_qualified_name()} configure, then activate)')
+        self._create_request_interfaces()
+        self.publish_diagnostics()
+
+    def _create_request_interfaces(self):
+        """The requests' service, action and topic, and the workcell's (they refuse what the
+        lifecycle state does not allow)."""
+        self.create_subscription(JointState, '~/goal', self._on_goal, 10,
+                                 callback_group=self._io_group)
         self.create_service(PlanTrajectory, '~/plan', self._on_plan_service,
                             qos_profile=REQUEST_QOS, callback_group=self._plan_group)
         self._action = ActionServer(self, PlanAction, '~/plan_trajectory',
@@ -160,25 +221,12 @@ class PlannerNode(Node):
                                     goal_service_qos_profile=REQUEST_QOS,
                                     result_service_qos_profile=REQUEST_QOS,
                                     cancel_service_qos_profile=REQUEST_QOS)
-        latched_markers = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                                     history=HistoryPolicy.KEEP_LAST)
-        self._scene_pub = self.create_publisher(MarkerArray, '~/scene_markers', latched_markers)
-        self._path_pub = self.create_publisher(MarkerArray, '~/planned_path', 10)
         self.create_subscription(CollisionObject, '~/collision_object', self._on_collision_object,
                                  100, callback_group=self._io_group)
         self.create_service(ApplyCollisionObjects, '~/apply_collision_objects',
                             self._on_apply_objects, callback_group=self._io_group)
         self.create_service(ClearScene, '~/clear_scene', self._on_clear_scene,
                             callback_group=self._io_group)
-        self._publish_scene()
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.scheduler = Scheduler(self._execute, self._abort, self.config.max_queue,
-                                   report=self._report)
-        self.scheduler.call_between(self._recover_logs)
-        self.scheduler.start()
-        self.get_logger().info(f'ready: service {self.resolve_service_name("~/plan")}, '
-                               f'plan log in {self.config.resolved_log_dir}')
 
     def _report(self, level: str, message: str):
         if level == 'error':
@@ -186,6 +234,191 @@ class PlannerNode(Node):
             self.get_logger().error(message)
         else:
             self.get_logger().warning(message)
+        self.publish_diagnostics()
+
+    # --- lifecycle -------------------------------------------------------------------------
+
+    @property
+    def lifecycle_state(self) -> str:
+        """The lifecycle state's label: unconfigured, inactive, active, finalized, or a
+        transition's (configuring, ...)."""
+        return self._state_machine.current_state[1]
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the model, build and compile its functions, start the worker (the slow part,
+        before the system goes live); the parameters and the workcell are read afresh."""
+        t0 = time.monotonic()
+        try:
+            self.config = NodeConfig.from_parameters(self._parameter_values())
+            self.scene = self.config.scene()
+            urdf, source = self._initial_robot_description()
+            planner = self._make_planner(urdf)
+        except Exception as exc:  # noqa: BLE001 - refused with its reason; still unconfigured
+            self._configure_error = exc
+            self.get_logger().error(f'configure failed, the node stays unconfigured: '
+                                    f'{type(exc).__name__}: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        self._configure_error = None
+        self.get_logger().info(
+            f'robot model from {source}: {planner.model.n} planning joints '
+            f'({", ".join(planner.model.joint_names)}), cost {self.config.cost}, '
+            f'search {self.config.search}; configured in {time.monotonic() - t0:.2f} s')
+        scheduler = Scheduler(self._execute, self._abort, self.config.max_queue,
+                              report=self._report)
+        scheduler.call_between(self._recover_logs)
+        scheduler.start()
+        with self._diag_lock:
+            self.scheduler = scheduler   # first: a configured node (a planner) has a worker
+            self._install_planner(planner, planner.model.urdf_text)
+        self._publish_scene()
+        self.publish_diagnostics()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._serving.set()
+        self.get_logger().info(f'ready: service {self.resolve_service_name("~/plan")}, '
+                               f'plan log in {self.config.resolved_log_dir}')
+        self.publish_diagnostics()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_serving('deactivated')
+        self.get_logger().info('inactive: requests are refused (NOT_ACTIVE) until activated')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.get_logger().info('unconfigured: the model is released')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_serving('shutting down')
+        self._release()
+        self.get_logger().info('finalized: requests are refused (NOT_ACTIVE); stop the '
+                               'process to end it')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.get_logger().error(f'a lifecycle transition from {state.label} raised; the '
+                                'node is unconfigured')
+        self._stop_serving('failing')
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _not_active(self, what: str = '') -> Answer:
+        """The answer of a request the node's lifecycle state does not plan (NOT_ACTIVE)."""
+        self.stats['refused_inactive'] += 1
+        state, name = self.lifecycle_state, self.get_fully_qualified_name()
+        if state == 'finalized':
+            todo = 'it was shut down: start the node again'
+        elif state == 'unconfigured':
+            todo = f'configure and activate it (ros2 lifecycle set {name} configure, then ' \
+                   'activate) and try again'
+        else:
+            todo = f'activate it (ros2 lifecycle set {name} activate) and try again'
+        return Answer(False, E.NOT_ACTIVE, what or f'the node is {state}: it does not plan; '
+                      f'{todo}', JointTrajectory())
+
+    def _stop_serving(self, why: str):
+        """Refuse from now on; the waiting requests and topic goal are answered NOT_ACTIVE and
+        the plan under way stops at its next solver step (answered NOT_ACTIVE too)."""
+        with self._state_lock:
+            was = self._serving.is_set()
+            self._stop_reason = why
+            self._serving.clear()
+            waiting = self.scheduler.drain() if self.scheduler is not None else []
+        for job in waiting:
+            self._refuse(job, self._not_active(f'the node was {why} before this request was '
+                                               'planned; activate it and try again'))
+        if waiting:
+            self.get_logger().warning(f'{why}: {len(waiting)} waiting request(s) answered '
+                                      'NOT_ACTIVE')
+        if was and self.scheduler is not None:
+            end = time.monotonic() + STOP_WAIT
+            while self.scheduler.busy and time.monotonic() < end:
+                time.sleep(0.01)
+            if self.scheduler.busy:
+                self.get_logger().warning(f'{why}: the plan under way did not stop within '
+                                          f'{STOP_WAIT:g} s; it will be answered NOT_ACTIVE')
+        self.publish_diagnostics()
+
+    def _refuse(self, job: Job, answer: Answer):
+        """Answer a job that is not planned (a topic goal's answer is its ~/status)."""
+        if job.source == 'topic':
+            # plan_id 0: not a plan (plans count 1, 2, ...)
+            status = PlanStatus(plan_id=0, source='topic', success=False,
+                                error_code=answer.error_code, message=answer.message)
+            status.stamp = self.get_clock().now().to_msg()
+            self._status_pub.publish(status)
+        self._answer(job, answer)
+
+    def _release(self):
+        """Stop the worker, release the model, finish the log's file (configured -> not)."""
+        with self._diag_lock:   # no health report sees half of it
+            if self.scheduler is not None:
+                self.scheduler.stop()
+                for job in self.scheduler.drain():   # none: serving stopped first
+                    self._refuse(job, self._not_active())
+                self.stats['restarts'] += self.scheduler.restarts
+                self.scheduler = None
+            self._generation += 1   # a model being built for this configuration is dropped
+            if self.planner is not None:
+                self.planner.retire()
+                self.planner = None
+            self._urdf_text = ''
+            self.log.close()
+        self.publish_diagnostics()
+
+    # --- diagnostics -----------------------------------------------------------------------
+
+    def _health(self) -> diagnostics.Health:
+        planner, scheduler, log = self.planner, self.scheduler, self.log
+        stage, building, compile_error = '', False, ''
+        if planner is not None:
+            prob = planner.built_problem(planner.settings.cost)
+            if prob is not None:
+                stage, building = prob.stage, prob.building
+                compile_error = prob.compile_error or ''
+            else:
+                stage = 'interpreted'
+        last = self._last_plan
+        stamp, result, solve_time = '', '', 0.0
+        if last is not None:
+            ns, answer = last
+            stamp = datetime.datetime.fromtimestamp(ns / 1e9, datetime.timezone.utc).isoformat()
+            result, solve_time = _code_name(answer.error_code), answer.solve_time
+        return diagnostics.Health(
+            node=self.get_name(), state=self.lifecycle_state, configured=planner is not None,
+            robot=self._robot_name if planner is not None else '',
+            joints=tuple(planner.model.joint_names) if planner is not None else (),
+            configure_error=str(self._configure_error or ''),
+            stage=stage, building=building, compile_error=compile_error,
+            worker_alive=scheduler is not None and scheduler.alive,
+            restarts=self.stats['restarts'] + (scheduler.restarts if scheduler else 0),
+            queued=scheduler.queued if scheduler is not None else 0,
+            busy=scheduler is not None and scheduler.busy,
+            plans=self.stats['plans'], succeeded=self.stats['success'],
+            failed=self.stats['failure'], refused_busy=self.stats['busy'],
+            refused_inactive=self.stats['refused_inactive'], last_plan_stamp=stamp,
+            last_plan_result=result, last_solve_time=float(solve_time),
+            last_error=self._last_error, log_failed=log.failed, log_error=log.error,
+            log_missed=log.missed, log_resumptions=log.resumptions, log_path=log.path or '')
+
+    def publish_diagnostics(self, force: bool = False):
+        """Publish the health on /diagnostics when it changed (a status's level or message),
+        or always with ``force`` (the 1 Hz timer)."""
+        try:
+            with self._diag_lock:
+                array = diagnostics.diagnostic_array(self._health(),
+                                                     self.get_clock().now().to_msg())
+                sig = diagnostics.signature(array)
+                if not force and sig == self._diag_last:
+                    return
+                self._diag_last = sig
+                self._diag_pub.publish(array)
+        except Exception as exc:  # noqa: BLE001 - health reports must not stop the node
+            self.get_logger().error(f'publishing diagnostics failed: {type(exc).__name__}: '
+                                    f'{exc}', throttle_duration_sec=10.0)
 
     # --- parameters ------------------------------------------------------------------------
 
@@ -226,23 +459,28 @@ class PlannerNode(Node):
                     successful=False, reason=f'{", ".join(bad)} cannot change at run time '
                                              '(they need a model rebuild): restart the node')
             cfg = NodeConfig.from_parameters(self._parameter_values(changes))
-            settings = cfg.planner_settings(self.planner.model.n)
+            planner, scheduler = self.planner, self.scheduler
+            if planner is None or scheduler is None:
+                # Unconfigured: checked against the model at the next configure.
+                self.config = cfg
+                return SetParametersResult(successful=True)
+            settings = cfg.planner_settings(planner.model.n)
             limits = None
             if 'joint_limits_file' in changes:
-                limits = load_joint_limits(self.planner.model, cfg.joint_limits_file)
+                limits = load_joint_limits(planner.model, cfg.joint_limits_file)
         except Exception as exc:  # noqa: BLE001 - a bad value is refused, the node goes on
             return SetParametersResult(successful=False, reason=f'{type(exc).__name__}: {exc}')
         self.config = cfg
-        self.scheduler.max_queue = cfg.max_queue
+        scheduler.max_queue = cfg.max_queue
 
-        def apply(planner=self.planner):
+        def apply(planner=planner):
             planner.settings = settings  # between plans: a running plan keeps its own
             clearance = planner.limits.clearance
             if limits is not None:
                 planner.set_limits(limits.with_clearance(clearance))
             if clearance is not None and clearance.margin != cfg.clearance:
                 planner.set_scene(self.scene, cfg.clearance)
-        self.scheduler.call_between(apply)
+        scheduler.call_between(apply)
         return SetParametersResult(successful=True)
 
     # --- robot model -----------------------------------------------------------------------
@@ -253,7 +491,10 @@ class PlannerNode(Node):
         t0 = time.monotonic()
         while time.monotonic() - t0 < self.config.robot_description_timeout and \
                 self._robot_description_msg is None:
-            rclpy.spin_once(self, timeout_sec=0.05)
+            if self.executor is None:   # autostart, in the constructor
+                rclpy.spin_once(self, timeout_sec=0.05)
+            else:   # a transition: the executor's other threads deliver it
+                time.sleep(0.05)
         if self._robot_description_msg is not None:
             return self._robot_description_msg, 'the robot_description topic'
         if self.config.urdf_path:
@@ -300,8 +541,9 @@ class PlannerNode(Node):
                              'plan without any geometry)') from None
 
     def _on_robot_description(self, msg: String):
-        if not hasattr(self, 'planner'):
-            self._robot_description_msg = msg.data
+        # The newest one configures the node next time; a configured node builds it now.
+        self._robot_description_msg = msg.data
+        if self.planner is None:
             return
         with self._model_lock:
             if msg.data in (self._urdf_text, self._model_pending):
@@ -322,6 +564,7 @@ class PlannerNode(Node):
                     self._model_thread = None
                     return
             t0 = time.monotonic()
+            generation = self._generation
             try:
                 faults.raise_once('model', self._faults)
                 planner = self._make_planner(urdf)
@@ -330,21 +573,40 @@ class PlannerNode(Node):
                 self.get_logger().error(f'new robot_description refused, keeping the current '
                                         f'model: {type(exc).__name__}: {exc}')
                 continue
+            scheduler = self.scheduler
+            if generation != self._generation or scheduler is None:
+                planner.retire()   # built for a configuration that was cleaned up since
+                self.get_logger().info('a robot_description built for an earlier '
+                                       'configuration is dropped (the next configure reads '
+                                       'the newest one)')
+                continue
             self.get_logger().info(f'new robot_description built in '
                                    f'{time.monotonic() - t0:.2f} s; it serves the next plans')
-            self.scheduler.call_between(lambda p=planner, u=urdf: self._install_model(p, u))
+            scheduler.call_between(
+                lambda p=planner, u=urdf, g=generation: self._install_model(p, u, g))
 
-    def _install_model(self, planner: Planner, urdf: str):
-        """In the worker, between plans: later plans use the new model."""
-        self.planner.retire()
+    def _install_planner(self, planner: Planner, urdf: str):
         self.planner = planner
         self._urdf_text = urdf
+        try:
+            self._robot_name = ET.fromstring(urdf).get('name') or ''
+        except ET.ParseError:  # pragma: no cover - the model was built from it
+            self._robot_name = ''
+
+    def _install_model(self, planner: Planner, urdf: str, generation: int):
+        """In the worker, between plans: later plans use the new model."""
+        if generation != self._generation or self.planner is None:
+            planner.retire()
+            return
+        self.planner.retire()
+        self._install_planner(planner, urdf)
         self.stats['models_installed'] += 1
         self.log.write_plan([(f'{self.get_fully_qualified_name()}/robot_description',
                               'std_msgs/msg/String', String(data=urdf), self._now_ns(),
                               QOS_TRANSIENT_LOCAL)])
         self.get_logger().info(f'new robot_description: {planner.model.n} planning joints '
                                f'({", ".join(planner.model.joint_names)})')
+        self.publish_diagnostics()
 
     # --- the workcell ----------------------------------------------------------------------
 
@@ -365,11 +627,20 @@ class PlannerNode(Node):
     def _publish_scene(self):
         self._scene_pub.publish(scene_msgs.scene_markers(self.scene, self.base_frame))
 
-    def _apply(self, objects) -> str:
-        """Apply CollisionObject messages (all or none); the error's text when refused."""
+    def _no_geometry(self) -> str:
+        """Why the workcell cannot change now ('' when it can)."""
+        if self.planner is None:
+            return f'the node is {self.lifecycle_state}: it holds no robot model to place ' \
+                   'objects against; configure it first'
         if self.planner.limits.clearance is None:
             return 'the node holds no collision geometry (collision_checking is false or ' \
                    'the URDF has no <collision> elements)'
+        return ''
+
+    def _apply(self, objects) -> str:
+        """Apply CollisionObject messages (all or none); the error's text when refused."""
+        if self._no_geometry():
+            return self._no_geometry()
         try:
             new = scene_msgs.apply_objects(self.scene, objects, self.base_frame)
         except PlannerError as exc:
@@ -391,8 +662,8 @@ class PlannerNode(Node):
         return response
 
     def _on_clear_scene(self, request, response):
-        if self.planner.limits.clearance is None:
-            response.success, response.message = False, 'the node holds no collision geometry'
+        if self._no_geometry():
+            response.success, response.message = False, self._no_geometry()
             return response
         self._set_scene(self.scene.__class__((), self.scene.max_objects))
         response.success, response.message = True, 'the scene is empty'
@@ -440,7 +711,16 @@ class PlannerNode(Node):
                    received=now, deadline=now + self.config.time_limit, **kw)
 
     def _on_goal(self, msg: JointState):
-        self.scheduler.offer_goal(self._new_job('topic', JointState(), msg, 0.0, '', ''))
+        job = self._new_job('topic', JointState(), msg, 0.0, '', '')
+        with self._state_lock:
+            if self._serving.is_set():
+                self.scheduler.offer_goal(job)
+                return
+        answer = self._not_active()
+        self.get_logger().warning(f'topic goal refused: {answer.message}',
+                                  throttle_duration_sec=5.0)
+        self._refuse(job, answer)
+        self.publish_diagnostics()
 
     def _now_ns(self) -> int:
         """The node clock (simulated time under use_sim_time), for every stamp it writes."""
@@ -451,7 +731,11 @@ class PlannerNode(Node):
     def _submit(self, job: Job) -> Optional[Answer]:
         job.future = Future(executor=self.executor)
         job.future.add_done_callback(lambda _: None)  # wakes the executor on completion
-        if not self.scheduler.submit(job):
+        with self._state_lock:
+            if not self._serving.is_set():
+                return self._not_active()
+            accepted = self.scheduler.submit(job)
+        if not accepted:
             self.stats['busy'] += 1
             q = self.config.max_queue
             return Answer(False, E.PLANNING_FAILED,
@@ -533,6 +817,10 @@ class PlannerNode(Node):
     def _execute(self, job: Job):
         """In the worker: plan one job, publish and log it, answer it."""
         faults.raise_once('worker', self._faults)
+        if not self._serving.is_set():   # taken just as the node stopped serving
+            self._refuse(job, self._not_active('the node stopped serving before this request '
+                                               'was planned; activate it and try again'))
+            return
         self.stats['plans'] += 1
         try:
             answer, start_used = self._plan(job)
@@ -549,6 +837,9 @@ class PlannerNode(Node):
     def _finish(self, job: Job, answer: Answer, start_used):
         """Count, publish and log a job's answer, then answer it (whatever the logging does)."""
         self.stats['success' if answer.success else 'failure'] += 1
+        self._last_plan = (time.time_ns(), answer)
+        if not answer.success:
+            self._last_error = f'{_code_name(answer.error_code)}: {answer.message}'
         try:
             self._publish_and_log(job, answer, start_used)
         except Exception as exc:  # noqa: BLE001 - the answer must still go out
@@ -556,6 +847,7 @@ class PlannerNode(Node):
                                     f'{traceback.format_exc()}')
         finally:
             self._answer(job, answer)
+            self.publish_diagnostics()
 
     def _plan(self, job: Job):
         job.started_ns = self._now_ns()
@@ -579,7 +871,8 @@ class PlannerNode(Node):
 
             def should_stop():
                 faults.raise_once('solver', self._faults)
-                return handle is not None and handle.is_cancel_requested
+                return (handle is not None and handle.is_cancel_requested) or \
+                    not self._serving.is_set()
 
             def feedback(info):
                 if handle is None or time.monotonic() - last[0] < 0.05:
@@ -640,7 +933,13 @@ class PlannerNode(Node):
             # plus the step that was running when the limit passed).
             best = getattr(exc, 'best_duration', None)  # a duration search cut short
             shortest = getattr(exc, 'shortest_feasible', None)  # infeasible at its duration
-            return Answer(False, error_code(exc), str(exc), JointTrajectory(),
+            code, message = error_code(exc), str(exc)
+            if isinstance(exc, Cancelled) and not self._serving.is_set() and not (
+                    job.goal_handle is not None and job.goal_handle.is_cancel_requested):
+                code = E.NOT_ACTIVE
+                message = (f'the node was {self._stop_reason} while this request was '
+                           'planned: planning stopped; activate it and try again')
+            return Answer(False, code, message, JointTrajectory(),
                           duration=float(best) if best is not None else 0.0,
                           solve_time=time.monotonic() - t_plan,
                           shortest_feasible_duration=float(shortest or 0.0)), start_msg
@@ -743,11 +1042,9 @@ class PlannerNode(Node):
                                                                  now)]
 
     def destroy_node(self):
-        self.scheduler.stop()
-        for job in self.scheduler.drain():
-            self._answer(job, Answer(False, E.FAILURE, 'the node is shutting down',
-                                     JointTrajectory()))
-        self.log.close()
+        """The process ends (from any state): as a lifecycle shutdown."""
+        self._stop_serving('shutting down')
+        self._release()
         super().destroy_node()
 
 

@@ -25,6 +25,9 @@ _D = PlannerSettings(compile='off')
 # name: (default, description, read_only, (min, max) or None)
 # read_only parameters change the model or the symbolic functions (a rebuild): restart to change.
 PARAMETERS = {
+    'autostart': (True, 'configure and activate at start (as nav2\'s lifecycle manager\'s '
+                        'autostart); false: the node starts unconfigured and a lifecycle '
+                        'client drives it (~/change_state)', True, None),
     'urdf_path': ('', 'URDF file used when neither the robot_description parameter nor the '
                       'robot_description topic gives one; empty: the bundled UR5', True, None),
     'robot_description': ('', 'URDF XML text (as robot_state_publisher takes it)', True, None),
@@ -141,6 +144,7 @@ def _workcell(p: dict) -> list:
 class NodeConfig:
     """All parameters of the node, validated."""
 
+    autostart: bool = True
     urdf_path: str = ''
     robot_description: str = ''
     robot_description_timeout: float = 2.0
@@ -210,6 +214,7 @@ class NodeConfig:
             drag = FrameDrag(p['frame_drag_frame'], float(p['frame_drag_linear']),
                              float(p['frame_drag_angular']))
         cfg = cls(
+            autostart=bool(p['autostart']),
             urdf_path=p['urdf_path'], robot_description=p['robot_description'],
             robot_description_timeout=float(p['robot_description_timeout']),
             planning_joints=tuple(_clean(p['planning_joints'])),

@@ -287,6 +287,10 @@ class PlanLog:
         self.paths = []
         self.failed = False
         self.missed = 0  # plans not logged in the current outage
+        #: why writing stopped (the OS's words), while ``failed``; '' when writing works
+        self.error = ''
+        #: times logging resumed after an outage (health reports: "resumed")
+        self.resumptions = 0
         self._retry_at = 0.0
         self._write_delay = float(write_delay)
         self._before_write = before_write  # fault injection: may raise
@@ -431,6 +435,8 @@ class PlanLog:
                 self._plans_in_file += 1
                 if self.failed:
                     self.failed = False
+                    self.error = ''
+                    self.resumptions += 1
                     self._report(f'plan logging resumed: writing {self.path}; {self.missed} '
                                  f'plan(s) before this one were not logged')
                     self.missed = 0
@@ -443,6 +449,7 @@ class PlanLog:
                                  f'{exc.strerror or exc}; planning continues, logging will '
                                  f'resume when the directory is writable again')
                 self.failed = True
+                self.error = str(exc.strerror or exc)
                 self.missed += 1
                 self._retry_at = now + 1.0
                 # The current file may be damaged mid-record: abandon it (what was flushed

@@ -157,6 +157,10 @@ class Planner:
             self._problems[cost] = Problem(self.model, self.settings, cost, self.limits)
         return self._problems[cost]
 
+    def built_problem(self, cost: str) -> Optional[Problem]:
+        """The functions of ``cost`` if they are built (None: not yet; nothing is built)."""
+        return self._problems.get(cost)
+
     # --- request validation ----------------------------------------------------------------
 
     def _vector(self, x, name, default_zero=False):

@@ -58,6 +58,9 @@ class Problem:
         self.compiled = False
         self.optimised = False
         self.compile_error = None
+        #: the build the plans use now (installed between plans): one of STAGES
+        self.stage = 'interpreted'
+        #: the newest build, (stage, {name: function}), replaced as one pair; None: none yet
         self._ready = None
         self._installed = None
         self._thread = None
@@ -77,6 +80,12 @@ class Problem:
             self._thread = threading.Thread(target=self._compile, daemon=True,
                                             name='riemannian_planner-compile')
             self._thread.start()
+
+    #: the compiled builds, in the order they are installed: CasADi's virtual machine (compile
+    #: off, failed or beyond the budget), the quick build (large functions at -O0), the
+    #: optimised build (everything at -O2 -march=native), the vector code
+    #: (riemannian_planner.compiled.vectorised) of the direct method or the shooting segments
+    STAGES = ('interpreted', 'quick build', 'optimised build', 'vector code')
 
     def _function_groups(self, segments: bool = True):
         point, value = self.point_functions
@@ -118,7 +127,10 @@ class Problem:
         quick = [g for g, big in zip(quick, too_large) if not big]
         groups = [g for g in groups if instructions(g) <= OPTIMISE_LIMIT]
         try:
-            self._ready = compile_groups(quick) if quick else {}
+            ready = compile_groups(quick) if quick else {}
+            # Small groups' quick build is the optimised one (only large ones get -O0).
+            self._ready = ('optimised build' if ready and not any(map(is_large, quick))
+                           else 'quick build' if ready else 'interpreted', ready)
             damped_cholesky_steps_library()  # the direct method's C helper, before any plan
         except (CompileError, OSError, RuntimeError) as exc:
             self.compile_error = str(exc)
@@ -127,11 +139,11 @@ class Problem:
 
         def optimise():
             # Each stage is installed (between plans) as soon as it is built.
-            ready = dict(self._ready)
+            ready = dict(self._ready[1])
             try:
                 if any(is_large(g) for g in groups) and not self._retired.is_set():
                     ready.update(compile_groups(groups, quick=False))
-                    self._ready = dict(ready)
+                    self._ready = ('optimised build', dict(ready))
             except (CompileError, OSError, RuntimeError) as exc:
                 _log.warning('keeping the quick build: %s', exc)
             point, value = self._sx_point_functions
@@ -146,7 +158,7 @@ class Problem:
                     return
                 try:
                     ready.update(compile_vectorised(functions))
-                    self._ready = dict(ready)
+                    self._ready = ('vector code', dict(ready))
                 except (ValueError, CompileError, OSError, RuntimeError) as exc:
                     _log.warning('keeping CasADi\'s code for %s: %s', what, exc)
             self.optimised = True
@@ -167,10 +179,20 @@ class Problem:
             if t is not None and t.ident is None and not self._retired.is_set():
                 t.start()
 
+    @property
+    def building(self) -> bool:
+        """Whether a later build is still to come (being built, or waiting for the first
+        plan to start it)."""
+        return (self._thread is not None and self._thread.is_alive()) or (
+            self._optimiser is not None and not self.optimised and not self._retired.is_set()
+            and (self._optimiser.ident is None or self._optimiser.is_alive()))
+
     def install_compiled(self):
         """Use the newest compiled functions from now on (called between plans)."""
-        c = self._ready
-        if c is None or c is self._installed:
+        if self._ready is None:
+            return self.compiled
+        stage, c = self._ready
+        if c is self._installed:
             return self.compiled
         if not c:  # everything beyond the compile budget: interpreted
             self._installed = c
@@ -187,6 +209,7 @@ class Problem:
         self._direct = {}
         self._installed = c
         self.compiled = True
+        self.stage = stage
         return True
 
     def wait_compiled(self, timeout: Optional[float] = None, optimised: bool = False) -> bool:
