@@ -407,6 +407,8 @@ class PlannerNode(LifecycleNode):
     def publish_diagnostics(self, force: bool = False):
         """Publish the health on /diagnostics when it changed (a status's level or message),
         or always with ``force`` (the 1 Hz timer)."""
+        if not self.context.ok():   # the process is ending (after SIGINT): nobody listens
+            return
         try:
             with self._diag_lock:
                 array = diagnostics.diagnostic_array(self._health(),
