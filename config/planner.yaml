@@ -2,6 +2,9 @@
 # node's parameter descriptors). Lists with one empty string / one 0.0 mean "none".
 riemannian_planner:
   ros__parameters:
+    # Lifecycle: true configures (loads the model, builds its functions) and activates at start;
+    # false: the node starts unconfigured for a lifecycle manager (ros2 lifecycle set ...).
+    autostart: true
     urdf_path: ''                 # '' with no robot_description: the bundled UR5
     robot_description: ''
     robot_description_timeout: 2.0   # waited in full when nobody publishes it

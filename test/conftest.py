@@ -50,6 +50,23 @@ def ur5_planner(ur5_arm):
 
 
 @pytest.fixture
+def small_disk(tmp_path):
+    """A 2 MiB tmpfs: a disk that really fills up (ENOSPC) and really turns read-only (EROFS).
+    Root ignores file modes, so a chmod'ed directory would not do (the node tests' log disk)."""
+    import subprocess
+    from ros_helpers import mount
+    where = tmp_path / 'disk'
+    where.mkdir()
+    done = mount('-t', 'tmpfs', '-o', 'size=2m', 'tmpfs', str(where))
+    if done.returncode != 0:
+        pytest.skip(f'cannot mount a tmpfs here: {done.stderr.strip()}')
+    try:
+        yield where
+    finally:
+        subprocess.run(['umount', '-l', str(where)], capture_output=True)
+
+
+@pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
 

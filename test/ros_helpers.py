@@ -204,3 +204,24 @@ def plan_topic_goal(ros_node, node, names, state, goal, timeout=60):
     finally:
         stop.set()
         th.join()
+
+
+def mount(*args):
+    """``mount`` with these arguments (the completed process)."""
+    return subprocess.run(['mount', *args], capture_output=True, text=True)
+
+
+def fill_disk(directory):
+    """Fill the file system of ``directory`` up (a file ``filler`` there takes the space)."""
+    chunk = b'\0' * 65536
+    with open(directory / 'filler', 'wb') as f:
+        try:
+            while True:
+                f.write(chunk)
+                f.flush()
+        except OSError:
+            pass
+    try:
+        os.truncate(directory / 'filler', os.path.getsize(directory / 'filler'))
+    except OSError:
+        pass

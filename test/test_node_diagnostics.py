@@ -11,9 +11,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from riemannian_planner.ros import diagnostics
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import ros_client_node, NodeProcess, connected_client, two_link_params, wait_for
+from ros_helpers import (ros_client_node, NodeProcess, connected_client, fill_disk,
+                         two_link_params, wait_for)
 from test_node import call, request
-from test_node_faults import _fill, small_disk  # noqa: F401 (small_disk: a fixture)
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 PARTS = ('lifecycle', 'compiled functions', 'planning', 'worker', 'plan log')
@@ -128,7 +128,7 @@ def test_the_log_disk_filling_up_and_emptying_shows_in_diagnostics(tmp_path, sma
         assert call(client, request()).success
         _, status = monitor.wait('plan log', lambda s: values(s)['state'] == 'writing')
         assert status.level == OK and str(small_disk) in status.message
-        _fill(small_disk)
+        fill_disk(small_disk)
         mark = monitor.mark()
         assert call(client, request()).success  # planning goes on
         t_answer = time.monotonic()

@@ -3,15 +3,14 @@ log, and results that fail the node's own checks (injected, see riemannian_plann
 import glob
 import os
 import signal
-import subprocess
 import time
 
 import pytest
 
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import (ros_client_node, NodeProcess, connected_client, rosbags_read,
-                         two_link_params, wait_for)
+from ros_helpers import (ros_client_node, NodeProcess, connected_client, fill_disk, mount,
+                         rosbags_read, two_link_params, wait_for)
 from test_node import call, request
 
 E = PlanTrajectory.Response
@@ -100,40 +99,6 @@ def test_sigkill_while_writing_the_log(tmp_path, ros):
     assert len(new) == 1 and is_finished(new[0])
 
 
-def _mount(*args):
-    return subprocess.run(['mount', *args], capture_output=True, text=True)
-
-
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 2 MiB tmpfs: a disk that really fills up (ENOSPC) and really turns read-only (EROFS).
-    Root ignores file modes, so a chmod'ed directory would not do."""
-    where = tmp_path / 'disk'
-    where.mkdir()
-    done = _mount('-t', 'tmpfs', '-o', 'size=2m', 'tmpfs', str(where))
-    if done.returncode != 0:
-        pytest.skip(f'cannot mount a tmpfs here: {done.stderr.strip()}')
-    try:
-        yield where
-    finally:
-        subprocess.run(['umount', '-l', str(where)], capture_output=True)
-
-
-def _fill(directory):
-    chunk = b'\0' * 65536
-    with open(directory / 'filler', 'wb') as f:
-        try:
-            while True:
-                f.write(chunk)
-                f.flush()
-        except OSError:
-            pass
-    try:
-        os.truncate(directory / 'filler', os.path.getsize(directory / 'filler'))
-    except OSError:
-        pass
-
-
 def test_full_and_read_only_log_disk(tmp_path, small_disk, ros):
     from riemannian_planner.ros.replay import read_log
     logs = small_disk / 'logs'
@@ -148,7 +113,7 @@ def test_full_and_read_only_log_disk(tmp_path, small_disk, ros):
             assert call(client, request()).success
             answered['written'] += 1
         # Disk full: planning goes on; the node says once that logging stopped.
-        _fill(small_disk)
+        fill_disk(small_disk)
         for _ in range(3):
             r = call(client, request())
             assert r.success, r.message
@@ -165,13 +130,13 @@ def test_full_and_read_only_log_disk(tmp_path, small_disk, ros):
         assert wait_for(lambda: proc.output().count('plan logging resumed') == 1, 5)
         assert '3 plan(s) before this one were not logged' in proc.output()
         # Read-only: the same, once, and back.
-        assert _mount('-o', 'remount,ro', str(small_disk)).returncode == 0
+        assert mount('-o', 'remount,ro', str(small_disk)).returncode == 0
         for _ in range(2):
             assert call(client, request()).success
             answered['lost'] += 1
         out = proc.output()
         assert out.count('plan logging stopped') == 2 and 'Read-only file system' in out, out
-        assert _mount('-o', 'remount,rw', str(small_disk)).returncode == 0
+        assert mount('-o', 'remount,rw', str(small_disk)).returncode == 0
         time.sleep(1.1)
         assert call(client, request()).success
         answered['written'] += 1

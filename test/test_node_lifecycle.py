@@ -219,3 +219,40 @@ def test_autostart_that_cannot_configure_stops_with_the_reason(tmp_path):
     out = proc.output()
     assert proc.proc.returncode == 1 and 'cannot start' in out and 'missing.urdf' in out, out
     proc.kill()
+
+
+def test_unconfigured_keeps_the_newest_robot_description_and_refuses_the_workcell(tmp_path,
+                                                                                  ros):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from riemannian_planner.collision_figures import two_link_with_collisions
+    from riemannian_planner_interfaces.srv import ClearScene
+    params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', autostart=False)
+    proc = NodeProcess(params, tmp_path / 'node.log')
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pub = ros.create_publisher(String, '/robot_description', latched)
+    try:
+        lc = Lifecycle(ros, proc)
+        clear = ros.create_client(ClearScene, f'{NODE}/clear_scene')
+        assert clear.wait_for_service(timeout_sec=30)
+        r = _wait(clear.call_async(ClearScene.Request()))
+        assert not r.success and 'unconfigured' in r.message and 'configure it first' in r.message
+        # The plain two-link URDF (urdf_path) has no collision geometry; the description sent
+        # while unconfigured has: the configure takes it, and the workcell can change.
+        pub.publish(String(data=two_link_with_collisions()))
+        time.sleep(1.0)
+        assert lc.set('configure') and lc.state() == 'inactive'
+        assert 'robot model from the robot_description topic' in proc.output()
+        r = _wait(clear.call_async(ClearScene.Request()))
+        assert r.success, r.message   # inactive: the workcell changes
+        # cleanup releases it; the same description configures again (kept, not consumed).
+        assert lc.set('cleanup')
+        r = _wait(clear.call_async(ClearScene.Request()))
+        assert not r.success and 'configure it first' in r.message
+        assert lc.set('configure')
+        assert proc.output().count('robot model from the robot_description topic') == 2
+    finally:
+        ros.destroy_publisher(pub)
+        assert proc.kill() == 0, proc.output()

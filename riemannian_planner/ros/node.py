@@ -632,8 +632,9 @@ class PlannerNode(LifecycleNode):
     def _no_geometry(self) -> str:
         """Why the workcell cannot change now ('' when it can)."""
         if self.planner is None:
-            return f'the node is {self.lifecycle_state}: it holds no robot model to place ' \
-                   'objects against; configure it first'
+            state = self.lifecycle_state
+            return f'the node is {state}: it holds no robot model to place objects against' + (
+                '; configure it first' if state == 'unconfigured' else '')
         if self.planner.limits.clearance is None:
             return 'the node holds no collision geometry (collision_checking is false or ' \
                    'the URDF has no <collision> elements)'
