@@ -41,6 +41,7 @@ class Health:
     building: bool = False          # a later stage is being built (or waits for a plan)
     compile_error: str = ''         # the compiler's failure (the functions stay interpreted)
     worker_alive: bool = False
+    stopping: bool = False          # a cleanup or shutdown is stopping the worker
     restarts: int = 0
     queued: int = 0
     busy: bool = False
@@ -113,6 +114,8 @@ def _planning(h: Health) -> DiagnosticStatus:
 def _worker(h: Health) -> DiagnosticStatus:
     if not h.configured:
         level, message = OK, 'no worker (unconfigured)'
+    elif h.stopping:
+        level, message = OK, 'stopping'
     elif not h.worker_alive:
         level, message = ERROR, 'no planning worker: it died and was not restarted'
     elif h.restarts:

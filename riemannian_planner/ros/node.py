@@ -115,8 +115,9 @@ def _code_name(code: int) -> str:
     return f'{names[0] if names else "CODE"} ({code})'
 
 
-# How long a deactivation waits for the plan under way to stop at its next solver step (a
-# step of the 6-joint UR5's barrier search takes up to a second or so).
+# How long past its request's time limit a deactivation waits for the plan under way (which
+# stops at its next solver step, well before its limit): a plan ends by its limit plus the
+# solver step then running.
 STOP_WAIT = 10.0
 
 
@@ -134,6 +135,7 @@ class PlannerNode(LifecycleNode):
         #: set while the node is active: requests are planned (see on_activate)
         self._serving = threading.Event()
         self._stop_reason = 'not active'   # what the last _stop_serving said
+        self._releasing = False   # a cleanup or shutdown is stopping the worker
         # Held while a request is admitted and while serving stops (no request slips past a
         # deactivation's drain).
         self._state_lock = threading.Lock()
@@ -333,13 +335,16 @@ class PlannerNode(LifecycleNode):
         if waiting:
             self.get_logger().warning(f'{why}: {len(waiting)} waiting request(s) answered '
                                       'NOT_ACTIVE')
-        if was and self.scheduler is not None:
-            end = time.monotonic() + STOP_WAIT
-            while self.scheduler.busy and time.monotonic() < end:
+        scheduler = self.scheduler
+        if was and scheduler is not None:
+            # Nothing plans once this returns (a cleanup may release the model next).
+            wait = self.config.time_limit + STOP_WAIT
+            end = time.monotonic() + wait
+            while scheduler.busy and time.monotonic() < end:
                 time.sleep(0.01)
-            if self.scheduler.busy:
-                self.get_logger().warning(f'{why}: the plan under way did not stop within '
-                                          f'{STOP_WAIT:g} s; it will be answered NOT_ACTIVE')
+            if scheduler.busy:
+                self.get_logger().error(f'{why}: the plan under way did not stop within '
+                                        f'{wait:g} s')
         self.publish_diagnostics()
 
     def _refuse(self, job: Job, answer: Answer):
@@ -349,24 +354,28 @@ class PlannerNode(LifecycleNode):
             status = PlanStatus(plan_id=0, source='topic', success=False,
                                 error_code=answer.error_code, message=answer.message)
             status.stamp = self.get_clock().now().to_msg()
-            self._status_pub.publish(status)
+            self._publish(self._status_pub, status)
         self._answer(job, answer)
 
     def _release(self):
         """Stop the worker, release the model, finish the log's file (configured -> not)."""
+        scheduler = self.scheduler
+        if scheduler is not None:
+            self._releasing = True   # the health reports say "stopping", not "worker dead"
+            scheduler.stop()
+            for job in scheduler.drain():   # none: serving stopped first
+                self._refuse(job, self._not_active())
         with self._diag_lock:   # no health report sees half of it
-            if self.scheduler is not None:
-                self.scheduler.stop()
-                for job in self.scheduler.drain():   # none: serving stopped first
-                    self._refuse(job, self._not_active())
-                self.stats['restarts'] += self.scheduler.restarts
+            if scheduler is not None:
+                self.stats['restarts'] += scheduler.restarts
                 self.scheduler = None
             self._generation += 1   # a model being built for this configuration is dropped
             if self.planner is not None:
                 self.planner.retire()
                 self.planner = None
             self._urdf_text = ''
-            self.log.close()
+            self._releasing = False
+        self.log.close()
         self.publish_diagnostics()
 
     # --- diagnostics -----------------------------------------------------------------------
@@ -393,7 +402,7 @@ class PlannerNode(LifecycleNode):
             joints=tuple(planner.model.joint_names) if planner is not None else (),
             configure_error=str(self._configure_error or ''),
             stage=stage, building=building, compile_error=compile_error,
-            worker_alive=scheduler is not None and scheduler.alive,
+            worker_alive=scheduler is not None and scheduler.alive, stopping=self._releasing,
             restarts=self.stats['restarts'] + (scheduler.restarts if scheduler else 0),
             queued=scheduler.queued if scheduler is not None else 0,
             busy=scheduler is not None and scheduler.busy,
@@ -954,7 +963,7 @@ class PlannerNode(LifecycleNode):
         q = result.trajectory.q
         step = max(1, len(q) // 200)
         pts = np.asarray(model.frame_position(frame).map(len(q[::step]))(q[::step].T)).T
-        self._path_pub.publish(scene_msgs.path_markers(pts, self.base_frame))
+        self._publish(self._path_pub, scene_msgs.path_markers(pts, self.base_frame))
 
     def _publish_and_log(self, job: Job, answer: Answer, start_used):
         now = self._now_ns()
@@ -965,7 +974,7 @@ class PlannerNode(LifecycleNode):
                             solve_time=float(answer.solve_time), iterations=answer.iterations,
                             strategy=answer.strategy)
         status.stamp = self.get_clock().now().to_msg()
-        self._status_pub.publish(status)
+        self._publish(self._status_pub, status)
         name = self.get_fully_qualified_name()
         # The limits in force with every plan (replay holds the same ones).
         records = [(f'{name}/limits', 'std_msgs/msg/String', String(data=json.dumps(dict(
@@ -991,7 +1000,7 @@ class PlannerNode(LifecycleNode):
                     published = copy.deepcopy(published)
                     for p in published.points:
                         p.effort = []
-                self._traj_pub.publish(published)
+                self._publish(self._traj_pub, published)
                 records.append((f'{name}/trajectory', 'trajectory_msgs/msg/JointTrajectory',
                                 published, now))
         elif job.source == 'service':
@@ -1006,6 +1015,15 @@ class PlannerNode(LifecycleNode):
                         status, now + 1))
         if not self.log.write_plan(records):
             self.stats['log_failures'] += 1
+
+    def _publish(self, publisher, msg):
+        """Publish, unless the process is ending (SIGINT shut the context down while the
+        plan under way stopped): its record is logged all the same."""
+        try:
+            publisher.publish(msg)
+        except Exception:  # noqa: BLE001 - only while the context ends
+            if self.context.ok():
+                raise
 
     def _valid(self, job) -> bool:
         try:
