@@ -38,10 +38,12 @@ from any state. ``autostart`` (default true) configures and activates at start. 
 publishes its health on ``/diagnostics`` (:mod:`.diagnostics`) every second and on a change.
 
 Size: the node's callbacks (service, action, topics, parameters, robot descriptions, the
-workcell's topic and services) and their hand-over to the scheduler; the scheduling itself
-(:mod:`.scheduler`), the answers and error codes (:mod:`.answers`), the request solving
-(:mod:`riemannian_planner.search.request`), the workcell's messages and markers (:mod:`.scene`)
-and the log (:mod:`.recording`) are modules of their own.
+workcell's topic and services) and their hand-over to the scheduler, and the lifecycle
+transitions that start and stop those parts; the scheduling itself (:mod:`.scheduler`), the
+answers and error codes (:mod:`.answers`), the request solving
+(:mod:`riemannian_planner.search.request`), the workcell's messages and markers (:mod:`.scene`),
+the log (:mod:`.recording`) and the health's statuses (:mod:`.diagnostics`) are modules of their
+own.
 """
 from __future__ import annotations
 
@@ -193,6 +195,9 @@ class PlannerNode(LifecycleNode):
         self._diag_last = None
         self.create_timer(1.0, lambda: self.publish_diagnostics(force=True),
                           callback_group=MutuallyExclusiveCallbackGroup())
+        #: the node spins itself while it waits for a robot description (in the constructor,
+        #: before any executor; a transition's wait leaves it to the executor's threads)
+        self._spin_self = True
         if self.config.autostart:
             # As before the lifecycle: a start that cannot configure stops with the reason,
             # and the requests' interfaces appear once the node serves.
@@ -205,6 +210,7 @@ class PlannerNode(LifecycleNode):
                 f'unconfigured (autostart false): configure and activate it through '
                 f'{self.resolve_service_name("~/change_state")} (ros2 lifecycle set '
                 f'{self.get_fully_qualified_name()} configure, then activate)')
+        self._spin_self = False
         self._create_request_interfaces()
         self.publish_diagnostics()
 
@@ -502,7 +508,7 @@ class PlannerNode(LifecycleNode):
         t0 = time.monotonic()
         while time.monotonic() - t0 < self.config.robot_description_timeout and \
                 self._robot_description_msg is None:
-            if self.executor is None:   # autostart, in the constructor
+            if self._spin_self:   # autostart, in the constructor
                 rclpy.spin_once(self, timeout_sec=0.05)
             else:   # a transition: the executor's other threads deliver it
                 time.sleep(0.05)
