@@ -256,3 +256,35 @@ def test_unconfigured_keeps_the_newest_robot_description_and_refuses_the_workcel
     finally:
         ros.destroy_publisher(pub)
         assert proc.kill() == 0, proc.output()
+
+
+def test_a_configure_waits_for_the_robot_description_topic(tmp_path, ros):
+    """The description arrives while the configure transition waits for it: the executor's
+    other threads deliver it (the transition does not block them)."""
+    import threading
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from riemannian_planner.model import bundled_urdf
+    params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', autostart=False,
+                             urdf_path='', robot_description_timeout=20.0)
+    proc = NodeProcess(params, tmp_path / 'node.log')
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pub = ros.create_publisher(String, '/robot_description', latched)
+    try:
+        lc = Lifecycle(ros, proc)
+        later = threading.Timer(2.0, lambda: pub.publish(
+            String(data=open(bundled_urdf('two_link')).read())))
+        t0 = time.monotonic()
+        later.start()
+        assert lc.set('configure'), proc.output()
+        assert 2.0 <= time.monotonic() - t0 < 15.0   # it waited, and not the whole timeout
+        assert 'robot model from the robot_description topic' in proc.output()
+        assert lc.set('activate')
+        client, _ = connected_client(ros, PlanTrajectory, f'{NODE}/plan', proc)
+        _served(call(client, request()))
+    finally:
+        ros.destroy_publisher(pub)
+        assert proc.kill() == 0, proc.output()
