@@ -3,6 +3,7 @@ cancellation."""
 import os
 import time
 
+import numpy as np
 import pytest
 from rclpy.action import ActionClient
 from sensor_msgs.msg import JointState
@@ -75,3 +76,39 @@ def test_action_cancel_stops_the_solver_quickly(node, ros):
     latency = result.solve_time - (t0 - accepted)
     assert latency < 1.0, f'the plan ran {latency:.2f} s past the cancel'
     assert elapsed < 5.0, f'cancellation answered after {elapsed:.2f} s'
+
+
+def test_exhaustive_search_reports_its_basins_and_answers_a_cancel_with_its_best(node, ros):
+    """An exhaustive search through the action: its feedback reports the best cost so far and
+    the basins found, and a cancel ends it with the best solution found, as a success."""
+    from action_msgs.msg import GoalStatus
+    client = ActionClient(ros, PlanAction, '/riemannian_planner/plan_trajectory')
+    assert client.wait_for_server(timeout_sec=30)
+    goal = PlanAction.Goal(start=JointState(name=NAMES, position=Q0),
+                           goal=JointState(name=NAMES, position=QT), duration=2.0,
+                           search='exhaustive', time_budget=120.0)
+    feedback = []
+    fut = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback))
+    assert wait_for(fut.done, 30)
+    handle = fut.result()
+    assert handle.accepted
+    # watch it improve, then cancel once it has found two basins (or after 20 s)
+    wait_for(lambda: feedback and feedback[-1].basins >= 2, 20)
+    t0 = time.monotonic()
+    handle.cancel_goal_async()
+    res_fut = handle.get_result_async()
+    assert wait_for(res_fut.done, 30)
+    node['plans'] += 1
+    assert time.monotonic() - t0 < 10.0
+    wrapped = res_fut.result()
+    result = wrapped.result
+    assert result.success and result.error_code == E.SUCCESS, result.message
+    assert wrapped.status == GoalStatus.STATUS_SUCCEEDED
+    assert 'stopped by a cancel' in result.message
+    assert result.basins >= 1 and len(result.basin_costs) >= 1
+    assert list(result.basin_costs) == sorted(result.basin_costs)
+    assert result.cost == pytest.approx(result.basin_costs[0], rel=1e-9)
+    assert len(result.trajectory.points) > 10
+    assert feedback and max(f.basins for f in feedback) >= 1
+    best = [f.best_cost for f in feedback if np.isfinite(f.best_cost)]
+    assert best and all(b <= a for a, b in zip(best, best[1:]))

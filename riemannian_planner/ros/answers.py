@@ -31,6 +31,7 @@ class Job:
     cost: str
     search: str
     obstacles: tuple = ()   # the request's own obstacles (collision.Obstacle)
+    time_budget: float = 0.0   # an exhaustive search's budget [s] (0: the node's)
     future: object = None   # an rclpy Future, answered once
     goal_handle: object = None
     received_ns: int = 0

@@ -51,6 +51,7 @@ import collections
 import copy
 import datetime
 import json
+import math
 import os
 import sys
 import threading
@@ -97,6 +98,7 @@ from ..limits import load_joint_limits
 from ..model import RobotModel, bundled_urdf, default_srdf, load_urdf_text
 from ..search import Planner, exceeded_limits
 from ..search.request import solve
+from ..search.settings import MAX_TIME_BUDGET
 from .scheduler import Scheduler
 
 __all__ = ['PlannerNode', 'main']
@@ -723,10 +725,18 @@ class PlannerNode(LifecycleNode):
                                  'joint_states')
         return js
 
-    def _new_job(self, source, start, goal, duration, cost, search, **kw) -> Job:
+    def _new_job(self, source, start, goal, duration, cost, search, time_budget=0.0,
+                 **kw) -> Job:
         now = time.monotonic()
+        # An exhaustive search has its budget instead of the time limit (a bad budget is
+        # refused by the planner, within the time limit).
+        limit = self.config.time_limit
+        budget = float(time_budget) or self.config.time_budget
+        if (search or self.config.search) == 'exhaustive' and math.isfinite(budget) and \
+                0 < budget <= MAX_TIME_BUDGET:
+            limit = budget
         return Job(source, start, goal, duration, cost, search, received_ns=self._now_ns(),
-                   received=now, deadline=now + self.config.time_limit, **kw)
+                   received=now, deadline=now + limit, time_budget=float(time_budget), **kw)
 
     def _on_goal(self, msg: JointState):
         job = self._new_job('topic', JointState(), msg, 0.0, '', '')
@@ -790,8 +800,8 @@ class PlannerNode(LifecycleNode):
 
     async def _on_plan_service(self, request, response):
         job = self._new_job('service', request.start, request.goal, request.duration,
-                            request.cost, request.search, request_msg=request,
-                            obstacles=tuple(request.obstacles))
+                            request.cost, request.search, request.time_budget,
+                            request_msg=request, obstacles=tuple(request.obstacles))
         busy = self._submit(job)
         answer = await self._paced(busy if busy is not None else await job.future)
         return answer.fill(response)
@@ -799,7 +809,7 @@ class PlannerNode(LifecycleNode):
     async def _on_action_execute(self, goal_handle):
         g = goal_handle.request
         job = self._new_job('action', g.start, g.goal, g.duration, g.cost, g.search,
-                            goal_handle=goal_handle, request_msg=g,
+                            g.time_budget, goal_handle=goal_handle, request_msg=g,
                             obstacles=tuple(g.obstacles))
         busy = self._submit(job)
         answer = await self._paced(busy if busy is not None else await job.future)
@@ -900,7 +910,8 @@ class PlannerNode(LifecycleNode):
                                          continuation_step=int(info['continuation_step']),
                                          iteration=int(info['iteration']),
                                          residual=float(info['residual']),
-                                         best_cost=float(info['best_cost']))
+                                         best_cost=float(info['best_cost']),
+                                         basins=int(info.get('basins', 0)))
                 handle.publish_feedback(fb)
 
             cfg = self.config
@@ -912,7 +923,12 @@ class PlannerNode(LifecycleNode):
                            duration_tolerance=cfg.duration_tolerance,
                            duration_scale=cfg.duration_scale,
                            shortest_rotation=cfg.continuous_short_way, should_stop=should_stop,
-                           feedback=feedback, deadline=job.deadline)
+                           feedback=feedback, deadline=job.deadline,
+                           time_budget=job.time_budget or None)
+            if not self._serving.is_set():
+                # An exhaustive search stopped by a deactivation answers with its best; the
+                # node answers as it does for every plan a deactivation stops.
+                raise Cancelled('stopped by the lifecycle')
             if 'plan_delay' in self._faults:
                 time.sleep(float(self._faults['plan_delay']))
             if 'corrupt_result' in self._faults:
@@ -944,7 +960,8 @@ class PlannerNode(LifecycleNode):
                           residual=result.residual,
                           limits_exceeded=bool(exceeded),
                           limits_enforced=result.limits_enforced,
-                          active_constraints=describe_active(result.active_constraints)
+                          active_constraints=describe_active(result.active_constraints),
+                          basins=int(result.basins), basin_costs=list(result.basin_costs)
                           ), start_msg
         except (PlannerError, ModelError) as exc:
             # A failure's solve time is the time spent before it (a time-out's is the limit

@@ -14,9 +14,12 @@ from ..exceptions import InvalidRequest
 from ..pmp import COSTS
 from ..shooting import ShootingSettings
 
-__all__ = ['PlannerSettings', 'PlanRequest', 'ValidatedRequest', 'SEARCH_MODES', 'wrap_angle']
+__all__ = ['PlannerSettings', 'PlanRequest', 'ValidatedRequest', 'SEARCH_MODES', 'wrap_angle',
+           'MAX_TIME_BUDGET']
 
 SEARCH_MODES = ('global', 'local', 'exhaustive')
+#: the longest budget an exhaustive search may be given [s] (the default max_time_budget)
+MAX_TIME_BUDGET = 3600.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +85,7 @@ class PlannerSettings:
     limit_margin: float = 0.05
     time_limit: float = 30.0
     time_budget: float = 60.0
-    max_time_budget: float = 3600.0
+    max_time_budget: float = MAX_TIME_BUDGET
     samples: int = 101
     max_duration: float = 600.0
     enforce_limits: bool = True
