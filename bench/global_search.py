@@ -142,13 +142,24 @@ def ipopt_reference(p: dict, starts: int, budget: float):
     return best, how
 
 
-def make_references(budget: float, ipopt_starts: int, only: str = ''):
+def _warm(planner, p):
+    """Build (and compile) a planner's functions before anything is timed."""
+    try:
+        planner.plan(request(p, search='local'))
+    except PlannerError:
+        pass   # the functions are built all the same
+
+
+def make_references(budget: float, ipopt_starts: int, only: str = '', redo: bool = False):
     stored = _load()
     for p in problems():
         if only and not p['id'].startswith(only):
             continue
+        old = stored.get(p['id'], {})
+        if not redo and old.get('q0') == p['q0'] and old.get('reference') is not None:
+            continue   # kept (--redo computes it again)
         planner = planner_for(p['robot'], p['mode'])
-        planner.plan(request(p, search='local'))   # build before the budget counts
+        _warm(planner, p)
         entry = dict(q0=p['q0'], qT=p['qT'], T=p['T'], found=[])
         t0 = time.monotonic()
         try:
@@ -167,8 +178,9 @@ def make_references(budget: float, ipopt_starts: int, only: str = ''):
         entry['reference'] = min(costs) if costs else None
         stored[p['id']] = entry
         _save(stored)
-        print(f"{p['id']:24s} reference {entry['reference']}  "
-              f"({', '.join(f['method'] + ' ' + format(f.get('cost', float('nan')), '.6g') for f in entry['found'])}; "
+        found = ', '.join(f"{f['method']} {f.get('cost', float('nan')):.6g}"
+                          for f in entry['found'])
+        print(f"{p['id']:24s} reference {entry['reference']}  ({found}; "
               f'{time.monotonic() - t0:.0f} s)', flush=True)
 
 
@@ -198,7 +210,7 @@ def run(only: str = ''):
             print(f"{p['id']:24s} no reference stored: skipped")
             continue
         planner = planner_for(p['robot'], p['mode'])
-        planner.plan(request(p, search='local'))   # warm: built and compiled
+        _warm(planner, p)
         t0 = time.monotonic()
         try:
             r = planner.plan(request(p))
@@ -236,11 +248,13 @@ def main(argv=None):
     p.add_argument('--budget', type=float, default=40.0,
                    help='time budget [s] of each reference search (exhaustive, IPOPT)')
     p.add_argument('--ipopt-starts', type=int, default=6)
+    p.add_argument('--redo', action='store_true',
+                   help='with --references: compute the stored ones again too')
     p.add_argument('--only', default='', help='problems whose id starts with this')
     p.add_argument('--json', default=None, help='write the rows as JSON')
     args = p.parse_args(argv)
     if args.references:
-        make_references(args.budget, args.ipopt_starts, args.only)
+        make_references(args.budget, args.ipopt_starts, args.only, args.redo)
         return 0
     rows = run(args.only)
     if args.json:

@@ -167,8 +167,8 @@ def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances()
     assert r.cost > free.cost
 
 
-def test_no_admissible_smooth_perturbation_lowers_the_cost_among_obstacles(around_the_box,
-                                                                          cell):
+def test_no_admissible_smooth_perturbation_lowers_the_cost_among_obstacles(
+        around_the_box, cell):
     """The KKT check with clearances: perturbations q + eps b(t) e_j (b vanishing with its
     slope at both ends) that keep every sample inside every limit and clear of the exact
     meshes by the margin lower the cost by less than 1e-4 relative.
