@@ -40,6 +40,7 @@ setup(
             'riemannian-plan = riemannian_planner.cli:main',
             'riemannian-plan-client = riemannian_planner.ros.client:main',
             'riemannian-replay = riemannian_planner.ros.replay:main',
+            'riemannian-batch = riemannian_planner.ros.batch:main',
             'riemannian-figures = riemannian_planner.figures:main',
             'riemannian-warm-cache = riemannian_planner.warm_cache:main',
         ],

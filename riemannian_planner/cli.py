@@ -19,7 +19,7 @@ from .search.request import solve
 DEFAULTS = PlannerSettings(compile='off')
 
 __all__ = ['main', 'build_parser', 'plan_from_args', 'add_robot_arguments',
-           'settings_from_args']
+           'settings_from_args', 'model_from_options']
 
 EXAMPLES = example_epilog(
     'riemannian-plan --urdf two_link --start 1.5708,-2.3562 --goal 2.3562,-2.3562 --duration 2',
@@ -134,35 +134,59 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _model_from_args(args) -> RobotModel:
-    urdf = args.urdf or bundled_urdf('ur5')
-    if urdf in ('ur5', 'two_link'):
-        urdf = bundled_urdf(urdf)
-    joints = [j.strip() for j in args.joints.split(',')] if args.joints else None
-    locked = {k: float(v) for k, v in args.lock.items()}
-    gravity = (0.0, 0.0, 0.0) if args.no_gravity else (args.gravity or (0.0, 0.0, -9.81))
-    if len(gravity) != 3:
-        raise PlannerError('--gravity takes three numbers gx,gy,gz')
-    friction = None
-    if args.friction is not None:
-        if '=' in args.friction:
-            friction = {k: float(v) for k, v in _assignments(args.friction).items()}
-        else:
-            friction = float(args.friction)
+    friction = args.friction
+    if friction is not None:
+        friction = {k: float(v) for k, v in _assignments(friction).items()} if '=' in friction \
+            else float(friction)
     drag = None
     if args.frame_drag:
         frame, _, coeffs = args.frame_drag.partition('=')
-        c = _floats(coeffs)
-        if not frame or not 1 <= len(c) <= 2:
-            raise PlannerError('--frame-drag takes FRAME=c_lin[,c_ang]')
-        drag = FrameDrag(frame, c[0], c[1] if len(c) > 1 else 0.0)
+        drag = [frame, *_floats(coeffs)]
     limits = {}
     for name, rng in args.limits.items():
         lo, sep, hi = rng.partition(':')
         if not sep:
             raise PlannerError(f'--limits {name}={rng}: expected lo:hi')
         limits[name] = (float(lo), float(hi))
-    return RobotModel(urdf, joints=joints, locked=locked, gravity=gravity, friction=friction,
-                      frame_drag=drag, limits=limits)
+    gravity = (0.0, 0.0, 0.0) if args.no_gravity else args.gravity
+    return model_from_options(args.urdf, args.joints, {k: float(v) for k, v in
+                                                       args.lock.items()},
+                              gravity, friction, drag, limits)
+
+
+def model_from_options(urdf: Optional[str] = None, joints=None, locked=None, gravity=None,
+                       friction=None, frame_drag=None, limits=None) -> RobotModel:
+    """The robot model of ``riemannian-plan``'s robot options, as values (``riemannian-batch``'s
+    requests give them so).
+
+    Args:
+        urdf: a URDF file, URDF text, or a bundled robot's name ('two_link', 'ur5'); default
+            the bundled UR5.
+        joints: planning joints, a list or comma-separated names (default: every movable one).
+        locked: positions of the joints not planned ``{name: value}`` [rad or m].
+        gravity: (gx, gy, gz) [m/s^2] (default (0, 0, -9.81)); (0, 0, 0) plans without it.
+        friction: joint viscous friction, one number or ``{joint: d}`` [N m s/rad] (default:
+            the URDF's ``<dynamics damping>``).
+        frame_drag: ``[frame, c_lin]`` or ``[frame, c_lin, c_ang]`` ([N s/m], [N m s/rad]).
+        limits: ``{joint: (lo, hi)}`` narrowing the URDF position limits [rad or m].
+    """
+    urdf = urdf or bundled_urdf('ur5')
+    if urdf in ('ur5', 'two_link'):
+        urdf = bundled_urdf(urdf)
+    if isinstance(joints, str):
+        joints = [j.strip() for j in joints.split(',') if j.strip()]
+    gravity = tuple(gravity) if gravity is not None else (0.0, 0.0, -9.81)
+    if len(gravity) != 3:
+        raise PlannerError('--gravity takes three numbers gx,gy,gz')
+    drag = None
+    if frame_drag:
+        frame, c = frame_drag[0], frame_drag[1:]
+        if not frame or not 1 <= len(c) <= 2:
+            raise PlannerError('--frame-drag takes FRAME=c_lin[,c_ang]')
+        drag = FrameDrag(frame, float(c[0]), float(c[1]) if len(c) > 1 else 0.0)
+    limits = {k: (float(v[0]), float(v[1])) for k, v in (limits or {}).items()}
+    return RobotModel(urdf, joints=list(joints) if joints else None, locked=dict(locked or {}),
+                      gravity=gravity, friction=friction, frame_drag=drag, limits=limits)
 
 
 def plan_from_args(args, feedback=None):
