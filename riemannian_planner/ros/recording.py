@@ -265,13 +265,17 @@ class PlanLog:
             robot description and parameters there, so that a file replays on its own).
         write_delay: fault injection (:mod:`riemannian_planner.ros.faults`): write files in 4 KiB
             pieces this many seconds apart; 0: normal writes.
+        path: write this one file (created exclusively; ``max_bytes`` then only closes it):
+            ``riemannian-batch --mcap``.
     """
 
     def __init__(self, log_dir: str, prefix: str, max_bytes: int,
                  serialize: Optional[Callable[[object, str], bytes]] = None,
                  report: Callable[[str], None] = lambda m: _log.warning(m),
                  preamble: Optional[Callable[[], list]] = None, write_delay: float = 0.0,
-                 before_write: Optional[Callable[[], None]] = None):
+                 before_write: Optional[Callable[[], None]] = None,
+                 path: Optional[str] = None):
+        self._fixed_path = os.path.abspath(path) if path else None
         self.log_dir = os.path.abspath(os.path.expanduser(log_dir))
         self.prefix = prefix
         self.max_bytes = int(max_bytes)
@@ -306,7 +310,12 @@ class PlanLog:
 
     def _open(self):
         os.makedirs(self.log_dir, exist_ok=True)
-        while True:
+        if self._fixed_path is not None:   # one file, never a second one in its place
+            if self.paths:
+                raise OSError(f'{self._fixed_path} is already written')
+            path = self._fixed_path
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        while self._fixed_path is None:
             self._index += 1
             path = os.path.join(self.log_dir, f'{self.prefix}_{self._run}_{self._index}.mcap')
             try:

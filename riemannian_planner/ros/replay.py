@@ -33,7 +33,7 @@ import yaml
 
 from ..console import add_quiet, example_epilog, progress
 
-__all__ = ['read_log', 'LoggedPlan', 'main']
+__all__ = ['read_log', 'logged_config', 'LoggedPlan', 'main']
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -173,10 +173,24 @@ def _load_params(path: Optional[str]) -> dict:
     return next(iter(data.values()))['ros__parameters']
 
 
+def logged_config(contents: LogContents, params_file: Optional[str] = None):
+    """The node configuration a log was planned with: the parameters it recorded (the node's,
+    defaults included), unless ``params_file`` is given; logs without recorded parameters use
+    the package's ``config/planner.yaml``. Returns a :class:`.parameters.NodeConfig`."""
+    from .parameters import PARAMETERS, NodeConfig
+    values = {k: v[0] for k, v in PARAMETERS.items()}
+    if params_file is None and contents.parameters:
+        logged = next(iter(contents.parameters.values())).get('ros__parameters', {})
+        values.update({k: v for k, v in logged.items()
+                       if k in PARAMETERS or k.startswith('workcell.')})
+    else:
+        values.update(_load_params(params_file))
+    return NodeConfig.from_parameters(values)
+
+
 def _replan(contents: LogContents, args):
     """Re-plan each logged request in-process; returns rows of the comparison table."""
     from sensor_msgs.msg import JointState
-    from .parameters import PARAMETERS, NodeConfig
     from .conversions import joint_state_to_vectors
     from ..exceptions import PlannerError
     from ..model import RobotModel, load_urdf_text
@@ -187,16 +201,7 @@ def _replan(contents: LogContents, args):
     from ..clearance import Clearance
     from ..collision import Obstacle, Scene, robot_geometry
 
-    # The parameters the log recorded (the node's, defaults included), unless the user gives
-    # a file: replay reproduces what was planned.
-    values = {k: v[0] for k, v in PARAMETERS.items()}
-    if args.params_file is None and contents.parameters:
-        logged = next(iter(contents.parameters.values())).get('ros__parameters', {})
-        values.update({k: v for k, v in logged.items()
-                       if k in PARAMETERS or k.startswith('workcell.')})
-    else:
-        values.update(_load_params(args.params_file))
-    cfg = NodeConfig.from_parameters(values)
+    cfg = logged_config(contents, args.params_file)
     urdf = load_urdf_text(args.urdf) if args.urdf else contents.robot_description
     if urdf is None:
         raise PlannerError('the log holds no robot description; give --urdf')
