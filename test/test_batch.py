@@ -77,9 +77,8 @@ def test_request_file_errors_name_their_line(tmp_path):
     with pytest.raises(BatchFileError, match=r'nojson\.jsonl:1: not JSON'):
         read_requests(str(tmp_path / 'nojson.jsonl'))
     # Defaults apply where a request is silent; ids default to the index.
-    reqs = read_requests(write_jsonl(tmp_path / 'ok.jsonl', [dict(goal=[1, 1]),
-                                                            dict(goal=[1, 1], id='x',
-                                                                 cost='acceleration')]),
+    items = [dict(goal=[1, 1]), dict(goal=[1, 1], id='x', cost='acceleration')]
+    reqs = read_requests(write_jsonl(tmp_path / 'ok.jsonl', items),
                          dict(cost='torque', urdf='two_link'))
     assert [r.id for r in reqs] == ['0', 'x']
     assert [r.options['cost'] for r in reqs] == ['torque', 'acceleration']

@@ -16,7 +16,7 @@ LAYERS = {'core': {'core', 'compiled'}, 'compiled': {'core', 'compiled'},
           'tools': {'core', 'compiled', 'search', 'tools'},
           'ros': {'core', 'compiled', 'search', 'ros', 'tools'},
           'reference': {'core', 'compiled', 'reference'}}
-TOOLS = {'cli', 'figures', 'collision_figures', 'warm_cache'}
+TOOLS = {'cli', 'figures', 'collision_figures', 'warm_cache', 'batch'}
 
 
 def _modules():

@@ -74,7 +74,8 @@ def test_core_imports_without_rclpy():
             'sys.meta_path.insert(0, Block())\n'
             'import riemannian_planner.model, riemannian_planner.geometry, '
             'riemannian_planner.pmp, riemannian_planner.shooting, riemannian_planner.direct, '
-            'riemannian_planner.search, riemannian_planner.result, riemannian_planner.cli\n'
+            'riemannian_planner.search, riemannian_planner.result, riemannian_planner.cli, '
+            'riemannian_planner.batch\n'
             'print("ok")\n')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          timeout=120)

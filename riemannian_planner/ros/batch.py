@@ -210,8 +210,8 @@ def _requests(args) -> list:
         if path.endswith('.mcap'):
             logged = requests_from_log(path, args.urdf, args.params_file)
             # The command line's options replace the log's only where given.
-            items.extend(make_requests([{**r, **{k: v for k, v in defaults.items()
-                                                  if k != 'urdf'}} for r in logged],
+            given = {k: v for k, v in defaults.items() if k != 'urdf'}
+            items.extend(make_requests([{**r, **given} for r in logged],
                                        where=lambda i, p=path: f'{p}: plan {i}'))
         else:
             items.extend(read_requests(path, defaults))
@@ -265,4 +265,3 @@ def main(argv=None) -> int:
 
 if __name__ == '__main__':
     sys.exit(main())
-
