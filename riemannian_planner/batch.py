@@ -344,26 +344,31 @@ def run_batch(requests: Sequence[BatchRequest], workers: Optional[int] = None,
 def _gather(client, requests, emit, on_started) -> List[dict]:
     from distributed import as_completed
     token = f'{os.getpid()}-{time.time_ns()}'
-    futures = {}
-    for request in requests:
-        key = f'riemannian-batch-{token}-{request.index}'
-        futures[client.submit(plan_request, request, key=key, pure=False)] = request
+    keys = [f'riemannian-batch-{token}-{request.index}' for request in requests]
+    futures = dict(zip(client.map(plan_request, list(requests), key=keys, pure=False),
+                       requests))
     if on_started is not None:
         on_started(client)
     ready, records, following = {}, [], 0
-    for future in as_completed(futures):
-        request = futures[future]
+    # Results come in batches (every one finished since the last): one scheduler query for
+    # their attempts and one transfer a batch, not a round trip a request.
+    completed = as_completed(futures, with_results=True, raise_errors=False)
+    for finished in completed.batches():
+        keys = [future.key for future, _ in finished]
         try:
-            deaths = client.run_on_scheduler(_suspicious, [future.key]).get(future.key, 0)
+            deaths = client.run_on_scheduler(_suspicious, keys)
         except Exception:  # noqa: BLE001 - a scheduler that runs no code: attempts unknown
-            deaths = 0
-        if future.status == 'finished':
-            record = future.result()
-            record['attempts'] = 1 + deaths
-        else:   # the worker died too often (KilledWorker), or the task could not run
-            record = failure_record(request, future.exception(), 1 + deaths)
-        future.release()
-        ready[request.index] = record
+            deaths = {}
+        for future, value in finished:
+            request = futures.pop(future)
+            if future.status == 'finished':
+                record = value
+                record['attempts'] = 1 + deaths.get(future.key, 0)
+            else:   # the worker died too often (KilledWorker), or the task could not run
+                record = failure_record(request, future.exception(),
+                                        1 + deaths.get(future.key, 0))
+            future.release()
+            ready[request.index] = record
         while following in ready:   # in input order, as soon as the next one is there
             records.append(ready.pop(following))
             emit(records[-1])
