@@ -48,7 +48,8 @@ def sequential(items, defaults):
             ok += bool(res.converged)
         except Exception:  # noqa: BLE001 - counted as not answered
             pass
-    return time.perf_counter() - t0, ok
+    t = time.perf_counter() - t0
+    return t, ok, t / len(items)
 
 
 def pooled(items, defaults, workers):
@@ -59,6 +60,7 @@ def pooled(items, defaults, workers):
     records = run_batch(requests, workers=workers)
     cold = time.perf_counter() - t0
     ok_cold = sum(r['success'] for r in records)
+    each_cold = sum(r['wall_time'] for r in records) / len(records)
     cluster = local_cluster(workers)
     try:
         run_batch(requests[:2 * workers], scheduler=cluster.scheduler_address)  # build planners
@@ -67,7 +69,8 @@ def pooled(items, defaults, workers):
         warm = time.perf_counter() - t0
     finally:
         cluster.close()
-    return (cold, ok_cold), (warm, sum(r['success'] for r in records))
+    each_warm = sum(r['wall_time'] for r in records) / len(records)
+    return (cold, ok_cold, each_cold), (warm, sum(r['success'] for r in records), each_warm)
 
 
 def main(argv=None):
@@ -80,22 +83,25 @@ def main(argv=None):
     defaults = dict(urdf='two_link', search='local', enforce_limits=not args.no_enforce_limits)
     items = motions(n)
     rows = []
+    load = os.getloadavg()[0]
     sequential(items[:1], defaults)   # fills the compile cache that every process then loads
-    t_seq, ok = sequential(items, defaults)
-    rows.append(('sequential loop, this process (peer)', t_seq, ok))
+    t_seq, ok, each = sequential(items, defaults)
+    rows.append(('sequential loop, this process (peer)', t_seq, ok, each))
     for workers in (1, 2):
-        (cold, ok_c), (warm, ok_w) = pooled(items, defaults, workers)
-        rows.append((f'riemannian-batch, {workers} worker(s), pool started by the batch',
-                     cold, ok_c))
-        rows.append((f'riemannian-batch, {workers} worker(s), warm pool', warm, ok_w))
+        cold, warm = pooled(items, defaults, workers)
+        rows.append((f'riemannian-batch, {workers} worker(s), pool started by the batch', *cold))
+        rows.append((f'riemannian-batch, {workers} worker(s), warm pool', *warm))
     print(f'{n} two-link requests, limits {"held" if defaults["enforce_limits"] else "off"}, '
           f'compile mode {os.environ.get("RIEMANNIAN_PLANNER_COMPILE", "sync (default)")}, '
-          f'{os.cpu_count()} cores, load average before/after: {os.getloadavg()[0]:.2f}')
+          f'{os.cpu_count()} cores, load average before/after: {load:.2f} / '
+          f'{os.getloadavg()[0]:.2f}')
     print()
-    print('| run | wall [s] | answered ok | requests/s | vs sequential |')
-    print('|---|---|---|---|---|')
-    for name, t, ok in rows:
-        print(f'| {name} | {t:.1f} | {ok}/{n} | {n / t:.2f} | {t_seq / t:.2f}x |')
+    print('| run | wall [s] | answered ok | requests/s | vs sequential | a request in its '
+          'process [ms] |')
+    print('|---|---|---|---|---|---|')
+    for name, t, ok, each in rows:
+        print(f'| {name} | {t:.1f} | {ok}/{n} | {n / t:.2f} | {t_seq / t:.2f}x | '
+              f'{1000 * each:.0f} |')
 
 
 if __name__ == '__main__':
