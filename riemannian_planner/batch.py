@@ -246,8 +246,11 @@ def plan_request(request: BatchRequest) -> dict:
         result = _solve(options, robot)
     except Exception as exc:  # noqa: BLE001 - a request's failure is its record, never the batch's
         from .exceptions import PlannerError
-        message = str(exc) if isinstance(exc, PlannerError) else \
-            f'{exc} ({traceback.format_exc(limit=-1).strip().splitlines()[0]})'
+        if isinstance(exc, PlannerError):
+            message = str(exc)
+        else:   # not the planner's word: where it came from, for a bug report
+            where = traceback.extract_tb(exc.__traceback__)[-1]
+            message = f'{exc} (at {os.path.basename(where.filename)}:{where.lineno})'
         record['error'] = dict(type=type(exc).__name__, message=message)
         shortest = getattr(exc, 'shortest_feasible', None)
         if shortest is not None:
@@ -301,8 +304,8 @@ def local_cluster(workers: int):
 
 
 def run_batch(requests: Sequence[BatchRequest], workers: Optional[int] = None,
-              scheduler=None, on_result: Optional[Callable[[dict], None]] = None,
-              on_started: Optional[Callable[[object], None]] = None) -> List[dict]:
+              scheduler=None, on_result: Optional[Callable[[dict], None]] = None
+              ) -> List[dict]:
     """Plan every request; returns one record a request, in input order.
 
     Args:
@@ -312,8 +315,6 @@ def run_batch(requests: Sequence[BatchRequest], workers: Optional[int] = None,
         scheduler: a Dask scheduler's address ('tcp://host:8786'), or a
             ``distributed.Client`` or cluster; then ``workers`` is not used.
         on_result: called with each record as it is ready, in input order (write it out).
-        on_started: called with the ``distributed.Client`` once the requests are submitted
-            (progress, fault injection in the tests).
     """
     emit = on_result or (lambda record: None)
     if workers == 0 and scheduler is None:
@@ -333,7 +334,7 @@ def run_batch(requests: Sequence[BatchRequest], workers: Optional[int] = None,
     else:   # an address, or a cluster object (LocalCluster, ...)
         client = Client(scheduler)
     try:
-        return _gather(client, requests, emit, on_started)
+        return _gather(client, requests, emit)
     finally:
         if own_client:
             client.close()
@@ -341,14 +342,12 @@ def run_batch(requests: Sequence[BatchRequest], workers: Optional[int] = None,
             cluster.close()
 
 
-def _gather(client, requests, emit, on_started) -> List[dict]:
+def _gather(client, requests, emit) -> List[dict]:
     from distributed import as_completed
     token = f'{os.getpid()}-{time.time_ns()}'
     keys = [f'riemannian-batch-{token}-{request.index}' for request in requests]
     futures = dict(zip(client.map(plan_request, list(requests), key=keys, pure=False),
                        requests))
-    if on_started is not None:
-        on_started(client)
     ready, records, following = {}, [], 0
     # Results come in batches (every one finished since the last): one scheduler query for
     # their attempts and one transfer a batch, not a round trip a request.

@@ -141,35 +141,41 @@ def test_200_requests_on_2_workers_from_the_command_line(tmp_path):
 
 
 def test_a_killed_worker_loses_no_request(tmp_path):
+    """riemannian-batch with 2 workers; one SIGKILLed mid-batch (the worker of the 30th result,
+    read from the JSONL output as it is written): still 200 results, in order."""
     n = 200
-    requests = make_requests(motions(n), DEFAULTS)
-    state = dict(client=None, killed=None, seen=0)
-
-    def started(client):
-        state['client'] = client
-
-    def on_result(record):
-        state['seen'] += 1
-        if state['seen'] == 30:   # mid-batch: SIGKILL the worker that did the last request
-            pids = state['client'].run(os.getpid)
-            pid = int(record['worker'].rsplit(':', 1)[1])
-            assert pid in pids.values()
-            os.kill(pid, signal.SIGKILL)
-            state['killed'] = pid
-
-    records = run_batch(requests, workers=2, on_result=on_result, on_started=started)
+    requests = write_jsonl(tmp_path / 'requests.jsonl', motions(n))
+    out = tmp_path / 'results.jsonl'
+    proc = subprocess.Popen([os.path.join(BIN, 'riemannian-batch'), requests, '--workers', '2',
+                             '--urdf', 'two_link', '--search', 'local', '--no-enforce-limits',
+                             '--samples', '20', '--output', str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=ENV)
+    killed = None
+    try:
+        deadline = time.monotonic() + 240
+        while killed is None and time.monotonic() < deadline and proc.poll() is None:
+            lines = out.read_text().splitlines() if out.exists() else []
+            if len(lines) >= 30:
+                killed = int(json.loads(lines[29])['worker'].rsplit(':', 1)[1])
+                os.kill(killed, signal.SIGKILL)
+            time.sleep(0.05)
+        stdout, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert killed is not None, 'the batch ended before 30 results'
+    assert proc.returncode == 1, stdout + stderr
+    assert '200 requests: 190 succeeded, 10 failed' in stdout, stdout
+    assert 'retried after a worker died' in stdout
+    records = [json.loads(line) for line in out.read_text().splitlines()]
     check_answers(records, n)
-    killed = state['killed']
-    assert killed is not None
     retried = [r for r in records if r['attempts'] > 1]
     assert retried, 'the killed worker held no request'
     for r in retried:   # planned again, elsewhere (the survivor or the restarted worker)
-        assert r['success'] or r['error']['type'] in ('InvalidRequest', 'NotWithinLimits')
         assert int(r['worker'].rsplit(':', 1)[1]) != killed
-    workers = {r['worker'] for r in records}
-    after = {r['worker'] for r in records[40:]}
-    assert not any(w.endswith(f':{killed}') for w in after)
-    assert len(workers) >= 3   # the nanny restarted the killed worker, which planned too
+    assert not any(r['worker'].endswith(f':{killed}') for r in records[40:])
+    # The nanny restarted the killed worker, and the new process planned too.
+    assert len({r['worker'] for r in records}) >= 3
 
 
 def _threads(dask_worker=None):
