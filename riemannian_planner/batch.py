@@ -27,7 +27,8 @@ values are wrong (a joint count, a goal outside the limits) is planned and fails
 **Results** (:func:`result_record`): one dict a request, in input order: ``id``, ``index``,
 ``success``, ``error`` (``{type, message}`` or None), ``cost``, ``duration`` [s],
 ``solve_time`` [s] (the planner's), ``wall_time`` [s] (the request's, model build included),
-``worker`` ('host:pid'), ``attempts`` (1 + the number of times the worker running it died),
+``worker`` ('host:pid'), ``attempts`` (the tries: 1 + the deaths of the workers that held it
+before the one that answered),
 ``strategy``, ``shortest_feasible_duration`` (limits infeasible: where known), and for a
 success ``joint_names`` and the samples ``t`` [s] shape (S,), ``q``, ``v``, ``a`` shape (S, n).
 
@@ -44,6 +45,7 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import socket
 import time
 import traceback
@@ -62,6 +64,9 @@ PLAN_KEYS = ('id', 'start', 'goal', 'start_vel', 'goal_vel', 'duration', 'cost',
 #: many deaths; one more and it is reported as ``KilledWorker`` (a request that crashes every
 #: worker it meets must not take the whole pool down, one restart after another)
 ALLOWED_FAILURES = 3
+#: fault injection for the tests: a worker process that starts the request of this id kills
+#: itself (SIGKILL), as a crash in the solver would
+CRASH_ENV = 'RIEMANNIAN_BATCH_CRASH_ID'
 #: the default duration of a request that gives none [s] (riemannian-plan's, the node's)
 DEFAULT_DURATION = 2.0
 #: the clearance of a request with obstacles and a robot without one [m] (the node's default)
@@ -232,9 +237,21 @@ def _solve(options: dict, robot: dict):
     return result
 
 
+def _in_worker() -> bool:
+    """Whether this process is a Dask worker (not the caller's own process)."""
+    try:
+        from distributed import get_worker
+        get_worker()
+        return True
+    except (ImportError, ValueError):
+        return False
+
+
 def plan_request(request: BatchRequest) -> dict:
     """Plan one request in this process; never raises: a failure is a record (its error)."""
     t0 = time.perf_counter()
+    if os.environ.get(CRASH_ENV) == request.id and _in_worker():
+        os.kill(os.getpid(), signal.SIGKILL)   # fault injection (the tests): as a crash would
     record = dict(id=request.id, index=request.index, success=False, error=None,
                   cost=None, duration=None, solve_time=None, wall_time=None,
                   worker=f'{socket.gethostname()}:{os.getpid()}', attempts=1, strategy=None)
@@ -298,7 +315,12 @@ def local_cluster(workers: int):
     """
     import dask
     from distributed import LocalCluster
-    with dask.config.set({'distributed.scheduler.allowed-failures': ALLOWED_FAILURES}):
+    # worker-saturation 1: a worker holds the one request it runs, none queued behind it, so
+    # that a request which kills its worker does not take an innocent one down with it (at
+    # dask's default of 1.1, a one-thread worker holds two: the second one failed as
+    # KilledWorker with the first, test_batch.py).
+    with dask.config.set({'distributed.scheduler.allowed-failures': ALLOWED_FAILURES,
+                          'distributed.scheduler.worker-saturation': 1.0}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                             dashboard_address=None)
 
@@ -363,9 +385,9 @@ def _gather(client, requests, emit) -> List[dict]:
             if future.status == 'finished':
                 record = value
                 record['attempts'] = 1 + deaths.get(future.key, 0)
-            else:   # the worker died too often (KilledWorker), or the task could not run
+            else:   # its workers died every time (KilledWorker), or the task could not run
                 record = failure_record(request, future.exception(),
-                                        1 + deaths.get(future.key, 0))
+                                        max(1, deaths.get(future.key, 0)))
             future.release()
             ready[request.index] = record
         while following in ready:   # in input order, as soon as the next one is there

@@ -178,6 +178,25 @@ def test_a_killed_worker_loses_no_request(tmp_path):
     assert len({r['worker'] for r in records}) >= 3
 
 
+def test_a_request_that_kills_every_worker_is_reported_and_the_rest_planned(tmp_path):
+    n = 12
+    requests = write_jsonl(tmp_path / 'requests.jsonl', motions(n))
+    out = tmp_path / 'results.jsonl'
+    run = subprocess.run([os.path.join(BIN, 'riemannian-batch'), requests, '--workers', '2',
+                          '--urdf', 'two_link', '--search', 'local', '--no-enforce-limits',
+                          '--samples', '20', '--output', str(out)], capture_output=True,
+                         text=True, env={**ENV, batch.CRASH_ENV: 'm003'}, timeout=300)
+    assert run.returncode == 1, run.stdout + run.stderr
+    assert f'{n} requests: {n - 2} succeeded, 2 failed' in run.stdout, run.stdout
+    records = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r['id'] for r in records] == [f'm{i:03d}' for i in range(n)]
+    crashed = records[3]
+    assert not crashed['success'] and crashed['error']['type'] == 'KilledWorker', crashed
+    assert crashed['attempts'] == batch.ALLOWED_FAILURES + 1 and crashed['worker'] is None
+    assert [r['success'] for r in records if r['id'] != 'm003'] == \
+        [i != WRONG_COUNT for i in range(n) if i != 3]
+
+
 def _threads(dask_worker=None):
     import threadpoolctl
     return dict(omp=os.environ.get('OMP_NUM_THREADS'),
