@@ -14,7 +14,7 @@ given come from the batch's defaults (the command line's options), then from the
   ``limits`` ``{joint: [lo, hi]}``, ``joint_limits`` (a MoveIt joint_limits.yaml),
   ``clearance`` [m] (collision checking on the URDF's ``<collision>`` geometry; requests with
   ``obstacles`` get 0.01 when it is not given);
-* plan: ``id`` (default: the line number), ``start``, ``goal`` (positions in the planning
+* plan: ``id`` (default: the request's index), ``start``, ``goal`` (positions in the planning
   joints' order, or ``{joint: position}``), ``start_vel``, ``goal_vel`` (default 0),
   ``duration`` [s] (0: the shortest feasible; default 2), ``cost``, ``search``,
   ``enforce_limits``, ``obstacles`` (``[{id, shapes: [{type, dimensions, position,
@@ -24,7 +24,7 @@ given come from the batch's defaults (the command line's options), then from the
 Unknown keys are refused with their line number before anything is planned; a request whose
 values are wrong (a joint count, a goal outside the limits) is planned and fails on its own.
 
-**Results** (:func:`result_record`): one dict a request, in input order: ``id``, ``index``,
+**Results** (:func:`plan_request`): one dict a request, in input order: ``id``, ``index``,
 ``success``, ``error`` (``{type, message}`` or None), ``cost``, ``duration`` [s],
 ``solve_time`` [s] (the planner's), ``wall_time`` [s] (the request's, model build included),
 ``worker`` ('host:pid'), ``attempts`` (the tries: 1 + the deaths of the workers that held it
@@ -52,8 +52,8 @@ import traceback
 from typing import Callable, Iterable, List, Optional, Sequence
 
 __all__ = ['ROBOT_KEYS', 'PLAN_KEYS', 'BatchRequest', 'BatchFileError', 'read_requests',
-           'plan_request', 'planner_for', 'run_batch', 'summary_table', 'write_jsonl',
-           'ALLOWED_FAILURES']
+           'make_requests', 'plan_request', 'planner_for', 'local_cluster', 'run_batch',
+           'summary_table', 'write_jsonl', 'ALLOWED_FAILURES']
 
 ROBOT_KEYS = ('urdf', 'joints', 'lock', 'gravity', 'friction', 'frame_drag', 'limits',
               'joint_limits', 'clearance')

@@ -89,6 +89,29 @@ def test_request_file_errors_name_their_line(tmp_path):
         records[0]['error']['message']
 
 
+def test_obstacles_are_held(tmp_path):
+    """A request's obstacles, in this process: in the goal's way, far away, and on a robot
+    without collision geometry."""
+    from riemannian_planner.collision_figures import two_link_with_collisions
+    base = dict(urdf=two_link_with_collisions(), search='local', start=[math.pi / 2,
+                -3 * math.pi / 4], goal=[3 * math.pi / 4, -3 * math.pi / 4], duration=2.0)
+
+    def ball(*position):
+        return [dict(id='ball', shapes=[dict(type='sphere', dimensions=[0.1],
+                                             position=list(position))])]
+    # link2's frame is at (-0.71, 0, 0.71) at the goal (the arm moves in the x-z plane)
+    records = run_batch(make_requests([dict(base, obstacles=ball(-0.71, 0.0, 0.71)),
+                                       dict(base, obstacles=ball(0.0, 2.0, 3.0)),
+                                       dict(base, urdf='two_link', obstacles=ball(0, 2, 3))]),
+                        workers=0)
+    assert records[0]['error']['type'] == 'GoalInCollision', records[0]
+    assert 'link2 and ball' in records[0]['error']['message']
+    assert records[1]['success'], records[1]
+    assert records[1]['cost'] == pytest.approx(29.05, rel=1e-3)   # the README's scenario 1
+    assert records[2]['error']['type'] == 'InvalidRequest'
+    assert 'no <collision> geometry' in records[2]['error']['message']
+
+
 def test_200_requests_on_2_workers_from_the_command_line(tmp_path):
     n = 200
     requests = write_jsonl(tmp_path / 'requests.jsonl', motions(n))
