@@ -2,6 +2,9 @@
 # node's parameter descriptors). Lists with one empty string / one 0.0 mean "none".
 riemannian_planner:
   ros__parameters:
+    # Lifecycle: true configures (loads the model, builds its functions) and activates at start;
+    # false: the node starts unconfigured for a lifecycle manager (ros2 lifecycle set ...).
+    autostart: true
     urdf_path: ''                 # '' with no robot_description: the bundled UR5
     robot_description: ''
     robot_description_timeout: 2.0   # waited in full when nobody publishes it
@@ -10,7 +13,7 @@ riemannian_planner:
     locked_joint_names: [wrist_1_joint, wrist_2_joint, wrist_3_joint]
     locked_joint_positions: [0.1, 0.1, 0.1]
     cost: torque                  # torque | acceleration | euclidean
-    search: global                # global | local
+    search: global                # global | local | exhaustive
     cometric: [0.0]               # row-major n*n; [0.0] = identity
     gravity: [0.0, 0.0, -9.81]
     joint_friction: true          # URDF <dynamics damping>, overridden below
@@ -39,6 +42,7 @@ riemannian_planner:
     #           orientation: [0.0, 0.0, 0.0, 1.0]}
     max_scene_objects: 32
     time_limit: 30.0
+    time_budget: 60.0             # search: exhaustive explores this long [s] (or the request's)
     samples: 101
     segments: 20
     starts: 8

@@ -93,3 +93,123 @@ def test_obstacles_of_a_request_apply_to_it_alone(cell, around_the_box):
     assert table_only.cost < alone.cost
     box_only = geometry.checker(Scene([BOX]), 0.0)
     assert min(box_only.closest(q).distance for q in table_only.trajectory.q) < MARGIN
+
+
+# --- the lazy clearances: the limits without them first, when the straight path is clear ---
+
+def _two_link(scene):
+    from riemannian_planner.collision import robot_geometry
+    from riemannian_planner.collision_figures import two_link_with_collisions
+    model = RobotModel(two_link_with_collisions())
+    geometry = robot_geometry(model)
+    limits = limits_of(model).with_clearance(Clearance(geometry, Scene(scene), MARGIN))
+    return model, geometry, Planner(model, PlannerSettings(search='global'), limits)
+
+
+TWO_LINK_Q0, TWO_LINK_QT = np.array([np.pi / 2, -3 * np.pi / 4]), \
+    np.array([3 * np.pi / 4, -3 * np.pi / 4])
+
+
+def _disc(x, z):
+    return Obstacle.from_dict(dict(id='disc', type='cylinder', dimensions=[0.08, 0.4],
+                                   position=[x, 0.0, z],
+                                   orientation=[np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)]))
+
+
+def test_inactive_clearances_give_the_optimum_with_them(monkeypatch):
+    """An obstacle out of reach: the optimum without clearances, checked clear, is the one
+    the search with every clearance term finds (two formulations that must agree)."""
+    model, geometry, planner = _two_link([_disc(2.5, -1.0)])
+    request = PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0)
+    lazy = planner.plan(request)
+    assert 'no clearance active' in lazy.message and lazy.scene is not None
+    monkeypatch.setattr(Planner, '_straight_path_clear', lambda *a: False)
+    full = planner.plan(request)
+    assert 'no clearance active' not in full.message
+    assert lazy.cost == pytest.approx(full.cost, rel=1e-5)
+    t = np.linspace(0.0, 2.0, 201)
+    q_lazy = quintic_interpolation(lazy.trajectory.t, lazy.trajectory.q, lazy.trajectory.v,
+                                   lazy.trajectory.a, t)[0]
+    q_full = quintic_interpolation(full.trajectory.t, full.trajectory.q, full.trajectory.v,
+                                   full.trajectory.a, t)[0]
+    assert np.abs(q_lazy - q_full).max() < 1e-3
+
+
+def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances():
+    """A disc on the unconstrained optimum's path but off the straight one: the optimum
+    without clearances hits it, so the search with them runs, and its answer is clear."""
+    model, geometry, free_planner = _two_link([])
+    free = Planner(model, PlannerSettings(search='global')).plan(
+        PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
+    straight = np.linspace(TWO_LINK_Q0, TWO_LINK_QT, 100)
+    from riemannian_planner.figures import _arm_points
+    placed = None   # the disc at the tip of the free optimum, away from the straight path
+    for frac in np.linspace(0.2, 0.8, 13):
+        q = free.trajectory.q[int(frac * (len(free.trajectory.q) - 1))]
+        x, z = _arm_points(model, q)[-1]
+        check = geometry.checker(Scene([_disc(x, z)]), 3 * MARGIN)
+        if all(check.violation(x) is None for x in straight):
+            placed = _disc(x, z)
+            break
+    assert placed is not None, 'no place for the disc on the optimum and off the straight path'
+    model, geometry, planner = _two_link([placed])
+    placed = Scene([placed])
+    r = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
+    # the lazy way was tried (the straight path is clear), and its optimum refused
+    assert planner._straight_path_clear(planner.checker(), np.r_[TWO_LINK_Q0, 0.0, 0.0],
+                                        np.r_[TWO_LINK_QT, 0.0, 0.0], 2.0)
+    assert 'no clearance active' not in r.message
+    exact = geometry.checker(placed, 0.0)
+    t = np.arange(0.0, 2.0 + 1e-12, 1e-3)
+    q = quintic_interpolation(r.trajectory.t, r.trajectory.q, r.trajectory.v, r.trajectory.a,
+                              t)[0]
+    assert min(exact.closest(x).distance for x in q[::5]) >= MARGIN - 1e-6
+    assert r.cost > free.cost
+
+
+def test_no_admissible_smooth_perturbation_lowers_the_cost_among_obstacles(around_the_box,
+                                                                          cell):
+    """The KKT check with clearances: perturbations q + eps b(t) e_j (b vanishing with its
+    slope at both ends) that keep every sample inside every limit and clear of the exact
+    meshes by the margin lower the cost by less than 1e-4 relative.
+
+    Not 1e-5, as for the joint limits: one of them (one hump on the elbow, +1e-4 rad) lowers
+    it by 3.3e-5. The barrier holds the spheres' margins corrected to the exact values at its
+    points, so the exact clearance's value is right there but its gradient is the spheres'
+    (and the plan keeps 0.06 mm more than the margin)."""
+    model, geometry, planner = cell
+    tr = around_the_box.trajectory
+    t = tr.t
+    clear = geometry.checker(Scene([TABLE, BOX]), MARGIN)
+
+    def effort(q, v, a):
+        tau = _torque(model, q, v, a, friction=False)
+        inside = (np.all(np.abs(v) <= model.velocity_limit * (1 + 1e-9))
+                  and np.all(np.abs(tau) <= model.effort_limit * (1 + 1e-9))
+                  and np.all(q >= model.lower) and np.all(q <= model.upper))
+        if inside:
+            inside = all(clear.violation(x) is None for x in q)
+        return _simpson(np.sum(tau ** 2, axis=1), t), inside
+
+    J0, inside0 = effort(tr.q, tr.v, tr.a)
+    assert inside0
+    w = np.pi / T
+    admissible = 0
+    for k in (1, 2, 3):
+        s1, c1 = np.sin(k * w * t), np.cos(k * w * t)
+        s2, c2 = np.sin(w * t), np.cos(w * t)
+        b = s1 ** 2 * s2 ** 2
+        db = 2 * k * w * s1 * c1 * s2 ** 2 + 2 * w * s1 ** 2 * s2 * c2
+        d2b = (2 * (k * w) ** 2 * (c1 ** 2 - s1 ** 2) * s2 ** 2
+               + 8 * k * w ** 2 * s1 * c1 * s2 * c2
+               + 2 * w ** 2 * s1 ** 2 * (c2 ** 2 - s2 ** 2))
+        for j in range(model.n):
+            for eps in (1e-3, -1e-3, 1e-4, -1e-4):
+                dq = np.zeros_like(tr.q)
+                dq[:, j] = 1.0
+                J, inside = effort(tr.q + eps * b[:, None] * dq, tr.v + eps * db[:, None] * dq,
+                                   tr.a + eps * d2b[:, None] * dq)
+                if inside:
+                    admissible += 1
+                    assert J >= J0 * (1 - 1e-4), (k, j, eps, (J - J0) / J0)
+    assert admissible > 0

@@ -31,6 +31,7 @@ class Job:
     cost: str
     search: str
     obstacles: tuple = ()   # the request's own obstacles (collision.Obstacle)
+    time_budget: float = 0.0   # an exhaustive search's budget [s] (0: the node's)
     future: object = None   # an rclpy Future, answered once
     goal_handle: object = None
     received_ns: int = 0
@@ -60,6 +61,8 @@ class Answer:
     limits_enforced: bool = False
     active_constraints: list = dataclasses.field(default_factory=list)
     shortest_feasible_duration: float = 0.0
+    basins: int = 0
+    basin_costs: list = dataclasses.field(default_factory=list)
 
     def fill(self, msg):
         for f in dataclasses.fields(self):

@@ -146,6 +146,8 @@ class Planner:
                 prob.use_limits(limits)
                 if self.settings.enforce_limits:
                     prob.barrier_functions()   # now, not inside the next plan's time limit
+                    if limits.clearance is not None:
+                        prob.without_clearances().barrier_functions()
 
     def retire(self):
         """Stop the background builds of this planner's functions (it is being replaced)."""
@@ -156,6 +158,10 @@ class Planner:
         if cost not in self._problems:
             self._problems[cost] = Problem(self.model, self.settings, cost, self.limits)
         return self._problems[cost]
+
+    def built_problem(self, cost: str) -> Optional[Problem]:
+        """The functions of ``cost`` if they are built (None: not yet; nothing is built)."""
+        return self._problems.get(cost)
 
     # --- request validation ----------------------------------------------------------------
 
@@ -218,8 +224,17 @@ class Planner:
                                  'cost')
         search = request.search or self.settings.search
         if search not in SEARCH_MODES:
-            raise InvalidRequest(f'unknown search mode {search!r}; expected global or local',
-                                 'search')
+            raise InvalidRequest(f'unknown search mode {search!r}; expected one of '
+                                 f'{", ".join(SEARCH_MODES)}', 'search')
+        time_limit = self.settings.time_limit
+        if search == 'exhaustive':
+            budget = request.time_budget or self.settings.time_budget
+            if not isinstance(budget, (int, float)) or not math.isfinite(budget) or \
+                    not 0 < budget <= self.settings.max_time_budget:
+                raise InvalidRequest(f'the time budget must be a positive number of seconds up '
+                                     f'to {self.settings.max_time_budget}, got {budget!r}',
+                                     'time_budget')
+            time_limit = float(budget)
         samples = request.samples or self.settings.samples
         if not 2 <= int(samples) <= 100000:
             raise InvalidRequest(f'samples must be between 2 and 100000, got {samples}',
@@ -232,7 +247,7 @@ class Planner:
                 if contact is not None:
                     raise error(contact, checker.margin)
         return ValidatedRequest(np.concatenate([q0, v0]), np.concatenate([qT, vT]), float(T),
-                                cost, search, int(samples), enforce, limits)
+                                cost, search, int(samples), enforce, limits, time_limit)
 
     MAX_SEGMENTS = 200
 
@@ -284,15 +299,23 @@ class Planner:
     def _plan(self, request, should_stop, feedback, deadline=None) -> PlanResult:
         checked = self.validate(request)
         start, goal, T = checked.start, checked.goal, checked.duration
-        cost, search, samples = checked.cost, checked.search, checked.samples
+        cost = checked.cost
         # The functions are built (and compiled) before the time limit starts: the first plan
         # of a robot (the 6-joint UR5's barrier functions take 16 s of gcc, once per machine)
         # gets the whole limit for its search. A caller's deadline still counts it.
         prob = self.problem(cost)
+        checker = self.checker(checked.limits) if checked.enforce_limits else None
+        # Clearances are held lazily: the limits without them first, when the straight path
+        # is clear (see _plan_clear).
+        # (Not for an exhaustive search: the first pass would spend its whole budget.)
+        lazy = checker is not None and checked.search != 'exhaustive' and \
+            self._straight_path_clear(checker, start, goal, T)
         if checked.enforce_limits:
             prob.barrier_functions()
+            if lazy:
+                prob.without_clearances().barrier_functions()
         t0 = time.monotonic()
-        limit = self.settings.time_limit
+        limit = checked.time_limit
         if deadline is not None and deadline < t0 + limit:
             limit = max(0.0, deadline - t0)
         state = SearchState(deadline=t0 + limit, should_stop=should_stop, feedback=feedback)
@@ -301,38 +324,98 @@ class Planner:
         segments = max(self.settings.shooting.segments_for(T),
                        self._stiff_segments(prob, start, goal, T))
         shooting = dataclasses.replace(self.settings.shooting, segments=segments)
-        ctx = _Context(SearchRequest(prob=prob, model=self.model, settings=self.settings,
-                                     start=start, goal=goal, T=T, shooting=shooting), state)
-        if checked.enforce_limits:
-            constrained = ConstrainedSearch(ctx, checked.limits, np.linspace(0.0, T, samples),
-                                            checker=self.checker(checked.limits))
-            if constrained.slow_motion():
-                # Far inside every limit (a slow motion): the unconstrained search first; its
-                # optimum is the answer when it holds every limit with room (then no limit is
-                # active at it, and the barrier continuation would end where it is).
-                try:
-                    result, sol = self._plan_pmp(ctx, checked, state, t0, limit)
-                    held = constrained.accept_unconstrained(result, sol)
-                    if held is not None:
-                        return self._checked(held, checked, state)
-                except SolverFailed:
-                    if state.cancelled:
-                        raise Cancelled('planning was cancelled') from None
-                    if state.timed_out:
-                        raise
-            return self._checked(constrained.plan(search, samples, t0, limit), checked, state)
-        return self._plan_pmp(ctx, checked, state, t0, limit)[0]
 
-    def _checked(self, result: PlanResult, checked: ValidatedRequest, state) -> PlanResult:
+        def context(problem):
+            return _Context(SearchRequest(prob=problem, model=self.model, settings=self.settings,
+                                          start=start, goal=goal, T=T, shooting=shooting), state)
+        ctx = context(prob)
+
+        def answer(result: PlanResult) -> PlanResult:
+            if checked.search == 'exhaustive':
+                why = 'a cancel' if state.cancelled else 'its time budget'
+                result.message += (f'; exhaustive search: {state.rounds} rounds, '
+                                   f'{result.basins} basins, stopped by {why}')
+            return result
+        if not checked.enforce_limits:
+            return answer(self._plan_pmp(ctx, checked, state, t0, limit)[0])
+        if lazy:
+            held = self._plan_clear(context(prob.without_clearances()), checked, checker,
+                                    state, t0, limit)
+            if held is not None:
+                return answer(held)
+            # the best so far was not clear of everything
+            state.best, state.basins, state.rounds = math.inf, [], 0
+        return answer(self._checked(self._plan_constrained(
+            ctx, checked, checked.limits, checker, state, t0, limit), checked, state))
+
+    def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit) -> PlanResult:
+        """The optimum with the limits held (ConstrainedSearch), or, for a slow motion, the
+        unconstrained optimum when it holds them with room."""
+        T, search, samples = checked.duration, checked.search, checked.samples
+        constrained = ConstrainedSearch(ctx, limits, np.linspace(0.0, T, samples),
+                                        checker=checker)
+        # (Not for an exhaustive search: the unconstrained one would spend its whole budget.)
+        if search != 'exhaustive' and constrained.slow_motion():
+            # Far inside every limit (a slow motion): the unconstrained search first; its
+            # optimum is the answer when it holds every limit with room (then no limit is
+            # active at it, and the barrier continuation would end where it is).
+            try:
+                result, sol = self._plan_pmp(ctx, checked, state, t0, limit)
+                held = constrained.accept_unconstrained(result, sol)
+                if held is not None:
+                    return held
+            except SolverFailed:
+                if state.cancelled:
+                    raise Cancelled('planning was cancelled') from None
+                if state.timed_out:
+                    raise
+        return constrained.plan(search, samples, t0, limit)
+
+    #: the straight path's exact check before the lazy clearances: at most this many samples
+    STRAIGHT_SAMPLES = 200
+
+    def _straight_path_clear(self, checker, start, goal, T) -> bool:
+        """Whether the cubic interpolation is clear of everything by the margin (sampled at
+        STRAIGHT_SAMPLES points: a quick test that the obstacles are not in the way)."""
+        n = self.model.n
+        t = np.linspace(0.0, T, self.STRAIGHT_SAMPLES)
+        q = cubic_interpolation(start, goal, T, t)[0]
+        return all(checker.violation(q[i, :n]) is None for i in range(len(t)))
+
+    def _plan_clear(self, ctx, checked, checker, state, t0, limit) -> Optional[PlanResult]:
+        """The lazy clearances: the optimum with every joint limit held but no clearance
+        (ctx's problem is :meth:`Problem.without_clearances`). When the exact check finds it
+        clear of every obstacle and link pair by the margin, it is the answer: the clearances
+        are inactive at it, so it is an optimum with them too (their feasible set is a subset
+        of its). None when it is not clear: the search with the clearances follows.
+
+        Why: each clearance term costs as much to evaluate as the dynamics (the bundled UR5's
+        16 clearances made the paper's request 12 times slower), and most requests never come
+        near an obstacle or the robot's own links. A request infeasible without clearances
+        is infeasible with them (LimitsInfeasible propagates)."""
+        result = self._plan_constrained(ctx, checked, checked.limits.with_clearance(None),
+                                        None, state, t0, limit)
+        traj = result.trajectory
+        contact = checker.check(traj.t, traj.q, lambda t: quintic_interpolation(
+            traj.t, traj.q, traj.v, traj.a, t)[0])
+        if contact is not None:
+            return None
+        result.message += '; no clearance active (solved without them, then checked)'
+        return self._checked(result, checked, state, checked_already=True)
+
+    def _checked(self, result: PlanResult, checked: ValidatedRequest, state,
+                 checked_already: bool = False) -> PlanResult:
         """The result, once the exact collision check (coal, no point of the robot moving
         more than 5 mm between checks) finds no pair nearer than the margin; else
-        CollisionFound naming the pair and the time."""
+        CollisionFound naming the pair and the time. ``checked_already``: the caller ran
+        that check on this result."""
         checker = self.checker(checked.limits)
         if checker is None or result.trajectory is None:
             return result
         traj = result.trajectory
-        contact = checker.check(traj.t, traj.q, lambda t: quintic_interpolation(
-            traj.t, traj.q, traj.v, traj.a, t)[0])
+        contact = None if checked_already else checker.check(
+            traj.t, traj.q, lambda t: quintic_interpolation(traj.t, traj.q, traj.v, traj.a,
+                                                            t)[0])
         if contact is not None:
             raise CollisionFound(contact, checker.margin, iterations=state.iterations)
         clearance = checked.limits.clearance
@@ -349,7 +432,10 @@ class Planner:
         cost, search, samples = checked.cost, checked.search, checked.samples
         candidates = []
         direct_cost = float('nan')
-        if search == 'global' and cost != 'euclidean':
+        if search == 'exhaustive' and cost != 'euclidean':
+            found, direct_cost = ctx.exhaustive_candidates()
+            candidates.extend(found)
+        elif search == 'global' and cost != 'euclidean':
             found, direct_cost = ctx.global_candidates()
             candidates.extend(found)
         # The continuation is the local mode's answer; in global mode it is the fallback when
@@ -360,9 +446,11 @@ class Planner:
             local = ctx.continuation()
             if local is not None:
                 candidates.append(local)
-        if state.cancelled:
-            raise Cancelled('planning was cancelled')
         good = [c for c in candidates if c.solution.converged and c.within_limits]
+        # A cancelled exhaustive search answers with the best it found (a client cancels it
+        # when satisfied).
+        if state.cancelled and not (search == 'exhaustive' and good):
+            raise Cancelled('planning was cancelled')
         if not good:
             if state.timed_out:
                 raise TimedOut(limit, iterations=state.iterations)
@@ -376,6 +464,8 @@ class Planner:
             raise SolverFailed(why, best_res, state.iterations)
         good.sort(key=lambda c: (not c.certified, c.cost))
         best = good[0]
+        for c in good:
+            state.found(c.cost)
         m = self.model
 
         def inside(t, q, v, a):  # the interpolation stays inside the position limits
@@ -404,4 +494,4 @@ class Planner:
                              cost=c.cost, certified=c.certified,
                              within_limits=c.within_limits, residual=c.solution.residual)
                         for c in candidates],
-            trajectory=traj), best.solution
+            trajectory=traj).count_basins(state.basins), best.solution

@@ -4,6 +4,7 @@ staged builds of their compiled code (quick build before the first plan, the opt
 and the vector code after it, each installed between plans)."""
 from __future__ import annotations
 
+import copy
 import logging
 import threading
 from typing import Optional
@@ -50,6 +51,9 @@ class Problem:
         self.constraints = self.limits.constraints(effort=cost != 'euclidean')
         self._barrier_functions = None
         self._barrier_direct = {}
+        #: the barrier functions and solvers of the same limits without their clearances
+        #: (:meth:`without_clearances`), kept here so that every plan's view shares them
+        self._unclear = [None, {}]
         self._compile_mode = settings.compile
         self._direct = {}
         self._mapped = {}
@@ -58,6 +62,9 @@ class Problem:
         self.compiled = False
         self.optimised = False
         self.compile_error = None
+        #: the build the plans use now (installed between plans): one of STAGES
+        self.stage = 'interpreted'
+        #: the newest build, (stage, {name: function}), replaced as one pair; None: none yet
         self._ready = None
         self._installed = None
         self._thread = None
@@ -77,6 +84,12 @@ class Problem:
             self._thread = threading.Thread(target=self._compile, daemon=True,
                                             name='riemannian_planner-compile')
             self._thread.start()
+
+    #: the compiled builds, in the order they are installed: CasADi's virtual machine (compile
+    #: off, failed or beyond the budget), the quick build (large functions at -O0), the
+    #: optimised build (everything at -O2 -march=native), the vector code
+    #: (riemannian_planner.compiled.vectorised) of the direct method or the shooting segments
+    STAGES = ('interpreted', 'quick build', 'optimised build', 'vector code')
 
     def _function_groups(self, segments: bool = True):
         point, value = self.point_functions
@@ -118,7 +131,10 @@ class Problem:
         quick = [g for g, big in zip(quick, too_large) if not big]
         groups = [g for g in groups if instructions(g) <= OPTIMISE_LIMIT]
         try:
-            self._ready = compile_groups(quick) if quick else {}
+            ready = compile_groups(quick) if quick else {}
+            # Small groups' quick build is the optimised one (only large ones get -O0).
+            self._ready = ('optimised build' if ready and not any(map(is_large, quick))
+                           else 'quick build' if ready else 'interpreted', ready)
             damped_cholesky_steps_library()  # the direct method's C helper, before any plan
         except (CompileError, OSError, RuntimeError) as exc:
             self.compile_error = str(exc)
@@ -127,11 +143,11 @@ class Problem:
 
         def optimise():
             # Each stage is installed (between plans) as soon as it is built.
-            ready = dict(self._ready)
+            ready = dict(self._ready[1])
             try:
                 if any(is_large(g) for g in groups) and not self._retired.is_set():
                     ready.update(compile_groups(groups, quick=False))
-                    self._ready = dict(ready)
+                    self._ready = ('optimised build', dict(ready))
             except (CompileError, OSError, RuntimeError) as exc:
                 _log.warning('keeping the quick build: %s', exc)
             point, value = self._sx_point_functions
@@ -146,7 +162,7 @@ class Problem:
                     return
                 try:
                     ready.update(compile_vectorised(functions))
-                    self._ready = dict(ready)
+                    self._ready = ('vector code', dict(ready))
                 except (ValueError, CompileError, OSError, RuntimeError) as exc:
                     _log.warning('keeping CasADi\'s code for %s: %s', what, exc)
             self.optimised = True
@@ -167,10 +183,20 @@ class Problem:
             if t is not None and t.ident is None and not self._retired.is_set():
                 t.start()
 
+    @property
+    def building(self) -> bool:
+        """Whether a later build is still to come (being built, or waiting for the first
+        plan to start it)."""
+        return (self._thread is not None and self._thread.is_alive()) or (
+            self._optimiser is not None and not self.optimised and not self._retired.is_set()
+            and (self._optimiser.ident is None or self._optimiser.is_alive()))
+
     def install_compiled(self):
         """Use the newest compiled functions from now on (called between plans)."""
-        c = self._ready
-        if c is None or c is self._installed:
+        if self._ready is None:
+            return self.compiled
+        stage, c = self._ready
+        if c is self._installed:
             return self.compiled
         if not c:  # everything beyond the compile budget: interpreted
             self._installed = c
@@ -187,6 +213,7 @@ class Problem:
         self._direct = {}
         self._installed = c
         self.compiled = True
+        self.stage = stage
         return True
 
     def wait_compiled(self, timeout: Optional[float] = None, optimised: bool = False) -> bool:
@@ -225,10 +252,25 @@ class Problem:
 
     def use_limits(self, limits: JointLimits):
         """Hold these limits from the next plan on (the barrier functions are rebuilt)."""
+        unclear = self.limits.with_clearance(None).same_as(limits.with_clearance(None))
         self.limits = limits
         self.constraints = limits.constraints(effort=self.system.cost != 'euclidean')
         self._barrier_functions = None
         self._barrier_direct = {}
+        if not unclear:
+            self._unclear = [None, {}]
+
+    def without_clearances(self) -> 'Problem':
+        """This problem with the same limits but no clearances: a view that shares the
+        system, the compiled functions and the maps, with barrier functions of its own (built
+        once, kept by this problem). The planner solves it first when the limits hold
+        clearances (:meth:`~riemannian_planner.search.planner.Planner._plan`)."""
+        view = copy.copy(self)
+        view.limits = self.limits.with_clearance(None)
+        view.constraints = view.limits.constraints(effort=self.system.cost != 'euclidean')
+        view._barrier_functions, view._barrier_direct = self._unclear
+        view._parent = self
+        return view
 
     def barrier_functions(self):
         """The direct method's per-point functions with the limits' barrier (built on first
@@ -247,6 +289,9 @@ class Problem:
                     self._barrier_functions = (c['barrier_point'], c['barrier_value'])
                 except (CompileError, OSError, RuntimeError) as exc:
                     _log.warning('keeping the interpreted barrier functions: %s', exc)
+            parent = getattr(self, '_parent', None)
+            if parent is not None:   # a view: its parent keeps them for the next view
+                parent._unclear[0] = self._barrier_functions
         return self._barrier_functions
 
     def barrier_direct(self, control_points: int) -> DirectNewton:
