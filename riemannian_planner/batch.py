@@ -18,7 +18,8 @@ given come from the batch's defaults (the command line's options), then from the
   joints' order, or ``{joint: position}``), ``start_vel``, ``goal_vel`` (default 0),
   ``duration`` [s] (0: the shortest feasible; default 2), ``cost``, ``search``,
   ``enforce_limits``, ``obstacles`` (``[{id, shapes: [{type, dimensions, position,
-  orientation}]}]`` in the base frame), ``time_limit`` [s], ``samples``,
+  orientation}]}]`` in the base frame), ``time_limit`` [s], ``time_budget`` [s] (an
+  exhaustive search's), ``samples``,
   ``duration_tolerance``, ``duration_scale``, ``exact_angles``, ``interpolation_tolerance``.
 
 Unknown keys are refused with their line number before anything is planned; a request whose
@@ -58,8 +59,8 @@ __all__ = ['ROBOT_KEYS', 'PLAN_KEYS', 'BatchRequest', 'BatchFileError', 'read_re
 ROBOT_KEYS = ('urdf', 'joints', 'lock', 'gravity', 'friction', 'frame_drag', 'limits',
               'joint_limits', 'clearance')
 PLAN_KEYS = ('id', 'start', 'goal', 'start_vel', 'goal_vel', 'duration', 'cost', 'search',
-             'enforce_limits', 'obstacles', 'time_limit', 'samples', 'duration_tolerance',
-             'duration_scale', 'exact_angles', 'interpolation_tolerance')
+             'enforce_limits', 'obstacles', 'time_limit', 'time_budget', 'samples',
+             'duration_tolerance', 'duration_scale', 'exact_angles', 'interpolation_tolerance')
 #: a worker that dies while it holds a request: the request goes to another worker, up to this
 #: many deaths; one more and it is reported as ``KilledWorker`` (a request that crashes every
 #: worker it meets must not take the whole pool down, one restart after another)
@@ -231,7 +232,7 @@ def _solve(options: dict, robot: dict):
                        duration_tolerance=float(options.get('duration_tolerance', 0.05)),
                        duration_scale=float(options.get('duration_scale', 1.0)),
                        shortest_rotation=not options.get('exact_angles', False),
-                       obstacles=obstacles)
+                       obstacles=obstacles, time_budget=options.get('time_budget'))
     finally:
         planner.settings = base
     return result
