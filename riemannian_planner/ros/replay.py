@@ -238,6 +238,11 @@ def _replan(contents: LogContents, args):
             row.update(regression='', skipped=not_reproducible[plan.answer.error_code])
             rows.append(row)
             continue
+        if 'exhaustive' in (plan.search, getattr(plan.answer, 'search', '')):
+            # what it finds depends on its time budget and the machine's speed
+            row.update(regression='', skipped='skipped (exhaustive search)')
+            rows.append(row)
+            continue
         try:
             # The limits the log recorded with this plan (older logs: the URDF's).
             if plan.limits is not None and not args.params_file:
