@@ -369,18 +369,26 @@ class _Context:
     # it.
     KNOWN_RADIUS = 1e-2
 
-    def explore(self, mu: float, round_: int = 0):
-        """The coarse direct solve of every initial path (of this round), all in lockstep
-        (:meth:`DirectNewton.solve_many`). A start stops at an optimum another start has
-        already converged to."""
-        paths = self.initial_paths(round_)
+    def explore(self, mu: float, round_: int = 0, rounds: int = 1):
+        """The coarse direct solve of every initial path (of ``rounds`` rounds from this
+        one), all in lockstep (:meth:`DirectNewton.solve_many`). A start stops at an optimum
+        another start has already converged to."""
+        paths = [p for r in range(round_, round_ + rounds) for p in self.initial_paths(r)]
         solver = self.prob.direct(self.coarse_points)
         found = solver.solve_many(self.start, self.goal, self.T, [guess for _, guess in paths],
                                   s=1.0, mu=mu, should_stop=self.stop,
                                   known_radius=self.KNOWN_RADIUS, cost_tol=self.DIRECT_COST_TOL)
         return [(name, d) for (name, _), d in zip(paths, found)]
 
-    def global_candidates(self, refinements: int = 3):
+    #: the global search (without limits) explores the initial paths of this many rounds
+    #: (those of the exhaustive search's first rounds) and refines this many distinct optima:
+    #: on bench/global_search.py's unconstrained two-link and 3-joint UR5 problems, 1 round
+    #: and 3 refinements landed within 1 % of the reference on 5 of 10, 3 rounds and 5
+    #: refinements on 8 (the 6-joint UR5's paper motion: 3.4 -> 8.0 s, same optimum)
+    GLOBAL_ROUNDS = 3
+    GLOBAL_REFINEMENTS = 5
+
+    def global_candidates(self, refinements: int = GLOBAL_REFINEMENTS):
         """Direct solutions from several initial paths, refined by the indirect solver.
 
         The direct problems carry the same limit penalty as the indirect one (weight
@@ -394,7 +402,7 @@ class _Context:
         mu = self.penalty_scale()
         direct = []
         best_direct = float('nan')
-        for name, d in self.explore(mu):
+        for name, d in self.explore(mu, rounds=self.GLOBAL_ROUNDS):
             self.state.iterations += d.iterations
             if not d.success:
                 continue
