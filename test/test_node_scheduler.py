@@ -43,7 +43,7 @@ def test_a_second_request_during_a_plan_waits_and_is_answered(node):
     node['plans'] += 3
     assert order == ['slow', 'fast']  # the second waited for the first
     assert slow.result().success, slow.result().message
-    assert fast.result().success
+    assert fast.result().success, fast.result().message
     np.testing.assert_allclose(fast.result().trajectory.points[-1].positions, other_goal,
                                atol=1e-8)
     np.testing.assert_allclose(slow.result().trajectory.points[-1].positions, QT, atol=1e-8)

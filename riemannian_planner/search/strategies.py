@@ -387,8 +387,12 @@ class _Context:
     #: refinements on 8 (the 6-joint UR5's paper motion: 3.4 -> 8.0 s, same optimum)
     GLOBAL_ROUNDS = 3
     GLOBAL_REFINEMENTS = 5
+    #: ... but a request of more shooting segments than this (a long motion: each refinement
+    #: costs in proportion; the two-link arm's 300 s motion, 3000 segments, took 12 s instead
+    #: of 4) explores one round and refines 3
+    LARGE_SEGMENTS = 400
 
-    def global_candidates(self, refinements: int = GLOBAL_REFINEMENTS):
+    def global_candidates(self, refinements: Optional[int] = None):
         """Direct solutions from several initial paths, refined by the indirect solver.
 
         The direct problems carry the same limit penalty as the indirect one (weight
@@ -399,10 +403,13 @@ class _Context:
         327.8, to 158.9; stopping once a certified solution was cheaper than every remaining
         coarse optimum returned 158.9).
         """
+        large = self.N > self.LARGE_SEGMENTS
+        if refinements is None:
+            refinements = 3 if large else self.GLOBAL_REFINEMENTS
         mu = self.penalty_scale()
         direct = []
         best_direct = float('nan')
-        for name, d in self.explore(mu, rounds=self.GLOBAL_ROUNDS):
+        for name, d in self.explore(mu, rounds=1 if large else self.GLOBAL_ROUNDS):
             self.state.iterations += d.iterations
             if not d.success:
                 continue
