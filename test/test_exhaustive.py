@@ -61,3 +61,16 @@ def test_a_bad_time_budget_is_refused_by_name(two_link):
             planner.plan(PlanRequest(Q0, QT, 2.0, search='exhaustive', time_budget=bad))
     with pytest.raises(InvalidRequest, match='time budget'):
         PlannerSettings(time_budget=0.0)
+
+
+def test_duration_zero_with_an_exhaustive_search_plans_by_the_global_search(two_link):
+    """The duration search's attempts are global searches (an exhaustive one would spend the
+    whole budget on the first attempt and time out)."""
+    from riemannian_planner.search.request import solve
+    planner = Planner(two_link, PlannerSettings())
+    t0 = time.monotonic()
+    r = solve(planner, Q0, [0.0, 0.0], QT, [0.0, 0.0], 0.0, search='exhaustive',
+              default_duration=2.0, duration_tolerance=0.05, time_budget=60.0)
+    assert time.monotonic() - t0 < 30.0
+    assert r.converged and 'planned by the global search' in r.message
+    assert r.duration > 0

@@ -135,10 +135,10 @@ def test_inactive_clearances_give_the_optimum_with_them(monkeypatch):
     assert np.abs(q_lazy - q_full).max() < 1e-3
 
 
-def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances():
+def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances(monkeypatch):
     """A disc on the unconstrained optimum's path but off the straight one: the optimum
     without clearances hits it, so the search with them runs, and its answer is clear."""
-    model, geometry, free_planner = _two_link([])
+    model, geometry, _ = _two_link([])
     free = Planner(model, PlannerSettings(search='global')).plan(
         PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
     straight = np.linspace(TWO_LINK_Q0, TWO_LINK_QT, 100)
@@ -154,10 +154,13 @@ def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances()
     assert placed is not None, 'no place for the disc on the optimum and off the straight path'
     model, geometry, planner = _two_link([placed])
     placed = Scene([placed])
+    lazy = []   # what the pass without clearances answered
+    plan_clear = Planner._plan_clear
+    monkeypatch.setattr(Planner, '_plan_clear',
+                        lambda self, *a: lazy.append(plan_clear(self, *a)) or lazy[-1])
     r = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
     # the lazy way was tried (the straight path is clear), and its optimum refused
-    assert planner._straight_path_clear(planner.checker(), np.r_[TWO_LINK_Q0, 0.0, 0.0],
-                                        np.r_[TWO_LINK_QT, 0.0, 0.0], 2.0)
+    assert lazy == [None]
     assert 'no clearance active' not in r.message
     exact = geometry.checker(placed, 0.0)
     t = np.arange(0.0, 2.0 + 1e-12, 1e-3)

@@ -14,6 +14,7 @@ from ..collision import Scene
 from ..exceptions import InvalidRequest
 from ..model import FrameDrag
 from ..search import SEARCH_MODES, PlannerSettings
+from ..search.settings import MAX_TIME_BUDGET
 from ..pmp import COSTS
 
 __all__ = ['PARAMETERS', 'NodeConfig', 'RUNTIME_PARAMETERS', 'WORKCELL_KEYS',
@@ -90,9 +91,10 @@ PARAMETERS = {
     'time_limit': (_D.time_limit, 'wall-clock limit of one request from its arrival, queue '
                                   'wait and duration search included [s]', False,
                    (0.01, 3600.0)),
-    'time_budget': (_D.time_budget, 'an exhaustive search\'s default budget [s] (a request '
-                                    'may give its own, up to 3600 s); it replaces time_limit '
-                                    'for that search', False, (0.01, 3600.0)),
+    'time_budget': (_D.time_budget, f'an exhaustive search\'s default budget [s] (a request '
+                                    f'may give its own, up to {MAX_TIME_BUDGET:g} s); it '
+                                    'replaces time_limit for that search', False,
+                    (0.01, MAX_TIME_BUDGET)),
     'samples': (_D.samples, 'points of a returned trajectory', False, (2, 10000)),
     'segments': (_D.segments, 'multiple-shooting segments (at least; more for long durations)',
                  True, (1, 1000)),

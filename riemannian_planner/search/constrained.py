@@ -522,33 +522,46 @@ class ConstrainedSearch:
         """Global: the explored optima followed, cheapest first; local: the cubic's."""
         ctx = self.ctx
         points = ctx.fine_points
+        out = []
         if search == 'local':
             def cubic(t):
                 return cubic_interpolation(ctx.start, ctx.goal, self.T, t)[0]
-            c = self.follow('cubic', cubic, points)
-            return [c] if c is not None else []
-        out = []
+            self._follow_into(out, 'cubic', cubic, points)
+            return out
         if search == 'exhaustive':
-            # Rounds of exploration until the budget or a cancel: every distinct optimum of
-            # each round that no earlier round found is followed (a follow that meets an
-            # earlier one stops early: SAME_PATH).
-            seen = []
-            while not ctx.stop() and time.monotonic() < self.explore_until:
-                explored = self.explore(ctx.state.rounds)
-                ctx.state.rounds += 1
-                for name, d, objective in explored:
-                    if ctx.stop() or time.monotonic() >= self.explore_until:
-                        break
-                    if any(abs(objective - o) <= 1e-6 * max(1.0, abs(o)) for o in seen):
-                        continue
-                    seen.append(objective)
-                    self._follow_into(out, f'direct[{name}]', d.positions, points)
+            # Rounds of exploration until EXPLORE_SHARE of the budget or a cancel: every
+            # distinct optimum of each round that no earlier round found is followed (a follow
+            # that meets an earlier one stops early: SAME_PATH). The state's deadline is the
+            # exploration's meanwhile, so that a round or a follow under way stops there too.
+            deadline, ctx.state.deadline = ctx.state.deadline, min(ctx.state.deadline,
+                                                                   self.explore_until)
+            try:
+                self._explore_rounds(out, points)
+            finally:
+                ctx.state.deadline = deadline
+                if time.monotonic() <= deadline:
+                    ctx.state.timed_out = False
             return out
         for name, d, _ in self.explore()[:self.REFINEMENTS]:
             if ctx.stop():
                 break
             self._follow_into(out, f'direct[{name}]', d.positions, points)
         return out
+
+    def _explore_rounds(self, out: list, points: int):
+        """The exhaustive search's rounds, until the state says stop."""
+        ctx, seen = self.ctx, []
+        while not ctx.stop():
+            explored = self.explore(ctx.state.rounds)
+            ctx.state.rounds += 1
+            for name, d, objective in explored:
+                if ctx.stop():
+                    break
+                if any(abs(objective - o) <= ctx.state.SAME_BASIN * max(1.0, abs(o))
+                       for o in seen):
+                    continue
+                seen.append(objective)
+                self._follow_into(out, f'direct[{name}]', d.positions, points)
 
     def _follow_into(self, out: list, name: str, path, points: int):
         c = self.follow(name, path, points)

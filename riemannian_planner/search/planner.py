@@ -12,8 +12,8 @@ import threadpoolctl
 
 from ..direct import cubic_interpolation
 from ..exceptions import (Cancelled, CollisionFound, GoalInCollision, InvalidRequest,
-                          StartInCollision, NotWithinLimits, SingularDynamics,
-                          SolverFailed, TimedOut)
+                          LimitsInfeasible, StartInCollision, NotWithinLimits,
+                          SingularDynamics, SolverFailed, TimedOut)
 from ..limits import JointLimits, limits_of
 from ..model import RobotModel
 from ..pmp import COSTS
@@ -331,7 +331,11 @@ class Planner:
         ctx = context(prob)
 
         def answer(result: PlanResult) -> PlanResult:
-            if checked.search == 'exhaustive':
+            if checked.search == 'exhaustive' and state.rounds == 0:
+                result.message += ('; exhaustive search: nothing to explore (the Euclidean '
+                                   'cost has one optimum)' if cost == 'euclidean' else
+                                   '; exhaustive search: stopped before its first round')
+            elif checked.search == 'exhaustive':
                 why = 'a cancel' if state.cancelled else 'its time budget'
                 result.message += (f'; exhaustive search: {state.rounds} rounds, '
                                    f'{result.basins} basins, stopped by {why}')
@@ -339,23 +343,40 @@ class Planner:
         if not checked.enforce_limits:
             return answer(self._plan_pmp(ctx, checked, state, t0, limit)[0])
         if lazy:
-            held = self._plan_clear(context(prob.without_clearances()), checked, checker,
-                                    state, t0, limit)
+            # At most LAZY_SHARE of the time: the search with the clearances gets the rest.
+            state.deadline = t0 + self.LAZY_SHARE * limit
+            try:
+                held = self._plan_clear(context(prob.without_clearances()), checked, checker,
+                                        state, t0, self.LAZY_SHARE * limit)
+            except LimitsInfeasible:
+                raise   # infeasible without the clearances: infeasible with them
+            except SolverFailed:
+                if state.cancelled:
+                    raise Cancelled('planning was cancelled') from None
+                held = None
             if held is not None:
                 return answer(held)
-            # the best so far was not clear of everything
-            state.best, state.basins, state.rounds = math.inf, [], 0
+            # What the pass without clearances found was not clear of everything: the search
+            # with them starts afresh (its slow-motion shortcut, the same unconstrained search
+            # whose optimum was just refused, is not tried again).
+            state.deadline, state.timed_out = t0 + limit, False
+            state.best, state.basins, state.rounds, state.fold = math.inf, [], 0, None
         return answer(self._checked(self._plan_constrained(
-            ctx, checked, checked.limits, checker, state, t0, limit), checked, state))
+            ctx, checked, checked.limits, checker, state, t0, limit, shortcut=not lazy),
+            checked, state))
 
-    def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit) -> PlanResult:
-        """The optimum with the limits held (ConstrainedSearch), or, for a slow motion, the
-        unconstrained optimum when it holds them with room."""
+    #: the share of a plan's time limit the pass without clearances may take (lazy clearances)
+    LAZY_SHARE = 0.5
+
+    def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit,
+                          shortcut: bool = True) -> PlanResult:
+        """The optimum with the limits held (ConstrainedSearch), or, for a slow motion (and
+        ``shortcut``), the unconstrained optimum when it holds them with room."""
         T, search, samples = checked.duration, checked.search, checked.samples
         constrained = ConstrainedSearch(ctx, limits, np.linspace(0.0, T, samples),
                                         checker=checker)
         # (Not for an exhaustive search: the unconstrained one would spend its whole budget.)
-        if search != 'exhaustive' and constrained.slow_motion():
+        if shortcut and search != 'exhaustive' and constrained.slow_motion():
             # Far inside every limit (a slow motion): the unconstrained search first; its
             # optimum is the answer when it holds every limit with room (then no limit is
             # active at it, and the barrier continuation would end where it is).

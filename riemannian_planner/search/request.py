@@ -6,6 +6,7 @@ else is planned at that duration.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Callable, Optional, Sequence
@@ -38,8 +39,8 @@ def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequen
     :meth:`Planner.plan` and :func:`plan_shortest` raise.
     """
     duration = float(duration)
+    exhaustive = (search or planner.settings.search) == 'exhaustive'
     if deadline is None:   # one limit for the whole request, fallback search included
-        exhaustive = (search or planner.settings.search) == 'exhaustive'
         deadline = time.monotonic() + (
             (time_budget or planner.settings.time_budget) if exhaustive
             else planner.settings.time_limit)
@@ -51,16 +52,24 @@ def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequen
                           cost=cost or None, search=search or None,
                           shortest_rotation=shortest_rotation, obstacles=tuple(obstacles),
                           time_budget=time_budget)
+    # A duration search (duration 0, and the shortest feasible duration after an infeasible
+    # one) plans its attempts by the global search: an exhaustive one would spend the whole
+    # budget on its first attempt.
+    searching = dataclasses.replace(request, search='global') if exhaustive else request
     if duration == 0:
-        return plan_shortest(planner, request, default_duration, duration_tolerance,
-                             should_stop, feedback, deadline=deadline, scale=duration_scale)
+        result = plan_shortest(planner, searching, default_duration, duration_tolerance,
+                               should_stop, feedback, deadline=deadline, scale=duration_scale)
+        if exhaustive:
+            result.message += ('; duration 0: the duration search planned by the global '
+                               'search, not the exhaustive one')
+        return result
     try:
         return planner.plan(request, should_stop, feedback, deadline=deadline)
     except LimitsInfeasible as exc:
         # Infeasible at this duration: the shortest feasible one, in what is left of the time,
         # so that the client can retry with it.
         try:
-            found = plan_shortest(planner, request, default_duration, duration_tolerance,
+            found = plan_shortest(planner, searching, default_duration, duration_tolerance,
                                   should_stop, feedback, deadline=deadline,
                                   infeasible=duration)
             shortest = found.duration

@@ -184,4 +184,4 @@ class ValidatedRequest:
     enforce_limits: bool = True
     #: the limits (and clearances, in this request's workcell) held
     limits: Optional[object] = None
-    time_limit: float = 30.0
+    time_limit: float = math.inf
