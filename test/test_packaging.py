@@ -36,8 +36,19 @@ def test_dependencies_declared():
     xml = ET.parse(os.path.join(ROOT, 'package.xml')).getroot()
     deps = {e.text for e in xml if e.tag.endswith('depend')}
     for required in ('rclpy', 'sensor_msgs', 'trajectory_msgs', 'std_msgs', 'builtin_interfaces',
-                     'riemannian_planner_interfaces'):
+                     'riemannian_planner_interfaces', 'ament_index_python'):
         assert required in deps, required
+    # every ROS interface package the node, the tools or the examples import
+    import re
+    imported = set()
+    for folder in ('riemannian_planner', 'examples'):
+        for dirpath, _, files in os.walk(os.path.join(ROOT, folder)):
+            for name in files:
+                if name.endswith('.py'):
+                    with open(os.path.join(dirpath, name)) as f:
+                        imported |= set(re.findall(r'^\s*from (\w+)\.(?:msg|srv|action) import',
+                                                   f.read(), re.M))
+    assert imported and not imported - deps, sorted(imported - deps)
 
 
 def test_entry_points_installed():
