@@ -365,6 +365,11 @@ def solve_bvp(kernels: ShootingKernels, start: np.ndarray, goal: np.ndarray, dur
             break
         rows, cols, vals = shooting_jacobian(Phi, n)
         J = None  # as a sparse matrix, built only for the fallbacks
+        if not np.all(np.isfinite(vals)):
+            # A segment's flow blew up (a wild initial path: the exhaustive search's, at its
+            # bumps of pi): no Newton step from here (least squares would not converge).
+            message = 'non-finite Jacobian'
+            break
         try:
             dx = solve_banded(rows, cols, vals, -r, lower, upper)
         except (np.linalg.LinAlgError, ValueError):
@@ -511,5 +516,6 @@ def fit_costates(kernels: ShootingKernels, guess: np.ndarray, goal: np.ndarray,
                 try:
                     Z[k, 2 * n:] -= np.linalg.solve(Jk[k], r[k])
                 except np.linalg.LinAlgError:
-                    Z[k, 2 * n:] -= np.linalg.lstsq(Jk[k], r[k], rcond=None)[0]
+                    if np.all(np.isfinite(Jk[k])):
+                        Z[k, 2 * n:] -= np.linalg.lstsq(Jk[k], r[k], rcond=None)[0]
     return Z

@@ -456,8 +456,11 @@ class _Context:
             for name, d in sorted(new, key=lambda item: item[1].cost):
                 if self.stop():
                     break
-                cand, reached = self.refine(d.positions, f'direct[{name}]+newton', mu,
-                                            fallback=d)
+                try:
+                    cand, reached = self.refine(d.positions, f'direct[{name}]+newton', mu,
+                                                fallback=d)
+                except (np.linalg.LinAlgError, FloatingPointError, ZeroDivisionError):
+                    continue   # a wild path's flow blew up: the other optima go on
                 best_direct = _lowest(best_direct, reached)
                 if cand is not None:
                     found.append(cand)
