@@ -174,10 +174,21 @@ def test_no_admissible_smooth_perturbation_lowers_the_cost(paper_limited, ur5_er
 
     J0, inside0 = effort(tr.q, tr.v, tr.a)
     assert inside0
-    w = np.pi / T
     admissible = 0
-    for k in (1, 2, 3, 5):
-        # b = sin(k w t)^2 sin(w t)^2: zero with its slope at t = 0 and T.
+    for (k, j, eps), (q, v, a) in smooth_perturbations(tr, T, (1, 2, 3, 5)):
+        J, inside = effort(q, v, a)
+        if inside:
+            admissible += 1
+            assert J >= J0 * (1 - 1e-5), (k, j, eps, (J - J0) / J0)
+    assert admissible > 0
+
+
+def smooth_perturbations(tr, T, hums, steps=(1e-3, -1e-3, 1e-4, -1e-4)):
+    """((k, j, eps), (q, v, a)) of q + eps b(t) e_j for each number of humps k in ``hums``,
+    joint j and step eps, with b = sin(k w t)^2 sin(w t)^2, w = pi / T: zero with its slope at
+    t = 0 and T (the boundary states stay as they are)."""
+    t, w = tr.t, np.pi / T
+    for k in hums:
         s1, c1 = np.sin(k * w * t), np.cos(k * w * t)
         s2, c2 = np.sin(w * t), np.cos(w * t)
         b = s1 ** 2 * s2 ** 2
@@ -185,16 +196,12 @@ def test_no_admissible_smooth_perturbation_lowers_the_cost(paper_limited, ur5_er
         d2b = (2 * (k * w) ** 2 * (c1 ** 2 - s1 ** 2) * s2 ** 2
                + 8 * k * w ** 2 * s1 * c1 * s2 * c2
                + 2 * w ** 2 * s1 ** 2 * (c2 ** 2 - s2 ** 2))
-        for j in range(m.n):
-            for eps in (1e-3, -1e-3, 1e-4, -1e-4):
+        for j in range(tr.q.shape[1]):
+            for eps in steps:
                 dq = np.zeros_like(tr.q)
                 dq[:, j] = 1.0
-                J, inside = effort(tr.q + eps * b[:, None] * dq, tr.v + eps * db[:, None] * dq,
-                                   tr.a + eps * d2b[:, None] * dq)
-                if inside:
-                    admissible += 1
-                    assert J >= J0 * (1 - 1e-5), (k, j, eps, (J - J0) / J0)
-    assert admissible > 0
+                yield (k, j, eps), (tr.q + eps * b[:, None] * dq, tr.v + eps * db[:, None] * dq,
+                                    tr.a + eps * d2b[:, None] * dq)
 
 
 def test_infeasible_duration_names_the_binding_limit(limited_planner):

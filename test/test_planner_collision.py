@@ -14,7 +14,7 @@ from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
 
 from conftest import UR5_ARM, UR5_WRIST_LOCK
 from test_collision import ERD_SRDF, ERD_URDF, SHARE
-from test_limits import _simpson, _torque
+from test_limits import _simpson, _torque, smooth_perturbations
 
 TABLE = Obstacle.from_dict(dict(id='table', type='box', dimensions=[2.0, 2.0, 0.1],
                                 position=[0.0, 0.0, -0.051]))
@@ -196,23 +196,10 @@ def test_no_admissible_smooth_perturbation_lowers_the_cost_among_obstacles(
 
     J0, inside0 = effort(tr.q, tr.v, tr.a)
     assert inside0
-    w = np.pi / T
     admissible = 0
-    for k in (1, 2, 3):
-        s1, c1 = np.sin(k * w * t), np.cos(k * w * t)
-        s2, c2 = np.sin(w * t), np.cos(w * t)
-        b = s1 ** 2 * s2 ** 2
-        db = 2 * k * w * s1 * c1 * s2 ** 2 + 2 * w * s1 ** 2 * s2 * c2
-        d2b = (2 * (k * w) ** 2 * (c1 ** 2 - s1 ** 2) * s2 ** 2
-               + 8 * k * w ** 2 * s1 * c1 * s2 * c2
-               + 2 * w ** 2 * s1 ** 2 * (c2 ** 2 - s2 ** 2))
-        for j in range(model.n):
-            for eps in (1e-3, -1e-3, 1e-4, -1e-4):
-                dq = np.zeros_like(tr.q)
-                dq[:, j] = 1.0
-                J, inside = effort(tr.q + eps * b[:, None] * dq, tr.v + eps * db[:, None] * dq,
-                                   tr.a + eps * d2b[:, None] * dq)
-                if inside:
-                    admissible += 1
-                    assert J >= J0 * (1 - 1e-4), (k, j, eps, (J - J0) / J0)
+    for (k, j, eps), (q, v, a) in smooth_perturbations(tr, T, (1, 2, 3)):
+        J, inside = effort(q, v, a)
+        if inside:
+            admissible += 1
+            assert J >= J0 * (1 - 1e-4), (k, j, eps, (J - J0) / J0)
     assert admissible > 0
