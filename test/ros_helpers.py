@@ -72,6 +72,16 @@ class NodeProcess:
         return self.proc.returncode
 
 
+def description_publisher(ros_node, topic='/robot_description'):
+    """A publisher of robot descriptions (``std_msgs/String``) latched as the node's
+    subscription expects: reliable, transient local, depth 1."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    return ros_node.create_publisher(String, topic, latched)
+
+
 def wait_for(predicate, timeout, period=0.05):
     end = time.monotonic() + timeout
     while time.monotonic() < end:

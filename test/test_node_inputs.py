@@ -9,7 +9,6 @@ import time
 
 import numpy as np
 import pytest
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
@@ -17,8 +16,8 @@ from trajectory_msgs.msg import JointTrajectory
 from riemannian_planner.ros.recording import PlanLog, is_finished
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import (ros_client_node, ROOT, NodeProcess, connected_client, two_link_params,
-                         wait_for)
+from ros_helpers import (ros_client_node, description_publisher, ROOT, NodeProcess,
+                         connected_client, two_link_params, wait_for)
 from test_node import NAMES, call, request
 
 sys.path.insert(0, os.path.join(ROOT, 'bench'))
@@ -33,9 +32,7 @@ def ros():
 
 
 def test_robot_description_topic_and_runtime_change(tmp_path, ros):
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    pub = ros.create_publisher(String, '/robot_description', latched)
+    pub = description_publisher(ros)
     urdf = open(TWO_LINK).read()
     pub.publish(String(data=urdf))
     params = two_link_params(tmp_path / 'p.yaml', tmp_path / 'logs', urdf_path='',

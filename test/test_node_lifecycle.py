@@ -17,8 +17,8 @@ from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
 from riemannian_planner_interfaces.msg import PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import (ros_client_node, NodeProcess, connected_client, two_link_params,
-                         wait_for)
+from ros_helpers import (ros_client_node, description_publisher, NodeProcess, connected_client,
+                         two_link_params, wait_for)
 from test_node import NAMES, QT, call, long_request, request
 
 E = PlanTrajectory.Response
@@ -223,16 +223,13 @@ def test_autostart_that_cannot_configure_stops_with_the_reason(tmp_path):
 
 def test_unconfigured_keeps_the_newest_robot_description_and_refuses_the_workcell(tmp_path,
                                                                                   ros):
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
     from riemannian_planner.collision_figures import two_link_with_collisions
     from riemannian_planner_interfaces.srv import ClearScene
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', autostart=False)
     proc = NodeProcess(params, tmp_path / 'node.log')
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    pub = ros.create_publisher(String, '/robot_description', latched)
+    pub = description_publisher(ros)
     try:
         lc = Lifecycle(ros, proc)
         clear = ros.create_client(ClearScene, f'{NODE}/clear_scene')
@@ -263,16 +260,13 @@ def test_a_configure_waits_for_the_robot_description_topic(tmp_path, ros):
     other threads deliver it (the transition does not block them)."""
     import threading
 
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
     from riemannian_planner.model import bundled_urdf
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', autostart=False,
                              urdf_path='', robot_description_timeout=20.0)
     proc = NodeProcess(params, tmp_path / 'node.log')
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    pub = ros.create_publisher(String, '/robot_description', latched)
+    pub = description_publisher(ros)
     try:
         lc = Lifecycle(ros, proc)
         later = threading.Timer(2.0, lambda: pub.publish(

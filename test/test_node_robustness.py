@@ -7,22 +7,20 @@ import time
 
 import numpy as np
 import pytest
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from riemannian_planner.model import bundled_urdf
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import (ros_client_node, NodeProcess, connected_client, two_link_params,
-                         wait_for, write_params)
+from ros_helpers import (ros_client_node, description_publisher, NodeProcess, connected_client,
+                         two_link_params, wait_for, write_params)
 from test_node import call, request
 
 import urdfs
 
 E = PlanTrajectory.Response
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @pytest.fixture(scope='module')
@@ -79,7 +77,7 @@ def test_injected_faults_are_each_followed_by_a_normal_plan(tmp_path, ros):
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs')
     proc = NodeProcess(params, tmp_path / 'node.log',
                        env={'RIEMANNIAN_PLANNER_FAULTS': 'raise=worker,solver,logger,model'})
-    pub = ros.create_publisher(String, '/robot_description', LATCHED)
+    pub = description_publisher(ros)
     try:
         client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
         # The first job (a warm-up) killed the worker; the supervisor answered it and restarted.
@@ -176,7 +174,7 @@ def test_robot_descriptions_at_run_time_never_hold_requests_hostage(tmp_path, ro
                              planning_joints=[''], search='global')
     proc = NodeProcess(params, tmp_path / 'node.log',
                        env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'})
-    pub = ros.create_publisher(String, '/robot_description', LATCHED)
+    pub = description_publisher(ros)
     peak = 0.0
     stop = threading.Event()
 
