@@ -1,4 +1,5 @@
 """The solver's answers, proved by independent recomputation, perturbation and other solvers."""
+import dataclasses
 import math
 import os
 
@@ -7,7 +8,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from riemannian_planner.direct import cubic_interpolation
+from riemannian_planner.direct import BSpline, cubic_interpolation
+from riemannian_planner.limits import limits_of
 from riemannian_planner.reference.ipopt import DirectSolver
 from riemannian_planner.exceptions import InvalidRequest, NotWithinLimits, TimedOut
 from riemannian_planner.model import FrameDrag, RobotModel, bundled_urdf
@@ -224,6 +226,35 @@ def test_narrowed_limits_hold_at_every_sample(two_link):
     d = DirectSolver(OptimalControlSystem(m), 40).solve(np.r_[q0, 0, 0], np.r_[qT, 0, 0], 2.0)
     assert d.success
     assert r.cost == pytest.approx(d.cost, rel=0.05)
+
+
+def test_position_limits_alone_are_held_by_the_barrier_where_the_penalty_acts():
+    """enforce_limits off, an optimum that rides on a narrowed position limit: the penalty's
+    answer stops inside its band, so the position limits are held by the barrier continuation
+    instead. The answer is inside them at every sample and touches them, costs less than the
+    penalty's answer, and IPOPT with the position limits as hard constraints (at 400 times),
+    started from it, agrees within 0.5 %."""
+    m = RobotModel(bundled_urdf('two_link'), limits={'joint2': (0.0, 1.5)})
+    planner = Planner(m, PlannerSettings(enforce_limits=False))
+    q0, qT = np.array([-1.0, 0.5]), np.array([1.0, 0.5])
+    r = planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
+    assert r.converged and not r.limits_enforced and 'barrier' in r.strategy
+    q = r.trajectory.q
+    assert q[:, 1].min() >= 0.0 and q[:, 1].max() <= 1.5
+    assert {(c['joint'], c['kind']) for c in r.active_constraints} == {('joint2', 'position')}
+    penalty = [c['cost'] for c in r.candidates if c['strategy'].endswith('+newton')
+               and c['converged'] and c['within_limits']]
+    assert penalty and r.cost < min(penalty)
+    free = np.full(2, np.inf)
+    positions = dataclasses.replace(limits_of(m), velocity=free, acceleration=free,
+                                    effort=free)
+    K = 40
+    ref = DirectSolver(planner.problem('torque').system, control_points=K, limits=positions,
+                       constraint_points=10 * K, tol=1e-10)
+    d = ref.solve(np.r_[q0, 0, 0], np.r_[qT, 0, 0], 2.0,
+                  guess=BSpline(K, 2.0).fit(r.trajectory.t, q), limits=False)
+    assert d.success
+    assert abs(d.cost - r.cost) <= 5e-3 * d.cost
 
 
 def test_global_search_beats_the_local_optimum_on_the_paper_ur5(ur5_planner):

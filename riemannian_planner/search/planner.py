@@ -341,7 +341,8 @@ class Planner:
                                    f'{result.basins} basins, stopped by {why}')
             return result
         if not checked.enforce_limits:
-            return answer(self._plan_pmp(ctx, checked, state, t0, limit)[0])
+            return answer(self._plan_unconstrained(ctx, context(prob.positions_only()),
+                                                   checked, state, t0, limit))
         if lazy:
             # At most LAZY_SHARE of the time: the search with the clearances gets the rest.
             state.deadline = t0 + self.LAZY_SHARE * limit
@@ -364,6 +365,54 @@ class Planner:
         return answer(self._checked(self._plan_constrained(
             ctx, checked, checked.limits, checker, state, t0, limit, shortcut=not lazy),
             checked, state))
+
+    def _plan_unconstrained(self, ctx, positions_ctx, checked, state, t0, limit) -> PlanResult:
+        """The paper's problem (``enforce_limits`` off: the position limits alone). The PMP
+        search holds the position limits by its penalty, which acts in a band inside each
+        limit (``limit_margin``). Where it finds no answer inside the limits (4 of 5 of the
+        benchmark's Panda requests, whose position limits are narrow), or where a global
+        search's answer enters that band, the position limits are held by the barrier
+        continuation instead (:meth:`Problem.positions_only`), and the cheaper answer is
+        returned."""
+        result, failure = None, None
+        try:
+            result = self._plan_pmp(ctx, checked, state, t0, limit)[0]
+        except SolverFailed as exc:
+            if state.cancelled:
+                raise Cancelled('planning was cancelled') from None
+            if state.timed_out or checked.cost == 'euclidean':
+                raise
+            failure = exc
+        # (A local search keeps the PMP solution it found: the paper's local optimum.)
+        if result is not None and (checked.search != 'global' or
+                                   not self._in_penalty_band(result)):
+            return result
+        limits = positions_ctx.prob.limits
+        try:
+            held = self._plan_constrained(positions_ctx, checked, limits, None, state, t0,
+                                          limit, shortcut=False)
+        except (SolverFailed, LimitsInfeasible, TimedOut):
+            if result is not None:
+                return result
+            if state.cancelled:
+                raise Cancelled('planning was cancelled') from None
+            raise failure from None
+        if result is not None and result.cost <= held.cost:
+            return result
+        held.limits_enforced, held.limits = False, self.limits.to_dict()
+        held.limit_penalty = 0.0
+        held.message = held.message.replace('every limit held', 'the position limits held')
+        held.message += ('; the position limits held by the barrier (the penalty\'s answer '
+                         + ('failed)' if result is None else f'cost {result.cost:.6g})'))
+        held.candidates = (result.candidates if result is not None else []) + held.candidates
+        return held
+
+    def _in_penalty_band(self, result: PlanResult) -> bool:
+        """Whether a trajectory comes within the position penalty's band of a limit."""
+        m, band = self.model, self.settings.limit_margin
+        q = result.trajectory.q
+        with np.errstate(invalid='ignore'):
+            return bool(np.any(q < m.lower + band) or np.any(q > m.upper - band))
 
     #: the share of a plan's time limit the pass without clearances may take (lazy clearances)
     LAZY_SHARE = 0.5

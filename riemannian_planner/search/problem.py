@@ -5,6 +5,7 @@ and the vector code after it, each installed between plans)."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import threading
 from typing import Optional
@@ -51,9 +52,9 @@ class Problem:
         self.constraints = self.limits.constraints(effort=cost != 'euclidean')
         self._barrier_functions = None
         self._barrier_direct = {}
-        #: the barrier functions and solvers of the same limits without their clearances
-        #: (:meth:`without_clearances`), kept here so that every plan's view shares them
-        self._unclear = [None, {}]
+        #: per view of this problem (:meth:`without_clearances`, :meth:`positions_only`), its
+        #: barrier functions and solvers, kept here so that every plan's view shares them
+        self._views = {}
         self._compile_mode = settings.compile
         self._direct = {}
         self._mapped = {}
@@ -253,23 +254,40 @@ class Problem:
     def use_limits(self, limits: JointLimits):
         """Hold these limits from the next plan on (the barrier functions are rebuilt)."""
         unclear = self.limits.with_clearance(None).same_as(limits.with_clearance(None))
+        old = self.limits
         self.limits = limits
         self.constraints = limits.constraints(effort=self.system.cost != 'euclidean')
         self._barrier_functions = None
         self._barrier_direct = {}
-        if not unclear:
-            self._unclear = [None, {}]
+        kept = self._views.get('unclear') if unclear else None
+        same_positions = all(np.array_equal(getattr(old, k), getattr(limits, k))
+                             for k in ('lower', 'upper'))
+        kept_positions = self._views.get('positions') if same_positions else None
+        self._views = {k: v for k, v in (('unclear', kept), ('positions', kept_positions))
+                       if v is not None}
 
     def without_clearances(self) -> 'Problem':
         """This problem with the same limits but no clearances: a view that shares the
         system, the compiled functions and the maps, with barrier functions of its own (built
         once, kept by this problem). The planner solves it first when the limits hold
         clearances (:meth:`~riemannian_planner.search.planner.Planner._plan`)."""
+        return self._view('unclear', self.limits.with_clearance(None))
+
+    def positions_only(self) -> 'Problem':
+        """This problem with its position limits alone: the limits of the paper's problem
+        (``enforce_limits`` off), held by the barrier continuation where the penalty of
+        :meth:`OptimalControlSystem.penalty` fails to hold them (a view, as
+        :meth:`without_clearances`)."""
+        free = np.full(len(self.limits.joint_names), np.inf)
+        return self._view('positions', dataclasses.replace(
+            self.limits, velocity=free, acceleration=free, effort=free, clearance=None))
+
+    def _view(self, name: str, limits: JointLimits) -> 'Problem':
         view = copy.copy(self)
-        view.limits = self.limits.with_clearance(None)
-        view.constraints = view.limits.constraints(effort=self.system.cost != 'euclidean')
-        view._barrier_functions, view._barrier_direct = self._unclear
-        view._parent = self
+        view.limits = limits
+        view.constraints = limits.constraints(effort=self.system.cost != 'euclidean')
+        view._barrier_functions, view._barrier_direct = self._views.setdefault(name, [None, {}])
+        view._parent, view._view_name = self, name
         return view
 
     def barrier_functions(self):
@@ -291,7 +309,8 @@ class Problem:
                     _log.warning('keeping the interpreted barrier functions: %s', exc)
             parent = getattr(self, '_parent', None)
             if parent is not None:   # a view: its parent keeps them for the next view
-                parent._unclear[0] = self._barrier_functions
+                parent._views.setdefault(self._view_name, [None, {}])[0] = \
+                    self._barrier_functions
         return self._barrier_functions
 
     def barrier_direct(self, control_points: int) -> DirectNewton:
