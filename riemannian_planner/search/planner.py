@@ -369,23 +369,24 @@ class Planner:
     def _plan_unconstrained(self, ctx, positions_ctx, checked, state, t0, limit) -> PlanResult:
         """The paper's problem (``enforce_limits`` off: the position limits alone). The PMP
         search holds the position limits by its penalty, which acts in a band inside each
-        limit (``limit_margin``). Where it finds no answer inside the limits (4 of 5 of the
-        benchmark's Panda requests, whose position limits are narrow), or where a global
-        search's answer enters that band, the position limits are held by the barrier
-        continuation instead (:meth:`Problem.positions_only`), and the cheaper answer is
-        returned."""
+        limit (``limit_margin``). Where a global search finds no answer inside the limits (4
+        of 5 of the benchmark's Panda requests, whose position limits are narrow), or where its
+        answer enters that band, the position limits are held by the barrier continuation
+        instead (:meth:`Problem.positions_only`), and the cheaper answer is returned."""
+        if checked.search != 'global' or checked.cost == 'euclidean':
+            # A local search answers with the paper's local method, or says why it failed
+            # (a fold of its homotopy); an exhaustive one has spent its budget.
+            return self._plan_pmp(ctx, checked, state, t0, limit)[0]
         result, failure = None, None
         try:
             result = self._plan_pmp(ctx, checked, state, t0, limit)[0]
         except SolverFailed as exc:
             if state.cancelled:
                 raise Cancelled('planning was cancelled') from None
-            if state.timed_out or checked.cost == 'euclidean':
+            if state.timed_out:
                 raise
             failure = exc
-        # (A local search keeps the PMP solution it found: the paper's local optimum.)
-        if result is not None and (checked.search != 'global' or
-                                   not self._in_penalty_band(result)):
+        if result is not None and not self._in_penalty_band(result):
             return result
         limits = positions_ctx.prob.limits
         try:
