@@ -384,6 +384,16 @@ class DirectNewton:
     # request's time limit (below, one call for all: the bench problems' iterations unchanged).
     CHUNK_JOINTS = 10
 
+    #: backtracking of a rejected step (scaled solvers: the barrier problems): its length is
+    #: halved, down to this share of the step (4 trials), before the damping is raised. After
+    #: a cut of the barrier weight, a full Newton step crosses into the steeper barrier and
+    #: is rejected; raising the damping instead took it from 1e-6 to about 300 in 7 trials,
+    #: and Nielsen's rule about 20 iterations to bring it down. Measured on the 18 requests of
+    #: bench/limits.py's generator (seeds 13 and 99): the same optima to 1e-9, 16900 Newton
+    #: iterations before, 11000 after (SHORTEST_STEP 0.2: 12000; 0.005: 11300).
+    BACKTRACK = 0.5
+    SHORTEST_STEP = 0.05
+
     def _derivatives_stoppable(self, C, T, params, should_stop):
         """:meth:`_derivatives_many`, or None when ``should_stop`` says so between starts."""
         if self.n < self.CHUNK_JOINTS or len(C) == 1 or should_stop is None:
@@ -492,35 +502,53 @@ class DirectNewton:
             # Levenberg-Marquardt trials: every start still looking for a step tries one; the
             # trials' costs are evaluated together.
             pending, accepted, failed = list(running), {}, []
+            # Backtracking (scaled solvers: the barrier problems): a rejected step is tried
+            # again shortened, along the same direction, before the damping is raised.
+            shorter = {}   # r -> (direction, fraction)
             while pending:
-                # (H + lam shift I) d = -g, lam raised tenfold until positive definite.
-                rs = np.array(pending)
-                starts_p = np.asarray(active)[rs]
-                lam_p = lam[starts_p]
-                D, ok = damped_cholesky_steps(band_s[rs], shifts[rs], lam_p, GY_s[rs],
-                                              compiled=self.compiled_steps)
-                lam[starts_p] = lam_p
-                failed.extend(rs[~ok].tolist())
-                trial = [(r, D[k]) for k, r in enumerate(pending) if ok[k]]
+                fresh = [r for r in pending if r not in shorter]
+                trial = []
+                if fresh:
+                    # (H + lam shift I) d = -g, lam raised tenfold until positive definite.
+                    rs = np.array(fresh)
+                    starts_p = np.asarray(active)[rs]
+                    lam_p = lam[starts_p]
+                    D, ok = damped_cholesky_steps(band_s[rs], shifts[rs], lam_p, GY_s[rs],
+                                                  compiled=self.compiled_steps)
+                    lam[starts_p] = lam_p
+                    failed.extend(rs[~ok].tolist())
+                    trial = [(r, D[k], 1.0) for k, r in enumerate(fresh) if ok[k]]
+                trial += [(r, d, f) for r, (d, f) in shorter.items() if r in pending]
                 if not trial:
                     break
-                Cn = C[[active[r] for r, _ in trial]]
-                for k, (r, d) in enumerate(trial):
-                    Cn[k, free] += (d if scale is None else d / scale[r]).reshape(-1, n)
+                Cn = C[[active[r] for r, _, _ in trial]]
+                for k, (r, d, f) in enumerate(trial):
+                    step = f * d
+                    Cn[k, free] += (step if scale is None else step / scale[r]).reshape(-1, n)
                 Jn = self._costs(Cn, T, params)
                 pending = []
-                for k, (r, d) in enumerate(trial):
+                for k, (r, d, f) in enumerate(trial):
                     i = active[r]
-                    # Decrease predicted by the quadratic model: -g.d - d.H.d / 2, where
-                    # d.H.d = -g.d - lam shift |d|^2.
-                    predicted = 0.5 * (lam[i] * shifts[r] * (d @ d) - GY_s[r] @ d)
+                    # Decrease predicted by the quadratic model along f d: -f g.d - f^2
+                    # d.H.d / 2, where d.H.d = -g.d - lam shift |d|^2.
+                    gd = GY_s[r] @ d
+                    dHd = -gd - lam[i] * shifts[r] * (d @ d)
+                    predicted = -(f * gd + 0.5 * f * f * dHd)
                     rho = (J[r] - Jn[k]) / predicted if predicted > 0 else -1.0
                     if np.isfinite(Jn[k]) and rho > 1e-4:
-                        lam[i] = max(lam[i] * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
-                                     1e-12)
-                        grow[i] = 2.0
-                        accepted[r] = (Cn[k], Jn[k], d if scale is None else d / scale[r])
+                        if f == 1.0:
+                            lam[i] = max(lam[i] * max(1.0 / 3.0,
+                                                      1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
+                            grow[i] = 2.0
+                        shorter.pop(r, None)
+                        step = f * d
+                        accepted[r] = (Cn[k], Jn[k],
+                                       step if scale is None else step / scale[r])
+                    elif self.scaled and f > self.SHORTEST_STEP:
+                        shorter[r] = (d, f * self.BACKTRACK)
+                        pending.append(r)
                     else:
+                        shorter.pop(r, None)
                         lam[i] *= grow[i]
                         grow[i] *= 2.0
                         pending.append(r)
