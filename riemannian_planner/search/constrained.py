@@ -168,8 +168,7 @@ class ConstrainedSearch:
     def motion(self, d: DirectSolution, t: np.ndarray):
         """q, v, a and the effort limits' torque at the times t."""
         q, v, a, _ = d.motion(t)
-        tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
-        return q, v, a, tau
+        return q, v, a, self.prob.torques(q.T, v.T, a.T).T
 
     def widening(self, times) -> np.ndarray:
         """(len(times), constraints): how much each margin is widened at these times: the
@@ -645,7 +644,7 @@ class ConstrainedSearch:
 
     def interpolation_holds(self, t, q, v, a) -> bool:
         """Whether a motion's samples (the controller's interpolation) hold every limit."""
-        tau = self.prob.mapped(self.prob.system.motion_cost, len(t))(q.T, v.T, a.T, 1.0)[2].T
+        tau = self.prob.torques(q.T, v.T, a.T).T
         return not violations_from_margins(self.limits, self.constraints, t,
                                            self.margins_of(q, v, a, tau, t), self.TOLERANCE)
 

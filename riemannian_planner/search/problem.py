@@ -52,6 +52,7 @@ class Problem:
         self.constraints = self.limits.constraints(effort=cost != 'euclidean')
         self._barrier_functions = None
         self._barrier_direct = {}
+        self._barrier_sx = None
         #: per view of this problem (:meth:`without_clearances`, :meth:`positions_only`), its
         #: barrier functions and solvers, kept here so that every plan's view shares them
         self._views = {}
@@ -73,6 +74,14 @@ class Problem:
         self._optimiser_lock = threading.Lock()
         self._retired = threading.Event()  # a replaced model's optimiser stops between stages
         self._field_jac_size = self.kernels.field_jac.n_instructions()
+        # The torque alone (of the effort limits and the constrained search's checks at
+        # thousands of samples: half of a constrained plan's time in CasADi's virtual
+        # machine), vectorised by the optimised build.
+        q, v, a = (ca.SX.sym(x, model.n) for x in ('q', 'v', 'a'))
+        self._torque = ca.Function('check_torque', [q, v, a],
+                                   [self.system.motion_cost(q, v, a, 1.0)[2]])
+        self._vector_torque = None
+        self._torque_maps = {}
         if settings.compile == 'sync':
             self._compile()
             self.install_compiled()
@@ -113,6 +122,8 @@ class Problem:
     # The same for the direct method's per-point functions (the 6-joint UR5's: 26 000, a
     # 7-joint arm's about 38 000; a 12-joint chain's 125 000 would take minutes).
     VECTOR_POINT_LIMIT = 60_000
+    #: the barrier functions' instructions up to which they get the vector code
+    VECTOR_BARRIER_LIMIT = 120_000
 
     def _compile(self):
         """Quick build first (large functions at -O0, seconds); then, in the background, the
@@ -158,6 +169,17 @@ class Problem:
             if self._field_jac_size <= self.VECTOR_FIELD_LIMIT and not self._retired.is_set():
                 vector.append(('the shooting segments',
                                {'field_jac_dense': self.kernels.field_jac_dense()}))
+            if self._torque.n_instructions() <= self.VECTOR_POINT_LIMIT:
+                vector.append(('the torques', {'check_torque': self._torque}))
+            barrier = self._barrier_sx
+            if barrier is not None and barrier[1].n_instructions() + \
+                    barrier[2].n_instructions() <= self.VECTOR_BARRIER_LIMIT:
+                # The barrier problems' per-point Hessians (of the limits held when the
+                # optimiser started; a change of limits keeps CasADi's code until the next
+                # model): 70 % of a constrained plan's time after the torques' vector code.
+                ready['barrier_limits'] = barrier[0]
+                vector.append(('the barrier problems',
+                               {'barrier_point': barrier[1], 'barrier_value': barrier[2]}))
             for what, functions in vector:
                 if self._retired.is_set():
                     return
@@ -211,6 +233,13 @@ class Problem:
             vector_field_jac=c.get('field_jac_dense'))
         self.point_functions = (c.get('point', self.point_functions[0]),
                                 c.get('value', self.point_functions[1]))
+        if c.get('check_torque') is not self._vector_torque:
+            self._vector_torque, self._torque_maps = c.get('check_torque'), {}
+        if 'barrier_point' in c and c.get('barrier_limits') is self.limits and \
+                (self._barrier_functions is None or
+                 self._barrier_functions[0] is not c['barrier_point']):
+            self._barrier_functions = (c['barrier_point'], c['barrier_value'])
+            self._barrier_direct = {}
         self._direct = {}
         self._installed = c
         self.compiled = True
@@ -230,6 +259,23 @@ class Problem:
     #: map per function (a map per count, for the constrained search's check grids of every
     #: duration, grew a stormed node by 100 MB)
     CHUNK = 4096
+
+    def torques(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """The inverse-dynamics torque (with the planned friction and drag) at points given
+        as (n, count) arrays: (n, count); the vector code once the optimised build has it."""
+        count = q.shape[1]
+        vf = self._vector_torque
+        if vf is None:
+            return self.mapped(self.system.motion_cost, count)(q, v, a, 1.0)[2]
+        chunk = min(count, self.CHUNK)
+        call = self._torque_maps.get(chunk)
+        if call is None:
+            if len(self._torque_maps) > 64:
+                self._torque_maps.clear()
+            call = self._torque_maps[chunk] = vf.map(chunk)
+        if count > chunk:
+            call = _ChunkedCall(call, vf.function, chunk, count)
+        return call(q, v, a)[0]
 
     def mapped(self, function: ca.Function, count: int):
         """``function`` mapped over ``count`` points, on NumPy arrays (built once per function
@@ -296,6 +342,9 @@ class Problem:
         if self._barrier_functions is None:
             point, value = barrier_point_functions(self.system, self.limits, self.constraints)
             self._barrier_functions = (point, value)
+            if getattr(self, '_parent', None) is None:
+                # the SX functions, for the optimised build's vector code (and their limits)
+                self._barrier_sx = (self.limits, point, value)
             group = {'barrier_point': point, 'barrier_value': value}
             if self._compile_mode == 'sync' and instructions(group) <= COMPILE_LIMIT:
                 # Built on first use (the limits are constants of the code; a change of
