@@ -93,9 +93,11 @@ def main(argv=None):
     checker = geometry.checker(scene, MARGIN)
     exact = geometry.checker(scene, 0.0)
     reqs = requests(model, checker, args.count, args.seed)
-    # warm: build and compile both planners' functions
+    # warm: build and compile both planners' functions, the optimised build's vector code
+    # included (it would otherwise compile beside the timed plans)
     for planner in (with_geometry, without):
         planner.problem('torque').barrier_functions()
+        planner.problem('torque').wait_compiled(optimised=True)
     rows = []
     for i, (q0, qT, T) in enumerate(reqs):
         row = dict(request=i, duration=T)

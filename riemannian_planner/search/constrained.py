@@ -119,8 +119,16 @@ class ConstrainedSearch:
     #: a follow whose control points come this close [rad] to an earlier (feasible) follow's
     #: at the same barrier weight stops: it is converging to the same optimum
     SAME_PATH = 1e-2
-    #: distinct exploration optima followed to the end
-    REFINEMENTS = 3
+    #: distinct exploration optima followed to the end, of ROUNDS rounds of initial paths
+    #: (:meth:`_Context.initial_paths`), and the interpolation's. Measured on the 15
+    #: constrained problems of bench/global_search.py (two-link, UR5 with 3 and 6 joints):
+    #: 1 round and 3 followed, 13 within 1 % of the reference (6-joint median 2.4 s); 1 and 4,
+    #: 14 (2.5 s); 3 and 3, 14; 2 and 4, all 15 (5.6 s). With clearances, whose follows cost
+    #: 5 to 10 times as much (6-joint plans among obstacles reach the time limit), 1 and 3.
+    REFINEMENTS = 4
+    ROUNDS = 2
+    CLEARANCE_REFINEMENTS = 3
+    CLEARANCE_ROUNDS = 1
     #: an exhaustive search explores for this share of its budget
     EXPLORE_SHARE = 0.85
     explore_until = math.inf
@@ -541,7 +549,24 @@ class ConstrainedSearch:
                 if time.monotonic() <= deadline:
                     ctx.state.timed_out = False
             return out
-        for name, d, _ in self.explore()[:self.REFINEMENTS]:
+        clear = self.limits.clearance is not None
+        rounds = self.CLEARANCE_ROUNDS if clear else self.ROUNDS
+        refinements = self.CLEARANCE_REFINEMENTS if clear else self.REFINEMENTS
+        explored = []
+        for round_ in range(rounds):
+            if ctx.stop():
+                break
+            for e in self.explore(round_):
+                if all(abs(e[2] - o) > ctx.state.SAME_BASIN * max(1.0, abs(o))
+                       for _, _, o in explored):
+                    explored.append(e)
+        explored.sort(key=lambda item: item[2])
+        chosen = explored[:refinements]
+        # The interpolation's optimum too (the local search's answer, which the global one
+        # must not miss): on a 6-joint benchmark problem it was the cheapest with the limits
+        # held (610.9), and the three lowest coarse objectives led to 812.7.
+        chosen += [e for e in explored[refinements:] if e[0] == 'cubic']
+        for name, d, _ in chosen:
             if ctx.stop():
                 break
             self._follow_into(out, f'direct[{name}]', d.positions, points)
