@@ -707,8 +707,10 @@ class ConstrainedSearch:
         per = (L.ravel() * wq).reshape(len(a_), 8).sum(axis=1)
         return np.concatenate([[0.0], np.cumsum(per)])
 
-    def plan(self, search: str, samples: int, t0: float, limit: float) -> PlanResult:
-        """The constrained optimum of the request, as a :class:`PlanResult`.
+    def plan(self, search: str, samples: int, t0: float, limit: float,
+             seed=None) -> PlanResult:
+        """The constrained optimum of the request, as a :class:`PlanResult`; with ``seed``
+        (name, path: q(t) of the times), that path is followed too.
 
         Raises:
             LimitsInfeasible: every optimum followed still exceeds a limit (the binding one
@@ -720,6 +722,8 @@ class ConstrainedSearch:
             # PMP polish and output.
             self.explore_until = t0 + self.EXPLORE_SHARE * limit
         cands = self.candidates(search)
+        if seed is not None and not ctx.stop():
+            self._follow_into(cands, seed[0], seed[1], ctx.fine_points)
         feasible = [c for c in cands if c.feasible]
         # A cancelled exhaustive search answers with the best it found.
         if state.cancelled and not (search == 'exhaustive' and feasible):

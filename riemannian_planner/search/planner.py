@@ -370,9 +370,10 @@ class Planner:
         """The paper's problem (``enforce_limits`` off: the position limits alone). The PMP
         search holds the position limits by its penalty, which acts in a band inside each
         limit (``limit_margin``). Where a global search finds no answer inside the limits (4
-        of 5 of the benchmark's Panda requests, whose position limits are narrow), or where its
-        answer enters that band, the position limits are held by the barrier continuation
-        instead (:meth:`Problem.positions_only`), and the cheaper answer is returned."""
+        of 5 of the benchmark's Panda requests, whose position limits are narrow), the
+        position limits are held by the barrier continuation instead, with its own global
+        search (:meth:`Problem.positions_only`); where its answer enters that band, the same,
+        with that answer followed too. The cheaper answer is returned."""
         if checked.search != 'global' or checked.cost == 'euclidean':
             # A local search answers with the paper's local method, or says why it failed
             # (a fold of its homotopy); an exhaustive one has spent its budget.
@@ -389,9 +390,15 @@ class Planner:
         if result is not None and not self._in_penalty_band(result):
             return result
         limits = positions_ctx.prob.limits
+        seed = None
+        if result is not None:
+            # The penalty shaped this answer near a limit: followed with the limit held.
+            tr = result.trajectory
+            seed = (f'{result.strategy}+positions',
+                    lambda t: quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0])
         try:
             held = self._plan_constrained(positions_ctx, checked, limits, None, state, t0,
-                                          limit, shortcut=False)
+                                          limit, shortcut=False, seed=seed)
         except (SolverFailed, LimitsInfeasible, TimedOut):
             if result is not None:
                 return result
@@ -419,7 +426,7 @@ class Planner:
     LAZY_SHARE = 0.5
 
     def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit,
-                          shortcut: bool = True) -> PlanResult:
+                          shortcut: bool = True, seed=None) -> PlanResult:
         """The optimum with the limits held (ConstrainedSearch), or, for a slow motion (and
         ``shortcut``), the unconstrained optimum when it holds them with room."""
         T, search, samples = checked.duration, checked.search, checked.samples
@@ -440,7 +447,7 @@ class Planner:
                     raise Cancelled('planning was cancelled') from None
                 if state.timed_out:
                     raise
-        return constrained.plan(search, samples, t0, limit)
+        return constrained.plan(search, samples, t0, limit, seed=seed)
 
     #: the straight path's exact check before the lazy clearances: at most this many samples
     STRAIGHT_SAMPLES = 200
