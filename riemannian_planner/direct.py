@@ -385,7 +385,8 @@ class DirectNewton:
     CHUNK_JOINTS = 10
 
     #: backtracking of a rejected step (scaled solvers: the barrier problems): its length is
-    #: halved, down to this share of the step (4 trials), before the damping is raised. After
+    #: halved while the share last tried is above SHORTEST_STEP (0.5 down to 1/32: 5 more
+    #: trials), before the damping is raised. After
     #: a cut of the barrier weight, a full Newton step crosses into the steeper barrier and
     #: is rejected; raising the damping instead took it from 1e-6 to about 300 in 7 trials,
     #: and Nielsen's rule about 20 iterations to bring it down. Measured on the 18 requests of
@@ -543,7 +544,7 @@ class DirectNewton:
                         shorter.pop(r, None)
                         step = f * d
                         accepted[r] = (Cn[k], Jn[k],
-                                       step if scale is None else step / scale[r])
+                                       step if scale is None else step / scale[r], f)
                     elif self.scaled and f > self.SHORTEST_STEP:
                         shorter[r] = (d, f * self.BACKTRACK)
                         pending.append(r)
@@ -559,9 +560,11 @@ class DirectNewton:
             following, converged = [], []
             for r in sorted(accepted):
                 i = active[r]
-                Cn, Jn, d = accepted[r]
+                Cn, Jn, d, f = accepted[r]
                 C[i] = Cn
-                if known_radius > 0 and np.abs(d).max() < known_radius:
+                # (A shortened step says nothing of convergence: the tests below take whole
+                # steps only.)
+                if f == 1.0 and known_radius > 0 and np.abs(d).max() < known_radius:
                     optima = list(enumerate(known)) + [
                         (len(known) + j, C[j]) for j in range(count)
                         if status[j] == 'Solve_Succeeded']
@@ -571,7 +574,7 @@ class DirectNewton:
                         continue
                 # A step that changes the cost by less than cost_tol ends the solve (marked
                 # after this loop: the other starts' look for known optima does not see it).
-                (converged if abs(J[r] - Jn) <= cost_tol * max(1.0, abs(J[r]))
+                (converged if f == 1.0 and abs(J[r] - Jn) <= cost_tol * max(1.0, abs(J[r]))
                  else following).append(i)
             for i in converged:
                 status[i] = 'Solve_Succeeded'

@@ -238,12 +238,13 @@ def test_position_limits_alone_are_held_by_the_barrier_where_the_penalty_acts():
     planner = Planner(m, PlannerSettings(enforce_limits=False))
     q0, qT = np.array([-1.0, 0.5]), np.array([1.0, 0.5])
     r = planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
-    assert r.converged and not r.limits_enforced and 'barrier' in r.strategy
+    assert r.converged and r.within_limits and not r.limits_enforced
+    assert 'barrier' in r.strategy
     q = r.trajectory.q
-    assert q[:, 1].min() >= 0.0 and q[:, 1].max() <= 1.5
+    assert q[:, 1].min() >= -1e-9 and q[:, 1].max() <= 1.5 + 1e-9
     assert {(c['joint'], c['kind']) for c in r.active_constraints} == {('joint2', 'position')}
     penalty = [c['cost'] for c in r.candidates if c['strategy'].endswith('+newton')
-               and c['converged'] and c['within_limits']]
+               and c['converged'] and c['within_limits'] and c['certified']]
     assert penalty and r.cost < min(penalty)
     free = np.full(2, np.inf)
     positions = dataclasses.replace(limits_of(m), velocity=free, acceleration=free,

@@ -721,9 +721,10 @@ class ConstrainedSearch:
             # Exploration ends EXPLORE_SHARE into the budget: the rest is the best optimum's
             # PMP polish and output.
             self.explore_until = t0 + self.EXPLORE_SHARE * limit
-        cands = self.candidates(search)
-        if seed is not None and not ctx.stop():
+        cands = []
+        if seed is not None:   # first: the one path known to be near an answer
             self._follow_into(cands, seed[0], seed[1], ctx.fine_points)
+        cands += self.candidates(search)
         feasible = [c for c in cands if c.feasible]
         # A cancelled exhaustive search answers with the best it found.
         if state.cancelled and not (search == 'exhaustive' and feasible):

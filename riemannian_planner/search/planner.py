@@ -399,7 +399,8 @@ class Planner:
         try:
             held = self._plan_constrained(positions_ctx, checked, limits, None, state, t0,
                                           limit, shortcut=False, seed=seed)
-        except (SolverFailed, LimitsInfeasible, TimedOut):
+        except (SolverFailed, LimitsInfeasible, TimedOut, np.linalg.LinAlgError,
+                FloatingPointError, ZeroDivisionError):
             if result is not None:
                 return result
             if state.cancelled:

@@ -235,7 +235,7 @@ class Problem:
                                 c.get('value', self.point_functions[1]))
         if c.get('check_torque') is not self._vector_torque:
             self._vector_torque, self._torque_maps = c.get('check_torque'), {}
-        if 'barrier_point' in c and c.get('barrier_limits') is self.limits and \
+        if 'barrier_point' in c and c['barrier_limits'].same_as(self.limits) and \
                 (self._barrier_functions is None or
                  self._barrier_functions[0] is not c['barrier_point']):
             self._barrier_functions = (c['barrier_point'], c['barrier_value'])
@@ -305,6 +305,7 @@ class Problem:
         self.constraints = limits.constraints(effort=self.system.cost != 'euclidean')
         self._barrier_functions = None
         self._barrier_direct = {}
+        self._barrier_sx = None   # the optimiser builds no vector code for the old limits
         kept = self._views.get('unclear') if unclear else None
         same_positions = all(np.array_equal(getattr(old, k), getattr(limits, k))
                              for k in ('lower', 'upper'))
@@ -324,9 +325,13 @@ class Problem:
         (``enforce_limits`` off), held by the barrier continuation where the penalty of
         :meth:`OptimalControlSystem.penalty` fails to hold them (a view, as
         :meth:`without_clearances`)."""
-        free = np.full(len(self.limits.joint_names), np.inf)
+        # The model's position limits (URDF, narrowed by parameters): the ones the request's
+        # validation and the penalty hold in this mode.
+        model, free = self.system.model, np.full(len(self.limits.joint_names), np.inf)
         return self._view('positions', dataclasses.replace(
-            self.limits, velocity=free, acceleration=free, effort=free, clearance=None))
+            self.limits, lower=np.asarray(model.lower, float),
+            upper=np.asarray(model.upper, float), velocity=free, acceleration=free,
+            effort=free, clearance=None))
 
     def _view(self, name: str, limits: JointLimits) -> 'Problem':
         view = copy.copy(self)
