@@ -16,7 +16,7 @@ import numpy as np
 from ..compiled.banded import damped_cholesky_steps_library
 from ..compiled.codegen import (COMPILE_LIMIT, OPTIMISE_LIMIT, BufferedCall, CompileError,
                                 compile_groups, instructions, is_large)
-from ..compiled.vectorised import compile_vectorised
+from ..compiled.vectorised import VectorFunction, compile_vectorised
 from ..direct import DirectNewton, barrier_point_functions, direct_point_functions
 from ..limits import JointLimits, limits_of
 from ..model import RobotModel
@@ -81,7 +81,6 @@ class Problem:
         self._torque = ca.Function('check_torque', [q, v, a],
                                    [self.system.motion_cost(q, v, a, 1.0)[2]])
         self._vector_torque = None
-        self._torque_maps = {}
         if settings.compile == 'sync':
             self._compile()
             self.install_compiled()
@@ -234,7 +233,7 @@ class Problem:
         self.point_functions = (c.get('point', self.point_functions[0]),
                                 c.get('value', self.point_functions[1]))
         if c.get('check_torque') is not self._vector_torque:
-            self._vector_torque, self._torque_maps = c.get('check_torque'), {}
+            self._vector_torque = c.get('check_torque')
         if 'barrier_point' in c and c['barrier_limits'].same_as(self.limits) and \
                 (self._barrier_functions is None or
                  self._barrier_functions[0] is not c['barrier_point']):
@@ -263,33 +262,27 @@ class Problem:
     def torques(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         """The inverse-dynamics torque (with the planned friction and drag) at points given
         as (n, count) arrays: (n, count); the vector code once the optimised build has it."""
-        count = q.shape[1]
         vf = self._vector_torque
         if vf is None:
-            return self.mapped(self.system.motion_cost, count)(q, v, a, 1.0)[2]
-        chunk = min(count, self.CHUNK)
-        call = self._torque_maps.get(chunk)
-        if call is None:
-            if len(self._torque_maps) > 64:
-                self._torque_maps.clear()
-            call = self._torque_maps[chunk] = vf.map(chunk)
-        if count > chunk:
-            call = _ChunkedCall(call, vf.function, chunk, count)
-        return call(q, v, a)[0]
+            return self.mapped(self.system.motion_cost, q.shape[1])(q, v, a, 1.0)[2]
+        return self.mapped(vf, q.shape[1])(q, v, a)[0]
 
-    def mapped(self, function: ca.Function, count: int):
-        """``function`` mapped over ``count`` points, on NumPy arrays (built once per function
-        and count: a map built and called through DMs in every plan cost milliseconds; above
-        CHUNK points, one map of CHUNK points called chunk by chunk)."""
+    def mapped(self, function, count: int):
+        """``function`` (a CasADi Function, or a :class:`VectorFunction`) mapped over ``count``
+        points, on NumPy arrays (built once per function and count: a map built and called
+        through DMs in every plan cost milliseconds; above CHUNK points, one map of CHUNK
+        points called chunk by chunk)."""
+        vector = isinstance(function, VectorFunction)
         if count > self.CHUNK:
-            return _ChunkedCall(self.mapped(function, self.CHUNK), function, self.CHUNK,
-                                count)
+            return _ChunkedCall(self.mapped(function, self.CHUNK),
+                                function.function if vector else function, self.CHUNK, count)
         key = (id(function), count)
         hit = self._mapped.get(key)
         if hit is None or hit[0] is not function:
             if len(self._mapped) > 64:
                 self._mapped.clear()
-            hit = self._mapped[key] = (function, BufferedCall(function.map(count)))
+            hit = self._mapped[key] = (function, function.map(count) if vector
+                                       else BufferedCall(function.map(count)))
         return hit[1]
 
     # Gauss-Lobatto points per knot interval of the barrier problems: the barrier holds at the
@@ -300,18 +293,14 @@ class Problem:
     def use_limits(self, limits: JointLimits):
         """Hold these limits from the next plan on (the barrier functions are rebuilt)."""
         unclear = self.limits.with_clearance(None).same_as(limits.with_clearance(None))
-        old = self.limits
         self.limits = limits
         self.constraints = limits.constraints(effort=self.system.cost != 'euclidean')
         self._barrier_functions = None
         self._barrier_direct = {}
         self._barrier_sx = None   # the optimiser builds no vector code for the old limits
-        kept = self._views.get('unclear') if unclear else None
-        same_positions = all(np.array_equal(getattr(old, k), getattr(limits, k))
-                             for k in ('lower', 'upper'))
-        kept_positions = self._views.get('positions') if same_positions else None
-        self._views = {k: v for k, v in (('unclear', kept), ('positions', kept_positions))
-                       if v is not None}
+        # (The positions-only view holds the model's position limits: it is kept.)
+        if not unclear:
+            self._views.pop('unclear', None)
 
     def without_clearances(self) -> 'Problem':
         """This problem with the same limits but no clearances: a view that shares the
