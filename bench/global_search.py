@@ -148,6 +148,9 @@ def _warm(planner, p):
         planner.plan(request(p, search='local'))
     except PlannerError:
         pass   # the functions are built all the same
+    # ... and the optimised build's (vector code), which otherwise compiles in the
+    # background beside the timed plans (on the Panda, minutes of gcc)
+    planner.problem('torque').wait_compiled(optimised=True)
 
 
 def make_references(budget: float, ipopt_starts: int, only: str = '', redo: bool = False):
