@@ -395,3 +395,26 @@ def test_six_joint_ur5_converges_and_costs_less_than_crocoddyl(tmp_path, monkeyp
         d = 0.05 * rng.normal(size=6)
         assert effort(m, tr.q + np.outer(w, d), tr.v + np.outer(dw, d),
                       tr.a + np.outer(ddw, d), t) > base
+
+
+def test_a_refinement_that_meets_an_earlier_ones_fine_optimum_stops_there(two_link, monkeypatch):
+    # The global search refines several coarse optima; a refinement whose fine direct solve
+    # arrives where an earlier refinement's did would end at the same candidate, so it stops
+    # (and gives none) instead of solving it all again.
+    from riemannian_planner.search import strategies
+    seen = []
+    refine = strategies._Context.refine
+
+    def twice(self, path, strategy, mu, fallback=None):
+        first = refine(self, path, strategy, mu, fallback)
+        if not seen:
+            seen.append((first, refine(self, path, strategy + ' again', mu, fallback)))
+        return first
+    monkeypatch.setattr(strategies._Context, 'refine', twice)
+    planner = Planner(two_link, PlannerSettings(enforce_limits=False))
+    result = planner.plan(PlanRequest(q0=[np.pi / 2, -3 * np.pi / 4],
+                                      qT=[3 * np.pi / 4, -3 * np.pi / 4], duration=2.0))
+    [((cand, _), (again, _))] = seen
+    assert cand is not None and cand.solution.converged
+    assert again is None
+    assert result.converged and result.cost == pytest.approx(29.048, rel=1e-4)

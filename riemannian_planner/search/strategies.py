@@ -157,6 +157,7 @@ class _Context:
         self.coarse_points = max(prob.coarse_points, int(np.ceil(self.COARSE_PER_SECOND * T)))
         self.fine_points = max(prob.fine_points, int(np.ceil(self.FINE_PER_SECOND * T)))
         self._interpolation_cost = None
+        self._refined = {}   # (control points, mu) -> the fine direct optima refined so far
 
     # --- building blocks -------------------------------------------------------------------
 
@@ -301,11 +302,19 @@ class _Context:
                 break
             fine = self.prob.direct(points)
             tt = np.linspace(0.0, self.T, 4 * points)
+            # A fine solve that meets an earlier refinement's fine optimum stops there: from
+            # it, the rest of this refinement is that one's (on bench_solvers.py's 6-joint
+            # UR5, all 5 refinements ended at the same optimum, 58.73).
+            known = self._refined.setdefault((points, mu), [])
             d = fine.solve(self.start, self.goal, self.T,
                            guess=fine.spline(self.T).fit(tt, path(tt)), s=1.0, mu=mu,
-                           should_stop=self.stop, cost_tol=self.DIRECT_COST_TOL)
+                           should_stop=self.stop, cost_tol=self.DIRECT_COST_TOL,
+                           known=known, known_radius=self.KNOWN_RADIUS)
             self.state.iterations += d.iterations
+            if d.status == 'Known_Optimum':
+                return None, best_direct
             if d.success:
+                known.append(d.control_points)
                 d_used = d
                 best_direct = _lowest(best_direct, d.cost)
             if d_used is None or self.stop():
@@ -387,6 +396,11 @@ class _Context:
     #: refinements on 8 (the 6-joint UR5's paper motion: 3.4 -> 8.0 s, same optimum)
     GLOBAL_ROUNDS = 3
     GLOBAL_REFINEMENTS = 5
+    #: ... and one more round (up to this many) while the last one changed which optima are
+    #: refined (a round costs a fraction of a refinement: UR5 joints 1-3, about 0.05 s). On
+    #: the 10 unconstrained two-link and 3-joint problems: 9 within 1 % instead of 8 (3-joint
+    #: /3: 160.1 instead of 248.8; a fixed 30 rounds: all 10); see docs/benchmarks.md
+    GLOBAL_MAX_ROUNDS = 6
     #: ... but a request of more shooting segments than this (a long motion: each refinement
     #: costs in proportion; the two-link arm's 300 s motion, 3000 segments, took 12 s instead
     #: of 4) explores one round and refines 3
@@ -409,15 +423,24 @@ class _Context:
         mu = self.penalty_scale()
         direct = []
         best_direct = float('nan')
-        for name, d in self.explore(mu, rounds=1 if large else self.GLOBAL_ROUNDS):
-            self.state.iterations += d.iterations
-            if not d.success:
-                continue
-            best_direct = _lowest(best_direct, d.cost)
-            if all(abs(d.cost - other.cost) > 1e-6 * max(1.0, abs(d.cost))
-                   for _, other in direct):
-                direct.append((name, d))
-        direct.sort(key=lambda item: item[1].cost)
+        rounds, done = (1 if large else self.GLOBAL_ROUNDS), 0
+        while done < rounds and not self.stop():
+            chosen = [id(d) for _, d in direct[:refinements]]
+            for name, d in self.explore(mu, round_=done, rounds=rounds - done):
+                self.state.iterations += d.iterations
+                if not d.success:
+                    continue
+                best_direct = _lowest(best_direct, d.cost)
+                if all(abs(d.cost - other.cost) > 1e-6 * max(1.0, abs(d.cost))
+                       for _, other in direct):
+                    direct.append((name, d))
+            direct.sort(key=lambda item: item[1].cost)
+            done = rounds
+            # One more round while the last one changed the optima to be refined (a landscape
+            # of many basins), up to GLOBAL_MAX_ROUNDS.
+            if not large and done < self.GLOBAL_MAX_ROUNDS and \
+                    [id(d) for _, d in direct[:refinements]] != chosen:
+                rounds = done + 1
         found = []
         for name, d in direct[:refinements]:
             if self.stop():
