@@ -151,6 +151,8 @@ def _warm(planner, p):
     # ... and the optimised build's (vector code), which otherwise compiles in the
     # background beside the timed plans (on the Panda, minutes of gcc)
     planner.problem('torque').wait_compiled(optimised=True)
+    if not planner.settings.enforce_limits:   # the position limits' barrier (the fallback)
+        planner.problem('torque').positions_only().barrier_functions()
 
 
 def make_references(budget: float, ipopt_starts: int, only: str = '', redo: bool = False):
