@@ -5,7 +5,8 @@ the constrained plans against crocoddyl's BoxFDDP and toppra.
 
 Problems (rest to rest, gravity, torque cost int tau^T tau dt, no viscous friction since
 crocoddyl's free-dynamics model has none): the paper's two-link scenario 1, the paper's UR5
-scenario (joints 1-3, wrist locked at 0.1 rad) and a full 6-joint UR5 motion.
+scenario (joints 1-3, wrist locked at 0.1 rad), a full 6-joint UR5 motion and a 7-joint motion
+of example-robot-data's Panda.
 
 For each: the time of the first plan of a fresh planner (building and compiling the CasADi
 functions, or loading them from the on-disk cache), the median of several warm solves in
@@ -54,7 +55,22 @@ def problems():
          [0.1, 0.1, np.pi / 2], [np.pi / 2, -1.0, 1.0], 2.0),
         ('UR5 6 joints', dict(urdf=bundled_urdf('ur5')),
          [0.1, 0.1, np.pi / 2, 0.1, 0.1, 0.1], [np.pi / 2, -1.0, 1.0, -0.5, 0.8, 0.3], 2.0),
+        # example-robot-data's Panda, fingers locked: from its 'ready' pose to one reached
+        # by moving every joint, inside its (narrow) position limits
+        ('Panda 7 joints', dict(urdf=_panda(), joints=PANDA, locked=PANDA_FINGERS),
+         [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
+         [0.8, -0.3, -0.4, -1.8, 0.5, 2.2, 0.2], 2.0),
     ]
+
+
+PANDA = [f'panda_joint{k}' for k in range(1, 8)]
+PANDA_FINGERS = {'panda_finger_joint1': 0.0}
+
+
+def _panda() -> str:
+    import example_robot_data
+    path = 'panda_description/urdf/panda.urdf'
+    return os.path.join(example_robot_data.getModelPath(path), path)
 
 
 def inverse_dynamics(model: RobotModel, q, v, a):

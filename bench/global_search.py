@@ -142,17 +142,18 @@ def ipopt_reference(p: dict, starts: int, budget: float):
     return best, how
 
 
-def _warm(planner, p):
+def _warm(planner, p, warmed=set()):
     """Build (and compile) a planner's functions before anything is timed."""
     try:
-        planner.plan(request(p, search='local'))
+        # the first time a global search (its functions, the position fallback's included),
+        # then a local one for each problem's own
+        planner.plan(request(p, search='local' if id(planner) in warmed else 'global'))
     except PlannerError:
         pass   # the functions are built all the same
+    warmed.add(id(planner))
     # ... and the optimised build's (vector code), which otherwise compiles in the
     # background beside the timed plans (on the Panda, minutes of gcc)
     planner.problem('torque').wait_compiled(optimised=True)
-    if not planner.settings.enforce_limits:   # the position limits' barrier (the fallback)
-        planner.problem('torque').positions_only().barrier_functions()
 
 
 def make_references(budget: float, ipopt_starts: int, only: str = '', redo: bool = False):

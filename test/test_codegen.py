@@ -34,6 +34,22 @@ def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
     r = p.plan(req)
     assert r.cost == pytest.approx(ref.cost, rel=1e-10)
     np.testing.assert_allclose(r.trajectory.q, ref.trajectory.q, atol=1e-10)
+    # The position limits' barrier (the unconstrained mode's fallback, built by the global
+    # plan before the optimised build started) got the vector code too; it computes what
+    # CasADi's functions do.
+    view = prob.positions_only()
+    point, value = view.barrier_functions()
+    assert isinstance(point, VectorFunction) and isinstance(value, VectorFunction)
+    limits, sx_point, sx_value = prob._views_sx['positions']
+    assert limits.same_as(view.limits)
+    rng = np.random.default_rng(3)
+    count, n = 7, two_link.n
+    q, v, a = (rng.uniform(-2, 2, (n, count)) for _ in range(3))
+    shrink = rng.uniform(0, 1e-3, (len(view.constraints), count))
+    args = (q, v, a, 1.0, 0.3, 0.05, 0.01, shrink)
+    mapped = sx_point.map(count)(*args)
+    for got, want in zip(point.map(count)(*args), mapped):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-9, atol=1e-9)
     libs = sorted(os.listdir(tmp_path))
     assert libs and all(x.endswith('.so') for x in libs)
     # A second planner (the next start) loads the cached libraries instead of compiling: no

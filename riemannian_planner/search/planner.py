@@ -314,6 +314,10 @@ class Planner:
             prob.barrier_functions()
             if lazy:
                 prob.without_clearances().barrier_functions()
+        elif checked.search == 'global' and cost != 'euclidean':
+            # The position limits' barrier, where the penalty fails (_plan_unconstrained);
+            # built before the optimised build starts, which gives it the vector code too.
+            prob.positions_only().barrier_functions()
         t0 = time.monotonic()
         limit = checked.time_limit
         if deadline is not None and deadline < t0 + limit:
@@ -342,8 +346,7 @@ class Planner:
             return result
         if not checked.enforce_limits:
             return answer(self._plan_unconstrained(ctx, context(prob.positions_only()),
-                                                   checked, state, t0, limit,
-                                                   extendable=deadline is None))
+                                                   checked, state, t0, limit))
         if lazy:
             # At most LAZY_SHARE of the time: the search with the clearances gets the rest.
             state.deadline = t0 + self.LAZY_SHARE * limit
@@ -367,8 +370,7 @@ class Planner:
             ctx, checked, checked.limits, checker, state, t0, limit, shortcut=not lazy),
             checked, state))
 
-    def _plan_unconstrained(self, ctx, positions_ctx, checked, state, t0, limit,
-                            extendable: bool = False) -> PlanResult:
+    def _plan_unconstrained(self, ctx, positions_ctx, checked, state, t0, limit) -> PlanResult:
         """The paper's problem (``enforce_limits`` off: the position limits alone). The PMP
         search holds the position limits by its penalty, which acts in a band inside each
         limit (``limit_margin``). Where a global search finds no answer inside the limits (4
@@ -392,16 +394,6 @@ class Planner:
         if result is not None and not self._in_penalty_band(result):
             return result
         limits = positions_ctx.prob.limits
-        if positions_ctx.prob._barrier_functions is None:
-            # Their first use on this robot builds (and compiles: 16 s of gcc on the 6-joint
-            # UR5, once per machine) the barrier functions, outside the time limit as the
-            # limits mode's are (unless a caller's deadline bounds the plan).
-            built = time.monotonic()
-            positions_ctx.prob.barrier_functions()
-            if extendable:
-                spent = time.monotonic() - built
-                state.deadline += spent
-                t0, state.timed_out = t0 + spent, False
         seed = None
         if result is not None:
             # The penalty shaped this answer near a limit: followed with the limit held.

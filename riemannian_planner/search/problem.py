@@ -56,6 +56,8 @@ class Problem:
         #: per view of this problem (:meth:`without_clearances`, :meth:`positions_only`), its
         #: barrier functions and solvers, kept here so that every plan's view shares them
         self._views = {}
+        #: per view, (its limits, its barrier SX functions), for the optimiser's vector code
+        self._views_sx = {}
         self._compile_mode = settings.compile
         self._direct = {}
         self._mapped = {}
@@ -187,6 +189,22 @@ class Problem:
                     self._ready = ('vector code', dict(ready))
                 except (ValueError, CompileError, OSError, RuntimeError) as exc:
                     _log.warning('keeping CasADi\'s code for %s: %s', what, exc)
+            # The views' barrier problems (built by the plans so far: the unconstrained mode's
+            # position limits, the limits without clearances), likewise: the Panda's position
+            # limits' barrier iterations ran about 4 times slower on CasADi's code.
+            for name, (limits, point, value) in list(self._views_sx.items()):
+                if self._retired.is_set():
+                    return
+                if point.n_instructions() + value.n_instructions() > \
+                        self.VECTOR_BARRIER_LIMIT:
+                    continue
+                try:
+                    built = compile_vectorised({'barrier_point': point, 'barrier_value': value})
+                    ready[f'view:{name}'] = (limits, built['barrier_point'],
+                                             built['barrier_value'])
+                    self._ready = ('vector code', dict(ready))
+                except (ValueError, CompileError, OSError, RuntimeError) as exc:
+                    _log.warning('keeping CasADi\'s code for the %s view: %s', name, exc)
             self.optimised = True
         # Started after the first plan (start_optimiser): a minute of gcc beside the first
         # plan slowed it by up to 40 % on two cores, even at the lowest priority.
@@ -239,6 +257,13 @@ class Problem:
                  self._barrier_functions[0] is not c['barrier_point']):
             self._barrier_functions = (c['barrier_point'], c['barrier_value'])
             self._barrier_direct = {}
+        for key, built in c.items():
+            name = key[len('view:'):] if key.startswith('view:') else None
+            entry = self._views.get(name)
+            if entry is None or entry[0] is None or entry[0][0] is built[1] or \
+                    not built[0].same_as(self._view_limits(name)):
+                continue
+            self._views[name] = [(built[1], built[2]), {}]
         self._direct = {}
         self._installed = c
         self.compiled = True
@@ -301,6 +326,7 @@ class Problem:
         # (The positions-only view holds the model's position limits: it is kept.)
         if not unclear:
             self._views.pop('unclear', None)
+            self._views_sx.pop('unclear', None)
 
     def without_clearances(self) -> 'Problem':
         """This problem with the same limits but no clearances: a view that shares the
@@ -308,6 +334,11 @@ class Problem:
         once, kept by this problem). The planner solves it first when the limits hold
         clearances (:meth:`~riemannian_planner.search.planner.Planner._plan`)."""
         return self._view('unclear', self.limits.with_clearance(None))
+
+    def _view_limits(self, name: str) -> JointLimits:
+        """The limits the view ``name`` holds now."""
+        return (self.positions_only() if name == 'positions' else
+                self.without_clearances()).limits
 
     def positions_only(self) -> 'Problem':
         """This problem with its position limits alone: the limits of the paper's problem
@@ -354,6 +385,7 @@ class Problem:
             if parent is not None:   # a view: its parent keeps them for the next view
                 parent._views.setdefault(self._view_name, [None, {}])[0] = \
                     self._barrier_functions
+                parent._views_sx[self._view_name] = (self.limits, point, value)
         return self._barrier_functions
 
     def barrier_direct(self, control_points: int) -> DirectNewton:
