@@ -52,6 +52,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 print(f'riemannian-warm-cache: {cost}: not compiled ({prob.compile_error})',
                       file=sys.stderr)
                 return 1
+            # The barrier problems' functions too: the limits' (held by default) and, for the
+            # unconstrained mode, the position limits' alone (before the optimised build,
+            # which gives both the vector code).
+            prob.barrier_functions()
+            if cost != 'euclidean':
+                prob.positions_only().barrier_functions()
             if not args.quick_only:
                 prob.wait_compiled(optimised=True)
             print(f'{cost}: {model.n} joints, built in {time.monotonic() - t0:.1f} s'

@@ -156,7 +156,12 @@ class Planner:
 
     def problem(self, cost: str) -> Problem:
         if cost not in self._problems:
-            self._problems[cost] = Problem(self.model, self.settings, cost, self.limits)
+            prob = Problem(self.model, self.settings, cost, self.limits)
+            if not self.settings.enforce_limits and cost != 'euclidean':
+                # The position limits' barrier (the unconstrained mode's fallback), built
+                # before the optimised build can start, so that it gets the vector code too.
+                prob.positions_only().barrier_functions()
+            self._problems[cost] = prob
         return self._problems[cost]
 
     def built_problem(self, cost: str) -> Optional[Problem]:
@@ -315,8 +320,8 @@ class Planner:
             if lazy:
                 prob.without_clearances().barrier_functions()
         elif checked.search == 'global' and cost != 'euclidean':
-            # The position limits' barrier, where the penalty fails (_plan_unconstrained);
-            # built before the optimised build starts, which gives it the vector code too.
+            # The position limits' barrier, where the penalty fails (_plan_unconstrained),
+            # for a request that opts out of the planner's limits (see problem()).
             prob.positions_only().barrier_functions()
         t0 = time.monotonic()
         limit = checked.time_limit

@@ -401,6 +401,10 @@ class _Context:
     #: the 10 unconstrained two-link and 3-joint problems: 9 within 1 % instead of 8 (3-joint
     #: /3: 160.1 instead of 248.8; a fixed 30 rounds: all 10); see docs/benchmarks.md
     GLOBAL_MAX_ROUNDS = 6
+    #: ... for arms of this many joints or more: 3 rounds found the reference on all 10 of
+    #: the two-link arm's problems, and more rounds took its paper request from 60 to 100 ms,
+    #: slower than crocoddyl (bench/bench_solvers.py)
+    MORE_ROUNDS_JOINTS = 3
     #: ... but a request of more shooting segments than this (a long motion: each refinement
     #: costs in proportion; the two-link arm's 300 s motion, 3000 segments, took 12 s instead
     #: of 4) explores one round and refines 3
@@ -438,7 +442,8 @@ class _Context:
             done = rounds
             # One more round while the last one changed the optima to be refined (a landscape
             # of many basins), up to GLOBAL_MAX_ROUNDS.
-            if not large and done < self.GLOBAL_MAX_ROUNDS and \
+            if not large and self.n >= self.MORE_ROUNDS_JOINTS and \
+                    done < self.GLOBAL_MAX_ROUNDS and \
                     [id(d) for _, d in direct[:refinements]] != chosen:
                 rounds = done + 1
         found = []
