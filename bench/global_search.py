@@ -147,10 +147,10 @@ def _warm(planner, p, warmed=set()):
     try:
         # the first time a global search (its functions, the position fallback's included),
         # then a local one for each problem's own
-        planner.plan(request(p, search='local' if id(planner) in warmed else 'global'))
+        planner.plan(request(p, search='local' if planner in warmed else 'global'))
     except PlannerError:
         pass   # the functions are built all the same
-    warmed.add(id(planner))
+    warmed.add(planner)
     # ... and the optimised build's (vector code), which otherwise compiles in the
     # background beside the timed plans (on the Panda, minutes of gcc)
     planner.problem('torque').wait_compiled(optimised=True)

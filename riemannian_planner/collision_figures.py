@@ -40,8 +40,13 @@ def two_link_with_collisions() -> str:
     return text
 
 
+#: the figures' plans are offline: a time limit of their own (among obstacles a 3-joint UR5 plan
+#: took up to 30 s, the default limit, on a slow 2-core machine)
+TIME_LIMIT = 120.0
+
+
 def _planners(model, scene, samples, search):
-    settings = PlannerSettings(samples=samples, search=search)
+    settings = PlannerSettings(samples=samples, search=search, time_limit=TIME_LIMIT)
     geometry = robot_geometry(model, default_srdf(model.urdf_text))
     held = Planner(model, settings, limits_of(model).with_clearance(
         Clearance(geometry, scene, MARGIN)))

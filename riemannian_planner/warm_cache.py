@@ -52,9 +52,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 print(f'riemannian-warm-cache: {cost}: not compiled ({prob.compile_error})',
                       file=sys.stderr)
                 return 1
-            # The barrier problems' functions too: the limits' (held by default) and, for the
-            # unconstrained mode, the position limits' alone (before the optimised build,
-            # which gives both the vector code).
+            # The barrier problems' functions too: the limits' (held by default; those of the
+            # URDF, as given by these options: a node's joint_limits.yaml or workcell makes
+            # other ones) and, for the unconstrained mode, the position limits' alone (before
+            # the optimised build, which gives both the vector code).
             prob.barrier_functions()
             if cost != 'euclidean':
                 prob.positions_only().barrier_functions()

@@ -9,7 +9,7 @@ from sensor_msgs.msg import JointState
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
 from ros_helpers import ros_client_node, two_link_node, wait_for
-from test_node import NAMES, QT, long_request, request
+from test_node import NAMES, QT, request
 
 E = PlanTrajectory.Response
 
@@ -29,7 +29,10 @@ def node(tmp_path_factory, ros):
 def test_a_second_request_during_a_plan_waits_and_is_answered(node):
     client = node['client']
     order = []
-    slow = client.call_async(long_request())  # about 4 s: still planning when the others come
+    # 60 s of motion (600 segments): still planning when the others come (the 300 s one of
+    # long_request took over 30 s in the node on a slow 2-core machine, past the others'
+    # time limit, which counts their wait)
+    slow = client.call_async(request(duration=60.0, search='global'))
     slow.add_done_callback(lambda f: order.append('slow'))
     time.sleep(0.3)
     other_goal = [2.0, -2.0]
@@ -47,5 +50,5 @@ def test_a_second_request_during_a_plan_waits_and_is_answered(node):
     np.testing.assert_allclose(fast.result().trajectory.points[-1].positions, other_goal,
                                atol=1e-8)
     np.testing.assert_allclose(slow.result().trajectory.points[-1].positions, QT, atol=1e-8)
-    assert abs(slow.result().duration - 300.0) < 1e-9 and fast.result().duration == 2.0
+    assert abs(slow.result().duration - 60.0) < 1e-9 and fast.result().duration == 2.0
     assert bad.result().error_code == E.INVALID_REQUEST

@@ -157,7 +157,8 @@ class Planner:
     def problem(self, cost: str) -> Problem:
         if cost not in self._problems:
             prob = Problem(self.model, self.settings, cost, self.limits)
-            if not self.settings.enforce_limits and cost != 'euclidean':
+            if not self.settings.enforce_limits and self.settings.search == 'global' and \
+                    cost != 'euclidean':
                 # The position limits' barrier (the unconstrained mode's fallback), built
                 # before the optimised build can start, so that it gets the vector code too.
                 prob.positions_only().barrier_functions()
@@ -321,7 +322,8 @@ class Planner:
                 prob.without_clearances().barrier_functions()
         elif checked.search == 'global' and cost != 'euclidean':
             # The position limits' barrier, where the penalty fails (_plan_unconstrained),
-            # for a request that opts out of the planner's limits (see problem()).
+            # for a request that opts out of the planner's limits or its search mode (see
+            # problem(); built after the optimised build, it keeps CasADi's code).
             prob.positions_only().barrier_functions()
         t0 = time.monotonic()
         limit = checked.time_limit

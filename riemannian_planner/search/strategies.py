@@ -397,7 +397,8 @@ class _Context:
     GLOBAL_ROUNDS = 3
     GLOBAL_REFINEMENTS = 5
     #: ... and one more round (up to this many) while the last one changed which optima are
-    #: refined (a round costs a fraction of a refinement: UR5 joints 1-3, about 0.05 s). On
+    #: refined; the first GLOBAL_ROUNDS always do (from none), so at least GLOBAL_ROUNDS + 1
+    #: are explored (a round costs a fraction of a refinement: UR5 joints 1-3, about 0.05 s). On
     #: the 10 unconstrained two-link and 3-joint problems: 9 within 1 % instead of 8 (3-joint
     #: /3: 160.1 instead of 248.8; a fixed 30 rounds: all 10); see docs/benchmarks.md
     GLOBAL_MAX_ROUNDS = 6
@@ -441,7 +442,7 @@ class _Context:
             direct.sort(key=lambda item: item[1].cost)
             done = rounds
             # One more round while the last one changed the optima to be refined (a landscape
-            # of many basins), up to GLOBAL_MAX_ROUNDS.
+            # of many basins; the first rounds always do), up to GLOBAL_MAX_ROUNDS.
             if not large and self.n >= self.MORE_ROUNDS_JOINTS and \
                     done < self.GLOBAL_MAX_ROUNDS and \
                     [id(d) for _, d in direct[:refinements]] != chosen:
