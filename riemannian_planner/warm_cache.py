@@ -56,9 +56,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             # URDF, as given by these options: a node's joint_limits.yaml or workcell makes
             # other ones) and, for the unconstrained mode, the position limits' alone (before
             # the optimised build, which gives both the vector code).
-            prob.barrier_functions()
-            if cost != 'euclidean':
-                prob.positions_only().barrier_functions()
+            prob.build_barriers(True, 'global')
+            prob.build_barriers(False, 'global')
             if not args.quick_only:
                 prob.wait_compiled(optimised=True)
             print(f'{cost}: {model.n} joints, built in {time.monotonic() - t0:.1f} s'

@@ -203,3 +203,23 @@ def test_no_admissible_smooth_perturbation_lowers_the_cost_among_obstacles(
             admissible += 1
             assert J >= J0 * (1 - 1e-4), (k, j, eps, (J - J0) / J0)
     assert admissible > 0
+
+
+def test_every_barrier_function_a_plan_uses_is_built_before_its_time_limit(monkeypatch):
+    """A planner with clearances builds the barrier functions of the first pass without them
+    too (2.4 s of gcc on the UR5 with a cold cache, which a node's first request paid after
+    its deadline): a plan builds none of its own."""
+    import riemannian_planner.search.problem as problem_module
+    model = RobotModel(ERD_URDF, joints=UR5_ARM, locked=UR5_WRIST_LOCK)
+    geometry = RobotGeometry(model, srdf=ERD_SRDF, resolver=MeshResolver('', [SHARE]))
+    planner = Planner(model, PlannerSettings(joint_friction=False),
+                      limits_of(model).with_clearance(Clearance(geometry, Scene([TABLE]),
+                                                                MARGIN)))
+    planner.problem('torque')
+    built = []
+    original = problem_module.barrier_point_functions
+    monkeypatch.setattr(problem_module, 'barrier_point_functions',
+                        lambda *a, **kw: built.append(a[1]) or original(*a, **kw))
+    r = planner.plan(PlanRequest(Q0, Q0 + np.array([0.3, 0.1, -0.1]), T, search='local'))
+    assert r.converged and r.limits_enforced
+    assert built == [], 'a plan built barrier functions inside its time limit'

@@ -144,10 +144,8 @@ class Planner:
             self.limits = limits
             for prob in self._problems.values():
                 prob.use_limits(limits)
-                if self.settings.enforce_limits:
-                    prob.barrier_functions()   # now, not inside the next plan's time limit
-                    if limits.clearance is not None:
-                        prob.without_clearances().barrier_functions()
+                # now, not inside the next plan's time limit
+                prob.build_barriers(self.settings.enforce_limits, self.settings.search)
 
     def retire(self):
         """Stop the background builds of this planner's functions (it is being replaced)."""
@@ -156,13 +154,8 @@ class Planner:
 
     def problem(self, cost: str) -> Problem:
         if cost not in self._problems:
-            prob = Problem(self.model, self.settings, cost, self.limits)
-            if not self.settings.enforce_limits and self.settings.search == 'global' and \
-                    cost != 'euclidean':
-                # The position limits' barrier (the unconstrained mode's fallback), built
-                # before the optimised build can start, so that it gets the vector code too.
-                prob.positions_only().barrier_functions()
-            self._problems[cost] = prob
+            # (with the barrier functions of the planner's settings: Problem.build_barriers)
+            self._problems[cost] = Problem(self.model, self.settings, cost, self.limits)
         return self._problems[cost]
 
     def built_problem(self, cost: str) -> Optional[Problem]:
@@ -316,15 +309,9 @@ class Planner:
         # (Not for an exhaustive search: the first pass would spend its whole budget.)
         lazy = checker is not None and checked.search != 'exhaustive' and \
             self._straight_path_clear(checker, start, goal, T)
-        if checked.enforce_limits:
-            prob.barrier_functions()
-            if lazy:
-                prob.without_clearances().barrier_functions()
-        elif checked.search == 'global' and cost != 'euclidean':
-            # The position limits' barrier, where the penalty fails (_plan_unconstrained),
-            # for a request that opts out of the planner's limits or its search mode (see
-            # problem(); built after the optimised build, it keeps CasADi's code).
-            prob.positions_only().barrier_functions()
+        # Those of a request that opts out of the planner's limits or its search mode (built
+        # after the optimised build, they keep CasADi's code).
+        prob.build_barriers(checked.enforce_limits, checked.search)
         t0 = time.monotonic()
         limit = checked.time_limit
         if deadline is not None and deadline < t0 + limit:

@@ -86,12 +86,12 @@ class Problem:
         if settings.compile == 'sync':
             self._compile()
             self.install_compiled()
-        if settings.enforce_limits:
-            # Built here, with the others (the node builds a robot's functions before it
-            # serves): for a 20-joint chain the barrier's Hessian took about a second, which a
-            # first request paid inside its time limit.
-            self.barrier_functions()
-        elif settings.compile == 'background':
+        # Built here, with the others (the node builds a robot's functions before it serves):
+        # for a 20-joint chain the barrier's Hessian took about a second, and the view without
+        # the clearances 2.4 s of gcc on the 3-joint UR5, which a first request paid inside
+        # its time limit. Before the optimised build starts, which gives them vector code.
+        self.build_barriers(settings.enforce_limits, settings.search)
+        if not settings.enforce_limits and settings.compile == 'background':
             self._thread = threading.Thread(target=self._compile, daemon=True,
                                             name='riemannian_planner-compile')
             self._thread.start()
@@ -387,6 +387,19 @@ class Problem:
                     self._barrier_functions
                 parent._views_sx[self._view_name] = (self.limits, point, value)
         return self._barrier_functions
+
+    def build_barriers(self, enforce_limits: bool, search: str) -> None:
+        """Build the barrier functions a plan of these options uses (once; the planner calls
+        this before a plan's time limit starts): with the limits held, the limits' own and,
+        when they hold clearances, those of :meth:`without_clearances` (the first pass);
+        without them, for a global search of an effort cost, the position limits' alone
+        (:meth:`positions_only`: where the penalty fails)."""
+        if enforce_limits:
+            self.barrier_functions()
+            if self.limits.clearance is not None:
+                self.without_clearances().barrier_functions()
+        elif search == 'global' and self.system.cost != 'euclidean':
+            self.positions_only().barrier_functions()
 
     def barrier_direct(self, control_points: int) -> DirectNewton:
         """The direct solver of the barrier problems with this many control points."""
