@@ -14,7 +14,10 @@ budget) and an independent one, IPOPT (``riemannian_planner.reference.ipopt``: t
 transcription with exact Hessians, every limit a hard constraint) from many starts of its own
 (the cubic and random bumps of up to pi on every joint, from another random generator).
 ``--references`` computes them (long: about a minute or more per problem); a problem whose
-stored reference is missing is skipped, and said so.
+stored reference is missing is skipped, and said so. A problem with every limit held that no
+motion can solve (a joint's travel at its velocity limit takes longer than the duration:
+:func:`~riemannian_planner.search.duration.proven_infeasible`) has that proof for reference,
+and its right answer is LIMITS_INFEASIBLE.
 
 The benchmark plans each problem with the default options (warm: the functions are built
 before any timing) and prints, per robot and mode, how often the answer lands within 1 % of
@@ -39,10 +42,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 from riemannian_planner.direct import BSpline, cubic_interpolation  # noqa: E402
-from riemannian_planner.exceptions import PlannerError  # noqa: E402
+from riemannian_planner.exceptions import LimitsInfeasible, PlannerError  # noqa: E402
 from riemannian_planner.model import RobotModel, bundled_urdf  # noqa: E402
 from riemannian_planner.reference.ipopt import DirectSolver  # noqa: E402
 from riemannian_planner.search import Planner, PlannerSettings, PlanRequest  # noqa: E402
+from riemannian_planner.search.duration import proven_infeasible  # noqa: E402
 
 REFERENCES = os.path.join(HERE, 'global_search_references.json')
 PER_CLASS = 5
@@ -165,6 +169,14 @@ def make_references(budget: float, ipopt_starts: int, only: str = '', redo: bool
         if not redo and old.get('q0') == p['q0'] and old.get('reference') is not None:
             continue   # kept (--redo computes it again)
         planner = planner_for(p['robot'], p['mode'])
+        proof = _proof(planner, p)
+        if proof is not None:
+            # No motion can hold the limits: the reference is that proof.
+            stored[p['id']] = dict(q0=p['q0'], qT=p['qT'], T=p['T'], reference=None,
+                                   infeasible=True, found=[dict(method='proof', how=proof)])
+            _save(stored)
+            print(f"{p['id']:24s} infeasible: {proof}", flush=True)
+            continue
         _warm(planner, p)
         entry = dict(q0=p['q0'], qT=p['qT'], T=p['T'], found=[])
         t0 = time.monotonic()
@@ -190,6 +202,18 @@ def make_references(budget: float, ipopt_starts: int, only: str = '', redo: bool
               f'{time.monotonic() - t0:.0f} s)', flush=True)
 
 
+def _proof(planner, p: dict):
+    """Why no motion of the problem's duration holds its limits (a joint's travel at its
+    velocity limit takes longer: :func:`riemannian_planner.search.duration.proven_infeasible`),
+    or None."""
+    if p['mode'] != 'limits':
+        return None
+    n = planner.model.n
+    e = proven_infeasible(planner.limits, np.r_[p['q0'], np.zeros(n)],
+                          np.r_[p['qT'], np.zeros(n)], p['T'])
+    return None if e is None else f'{e.joint} {e.kind}: {e.proof}'
+
+
 def _load() -> dict:
     if not os.path.exists(REFERENCES):
         return {}
@@ -212,24 +236,35 @@ def run(only: str = ''):
         if only and not p['id'].startswith(only):
             continue
         ref = stored.get(p['id'], {})
-        if ref.get('q0') != p['q0'] or ref.get('reference') is None:
+        infeasible = ref.get('infeasible', False)
+        if ref.get('q0') != p['q0'] or (ref.get('reference') is None and not infeasible):
             print(f"{p['id']:24s} no reference stored: skipped")
             continue
         planner = planner_for(p['robot'], p['mode'])
-        _warm(planner, p)
+        if not infeasible:
+            _warm(planner, p)
         t0 = time.monotonic()
+        refused = False
         try:
             r = planner.plan(request(p))
             cost, error = r.cost, ''
         except PlannerError as exc:
             cost, error = math.nan, f'{type(exc).__name__}: {exc}'
+            refused = isinstance(exc, LimitsInfeasible)
         took = time.monotonic() - t0
-        reference = ref['reference']
-        ok = math.isfinite(cost) and cost <= reference * (1 + WITHIN)
+        # A problem proved infeasible is answered right by LIMITS_INFEASIBLE (its reference
+        # printed as nan).
+        reference = math.nan if infeasible else ref['reference']
+        ok = refused if infeasible else (math.isfinite(cost) and
+                                         cost <= reference * (1 + WITHIN))
+        if infeasible and refused:
+            error = ''
         rows.append(dict(id=p['id'], robot=p['robot'], mode=p['mode'], cost=cost,
                          reference=reference, within=ok, time=took, error=error))
+        verdict = ('ok, refused' if infeasible else 'ok') if ok else \
+            'ABOVE' if not error else 'FAILED'
         print(f"{p['id']:24s} T {p['T']:5.2f}  cost {cost:12.6g}  reference {reference:12.6g}"
-              f"  {'ok' if ok else 'ABOVE' if not error else 'FAILED'}  {took:6.2f} s"
+              f"  {verdict}  {took:6.2f} s"
               + (f'  {error[:80]}' if error else ''), flush=True)
     print()
     print(f'{"robot":8s} {"mode":13s} {"within 1 %":>11s} {"median s":>9s} {"worst s":>8s}')

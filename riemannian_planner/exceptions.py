@@ -148,18 +148,25 @@ class LimitsInfeasible(SolverFailed):
     """
 
     def __init__(self, joint: str, kind: str, excess: float, duration: float,
-                 shortest_feasible=None, iterations: int = 0, searched: bool = False):
+                 shortest_feasible=None, iterations: int = 0, searched: bool = False,
+                 proof: str = ''):
         self.joint, self.kind, self.excess = joint, kind, excess
         self.duration = duration
+        #: why no motion can hold the limit, when that is proved (else the search found none)
+        self.proof = proof
         self.shortest_feasible = shortest_feasible
         self.searched = searched or shortest_feasible is not None
         super().__init__('', iterations=iterations)
         self.args = (self.describe(),)
 
     def describe(self) -> str:
-        text = (f'found no trajectory of {self.duration:.4g} s that holds the joint limits: '
-                f'the {self.kind} limit of {self.joint!r} binds (the optimum found closest to '
-                f'feasible exceeds it by {self.excess:.3g} of the limit)')
+        if self.proof:
+            text = (f'no trajectory of {self.duration:.4g} s can hold the joint limits: the '
+                    f'{self.kind} limit of {self.joint!r} binds ({self.proof})')
+        else:
+            text = (f'found no trajectory of {self.duration:.4g} s that holds the joint '
+                    f'limits: the {self.kind} limit of {self.joint!r} binds (the optimum found '
+                    f'closest to feasible exceeds it by {self.excess:.3g} of the limit)')
         if self.shortest_feasible is not None:
             text += f'; the shortest duration found feasible is {self.shortest_feasible:.4g} s'
         elif self.searched:
@@ -169,7 +176,7 @@ class LimitsInfeasible(SolverFailed):
     def with_shortest(self, duration) -> 'LimitsInfeasible':
         """The same error with the shortest feasible duration found."""
         return LimitsInfeasible(self.joint, self.kind, self.excess, self.duration, duration,
-                                self.iterations, searched=True)
+                                self.iterations, searched=True, proof=self.proof)
 
 
 class _InCollision(InvalidRequest):

@@ -204,13 +204,42 @@ def smooth_perturbations(tr, T, hums, steps=(1e-3, -1e-3, 1e-4, -1e-4)):
                                     tr.a + eps * d2b[:, None] * dq)
 
 
-def test_infeasible_duration_names_the_binding_limit(limited_planner):
+def test_infeasible_duration_names_the_binding_limit(limited_planner, ur5_erd):
+    """Just above the velocity bound (0.467 s: no proof of infeasibility), the search finds
+    none and names the limit that binds."""
     q0, qT = PAPER_UR5
+    bound = np.max(np.abs(qT - q0) / ur5_erd.velocity_limit)
     with pytest.raises(LimitsInfeasible) as info:
-        limited_planner.plan(PlanRequest(q0, qT, 0.3))
+        limited_planner.plan(PlanRequest(q0, qT, 1.01 * bound))
     e = info.value
     assert e.kind in ('velocity', 'effort') and e.joint in UR5_ARM and e.excess > 0
     assert e.joint in str(e) and e.kind in str(e)
+    assert not e.proof and e.iterations > 0 and 'the optimum found closest' in str(e)
+
+
+def test_a_duration_below_a_joints_travel_time_is_refused_at_once_with_its_proof(
+        limited_planner, ur5_erd):
+    """No motion of the shoulder pan's 1.47 rad in less than 1.47 / 3.15 s holds its velocity
+    limit: refused before any search, the proof in the message; the request's shortest
+    feasible duration is searched from there (riemannian_planner.search.request.solve)."""
+    from riemannian_planner.search.request import solve
+    q0, qT = PAPER_UR5
+    travel = np.abs(qT - q0) / ur5_erd.velocity_limit
+    bound, k = float(travel.max()), int(np.argmax(travel))
+    t0 = time.monotonic()
+    with pytest.raises(LimitsInfeasible) as info:
+        limited_planner.plan(PlanRequest(q0, qT, 0.9 * bound))
+    e = info.value
+    assert time.monotonic() - t0 < 1.0 and e.iterations == 0
+    assert (e.joint, e.kind) == (UR5_ARM[k], 'velocity')
+    assert e.excess == pytest.approx(1 / 0.9 - 1)
+    assert f'take at least {bound:.4g} s' in str(e) and 'can hold' in str(e)
+    zero = np.zeros(3)
+    with pytest.raises(LimitsInfeasible) as info:
+        solve(limited_planner, q0, zero, qT, zero, 0.9 * bound, default_duration=2.0,
+              duration_tolerance=0.05)
+    e = info.value
+    assert e.proof and bound < e.shortest_feasible <= 0.56, str(e)
 
 
 def test_opting_out_gives_the_unconstrained_optimum(limited_planner, ur5_erd):
@@ -250,3 +279,20 @@ def test_duration_zero_is_the_shortest_feasible_and_can_be_stretched(limited_pla
               duration_tolerance=0.05, duration_scale=1.5)
     assert abs(s.duration - 1.5 * r.duration) < 1e-9 and 'stretched 1.5 times' in s.message
     assert s.limits_enforced
+
+
+def test_the_acceleration_bound_proves_a_rest_to_rest_request_infeasible(ur5_erd):
+    """From rest to rest under |a| <= a_max a joint needs 2 sqrt(|dq| / a_max); with a start
+    velocity that bound does not hold, and nothing is proved."""
+    import dataclasses
+    from riemannian_planner.search.duration import proven_infeasible
+    q0, qT = PAPER_UR5
+    limits = dataclasses.replace(limits_of(ur5_erd), acceleration=np.full(3, 1.0))
+    rest = np.zeros(3)
+    need = 2 * np.sqrt(np.abs(qT - q0).max() / 1.0)
+    e = proven_infeasible(limits, np.r_[q0, rest], np.r_[qT, rest], 0.95 * need)
+    assert e is not None and (e.joint, e.kind) == ('shoulder_pan_joint', 'acceleration')
+    assert e.excess == pytest.approx(1 / 0.95 ** 2 - 1)
+    assert proven_infeasible(limits, np.r_[q0, rest], np.r_[qT, rest], 1.01 * need) is None
+    moving = np.r_[q0, 0.1, 0.0, 0.0]
+    assert proven_infeasible(limits, moving, np.r_[qT, rest], 0.95 * need) is None

@@ -9,7 +9,8 @@ from typing import TYPE_CHECKING, Callable, Optional
 
 import numpy as np
 
-from ..exceptions import DurationSearchTimedOut, InvalidRequest, SolverFailed, TimedOut
+from ..exceptions import (DurationSearchTimedOut, InvalidRequest, LimitsInfeasible, SolverFailed,
+                          TimedOut)
 from ..model import RobotModel
 from ..result import PlanResult
 from .settings import PlanRequest
@@ -17,7 +18,8 @@ from .settings import PlanRequest
 if TYPE_CHECKING:
     from .planner import Planner
 
-__all__ = ['plan_shortest', 'exceeded_limits', 'lower_duration_bound']
+__all__ = ['plan_shortest', 'exceeded_limits', 'lower_duration_bound', 'joint_duration_bounds',
+           'proven_infeasible']
 
 
 def exceeded_limits(result: PlanResult, model: RobotModel) -> list:
@@ -32,18 +34,47 @@ def exceeded_limits(result: PlanResult, model: RobotModel) -> list:
     return out
 
 
-def lower_duration_bound(planner: 'Planner', start, goal) -> float:
-    """A duration no feasible motion beats: each joint travels |dq| with |v| <= v_max (and,
-    with an acceleration limit, from rest to rest under |a| <= a_max: 2 sqrt(|dq| / a_max);
-    that part only for a rest-to-rest request)."""
-    lim, n = planner.limits, planner.model.n
+def joint_duration_bounds(limits, start, goal):
+    """Per joint, durations no feasible motion beats, (by velocity, by acceleration): the
+    joint travels |dq| with |v| <= v_max, and, with an acceleration limit, from rest to rest
+    under |a| <= a_max in at least 2 sqrt(|dq| / a_max) (that part only for a rest-to-rest
+    request; 0 where a joint has no such limit)."""
+    n = len(limits.joint_names)
     dq = np.abs(np.asarray(goal[:n], float) - np.asarray(start[:n], float))
     rest_to_rest = not (np.any(start[n:]) or np.any(goal[n:]))
     with np.errstate(divide='ignore', invalid='ignore'):
-        t_v = np.where(np.isfinite(lim.velocity), dq / lim.velocity, 0.0)
-        t_a = np.where(np.isfinite(lim.acceleration) & rest_to_rest,
-                       2 * np.sqrt(dq / lim.acceleration), 0.0)
+        t_v = np.where(np.isfinite(limits.velocity), dq / limits.velocity, 0.0)
+        t_a = np.where(np.isfinite(limits.acceleration) & rest_to_rest,
+                       2 * np.sqrt(dq / limits.acceleration), 0.0)
+    return t_v, t_a
+
+
+def lower_duration_bound(planner: 'Planner', start, goal) -> float:
+    """A duration no feasible motion beats (:func:`joint_duration_bounds`, the largest)."""
+    t_v, t_a = joint_duration_bounds(planner.limits, start, goal)
     return float(max(np.max(t_v, initial=0.0), np.max(t_a, initial=0.0)))
+
+
+def proven_infeasible(limits, start, goal, duration: float) -> Optional[LimitsInfeasible]:
+    """A request no motion of ``duration`` can hold the limits of, proved by a joint's
+    :func:`joint_duration_bounds` (the largest; None when none exceeds the duration)."""
+    t_v, t_a = joint_duration_bounds(limits, start, goal)
+    both = np.vstack([t_v, t_a])
+    kind, k = np.unravel_index(int(np.argmax(both)), both.shape)
+    bound = float(both[kind, k])
+    if not bound > duration * (1 + 1e-9):
+        return None
+    dq = abs(float(goal[k]) - float(start[k]))
+    if kind == 0:
+        excess = bound / duration - 1.0   # the mean speed over the limit
+        why = (f'{dq:.4g} rad at most {limits.velocity[k]:.4g} rad/s take at least '
+               f'{bound:.4g} s')
+    else:
+        excess = (bound / duration) ** 2 - 1.0   # the peak acceleration needed over the limit
+        why = (f'{dq:.4g} rad from rest to rest at most {limits.acceleration[k]:.4g} '
+               f'rad/s^2 take at least {bound:.4g} s')
+    return LimitsInfeasible(limits.joint_names[k], ('velocity', 'acceleration')[kind], excess,
+                            duration, proof=why)
 
 
 def _feasible(result: PlanResult, model: RobotModel) -> bool:

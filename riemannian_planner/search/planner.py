@@ -22,6 +22,7 @@ from ..sampling import output_times, quintic_interpolation
 from .problem import Problem
 from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, ValidatedRequest, wrap_angle
 from .constrained import ConstrainedSearch
+from .duration import proven_infeasible
 from .strategies import SearchRequest, SearchState, _Context
 
 __all__ = ['Planner']
@@ -299,6 +300,12 @@ class Planner:
         checked = self.validate(request)
         start, goal, T = checked.start, checked.goal, checked.duration
         cost = checked.cost
+        if checked.enforce_limits:
+            # A joint that cannot travel its distance in time under its velocity (or
+            # acceleration) limit: refused at once, with the proof, not after a search.
+            proof = proven_infeasible(checked.limits, start, goal, T)
+            if proof is not None:
+                raise proof
         # The functions are built (and compiled) before the time limit starts: the first plan
         # of a robot (the 6-joint UR5's barrier functions take 16 s of gcc, once per machine)
         # gets the whole limit for its search. A caller's deadline still counts it.
