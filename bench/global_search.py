@@ -208,9 +208,8 @@ def _proof(planner, p: dict):
     or None."""
     if p['mode'] != 'limits':
         return None
-    n = planner.model.n
-    e = proven_infeasible(planner.limits, np.r_[p['q0'], np.zeros(n)],
-                          np.r_[p['qT'], np.zeros(n)], p['T'])
+    checked = planner.validate(request(p))   # (the goal as the planner takes it)
+    e = proven_infeasible(planner.limits, checked.start, checked.goal, p['T'])
     return None if e is None else f'{e.joint} {e.kind}: {e.proof}'
 
 
@@ -236,11 +235,12 @@ def run(only: str = ''):
         if only and not p['id'].startswith(only):
             continue
         ref = stored.get(p['id'], {})
-        infeasible = ref.get('infeasible', False)
+        planner = planner_for(p['robot'], p['mode'])
+        # (proved again: a stored proof of other limits or another robot counts for nothing)
+        infeasible = ref.get('infeasible', False) and _proof(planner, p) is not None
         if ref.get('q0') != p['q0'] or (ref.get('reference') is None and not infeasible):
             print(f"{p['id']:24s} no reference stored: skipped")
             continue
-        planner = planner_for(p['robot'], p['mode'])
         if not infeasible:
             _warm(planner, p)
         t0 = time.monotonic()
@@ -262,6 +262,7 @@ def run(only: str = ''):
         rows.append(dict(id=p['id'], robot=p['robot'], mode=p['mode'], cost=cost,
                          reference=reference, within=ok, time=took, error=error))
         verdict = ('ok, refused' if infeasible else 'ok') if ok else \
+            'WRONG: proved infeasible' if infeasible and not error else \
             'ABOVE' if not error else 'FAILED'
         print(f"{p['id']:24s} T {p['T']:5.2f}  cost {cost:12.6g}  reference {reference:12.6g}"
               f"  {verdict}  {took:6.2f} s"

@@ -140,8 +140,13 @@ class LimitsInfeasible(SolverFailed):
 
     Attributes:
         joint, kind: the binding limit (the one the least-violating optimum found still
-            exceeds): a planning joint and 'position', 'velocity', 'acceleration' or 'effort'.
-        excess: by how much, as a fraction of the limit.
+            exceeds, or the one ``proof`` is of): a planning joint and 'position',
+            'velocity', 'acceleration' or 'effort'.
+        excess: by how much, as a fraction of the limit (with a proof: the mean speed, or
+            the peak acceleration, the duration needs over the limit).
+        proof: why no motion of the duration can hold that limit (a joint's travel takes
+            longer: :func:`~riemannian_planner.search.duration.proven_infeasible`), or ''
+            when the search found none.
         duration: the requested duration [s].
         shortest_feasible: the shortest duration found feasible [s] (a client may retry with
             it), or None when the search found none in its time.

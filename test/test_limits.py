@@ -296,3 +296,9 @@ def test_the_acceleration_bound_proves_a_rest_to_rest_request_infeasible(ur5_erd
     assert proven_infeasible(limits, np.r_[q0, rest], np.r_[qT, rest], 1.01 * need) is None
     moving = np.r_[q0, 0.1, 0.0, 0.0]
     assert proven_infeasible(limits, moving, np.r_[qT, rest], 0.95 * need) is None
+    # A joint that does not move proves nothing, whatever its limits (0 / 0 is no bound).
+    still = dataclasses.replace(limits, velocity=np.array([3.15, 3.15, 0.0]),
+                                acceleration=np.array([1.0, 1.0, 0.0]))
+    goal = np.r_[qT[:2], q0[2], rest]
+    e = proven_infeasible(still, np.r_[q0, rest], goal, 0.95 * need)
+    assert e is not None and e.joint == 'shoulder_pan_joint'

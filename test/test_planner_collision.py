@@ -212,7 +212,7 @@ def test_every_barrier_function_a_plan_uses_is_built_before_its_time_limit(monke
     import riemannian_planner.search.problem as problem_module
     model = RobotModel(ERD_URDF, joints=UR5_ARM, locked=UR5_WRIST_LOCK)
     geometry = RobotGeometry(model, srdf=ERD_SRDF, resolver=MeshResolver('', [SHARE]))
-    planner = Planner(model, PlannerSettings(joint_friction=False),
+    planner = Planner(model, PlannerSettings(compile='sync', joint_friction=False),
                       limits_of(model).with_clearance(Clearance(geometry, Scene([TABLE]),
                                                                 MARGIN)))
     planner.problem('torque')
@@ -220,6 +220,17 @@ def test_every_barrier_function_a_plan_uses_is_built_before_its_time_limit(monke
     original = problem_module.barrier_point_functions
     monkeypatch.setattr(problem_module, 'barrier_point_functions',
                         lambda *a, **kw: built.append(a[1]) or original(*a, **kw))
-    r = planner.plan(PlanRequest(Q0, Q0 + np.array([0.3, 0.1, -0.1]), T, search='local'))
+    goal = Q0 + np.array([0.3, 0.1, -0.1])
+    r = planner.plan(PlanRequest(Q0, goal, T, search='local'))
     assert r.converged and r.limits_enforced
+    assert built == [], 'a plan built barrier functions inside its time limit'
+    # Settings changed between plans (a node's parameters): prepare() builds what they use.
+    import dataclasses
+    planner.settings = dataclasses.replace(planner.settings, enforce_limits=False)
+    monkeypatch.setattr(problem_module, 'barrier_point_functions', original)
+    planner.prepare()
+    monkeypatch.setattr(problem_module, 'barrier_point_functions',
+                        lambda *a, **kw: built.append(a[1]) or original(*a, **kw))
+    r = planner.plan(PlanRequest(Q0, goal, T))
+    assert r.converged and not r.limits_enforced
     assert built == [], 'a plan built barrier functions inside its time limit'

@@ -499,6 +499,7 @@ class PlannerNode(LifecycleNode):
                 planner.set_limits(limits.with_clearance(clearance))
             if clearance is not None and clearance.margin != cfg.clearance:
                 planner.set_scene(self.scene, cfg.clearance)
+            planner.prepare()   # a new cost, search mode or enforce_limits: built now
         scheduler.call_between(apply)
         return SetParametersResult(successful=True)
 
@@ -537,7 +538,7 @@ class PlannerNode(LifecycleNode):
         if geometry is not None:
             limits = limits.with_clearance(Clearance(geometry, self.scene, self.config.clearance))
         planner = Planner(model, self.config.planner_settings(model.n), limits)
-        planner.problem(planner.settings.cost)
+        planner.prepare()
         return planner
 
     def _geometry(self, model) -> Optional[RobotGeometry]:

@@ -43,8 +43,8 @@ def joint_duration_bounds(limits, start, goal):
     dq = np.abs(np.asarray(goal[:n], float) - np.asarray(start[:n], float))
     rest_to_rest = not (np.any(start[n:]) or np.any(goal[n:]))
     with np.errstate(divide='ignore', invalid='ignore'):
-        t_v = np.where(np.isfinite(limits.velocity), dq / limits.velocity, 0.0)
-        t_a = np.where(np.isfinite(limits.acceleration) & rest_to_rest,
+        t_v = np.where(np.isfinite(limits.velocity) & (dq > 0), dq / limits.velocity, 0.0)
+        t_a = np.where(np.isfinite(limits.acceleration) & rest_to_rest & (dq > 0),
                        2 * np.sqrt(dq / limits.acceleration), 0.0)
     return t_v, t_a
 
@@ -67,12 +67,12 @@ def proven_infeasible(limits, start, goal, duration: float) -> Optional[LimitsIn
     dq = abs(float(goal[k]) - float(start[k]))
     if kind == 0:
         excess = bound / duration - 1.0   # the mean speed over the limit
-        why = (f'{dq:.4g} rad at most {limits.velocity[k]:.4g} rad/s take at least '
-               f'{bound:.4g} s')
+        why = (f'{dq:.4g} rad (or m) at most {limits.velocity[k]:.4g} rad/s (or m/s) take '
+               f'at least {bound:.4g} s')
     else:
         excess = (bound / duration) ** 2 - 1.0   # the peak acceleration needed over the limit
-        why = (f'{dq:.4g} rad from rest to rest at most {limits.acceleration[k]:.4g} '
-               f'rad/s^2 take at least {bound:.4g} s')
+        why = (f'{dq:.4g} rad (or m) from rest to rest at most '
+               f'{limits.acceleration[k]:.4g} rad/s^2 (or m/s^2) take at least {bound:.4g} s')
     return LimitsInfeasible(limits.joint_names[k], ('velocity', 'acceleration')[kind], excess,
                             duration, proof=why)
 

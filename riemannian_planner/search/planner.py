@@ -159,6 +159,15 @@ class Planner:
             self._problems[cost] = Problem(self.model, self.settings, cost, self.limits)
         return self._problems[cost]
 
+    def prepare(self) -> Problem:
+        """Build (and compile) what a plan of the planner's settings uses: its cost's problem
+        and the barrier functions of its limits and search mode (the node calls this before it
+        serves, and again when its settings change between plans, so that a request's time
+        limit does not pay for them)."""
+        prob = self.problem(self.settings.cost)
+        prob.build_barriers(self.settings.enforce_limits, self.settings.search)
+        return prob
+
     def built_problem(self, cost: str) -> Optional[Problem]:
         """The functions of ``cost`` if they are built (None: not yet; nothing is built)."""
         return self._problems.get(cost)

@@ -91,7 +91,7 @@ class Problem:
         # the clearances 2.4 s of gcc on the 3-joint UR5, which a first request paid inside
         # its time limit. Before the optimised build starts, which gives them vector code.
         self.build_barriers(settings.enforce_limits, settings.search)
-        if not settings.enforce_limits and settings.compile == 'background':
+        if settings.compile == 'background':
             self._thread = threading.Thread(target=self._compile, daemon=True,
                                             name='riemannian_planner-compile')
             self._thread.start()
