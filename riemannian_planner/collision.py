@@ -238,9 +238,19 @@ class Scene:
         self.obstacles.clear()
 
     def merged(self, extra: Iterable[Obstacle]) -> 'Scene':
-        """This scene with a request's own obstacles added (the request's win on an id)."""
-        out = Scene(self.obstacles.values(), self.max_objects + len(list(extra)))
+        """This scene with a request's own obstacles added to it. They only add: one with
+        the id of a workcell object (or of another of the request's) is refused, since
+        replacing it would plan through the object it stands for."""
+        extra = list(extra)
+        out = Scene(self.obstacles.values(), self.max_objects + len(extra))
         for o in extra:
+            if o.id in out.obstacles:
+                where = ('the workcell' if o.id in self.obstacles
+                         else "the request's obstacles")
+                raise InvalidRequest(f'the request obstacle {o.id!r} has the id of an object '
+                                     f'already in {where}; a request\'s obstacles add to the '
+                                     f'workcell and never replace its objects: give it another '
+                                     f'id', 'obstacles')
             out.add(o)
         return out
 

@@ -264,3 +264,22 @@ def test_bundled_ur5_has_collision_geometry():
     assert checker.violation(np.array([0, -1.0, 3.0, 0, 0, 0])) is not None
     shapes = read_collision_shapes(model.urdf_text, MeshResolver())
     assert all(s.kind == 'cylinder' for v in shapes.values() for s in v)
+
+
+def test_a_requests_obstacles_add_to_the_workcell_and_never_replace_its_objects():
+    """A request obstacle named as a workcell object was planned instead of it (a 1 cm sphere
+    far away for the box the arm then went 176 mm into: found by a hostile-user run)."""
+    box = Obstacle.from_dict(dict(id='box', type='box', dimensions=[0.2, 0.2, 0.2],
+                                  position=[0.4, 0.0, 0.3]))
+    far = Obstacle.from_dict(dict(id='box', type='sphere', dimensions=[0.01],
+                                  position=[3.0, 3.0, 3.0]))
+    cell = Scene([box])
+    with pytest.raises(InvalidRequest, match="'box' has the id of an object already in the "
+                                             "workcell") as info:
+        cell.merged([far])
+    assert info.value.field == 'obstacles'
+    with pytest.raises(InvalidRequest, match="already in the request's obstacles"):
+        Scene().merged([far, far])
+    other = Obstacle.from_dict(dict(id='cup', type='sphere', dimensions=[0.05]))
+    merged = cell.merged(o for o in [other])   # any iterable, a generator too
+    assert sorted(merged.obstacles) == ['box', 'cup'] and sorted(cell.obstacles) == ['box']

@@ -82,3 +82,28 @@ def test_replay_of_corrupted_files_fails_clearly(tmp_path):
     out = subprocess.run(replay + [str(tmp_path / 'missing.mcap')], capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 2 and 'no such file' in out.stderr
+
+
+def test_a_plan_request_with_obstacles_is_serialised_and_reads_back():
+    """A request's obstacles (CollisionObject, whose operation is a byte: rclpy's bytes of
+    length 1) were skipped by the plan log ('required argument is not an integer'): every plan
+    with obstacles lost its request record (found by a hostile-user run)."""
+    from geometry_msgs.msg import Pose
+    from rclpy.serialization import deserialize_message
+    from shape_msgs.msg import SolidPrimitive
+    from riemannian_planner.ros.recording import CdrSerializer
+    from riemannian_planner_interfaces.msg import CollisionObject
+    from riemannian_planner_interfaces.srv import PlanTrajectory
+    box = CollisionObject(id='box', operation=CollisionObject.MOVE,
+                          primitives=[SolidPrimitive(type=SolidPrimitive.BOX,
+                                                     dimensions=[0.2, 0.3, 0.4])],
+                          primitive_poses=[Pose()])
+    box.header.frame_id = 'base_link'
+    req = PlanTrajectory.Request(duration=2.0, obstacles=[box])
+    req.start.name = ['a']
+    req.start.position = [0.5]
+    data = CdrSerializer()(req, 'riemannian_planner_interfaces/srv/PlanTrajectory_Request')
+    back = deserialize_message(data, PlanTrajectory.Request)
+    assert back.obstacles[0].id == 'box' and back.obstacles[0].operation == CollisionObject.MOVE
+    assert list(back.obstacles[0].primitives[0].dimensions) == [0.2, 0.3, 0.4]
+    assert back.duration == 2.0 and list(back.start.position) == [0.5]

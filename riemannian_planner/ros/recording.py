@@ -238,6 +238,13 @@ class CdrSerializer:
                 else:  # strings
                     fields[name] = list(value)
             else:
+                # rclpy gives a byte (octet) as bytes of length 1 and a char as a str of one
+                # character; rosbags takes their integers (CollisionObject's byte operation)
+                if isinstance(value, bytes) and len(value) == 1:
+                    value = value[0]
+                elif isinstance(value, str) and isinstance(slot, d.BasicType) and \
+                        slot.typename == 'char':
+                    value = ord(value)
                 fields[name] = value
         return cls(**fields)
 
