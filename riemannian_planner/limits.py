@@ -379,6 +379,34 @@ def limits_of(model, acceleration: Optional[np.ndarray] = None) -> JointLimits:
                        acc, np.array(model.effort_limit, float))
 
 
+#: the largest joint_limits.yaml read [bytes] (MoveIt's for a 7-joint arm: about 2 KiB)
+MAX_LIMITS_BYTES = 1 << 20
+
+
+def _read_limits_file(path: str) -> str:
+    """A joint_limits.yaml's text; ModelError for what is not a regular file (a FIFO would
+    block the reader, a device never end) or holds more than MAX_LIMITS_BYTES."""
+    import os
+    import stat
+    try:
+        info = os.stat(path)
+        if not stat.S_ISREG(info.st_mode):
+            raise ModelError(f'joint limits: {path!r} is not a regular file')
+        if info.st_size > MAX_LIMITS_BYTES:
+            raise ModelError(f'joint limits: {path!r} holds {info.st_size} bytes, more than '
+                             f'the {MAX_LIMITS_BYTES} a joint_limits.yaml may')
+        with open(path, 'rb') as f:
+            data = f.read(MAX_LIMITS_BYTES + 1)
+    except OSError as exc:
+        raise ModelError(f'joint limits: cannot read {path!r}: {exc}') from exc
+    if len(data) > MAX_LIMITS_BYTES:
+        raise ModelError(f'joint limits: {path!r} holds more than {MAX_LIMITS_BYTES} bytes')
+    try:
+        return data.decode('utf-8')
+    except UnicodeDecodeError as exc:
+        raise ModelError(f'joint limits: {path!r} is not UTF-8 text: {exc}') from exc
+
+
 def load_joint_limits(model, path: str = '', text: Optional[str] = None) -> JointLimits:
     """The limits in force for a model: its URDF limits (as its parameters narrowed them),
     narrowed by a MoveIt ``joint_limits.yaml`` file (``path``) or its text. Joints of the
@@ -388,11 +416,7 @@ def load_joint_limits(model, path: str = '', text: Optional[str] = None) -> Join
         return base
     import yaml  # PyYAML (rclpy's dependency)
     if text is None:
-        try:
-            with open(path, encoding='utf-8') as f:
-                text = f.read()
-        except OSError as exc:
-            raise ModelError(f'joint limits: cannot read {path!r}: {exc}') from exc
+        text = _read_limits_file(path)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

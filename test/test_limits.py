@@ -302,3 +302,30 @@ def test_the_acceleration_bound_proves_a_rest_to_rest_request_infeasible(ur5_erd
     goal = np.r_[qT[:2], q0[2], rest]
     e = proven_infeasible(still, np.r_[q0, rest], goal, 0.95 * need)
     assert e is not None and e.joint == 'shoulder_pan_joint'
+
+
+def test_a_joint_limits_file_that_is_no_regular_file_or_too_large_is_refused(ur5_erd, tmp_path):
+    """A FIFO held the node's parameter service until someone wrote to it (a hostile-user
+    run); /dev/zero would never end: refused, naming the file."""
+    import os
+    from riemannian_planner.limits import MAX_LIMITS_BYTES, load_joint_limits
+    fifo = tmp_path / 'fifo.yaml'
+    os.mkfifo(fifo)
+    t0 = time.monotonic()
+    with pytest.raises(ModelError, match='not a regular file'):
+        load_joint_limits(ur5_erd, str(fifo))
+    with pytest.raises(ModelError, match='not a regular file'):
+        load_joint_limits(ur5_erd, '/dev/zero')
+    assert time.monotonic() - t0 < 1.0
+    big = tmp_path / 'big.yaml'
+    big.write_text(' ' * (MAX_LIMITS_BYTES + 1))
+    with pytest.raises(ModelError, match='more than'):
+        load_joint_limits(ur5_erd, str(big))
+    binary = tmp_path / 'binary.yaml'
+    binary.write_bytes(b'\xff\xfe joint_limits')
+    with pytest.raises(ModelError, match='not UTF-8'):
+        load_joint_limits(ur5_erd, str(binary))
+    good = tmp_path / 'good.yaml'
+    good.write_text('joint_limits:\n  elbow_joint:\n    has_velocity_limits: true\n'
+                    '    max_velocity: 1.0\n')
+    assert load_joint_limits(ur5_erd, str(good)).velocity[2] == 1.0
