@@ -234,3 +234,31 @@ def test_warm_cache_command_builds_what_a_first_plan_loads(tmp_path):
     assert run.returncode == 0, run.stderr
     assert sorted(x for x in os.listdir(tmp_path) if x.endswith('.so')) == libs
     assert {x: os.stat(tmp_path / x).st_mtime_ns for x in libs} == stamps
+
+
+def test_limits_compiled_ahead_are_loaded_between_plans_without_the_compiler(
+        two_link, tmp_path, monkeypatch):
+    """New limits (a node's joint_limits_file) are constants of the barrier functions' code:
+    compiled ahead in any thread (Planner.compile_limits_ahead), set_limits then loads them
+    and runs no compiler (compiled between plans, a cold cache held a node's waiting requests
+    55-90 s: a hostile-user run)."""
+    import dataclasses
+    from riemannian_planner.compiled import codegen
+    from riemannian_planner.limits import limits_of
+    monkeypatch.setenv('RIEMANNIAN_PLANNER_CACHE', str(tmp_path / 'cache'))
+    planner = Planner(two_link, PlannerSettings(compile='sync'))
+    planner.prepare()
+    narrower = dataclasses.replace(limits_of(two_link),
+                                   velocity=0.5 * limits_of(two_link).velocity)
+    planner.compile_limits_ahead(narrower)
+    real = codegen.subprocess.Popen
+
+    def no_compiler(args, *a, **kw):
+        if 'gcc' in str(args[0]):
+            raise AssertionError(f'the compiler ran between plans: {args}')
+        return real(args, *a, **kw)
+    monkeypatch.setattr(codegen.subprocess, 'Popen', no_compiler)
+    planner.set_limits(narrower)
+    prob = planner.problem(planner.settings.cost)
+    assert prob.limits.same_as(narrower)
+    assert not prob.barrier_functions()[0].is_a('SXFunction')   # compiled, not interpreted

@@ -487,6 +487,15 @@ class PlannerNode(LifecycleNode):
             limits = None
             if 'joint_limits_file' in changes:
                 limits = load_joint_limits(planner.model, cfg.joint_limits_file)
+                # New limits are constants of the barrier functions' code: compiled here,
+                # while plans go on with the old ones (this call answers once they are), and
+                # loaded from the cache between plans. Compiled between plans, with a cold
+                # cache, they held the waiting requests 55-90 s (a hostile-user run).
+                try:
+                    planner.compile_limits_ahead(limits.with_clearance(
+                        planner.limits.clearance))
+                except Exception as exc:  # noqa: BLE001 - set_limits builds them then
+                    self.get_logger().warning(f'limits not compiled ahead: {exc}')
         except Exception as exc:  # noqa: BLE001 - a bad value is refused, the node goes on
             return SetParametersResult(successful=False, reason=f'{type(exc).__name__}: {exc}')
         self.config = cfg
@@ -889,8 +898,9 @@ class PlannerNode(LifecycleNode):
                 limit = job.deadline - job.received
                 raise TimedOut(limit, message=(
                     f'the request waited {time.monotonic() - job.received:.3g} s for the '
-                    f'planner, past its time limit of {limit:.3g} s (the queue was long: lower '
-                    'max_queue or raise time_limit)'))
+                    f'planner, past its time limit of {limit:.3g} s (behind other requests, '
+                    'or while the planner rebuilt its functions after a change of its model, '
+                    'limits or workcell)'))
             if job.source == 'topic' or not start_msg.name:
                 start_msg = self._current_state()
             q0, v0 = joint_state_to_vectors(start_msg, model, 'start')

@@ -148,6 +148,12 @@ class Planner:
                 # now, not inside the next plan's time limit
                 prob.build_barriers(self.settings.enforce_limits, self.settings.search)
 
+    def compile_limits_ahead(self, limits: JointLimits) -> None:
+        """Compile the functions :meth:`set_limits` would build for these limits into the
+        disk cache (any thread, a plan may run meanwhile): set_limits then loads them."""
+        for prob in list(self._problems.values()):
+            prob.compile_barriers_for(limits, self.settings.enforce_limits)
+
     def retire(self):
         """Stop the background builds of this planner's functions (it is being replaced)."""
         for prob in self._problems.values():

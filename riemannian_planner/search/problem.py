@@ -401,6 +401,24 @@ class Problem:
         elif search == 'global' and self.system.cost != 'euclidean':
             self.positions_only().barrier_functions()
 
+    def compile_barriers_for(self, limits: JointLimits, enforce_limits: bool) -> None:
+        """Compile, into the disk cache, the barrier functions that :meth:`use_limits` and
+        :meth:`build_barriers` would build for these limits, so that they then load them
+        instead of running the compiler: for a caller that changes the limits between plans
+        (the node's joint_limits_file, compiled in its own thread first). Nothing is
+        installed; without compilation ('sync'), nothing is done."""
+        if self._compile_mode != 'sync' or not enforce_limits:
+            return   # (the positions-only view holds the model's position limits: unchanged)
+        effort = self.system.cost != 'euclidean'
+        for lim in [limits] + ([limits.with_clearance(None)] if limits.clearance else []):
+            point, value = barrier_point_functions(self.system, lim, lim.constraints(effort))
+            group = {'barrier_point': point, 'barrier_value': value}
+            if instructions(group) <= COMPILE_LIMIT:
+                try:
+                    compile_groups([group], quick=instructions(group) > OPTIMISE_LIMIT)
+                except (CompileError, OSError, RuntimeError) as exc:
+                    _log.warning('barrier functions not compiled ahead: %s', exc)
+
     def barrier_direct(self, control_points: int) -> DirectNewton:
         """The direct solver of the barrier problems with this many control points."""
         if control_points not in self._barrier_direct:
