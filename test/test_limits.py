@@ -329,3 +329,55 @@ def test_a_joint_limits_file_that_is_no_regular_file_or_too_large_is_refused(ur5
     good.write_text('joint_limits:\n  elbow_joint:\n    has_velocity_limits: true\n'
                     '    max_velocity: 1.0\n')
     assert load_joint_limits(ur5_erd, str(good)).velocity[2] == 1.0
+
+
+class _CutAfter:
+    """A planner whose ``plan`` runs out of time at its ``attempts``-th call (a time limit
+    that cuts a duration search short, without timing anything)."""
+
+    def __init__(self, planner, attempts):
+        self.planner, self.attempts, self.calls = planner, attempts, []
+
+    def __getattr__(self, name):
+        return getattr(self.planner, name)
+
+    def plan(self, request, *args, **kw):
+        from riemannian_planner.exceptions import TimedOut
+        self.calls.append(request.duration)
+        if len(self.calls) >= self.attempts:
+            raise TimedOut(1.0)
+        return self.planner.plan(request, *args, **kw)
+
+
+def test_a_duration_search_cut_short_after_a_feasible_plan_returns_it(limited_planner):
+    """The paper's request: the first attempt (1.25 times the velocity bound) is feasible;
+    the time runs out in the bisection. The answer is that plan, which holds every limit, its
+    message says so (a topic goal got no trajectory at all: a hostile-user run); with a
+    duration scale, whose stretched plan is not known, it is still a time-out."""
+    from riemannian_planner.exceptions import DurationSearchTimedOut
+    from riemannian_planner.search.duration import plan_shortest
+    q0, qT = PAPER_UR5
+    request = PlanRequest(q0, qT, 2.0)
+    cut = _CutAfter(limited_planner, attempts=3)
+    r = plan_shortest(cut, request, 2.0)
+    assert len(cut.calls) == 3 and r.duration == min(cut.calls[:2])
+    assert r.limits_enforced and 'cut the duration search short' in r.message
+    with pytest.raises(DurationSearchTimedOut) as info:
+        plan_shortest(_CutAfter(limited_planner, attempts=3), request, 2.0, scale=1.5)
+    assert info.value.best_duration == r.duration
+    with pytest.raises(DurationSearchTimedOut) as info:
+        plan_shortest(_CutAfter(limited_planner, attempts=1), request, 2.0)
+    assert info.value.best_duration is None
+
+
+def test_duration_zero_from_a_state_to_itself_plans_the_default_duration(limited_planner):
+    """Nothing to move: the default duration at once (it bisected down to 2 ms before)."""
+    from riemannian_planner.search.request import solve
+    q0 = PAPER_UR5[0]
+    zero = np.zeros(3)
+    counted = _CutAfter(limited_planner, attempts=100)
+    r = solve(counted, q0, zero, q0, zero, 0.0, default_duration=1.5, duration_tolerance=0.05)
+    assert r.duration == 1.5 and r.limits_enforced and 'same state' in r.message
+    assert counted.calls == [1.5]   # one plan
+    # (Under gravity the cheapest way back to the start is a swing, not standing still.)
+    assert np.abs(r.trajectory.q[[0, -1]] - q0).max() < 1e-9

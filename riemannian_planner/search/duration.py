@@ -99,9 +99,15 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
     The whole search ends by ``deadline`` (``time.monotonic()``; default: the planner's time
     limit from now): every attempt gets what is left of it.
 
+    A deadline that cuts the search short after a feasible plan returns that plan (the
+    shortest duration found so far, said in its message); before one, or with ``scale`` > 1,
+    it raises. A request whose start and goal are the same state at rest is planned at
+    ``default_duration``.
+
     Raises:
-        DurationSearchTimedOut: the deadline passed first; it carries the shortest feasible
-            duration found so far (and the longest infeasible one).
+        DurationSearchTimedOut: the deadline passed before any feasible plan (or with a scale);
+            it carries the shortest feasible duration found so far (and the longest infeasible
+            one).
         SolverFailed: no duration up to the planner's maximum is feasible.
     """
     t0 = time.monotonic()
@@ -147,6 +153,14 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
     best = None  # the feasible plan of the shortest duration so far
     try:
         validated = planner.validate(dataclasses.replace(request, duration=default_duration))
+        if np.array_equal(validated.start, validated.goal) and not np.any(validated.start[m.n:]):
+            # Nothing to move: any duration holds the limits that the state itself holds; the
+            # default one, not a bisection down to the 1 ms floor.
+            r = planner.plan(dataclasses.replace(request, duration=default_duration),
+                             should_stop, feedback, deadline=deadline)
+            r.message += (f'; start and goal are the same state at rest: planned at the '
+                          f'default duration, {default_duration:g} s')
+            return r
         bound = lower_duration_bound(planner, validated.start, validated.goal)
         lo = max(bound, infeasible or 0.0, 1e-3)
         T = max(lo * 1.25, 0.05) if bound > 0 or infeasible else float(default_duration)
@@ -168,8 +182,18 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
             else:
                 best, hi = r, mid
     except TimedOut as exc:
-        raise DurationSearchTimedOut(limit, None if best is None else best.duration,
-                                     longest_infeasible, exc.iterations) from None
+        if best is None or scale > 1.0:
+            # (a stretched plan is slower than the shortest by the scale; the shortest is
+            # not known, so neither is it)
+            raise DurationSearchTimedOut(limit, None if best is None else best.duration,
+                                         longest_infeasible, exc.iterations) from None
+        # Cut short after a feasible plan: that plan, the shortest duration found so far (a
+        # motion a controller may execute, where a topic goal got nothing).
+        shown = '' if longest_infeasible is None else f' ({longest_infeasible:.4g} s was not)'
+        best.message += (f'; the time limit of {limit:.3g} s cut the duration search short: '
+                         f'the shortest duration found holding every limit, {best.duration:.4g} '
+                         f's{shown}, not refined to {tolerance:.0%}')
+        return best
     shortest = best.duration
     stretched = None
     if scale > 1.0:
