@@ -56,9 +56,12 @@ def test_exhaustive_answers_a_cancel_with_the_best_so_far(two_link):
 
 def test_a_bad_time_budget_is_refused_by_name(two_link):
     planner = Planner(two_link, PlannerSettings(enforce_limits=False))
-    for bad in (-1.0, float('nan'), 1e9):
+    for bad in (-1.0, float('nan'), 1e9, 1e-9):
         with pytest.raises(InvalidRequest, match='time budget'):
             planner.plan(PlanRequest(Q0, QT, 2.0, search='exhaustive', time_budget=bad))
+        # ... whatever the search (a hostile-user run: ignored unless exhaustive)
+        with pytest.raises(InvalidRequest, match='time budget'):
+            planner.plan(PlanRequest(Q0, QT, 2.0, search='local', time_budget=bad))
     with pytest.raises(InvalidRequest, match='time budget'):
         PlannerSettings(time_budget=0.0)
 

@@ -165,6 +165,10 @@ class Planner:
             self._problems[cost] = Problem(self.model, self.settings, cost, self.limits)
         return self._problems[cost]
 
+    #: the shortest exhaustive-search budget a request may give [s] (the node's parameter's
+    #: lower bound)
+    MIN_TIME_BUDGET = 0.01
+
     def prepare(self) -> Problem:
         """Build (and compile) what a plan of the planner's settings uses: its cost's problem
         and the barrier functions of its limits and search mode (the node calls this before it
@@ -242,13 +246,16 @@ class Planner:
             raise InvalidRequest(f'unknown search mode {search!r}; expected one of '
                                  f'{", ".join(SEARCH_MODES)}', 'search')
         time_limit = self.settings.time_limit
+        # A request's budget is checked whatever its search (a NaN one was ignored unless the
+        # search was exhaustive); 0 or None: the planner's.
+        budget = request.time_budget or self.settings.time_budget
+        if request.time_budget and (
+                not isinstance(budget, (int, float)) or not math.isfinite(budget) or
+                not self.MIN_TIME_BUDGET <= budget <= self.settings.max_time_budget):
+            raise InvalidRequest(f'the time budget must be a number of seconds from '
+                                 f'{self.MIN_TIME_BUDGET} to {self.settings.max_time_budget} '
+                                 f'(0: the default), got {budget!r}', 'time_budget')
         if search == 'exhaustive':
-            budget = request.time_budget or self.settings.time_budget
-            if not isinstance(budget, (int, float)) or not math.isfinite(budget) or \
-                    not 0 < budget <= self.settings.max_time_budget:
-                raise InvalidRequest(f'the time budget must be a positive number of seconds up '
-                                     f'to {self.settings.max_time_budget}, got {budget!r}',
-                                     'time_budget')
             time_limit = float(budget)
         samples = request.samples or self.settings.samples
         if not 2 <= int(samples) <= 100000:
