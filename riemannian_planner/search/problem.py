@@ -370,23 +370,32 @@ class Problem:
             if getattr(self, '_parent', None) is None:
                 # the SX functions, for the optimised build's vector code (and their limits)
                 self._barrier_sx = (self.limits, point, value)
-            group = {'barrier_point': point, 'barrier_value': value}
-            if self._compile_mode == 'sync' and instructions(group) <= COMPILE_LIMIT:
-                # Built on first use (the limits are constants of the code; a change of
-                # limits builds it again, or loads it from the cache).
-                try:
-                    # Optimised at once (6-joint UR5: 16 s of gcc, once per machine; its plans
-                    # run 27 % faster than on the quick build).
-                    c = compile_groups([group], quick=instructions(group) > OPTIMISE_LIMIT)
-                    self._barrier_functions = (c['barrier_point'], c['barrier_value'])
-                except (CompileError, OSError, RuntimeError) as exc:
-                    _log.warning('keeping the interpreted barrier functions: %s', exc)
+            # Built on first use (the limits are constants of the code; a change of limits
+            # builds it again, or loads it from the cache).
+            compiled = self._compile_barriers(point, value)
+            if compiled is not None:
+                self._barrier_functions = compiled
             parent = getattr(self, '_parent', None)
             if parent is not None:   # a view: its parent keeps them for the next view
                 parent._views.setdefault(self._view_name, [None, {}])[0] = \
                     self._barrier_functions
                 parent._views_sx[self._view_name] = (self.limits, point, value)
         return self._barrier_functions
+
+    def _compile_barriers(self, point, value):
+        """The compiled (point, value) barrier functions (from the disk cache when there),
+        or None: compile mode not 'sync', beyond COMPILE_LIMIT, or the build failed."""
+        group = {'barrier_point': point, 'barrier_value': value}
+        if self._compile_mode != 'sync' or instructions(group) > COMPILE_LIMIT:
+            return None
+        try:
+            # Optimised at once (6-joint UR5: 16 s of gcc, once per machine; its plans run
+            # 27 % faster than on the quick build).
+            c = compile_groups([group], quick=instructions(group) > OPTIMISE_LIMIT)
+        except (CompileError, OSError, RuntimeError) as exc:
+            _log.warning('keeping the interpreted barrier functions: %s', exc)
+            return None
+        return c['barrier_point'], c['barrier_value']
 
     def build_barriers(self, enforce_limits: bool, search: str) -> None:
         """Build the barrier functions a plan of these options uses (once; the planner calls
@@ -405,19 +414,14 @@ class Problem:
         """Compile, into the disk cache, the barrier functions that :meth:`use_limits` and
         :meth:`build_barriers` would build for these limits, so that they then load them
         instead of running the compiler: for a caller that changes the limits between plans
-        (the node's joint_limits_file, compiled in its own thread first). Nothing is
-        installed; without compilation ('sync'), nothing is done."""
+        (the node's joint_limits_file, compiled in its parameter call while plans go on).
+        Nothing is installed; without compilation ('sync'), nothing is done."""
         if self._compile_mode != 'sync' or not enforce_limits:
             return   # (the positions-only view holds the model's position limits: unchanged)
         effort = self.system.cost != 'euclidean'
         for lim in [limits] + ([limits.with_clearance(None)] if limits.clearance else []):
-            point, value = barrier_point_functions(self.system, lim, lim.constraints(effort))
-            group = {'barrier_point': point, 'barrier_value': value}
-            if instructions(group) <= COMPILE_LIMIT:
-                try:
-                    compile_groups([group], quick=instructions(group) > OPTIMISE_LIMIT)
-                except (CompileError, OSError, RuntimeError) as exc:
-                    _log.warning('barrier functions not compiled ahead: %s', exc)
+            self._compile_barriers(*barrier_point_functions(self.system, lim,
+                                                            lim.constraints(effort)))
 
     def barrier_direct(self, control_points: int) -> DirectNewton:
         """The direct solver of the barrier problems with this many control points."""
