@@ -129,6 +129,13 @@ class ConstrainedSearch:
     ROUNDS = 2
     CLEARANCE_REFINEMENTS = 3
     CLEARANCE_ROUNDS = 1
+    #: a follow stops once its effort's lower bound is this much (relative) above the best
+    #: optimum found (:meth:`follow`)
+    BOUND_SLACK = 1e-3
+    #: a follow that ends out of a limit by less than this (relative), between its barrier
+    #: points, is followed again on twice its control points, up to REFINED_POINTS
+    REFINE_EXCESS = 0.5
+    REFINED_POINTS = 256
     #: an exhaustive search explores for this share of its budget
     EXPLORE_SHARE = 0.85
     explore_until = math.inf
@@ -164,6 +171,8 @@ class ConstrainedSearch:
         self.scene = limits.scene_arguments(self.PENALTY * self.scale / self.T)
         self.mu0 = self.MU_START * self.scale / (self.T * self.m)
         self._trails = []  # per follow: its control points after each barrier weight
+        #: the lowest effort of a follow that ended inside every limit
+        self.best = math.inf
         # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
         # with the square of a time scaling while the spacing's square grows with it.
         self.spacing = spacing = max(min(self.CHECK_SPACING, self.T / self.CHECK_PER_DURATION),
@@ -367,10 +376,18 @@ class ConstrainedSearch:
             # A follow that meets an earlier one at the same barrier weight would end where it
             # did: it stops (on the bench problems, 1 or 2 of every 3 follows did).
             if early and stage >= 1 and narrowings == 0 and any(
-                    stage in trail and np.abs(trail[stage] - C).max() < self.SAME_PATH
+                    stage in trail and trail[stage].shape == C.shape
+                    and np.abs(trail[stage] - C).max() < self.SAME_PATH
                     for trail in self._trails):
                 return None
             trail_here[stage] = C.copy()
+            # A follow whose optimum cannot beat the best feasible one stops: along the central
+            # path the effort less the duality-gap bound mu T m is a lower bound of the
+            # constrained optimum's (exact for a convex problem; the relaxed barrier's
+            # lambda g is at most mu too), and narrowing only raises it.
+            if early and stage >= 1 and \
+                    d.cost - mu * self.T * self.m > self.best * (1 + self.BOUND_SLACK):
+                return None
             small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
             if not found and small_gap:
                 break
@@ -463,6 +480,23 @@ class ConstrainedSearch:
                 stopped = True
         converged = not stopped and d.status in ('Solve_Succeeded', 'no descent direction',
                                                  'maximum iterations reached')
+        if found and not stopped and not ctx.stop() and found[0].excess < self.REFINE_EXCESS \
+                and 2 * points <= self.REFINED_POINTS:
+            # Inside the limits at the barrier's own points, out between them: the spline is
+            # too coarse for this motion (a Panda's last joint, 12 Nm on a small inertia,
+            # runs at its velocity limit up to the last knot interval and stops within it:
+            # 18 % over at 60 control points, inside at 127). Followed again from this path
+            # on twice as many control points (mesh refinement), from where it started: from its
+            # end path, at its first weight or its last, two Panda requests ended out of
+            # other limits, slower.
+            q, v, a, tau = self.motion(d, points_t)
+            at_points = constraint_margins(self.limits, self.constraints, q, v, a, tau,
+                                           barrier_shrink()[:m])
+            if at_points.size and at_points.min() >= -self.NEAR * max(delta, 1e-6):
+                again = self.follow(name, path, 2 * points, early)
+                if again is not None and (again.feasible or not again.violations or
+                                          again.violations[0].excess < found[0].excess):
+                    return again
         if converged and not found:
             self._trails.append(trail_here)
         return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), found, mu,
@@ -531,9 +565,7 @@ class ConstrainedSearch:
         points = ctx.fine_points
         out = []
         if search == 'local':
-            def cubic(t):
-                return cubic_interpolation(ctx.start, ctx.goal, self.T, t)[0]
-            self._follow_into(out, 'cubic', cubic, points)
+            self._follow_into(out, 'cubic', self._cubic, points)
             return out
         if search == 'exhaustive':
             # Rounds of exploration until EXPLORE_SHARE of the budget or a cancel: every
@@ -565,12 +597,29 @@ class ConstrainedSearch:
         # The interpolation's optimum too (the local search's answer, which the global one
         # must not miss): on a 6-joint benchmark problem it was the cheapest with the limits
         # held (610.9), and the three lowest coarse objectives led to 812.7.
-        chosen += [e for e in explored[refinements:] if e[0] == 'cubic']
+        cubic = [e for e in explored if e[0] == 'cubic']
+        if clear:
+            chosen += [e for e in cubic if e not in chosen]
+        else:
+            # Without clearances it is followed first: it usually ends inside the limits,
+            # and its effort bounds the other follows (a Panda request's two lowest coarse
+            # objectives took 13 s each to end out of the limits at 1.5 and 2.9 times the
+            # interpolation's 825.5). When the interpolation's coarse optimum is another
+            # start's, the interpolation itself is followed, as by the local search (a follow
+            # that meets it stops: SAME_PATH). Not among obstacles, where the interpolation
+            # goes through them: on the UR5 past a box its follow took 52 s, and ended out.
+            chosen = cubic + [e for e in chosen if e[0] != 'cubic']
+            if not cubic and not ctx.stop():
+                self._follow_into(out, 'cubic', self._cubic, points)
         for name, d, _ in chosen:
             if ctx.stop():
                 break
             self._follow_into(out, f'direct[{name}]', d.positions, points)
         return out
+
+    def _cubic(self, t):
+        """The cubic interpolation's positions at the times t."""
+        return cubic_interpolation(self.ctx.start, self.ctx.goal, self.T, t)[0]
 
     def _explore_rounds(self, out: list, points: int):
         """The exhaustive search's rounds, until the state says stop."""
@@ -592,6 +641,7 @@ class ConstrainedSearch:
         if c is not None:
             out.append(c)
             if c.feasible:
+                self.best = min(self.best, c.cost)
                 self.ctx.state.found(c.cost)
                 self.ctx.report(c.strategy, 0, c.solution.iterations, c.gap)
 
