@@ -171,8 +171,9 @@ class ConstrainedSearch:
         self.scene = limits.scene_arguments(self.PENALTY * self.scale / self.T)
         self.mu0 = self.MU_START * self.scale / (self.T * self.m)
         self._trails = []  # per follow: its control points after each barrier weight
-        #: the lowest effort of a follow that ended inside every limit
-        self.best = math.inf
+        #: the lowest effort of a follow that ended inside every limit, and how many follows
+        #: stopped because they could not beat it
+        self.best, self.bounded = math.inf, 0
         # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
         # with the square of a time scaling while the spacing's square grows with it.
         self.spacing = spacing = max(min(self.CHECK_SPACING, self.T / self.CHECK_PER_DURATION),
@@ -387,6 +388,7 @@ class ConstrainedSearch:
             # lambda g is at most mu too), and narrowing only raises it.
             if early and stage >= 1 and \
                     d.cost - mu * self.T * self.m > self.best * (1 + self.BOUND_SLACK):
+                self.bounded += 1
                 return None
             small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
             if not found and small_gap:

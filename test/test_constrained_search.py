@@ -1,0 +1,94 @@
+"""The constrained search's global strategy (ConstrainedSearch): what it may skip without
+changing the answer (the duality-gap bound), and the mesh refinement of a follow that the
+spline is too coarse for. Cross-checked against the same search without the bound, and against
+IPOPT with every limit a hard constraint."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from riemannian_planner.exceptions import LimitsInfeasible
+from riemannian_planner.limits import limits_of
+from riemannian_planner.model import RobotModel, bundled_urdf
+from riemannian_planner.reference.ipopt import DirectSolver
+from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
+from riemannian_planner.search.constrained import ConstrainedSearch
+
+
+@pytest.fixture(scope='module')
+def two_link():
+    return RobotModel(bundled_urdf('two_link'))
+
+
+class _Searches:
+    """Every ConstrainedSearch a plan makes, and the control points of every follow."""
+
+    def __init__(self, monkeypatch):
+        self.made, self.points = [], []
+        init, follow = ConstrainedSearch.__init__, ConstrainedSearch.follow
+        searches = self
+
+        def spy_init(self, *args, **kwargs):
+            init(self, *args, **kwargs)
+            searches.made.append(self)
+
+        def spy_follow(self, name, path, points, *args, **kwargs):
+            searches.points.append(points)
+            return follow(self, name, path, points, *args, **kwargs)
+        monkeypatch.setattr(ConstrainedSearch, '__init__', spy_init)
+        monkeypatch.setattr(ConstrainedSearch, 'follow', spy_follow)
+
+    @property
+    def bounded(self) -> int:
+        return sum(s.bounded for s in self.made)
+
+
+def test_follows_that_cannot_beat_the_best_stop_and_the_answer_is_the_same(two_link,
+                                                                         monkeypatch):
+    """Two of bench/global_search.py's two-link problems with every limit held: the global
+    search stops some follows by the bound (effort less mu T m above the best feasible
+    optimum), and answers exactly what it answers without the bound."""
+    planner = Planner(two_link, PlannerSettings(compile='sync'))
+    searches = _Searches(monkeypatch)
+    requests = [
+        PlanRequest(np.array([-1.8257923575518396, 2.3538323718659075]),
+                    np.array([1.8690108503238836, 0.6704766726809441]), 2.035),
+        PlanRequest(np.array([-0.04328911739260999, 0.5028336001750704]),
+                    np.array([-1.9546589581318723, 1.4529279070203138]), 2.645)]
+    bounded = [planner.plan(r).cost for r in requests]
+    assert searches.bounded >= 2
+    monkeypatch.setattr(ConstrainedSearch, 'BOUND_SLACK', math.inf)
+    searches.made.clear()
+    unbounded = [planner.plan(r).cost for r in requests]
+    assert searches.bounded == 0
+    assert np.allclose(bounded, unbounded, rtol=1e-9, atol=0.0)
+
+
+def test_a_follow_out_of_a_limit_between_its_points_is_refined(two_link, monkeypatch):
+    """The two-link arm with its velocity limits narrowed to 1 rad/s, 2 rad in 2.4 s (1.2 times
+    the travel bound): the velocity limit binds for most of the motion. On 60 control points
+    the follow ends inside the limits at the barrier's points and out between them (a false
+    LIMITS_INFEASIBLE before); followed again on more control points it holds every limit at
+    1 ms spacing. Its cost against IPOPT with the limits as hard constraints (60 control
+    points, limits at 8 points per control point) is checked to 2.5 %: the barrier solves of
+    this motion stop at their iteration limit (documented in docs/benchmarks.md)."""
+    limits = dataclasses.replace(limits_of(two_link), velocity=np.array([1.0, 1.0]))
+    planner = Planner(two_link, PlannerSettings(compile='sync'), limits)
+    q0, qT, T = np.array([-1.0, 0.5]), np.array([1.0, -0.5]), 2.4
+    request = PlanRequest(q0, qT, T, samples=int(T / 1e-3) + 1, search='local')
+    searches = _Searches(monkeypatch)
+    r = planner.plan(request)
+    assert max(searches.points) > 60
+    tr = r.trajectory
+    assert r.limits_enforced and np.abs(tr.v).max() <= 1.0 + 1e-9
+    assert np.allclose(tr.q[[0, -1]], [q0, qT], atol=1e-9)
+    start, goal = np.r_[q0, 0.0, 0.0], np.r_[qT, 0.0, 0.0]
+    ref = DirectSolver(planner.problem('torque').system, control_points=60,
+                       limits=limits).solve(start, goal, T)
+    assert ref.success
+    assert ref.cost * (1 - 1e-3) <= r.cost <= ref.cost * 1.025
+    # Without the refinement: the false refusal.
+    monkeypatch.setattr(ConstrainedSearch, 'REFINED_POINTS', 0)
+    with pytest.raises(LimitsInfeasible):
+        planner.plan(request)
