@@ -44,8 +44,8 @@ class _Searches:
         return sum(s.bounded for s in self.made)
 
 
-def test_follows_that_cannot_beat_the_best_stop_and_the_answer_is_the_same(two_link,
-                                                                         monkeypatch):
+def test_follows_that_cannot_beat_the_best_stop_and_the_answer_is_the_same(
+        two_link, monkeypatch):
     """Two of bench/global_search.py's two-link problems with every limit held: the global
     search stops some follows by the bound (effort less mu T m above the best feasible
     optimum), and answers exactly what it answers without the bound."""
