@@ -65,30 +65,49 @@ def test_follows_that_cannot_beat_the_best_stop_and_the_answer_is_the_same(
     assert np.allclose(bounded, unbounded, rtol=1e-9, atol=0.0)
 
 
-def test_a_follow_out_of_a_limit_between_its_points_is_refined(two_link, monkeypatch):
+def _tight(two_link, **settings):
     """The two-link arm with its velocity limits narrowed to 1 rad/s, 2 rad in 2.4 s (1.2 times
-    the travel bound): the velocity limit binds for most of the motion. On 60 control points
-    the follow ends inside the limits at the barrier's points and out between them (a false
-    LIMITS_INFEASIBLE before); followed again on more control points it holds every limit at
-    1 ms spacing. Its cost against IPOPT with the limits as hard constraints (60 control
-    points, limits at 8 points per control point) is checked to 2.5 %: the barrier solves of
-    this motion stop at their iteration limit (documented in docs/benchmarks.md)."""
+    the travel bound): the velocity limit binds for most of the motion."""
     limits = dataclasses.replace(limits_of(two_link), velocity=np.array([1.0, 1.0]))
-    planner = Planner(two_link, PlannerSettings(compile='sync'), limits)
+    planner = Planner(two_link, PlannerSettings(compile='sync', **settings), limits)
     q0, qT, T = np.array([-1.0, 0.5]), np.array([1.0, -0.5]), 2.4
     request = PlanRequest(q0, qT, T, samples=int(T / 1e-3) + 1, search='local')
-    searches = _Searches(monkeypatch)
-    r = planner.plan(request)
-    assert max(searches.points) > 60
+    ref = DirectSolver(planner.problem('torque').system, control_points=60,
+                       limits=limits).solve(np.r_[q0, 0.0, 0.0], np.r_[qT, 0.0, 0.0], T)
+    assert ref.success
+    return planner, request, ref
+
+
+def _holds(r, request):
     tr = r.trajectory
     assert r.limits_enforced and np.abs(tr.v).max() <= 1.0 + 1e-9
-    assert np.allclose(tr.q[[0, -1]], [q0, qT], atol=1e-9)
-    start, goal = np.r_[q0, 0.0, 0.0], np.r_[qT, 0.0, 0.0]
-    ref = DirectSolver(planner.problem('torque').system, control_points=60,
-                       limits=limits).solve(start, goal, T)
-    assert ref.success
-    assert ref.cost * (1 - 1e-3) <= r.cost <= ref.cost * 1.025
-    # Without the refinement: the false refusal.
+    assert np.allclose(tr.q[[0, -1]], [request.q0, request.qT], atol=1e-9)
+
+
+def test_a_binding_arc_is_followed_without_stalling(two_link):
+    """A velocity limit active for most of the motion: each barrier problem converges in tens
+    of Newton iterations and the answer is IPOPT's (hard constraints, the same 60 control
+    points) to 0.5 %. With the weight cut tenfold per stage, every solve from the third on
+    stopped at its 100 iterations (2000 in all), and the follow ended 2.3e-4 over the limit (a
+    false LIMITS_INFEASIBLE)."""
+    planner, request, ref = _tight(two_link)
+    r = planner.plan(request)
+    _holds(r, request)
+    assert abs(r.cost - ref.cost) <= 5e-3 * ref.cost
+    assert r.total_iterations < 800
+
+
+def test_a_follow_out_of_a_limit_between_its_points_is_refined(two_link, monkeypatch):
+    """The same motion on 16 control points: the follow ends inside the limits at the
+    barrier's points and out between them; followed again on twice the control points it holds
+    every limit at 1 ms spacing, at IPOPT's cost (60 control points) to 0.5 %. Without the
+    refinement: a false LIMITS_INFEASIBLE."""
+    planner, request, ref = _tight(two_link, refine_control_points=16)
+    searches = _Searches(monkeypatch)
+    r = planner.plan(request)
+    assert sorted(set(searches.points)) == [16, 32]
+    _holds(r, request)
+    assert abs(r.cost - ref.cost) <= 5e-3 * ref.cost
     monkeypatch.setattr(ConstrainedSearch, 'REFINED_POINTS', 0)
     with pytest.raises(LimitsInfeasible):
         planner.plan(request)

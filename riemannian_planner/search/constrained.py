@@ -76,15 +76,22 @@ class ConstrainedSearch:
 
     #: first barrier weight, in units of the interpolation's effort per constraint and second
     MU_START = 1e-2
-    #: the weight's factor from one barrier problem to the next
-    DECREASE = 0.1
+    #: the weight's factor from one barrier problem to the next. A tenfold cut left each
+    #: barrier problem's start far from its minimiser (in units of the weight: the damped
+    #: phase of Newton's method, where a full step is rejected and a quarter of it gains
+    #: about a fraction of the weight): on a two-link motion whose velocity limit binds for
+    #: most of its duration every solve from the third weight stopped at its 100 iterations
+    #: and the follow ended out of the limit (test_constrained_search.py). At 0.3 each solve
+    #: takes 6 to 30 iterations there, and bench/global_search.py gave 37 of 40 (36 at 0.1),
+    #: the 6-joint UR5's constrained plans 10 % faster (median).
+    DECREASE = 0.3
     #: the relaxed barrier's quadratic continuation starts at this margin, and shrinks as
     #: DECREASE**2 per stage (an infeasible start is pulled inside ever more steeply)
     DELTA_START = 0.25
     DELTA_MIN = 1e-14
     #: the continuation ends once the duality-gap bound mu T m is below this share of the cost
     GAP = 1e-6
-    MAX_STAGES = 12
+    MAX_STAGES = 24     # (from MU_START the gap bound needs about 10 at DECREASE 0.3)
     #: narrowing rounds (each solves the same barrier problem again; not counted as stages)
     MAX_NARROWINGS = 6
     #: narrowing rounds after the last weight for a follow still slightly outside its limits
@@ -112,10 +119,12 @@ class ConstrainedSearch:
     #: limit at every instant, not only at the check samples (its cost: about 1e-6 relative)
     SAFETY = 1e-6
     CHECK_POINTS = 40_000
-    #: from this stage on, an excess above SMALL_EXCESS that shrank by less than STALL from
-    #: the previous stage (whose barrier was 100 times less steep) ends the follow: infeasible
-    STALL_STAGE = 3
+    #: once the weight is STALL_WEIGHT of the first, an excess above SMALL_EXCESS that shrank
+    #: by less than STALL from the stage whose barrier was STEEPER times less steep (delta
+    #: that many times wider) ends the follow: infeasible
+    STALL_WEIGHT = 1e-3
     STALL = 0.8
+    STEEPER = 100.0
     #: a follow whose control points come this close [rad] to an earlier (feasible) follow's
     #: at the same barrier weight stops: it is converging to the same optimum
     SAME_PATH = 1e-2
@@ -321,7 +330,7 @@ class ConstrainedSearch:
             return out
         d, found = None, []
         stopped = False
-        previous = None
+        excesses = []   # (delta, the largest excess or None) of the stages since a narrowing
         trail_here = {}   # kept (for the duplicate test) only if this follow ends feasible
         stage, narrowings = 0, 0
 
@@ -395,11 +404,15 @@ class ConstrainedSearch:
                 break
             # The limits stay exceeded as the barrier steepens (and the solve converged: a
             # solve cut short by its iteration limit says nothing): infeasible.
-            if found and stage >= self.STALL_STAGE and found[0].excess > self.SMALL_EXCESS \
+            previous = next((e for w, e in reversed(excesses)
+                             if w >= self.STEEPER * delta * (1 - 1e-9)),
+                            None)
+            if found and mu <= self.STALL_WEIGHT * self.mu0 * (1 + 1e-9) \
+                    and found[0].excess > self.SMALL_EXCESS \
                     and previous is not None and found[0].excess > self.STALL * previous \
                     and trial.status == 'Solve_Succeeded':
                 break
-            previous = found[0].excess if found else None
+            excesses.append((delta, found[0].excess) if found else (delta, None))
             if found:
                 q, v, a, tau = self.motion(d, points_t)
                 at_points = constraint_margins(self.limits, self.constraints, q, v, a, tau,
@@ -409,7 +422,7 @@ class ConstrainedSearch:
                         and narrowings < self.MAX_NARROWINGS:
                     narrow[:m] += self.local_narrowing(d, points_t, margins=margins)
                     narrowings += 1
-                    previous = None
+                    excesses.clear()
                     continue  # the same weight again, with the narrowed limits
             if not small_gap:
                 mu *= self.DECREASE
