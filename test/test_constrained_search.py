@@ -111,3 +111,25 @@ def test_a_follow_out_of_a_limit_between_its_points_is_refined(two_link, monkeyp
     monkeypatch.setattr(ConstrainedSearch, 'REFINED_POINTS', 0)
     with pytest.raises(LimitsInfeasible):
         planner.plan(request)
+
+
+def test_an_answer_the_time_limit_cut_short_says_so(two_link, monkeypatch):
+    """The time runs out after the first feasible follow: the answer is that optimum, and its
+    message says the time limit cut the search short (replay does not hold a later run to
+    it); a search that ends in time says nothing of the kind."""
+    from riemannian_planner.search.planner import CUT_SHORT
+    planner = Planner(two_link, PlannerSettings(compile='sync'))
+    request = PlanRequest(np.array([-0.04328911739260999, 0.5028336001750704]),
+                          np.array([-1.9546589581318723, 1.4529279070203138]), 2.645)
+    whole = planner.plan(request)
+    assert CUT_SHORT not in whole.message
+    follow_into = ConstrainedSearch._follow_into
+
+    def then_expire(self, out, *args, **kwargs):
+        follow_into(self, out, *args, **kwargs)
+        if any(c.feasible for c in out):
+            self.ctx.state.deadline = 0.0
+    monkeypatch.setattr(ConstrainedSearch, '_follow_into', then_expire)
+    cut = planner.plan(request)
+    assert CUT_SHORT in cut.message and cut.limits_enforced
+    assert cut.cost >= whole.cost * (1 - 1e-9)

@@ -107,3 +107,26 @@ def test_a_plan_request_with_obstacles_is_serialised_and_reads_back():
     assert back.obstacles[0].id == 'box' and back.obstacles[0].operation == CollisionObject.MOVE
     assert list(back.obstacles[0].primitives[0].dimensions) == [0.2, 0.3, 0.4]
     assert back.duration == 2.0 and list(back.start.position) == [0.5]
+
+
+def test_replay_does_not_hold_a_re_plan_to_an_answer_that_was_not_reproducible():
+    """Cancelled, timed out, exhaustive, and cut short by the node's time limit (the best found
+    by then: a faster run may answer better) are skipped, each with its reason; an answer that
+    finished in time is replayed."""
+    from types import SimpleNamespace
+
+    from riemannian_planner.ros.replay import not_reproducible
+    from riemannian_planner.search.planner import CUT_SHORT
+    from riemannian_planner_interfaces.srv import PlanTrajectory
+
+    def plan(code=PlanTrajectory.Response.SUCCESS, message='converged', search='global'):
+        return SimpleNamespace(search=search, answer=SimpleNamespace(
+            error_code=code, message=message, search=search))
+    assert not_reproducible(plan()) == ''
+    assert 'cancelled' in not_reproducible(plan(PlanTrajectory.Response.PREEMPTED))
+    assert 'timed out' in not_reproducible(plan(PlanTrajectory.Response.TIMED_OUT))
+    assert 'exhaustive' in not_reproducible(plan(search='exhaustive'))
+    cut = f'constrained optimum (...); {CUT_SHORT}: the best answer found by then'
+    assert 'cut short' in not_reproducible(plan(message=cut))
+    assert 'cut short' in not_reproducible(plan(
+        message='...; the time limit of 30 s cut the duration search short: ...'))

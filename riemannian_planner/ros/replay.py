@@ -32,6 +32,7 @@ import numpy as np
 import yaml
 
 from ..console import add_quiet, example_epilog, progress
+from ..search.planner import CUT_SHORT
 
 __all__ = ['read_log', 'logged_config', 'LoggedPlan', 'main']
 
@@ -225,22 +226,15 @@ def _replan(contents: LogContents, args):
                                       get_package_share_directory)
         except PlannerError as exc:
             geometry_error = f'the robot geometry cannot be read: {exc}'
-    from riemannian_planner_interfaces.srv import PlanTrajectory
-    not_reproducible = {PlanTrajectory.Response.PREEMPTED: 'skipped (cancelled)',
-                        PlanTrajectory.Response.TIMED_OUT: 'skipped (timed out)'}
     rows = []
     for plan in progress(contents.plans, desc='re-planning', quiet=args.quiet):
         row = dict(source=plan.source, logged_success=bool(plan.answer.success),
                    logged_cost=float(plan.answer.cost), logged_duration=float(
                        plan.answer.duration), success=False, cost=float('nan'),
                    duration=float('nan'))
-        if plan.answer.error_code in not_reproducible:
-            row.update(regression='', skipped=not_reproducible[plan.answer.error_code])
-            rows.append(row)
-            continue
-        if 'exhaustive' in (plan.search, getattr(plan.answer, 'search', '')):
-            # what it finds depends on its time budget and the machine's speed
-            row.update(regression='', skipped='skipped (exhaustive search)')
+        skipped = not_reproducible(plan)
+        if skipped:
+            row.update(regression='', skipped=skipped)
             rows.append(row)
             continue
         try:
@@ -286,6 +280,24 @@ def _replan(contents: LogContents, args):
         row['regression'] = _regressed(row, args)
         rows.append(row)
     return rows
+
+
+def not_reproducible(plan: LoggedPlan) -> str:
+    """Why a logged plan is not one a re-plan must reproduce ('' if it is): cancelled, timed
+    out, an exhaustive search (what it finds depends on its time budget and the machine's
+    speed), or an answer the node's time limit cut short (the best found by then)."""
+    from riemannian_planner_interfaces.srv import PlanTrajectory
+    answer = plan.answer
+    if answer.error_code == PlanTrajectory.Response.PREEMPTED:
+        return 'skipped (cancelled)'
+    if answer.error_code == PlanTrajectory.Response.TIMED_OUT:
+        return 'skipped (timed out)'
+    if 'exhaustive' in (plan.search, getattr(answer, 'search', '')):
+        return 'skipped (exhaustive search)'
+    message = getattr(answer, 'message', '')
+    if CUT_SHORT in message or 'cut the duration search short' in message:
+        return 'skipped (cut short by the time limit)'
+    return ''
 
 
 def _regressed(row, args) -> str:

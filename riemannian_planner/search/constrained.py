@@ -125,6 +125,10 @@ class ConstrainedSearch:
     STALL_WEIGHT = 1e-3
     STALL = 0.8
     STEEPER = 100.0
+    #: a follow inside every limit with room (INACTIVE) stops early, for the PMP solution from
+    #: it, once its weight is at most this share of the first (nearer, and the PMP solve from it
+    #: converges more often: at 0.3 a two-link plan among obstacles had to follow it again)
+    INACTIVE_WEIGHT = 0.1
     #: a follow whose control points come this close [rad] to an earlier (feasible) follow's
     #: at the same barrier weight stops: it is converging to the same optimum
     SAME_PATH = 1e-2
@@ -375,7 +379,7 @@ class ConstrainedSearch:
             margins = self.margins(d)
             found = self.violations_of(margins)
             ctx.report(f'{name}+barrier', stage, trial.iterations, mu)
-            if early and stage >= 1 and not found and \
+            if early and mu <= self.INACTIVE_WEIGHT * self.mu0 * (1 + 1e-9) and not found and \
                     (margins.min() if margins.size else math.inf) >= self.INACTIVE \
                     and d.status in ('Solve_Succeeded', 'no descent direction'):
                 self._trails.append(trail_here)

@@ -25,7 +25,7 @@ from .constrained import ConstrainedSearch
 from .duration import proven_infeasible
 from .strategies import SearchRequest, SearchState, _Context
 
-__all__ = ['Planner']
+__all__ = ['CUT_SHORT', 'Planner']
 
 
 class _SingleThreadedBlas:
@@ -60,6 +60,10 @@ class _SingleThreadedBlas:
 
 
 _single_threaded_blas = _SingleThreadedBlas()
+
+
+#: what an answer's message says when the time limit ended its search before it finished
+CUT_SHORT = 'the time limit cut the search short'
 
 
 class Planner:
@@ -358,6 +362,10 @@ class Planner:
         ctx = context(prob)
 
         def answer(result: PlanResult) -> PlanResult:
+            if checked.search != 'exhaustive' and state.timed_out:
+                # The best answer found when the time ran out: another run, on a machine as
+                # fast or faster, may answer better (replay does not hold it to this one).
+                result.message += f'; {CUT_SHORT}: the best answer found by then'
             if checked.search == 'exhaustive' and state.rounds == 0:
                 result.message += ('; exhaustive search: nothing to explore (the Euclidean '
                                    'cost has one optimum)' if cost == 'euclidean' else
