@@ -185,8 +185,9 @@ class ConstrainedSearch:
         self.mu0 = self.MU_START * self.scale / (self.T * self.m)
         self._trails = []  # per follow: its control points after each barrier weight
         #: the lowest effort of a follow that ended inside every limit, and how many follows
-        #: stopped because they could not beat it
-        self.best, self.bounded = math.inf, 0
+        #: stopped because they could not beat it; not an exhaustive search's, which follows
+        #: every basin to the end to count it (bounding: set by :meth:`candidates`)
+        self.best, self.bounded, self.bounding = math.inf, 0, True
         # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
         # with the square of a time scaling while the spacing's square grows with it.
         self.spacing = spacing = max(min(self.CHECK_SPACING, self.T / self.CHECK_PER_DURATION),
@@ -399,7 +400,7 @@ class ConstrainedSearch:
             # path the effort less the duality-gap bound mu T m is a lower bound of the
             # constrained optimum's (exact for a convex problem; the relaxed barrier's
             # lambda g is at most mu too), and narrowing only raises it.
-            if early and stage >= 1 and \
+            if early and self.bounding and stage >= 1 and \
                     d.cost - mu * self.T * self.m > self.best * (1 + self.BOUND_SLACK):
                 self.bounded += 1
                 return None
@@ -586,6 +587,7 @@ class ConstrainedSearch:
         if search == 'local':
             self._follow_into(out, 'cubic', self._cubic, points)
             return out
+        self.bounding = search != 'exhaustive'
         if search == 'exhaustive':
             # Rounds of exploration until EXPLORE_SHARE of the budget or a cancel: every
             # distinct optimum of each round that no earlier round found is followed (a follow
