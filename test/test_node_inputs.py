@@ -158,7 +158,10 @@ def test_topic_storm_keeps_the_node_responsive(tmp_path, ros):
         for th in threads:
             th.join()
         proc.kill()
-    topic_plans = [s for s in statuses if s.source == 'topic']
+    # (A topic plan still under way when the node is killed is answered NOT_ACTIVE, "the node
+    # was shutting down": the end of the test, not a failed plan.)
+    topic_plans = [s for s in statuses if s.source == 'topic'
+                   and s.error_code != PlanTrajectory.Response.NOT_ACTIVE]
     # A bound that guards a hang, generous: the service request waits for the topic plan in
     # progress (a duration search under the limits, interpreted functions here: seconds).
     assert r.success and latency < 30.0, latency
