@@ -32,6 +32,7 @@ import numpy as np
 import yaml
 
 from ..console import add_quiet, example_epilog, progress
+from ..search.duration import DURATION_CUT_SHORT
 from ..search.planner import CUT_SHORT
 
 __all__ = ['read_log', 'logged_config', 'LoggedPlan', 'main']
@@ -295,7 +296,7 @@ def not_reproducible(plan: LoggedPlan) -> str:
     if 'exhaustive' in (plan.search, getattr(answer, 'search', '')):
         return 'skipped (exhaustive search)'
     message = getattr(answer, 'message', '')
-    if CUT_SHORT in message or 'cut the duration search short' in message:
+    if CUT_SHORT in message or DURATION_CUT_SHORT in message:
         return 'skipped (cut short by the time limit)'
     return ''
 

@@ -186,7 +186,7 @@ class ConstrainedSearch:
         self._trails = []  # per follow: its control points after each barrier weight
         #: the lowest effort of a follow that ended inside every limit, and how many follows
         #: stopped because they could not beat it; not an exhaustive search's, which follows
-        #: every basin to the end to count it (bounding: set by :meth:`candidates`)
+        #: every basin to the end to count it (bounding: set by :meth:`plan`)
         self.best, self.bounded, self.bounding = math.inf, 0, True
         # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
         # with the square of a time scaling while the spacing's square grows with it.
@@ -366,6 +366,14 @@ class ConstrainedSearch:
             found = self.violations_of(margins)
             return True
 
+        def inside_at_points() -> bool:
+            """Whether d holds the (narrowed) limits at the barrier's own points, to within
+            NEAR delta."""
+            q, v, a, tau = self.motion(d, points_t)
+            at_points = constraint_margins(self.limits, self.constraints, q, v, a, tau,
+                                           barrier_shrink()[:m])
+            return bool(at_points.size) and at_points.min() >= -self.NEAR * max(delta, 1e-6)
+
         margins = None
         while stage < self.MAX_STAGES:
             if ctx.stop():
@@ -419,11 +427,7 @@ class ConstrainedSearch:
                 break
             excesses.append((delta, found[0].excess) if found else (delta, None))
             if found:
-                q, v, a, tau = self.motion(d, points_t)
-                at_points = constraint_margins(self.limits, self.constraints, q, v, a, tau,
-                                               barrier_shrink()[:m])
-                if at_points.size and at_points.min() >= -self.NEAR * max(delta, 1e-6) \
-                        and found[0].excess < self.SMALL_EXCESS \
+                if inside_at_points() and found[0].excess < self.SMALL_EXCESS \
                         and narrowings < self.MAX_NARROWINGS:
                     narrow[:m] += self.local_narrowing(d, points_t, margins=margins)
                     narrowings += 1
@@ -509,10 +513,7 @@ class ConstrainedSearch:
             # on twice as many control points (mesh refinement), from where it started: from its
             # end path, at its first weight or its last, two Panda requests ended out of
             # other limits, slower.
-            q, v, a, tau = self.motion(d, points_t)
-            at_points = constraint_margins(self.limits, self.constraints, q, v, a, tau,
-                                           barrier_shrink()[:m])
-            if at_points.size and at_points.min() >= -self.NEAR * max(delta, 1e-6):
+            if inside_at_points():
                 again = self.follow(name, path, 2 * points, early)
                 if again is not None and (again.feasible or not again.violations or
                                           again.violations[0].excess < found[0].excess):
@@ -587,7 +588,6 @@ class ConstrainedSearch:
         if search == 'local':
             self._follow_into(out, 'cubic', self._cubic, points)
             return out
-        self.bounding = search != 'exhaustive'
         if search == 'exhaustive':
             # Rounds of exploration until EXPLORE_SHARE of the budget or a cancel: every
             # distinct optimum of each round that no earlier round found is followed (a follow
@@ -792,6 +792,7 @@ class ConstrainedSearch:
             # Exploration ends EXPLORE_SHARE into the budget: the rest is the best optimum's
             # PMP polish and output.
             self.explore_until = t0 + self.EXPLORE_SHARE * limit
+        self.bounding = search != 'exhaustive'
         cands = []
         if seed is not None:   # first: the one path known to be near an answer
             self._follow_into(cands, seed[0], seed[1], ctx.fine_points)

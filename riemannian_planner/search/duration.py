@@ -18,8 +18,12 @@ from .settings import PlanRequest
 if TYPE_CHECKING:
     from .planner import Planner
 
-__all__ = ['plan_shortest', 'exceeded_limits', 'lower_duration_bound', 'joint_duration_bounds',
-           'proven_infeasible']
+__all__ = ['DURATION_CUT_SHORT', 'plan_shortest', 'exceeded_limits', 'lower_duration_bound',
+           'joint_duration_bounds', 'proven_infeasible']
+
+#: what a duration search's answer says when the time limit ended the search after a feasible
+#: plan (the shortest duration found so far, not refined)
+DURATION_CUT_SHORT = 'cut the duration search short'
 
 
 def exceeded_limits(result: PlanResult, model: RobotModel) -> list:
@@ -190,7 +194,7 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
         # Cut short after a feasible plan: that plan, the shortest duration found so far (a
         # motion a controller may execute, where a topic goal got nothing).
         shown = '' if longest_infeasible is None else f' ({longest_infeasible:.4g} s was not)'
-        best.message += (f'; the time limit of {limit:.3g} s cut the duration search short: '
+        best.message += (f'; the time limit of {limit:.3g} s {DURATION_CUT_SHORT}: '
                          f'the shortest duration found holding every limit, {best.duration:.4g} '
                          f's{shown}, not refined to {tolerance:.0%}')
         return best
