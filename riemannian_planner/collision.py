@@ -693,6 +693,50 @@ class CollisionChecker:
             return None
         t = np.asarray(t, dtype=float)
         q = np.atleast_2d(np.asarray(q, dtype=float))
+        for tt, qq in zip(*self._dense(t, q, interpolate)):
+            c = self.violation(qq, tt)
+            if c is not None:
+                return c
+        return None
+
+    def _dense(self, t: np.ndarray, q: np.ndarray, interpolate) -> tuple:
+        """The samples, and between two of them that a point of the robot may move more than
+        STEP apart the configurations in between, in time order: (times, rows). The
+        sub-steps of a curved motion may still be too long: their count is doubled there (up
+        to 4096). ``interpolate`` is called once per round for every segment still to do (a
+        spline's motion builds its basis once per call: called per segment, that was most of
+        the check's time on the two-link arm)."""
+        bound = self._motion_bound(q)
+        counts = np.where(bound > self.STEP, np.ceil(bound / self.STEP), 1).astype(int)
+        todo = [i for i in range(len(t) - 1) if counts[i] > 1]
+        inner = {}
+        while todo:
+            times = [np.linspace(t[i], t[i + 1], counts[i] + 1)[1:-1] for i in todo]
+            if interpolate is not None:
+                flat = np.atleast_2d(interpolate(np.concatenate(times)))
+                parts = np.split(flat, np.cumsum([len(x) for x in times])[:-1])
+            else:
+                parts = [q[i] + ((x - t[i]) / (t[i + 1] - t[i]))[:, None] * (q[i + 1] - q[i])
+                         for i, x in zip(todo, times)]
+            again = []
+            for i, x, qs in zip(todo, times, parts):
+                steps = self._motion_bound(np.vstack([q[i], qs, q[i + 1]]))
+                if np.max(steps) <= self.STEP * 1.0001 or counts[i] >= 4096:
+                    inner[i] = (x, qs)
+                else:
+                    counts[i] *= 2
+                    again.append(i)
+            todo = again
+        out_t, out_q = [], []
+        for i in range(len(t)):
+            out_t.append(t[i:i + 1])
+            out_q.append(q[i:i + 1])
+            if i in inner:
+                out_t.append(inner[i][0])
+                out_q.append(inner[i][1])
+        return np.concatenate(out_t), np.vstack(out_q)
+        t = np.asarray(t, dtype=float)
+        q = np.atleast_2d(np.asarray(q, dtype=float))
         bound = self._motion_bound(q)
         for i in range(len(t)):
             c = self.violation(q[i], t[i])

@@ -252,6 +252,42 @@ def test_trajectory_check_finds_a_pass_between_far_samples(erd_ur5):
     assert any(checker.violation(q) is not None for q in dense)
 
 
+def test_trajectory_check_of_a_curved_motion_agrees_with_brute_force(erd_ur5):
+    """A curved motion sampled coarsely, its configurations in between from ``interpolate``:
+    the first contact is the brute-force check's first (to its step), the motion between the
+    checked configurations is within STEP, and ``interpolate`` is called once per refinement
+    round, not once per segment."""
+    model, geom = erd_ur5
+    scene = Scene([Obstacle.from_dict(dict(id='post', type='cylinder', dimensions=[0.04, 2.0],
+                                           position=[0.0, 0.55, 0.5]))])
+    checker = geom.checker(scene, 0.01)
+
+    def path(t):
+        t = np.atleast_1d(t)[:, None]
+        return np.hstack([-0.5 + 3.0 * t, -1.0 + 0.3 * np.sin(3 * t), 0.8 + 0.2 * t ** 2])
+
+    calls = []
+
+    def interpolate(times):
+        calls.append(len(times))
+        return path(times)
+
+    t = np.linspace(0.0, 1.0, 6)
+    contact = checker.check(t, path(t), interpolate)
+    fine = np.linspace(0.0, 1.0, 20001)
+    first = next(tt for tt, q in zip(fine, path(fine)) if checker.violation(q) is not None)
+    assert contact is not None and contact.body_b == 'post'
+    assert abs(contact.time - first) < 0.01 and len(calls) <= 3
+    # nothing in the way: every configuration checked, none more than STEP from the next
+    free = geom.checker(Scene(), 0.01)
+    calls.clear()
+    assert free.check(t, path(t), interpolate) is None and len(calls) <= 3
+    calls.clear()
+    times, rows = free._dense(t, path(t), interpolate)
+    assert np.all(np.diff(times) > 0) and np.max(free._motion_bound(rows)) <= \
+        free.STEP * 1.0001 and len(calls) <= 3
+
+
 def test_bundled_ur5_has_collision_geometry():
     model = RobotModel(bundled_urdf('ur5'))
     geom = robot_geometry(model, bundled_srdf('ur5'))

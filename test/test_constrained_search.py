@@ -133,3 +133,34 @@ def test_an_answer_the_time_limit_cut_short_says_so(two_link, monkeypatch):
     cut = planner.plan(request)
     assert CUT_SHORT in cut.message and cut.limits_enforced
     assert cut.cost >= whole.cost * (1 - 1e-9)
+
+
+def test_coarse_optima_stuck_in_obstacles_are_not_followed_and_the_answer_is_the_same(
+        monkeypatch):
+    """The two-link arm past a disc and a box (the node's test scene): two coarse optima are
+    stuck in an obstacle, their efforts more than HOPELESS times the first follow's optimum.
+    They are not followed, and the answer is the one the search gives when it follows them
+    (then the bound stops them)."""
+    from riemannian_planner.clearance import Clearance
+    from riemannian_planner.collision import Obstacle, Scene, robot_geometry
+    from riemannian_planner.collision_figures import two_link_with_collisions
+    model = RobotModel(two_link_with_collisions())
+    scene = Scene([
+        Obstacle.from_dict(dict(id='disc', type='cylinder', dimensions=[0.25, 0.4],
+                                position=[0.2, 0.0, 1.45],
+                                orientation=[math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)])),
+        Obstacle.from_dict(dict(id='box', type='box', dimensions=[0.1, 0.4, 0.1],
+                                position=[-0.38373, 0.0, 0.11270]))])
+    limits = limits_of(model).with_clearance(Clearance(robot_geometry(model), scene, 0.01))
+    planner = Planner(model, PlannerSettings(search='global', compile='sync'), limits)
+    request = PlanRequest(np.array([math.pi / 2, -3 * math.pi / 4]),
+                          np.array([3 * math.pi / 4, -3 * math.pi / 4]), 2.0)
+    searches = _Searches(monkeypatch)
+    skipping = planner.plan(request)
+    assert sum(s.hopeless for s in searches.made) >= 1
+    monkeypatch.setattr(ConstrainedSearch, 'HOPELESS', math.inf)
+    searches.made.clear()
+    following = planner.plan(request)
+    assert sum(s.hopeless for s in searches.made) == 0
+    assert len(searches.points) > 0 and searches.bounded >= 1
+    assert skipping.cost == pytest.approx(following.cost, rel=1e-6)

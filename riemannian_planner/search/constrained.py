@@ -65,6 +65,8 @@ class ConstrainedCandidate:
     path_points: int = 0
     #: the clearances' exact correction it ended with (ConstrainedSearch.correct)
     correction: object = None
+    #: the continuation's stage it ended at (an early one is resumed from there)
+    stage: int = 0
 
     @property
     def feasible(self) -> bool:
@@ -145,6 +147,13 @@ class ConstrainedSearch:
     #: a follow stops once its effort's lower bound is this much (relative) above the best
     #: optimum found (:meth:`follow`)
     BOUND_SLACK = 1e-3
+    #: a coarse optimum whose effort is more than HOPELESS times the best feasible optimum
+    #: found is not followed (global search): on the bench problems (52 follows that ended
+    #: inside the limits) the follows' efforts ended at 0.24 to 1.1 times their coarse
+    #: optimum's, so one ten times dearer cannot win. Among obstacles the coarse optima stuck
+    #: in an obstacle are 200 times dearer (the two-link arm past a disc and a box: two such
+    #: follows took 5.5 s of the plan's 10.5 s, then the bound stopped them)
+    HOPELESS = 10.0
     #: a follow that ends out of a limit by less than this (relative), between its barrier
     #: points, is followed again on twice its control points, up to REFINED_POINTS
     REFINE_EXCESS = 0.5
@@ -188,6 +197,7 @@ class ConstrainedSearch:
         #: stopped because they could not beat it; not an exhaustive search's, which follows
         #: every basin to the end to count it (bounding: set by :meth:`plan`)
         self.best, self.bounded, self.bounding = math.inf, 0, True
+        self.hopeless = 0   # coarse optima not followed (HOPELESS)
         # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
         # with the square of a time scaling while the spacing's square grows with it.
         self.spacing = spacing = max(min(self.CHECK_SPACING, self.T / self.CHECK_PER_DURATION),
@@ -308,10 +318,12 @@ class ConstrainedSearch:
         distinct.sort(key=lambda item: item[2])
         return distinct
 
-    def follow(self, name: str, path, points: int,
-               early: bool = True) -> Optional[ConstrainedCandidate]:
+    def follow(self, name: str, path, points: int, early: bool = True,
+               stage: int = 0) -> Optional[ConstrainedCandidate]:
         """From a path (q(t) as a function of the times), the barrier problems of decreasing
-        weight on the fine transcription. None when stopped before the first was solved.
+        weight on the fine transcription, from the continuation's ``stage`` (its weight and
+        delta: a follow stopped early is resumed where it stopped). None when stopped before
+        the first was solved.
 
         A limit exceeded between the barrier's points while the points themselves are inside
         is narrowed *at the points around the excess* by NARROWING times it (``shrink``, one
@@ -322,7 +334,8 @@ class ConstrainedSearch:
         tt = np.linspace(0.0, self.T, 4 * points)
         C = solver.spline(self.T).fit(tt, path(tt))
         points_t = solver.t_unit * self.T
-        mu, delta = self.mu0, self.DELTA_START
+        mu = self.mu0 * self.DECREASE ** stage
+        delta = max(self.DELTA_START * self.DECREASE ** (2 * stage), self.DELTA_MIN)
         m = len(self.constraints)
         narrow = np.full((max(1, m), len(points_t)), self.SAFETY)
         self._correction = None
@@ -337,7 +350,7 @@ class ConstrainedSearch:
         stopped = False
         excesses = []   # (delta, the largest excess or None) of the stages since a narrowing
         trail_here = {}   # kept (for the duplicate test) only if this follow ends feasible
-        stage, narrowings = 0, 0
+        narrowings = 0
 
         def solve():
             """The barrier problem of the current weight and narrowing, from C."""
@@ -395,7 +408,7 @@ class ConstrainedSearch:
                 return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), [], mu,
                                             mu * self.T * self.m, self.SAFETY, True,
                                             inactive=True, name=name, path_points=points,
-                                            correction=self._correction)
+                                            correction=self._correction, stage=stage)
             # A follow that meets an earlier one at the same barrier weight would end where it
             # did: it stops (on the bench problems, 1 or 2 of every 3 follows did).
             if early and stage >= 1 and narrowings == 0 and any(
@@ -635,6 +648,9 @@ class ConstrainedSearch:
         for name, d, _ in chosen:
             if ctx.stop():
                 break
+            if self.bounding and d.cost > self.HOPELESS * self.best:
+                self.hopeless += 1
+                continue
             self._follow_into(out, f'direct[{name}]', d.positions, points)
         return out
 
@@ -814,10 +830,11 @@ class ConstrainedSearch:
         self._correction = best.correction
         polished = self.pmp_polish(best)
         if polished is None and best.inactive and not ctx.stop():
-            # The PMP solution did not hold: follow this candidate to the end after all (the
-            # early one stays a feasible answer, uncertified, if that is cut short).
+            # The PMP solution did not hold: follow this candidate to the end after all, from
+            # the stage it stopped at (the early one stays a feasible answer, uncertified, if
+            # that is cut short).
             again = self.follow(best.name, best.solution.positions, best.path_points,
-                                early=False)
+                                early=False, stage=best.stage)
             if again is not None and again.feasible:
                 cands.append(again)
                 best = min([c for c in cands if c.feasible], key=lambda c: c.cost)
