@@ -23,8 +23,24 @@ __all__ = [
 ]
 
 
+def _rebuilt(cls, args, state):
+    """An error as it was pickled: its message and attributes, without calling __init__."""
+    error = cls.__new__(cls)
+    error.args = args
+    error.__dict__.update(state)
+    return error
+
+
 class PlannerError(Exception):
-    """Base class of every error raised by riemannian_planner."""
+    """Base class of every error raised by riemannian_planner.
+
+    Errors pickle with their attributes (a plan run in another process, as by a process pool,
+    raises the same error in the caller): the default pickling calls ``cls(*args)``, which the
+    subclasses' own arguments refuse.
+    """
+
+    def __reduce__(self):
+        return _rebuilt, (type(self), self.args, dict(self.__dict__))
 
 
 class ModelError(PlannerError):
