@@ -693,15 +693,22 @@ class CollisionChecker:
             return None
         t = np.asarray(t, dtype=float)
         q = np.atleast_2d(np.asarray(q, dtype=float))
-        for tt, qq in zip(*self._dense(t, q, interpolate)):
+        # The samples first: only the motion before the first one nearer than the margin can
+        # hold an earlier contact.
+        first = next(((i, c) for i in range(len(t))
+                      for c in [self.violation(q[i], t[i])] if c is not None), None)
+        end = len(t) if first is None else first[0] + 1
+        times, rows, sample = self._dense(t[:end], q[:end], interpolate)
+        for tt, qq in zip(times[~sample], rows[~sample]):   # the samples were checked above
             c = self.violation(qq, tt)
             if c is not None:
                 return c
-        return None
+        return None if first is None else first[1]
 
     def _dense(self, t: np.ndarray, q: np.ndarray, interpolate) -> tuple:
         """The samples, and between two of them that a point of the robot may move more than
-        STEP apart the configurations in between, in time order: (times, rows). The
+        STEP apart the configurations in between, in time order: (times, rows, whether each
+        row is one of the samples). The
         sub-steps of a curved motion may still be too long: their count is doubled there (up
         to 4096). ``interpolate`` is called once per round for every segment still to do (a
         spline's motion builds its basis once per call: called per segment, that was most of
@@ -713,7 +720,8 @@ class CollisionChecker:
         while todo:
             times = [np.linspace(t[i], t[i + 1], counts[i] + 1)[1:-1] for i in todo]
             if interpolate is not None:
-                flat = np.atleast_2d(interpolate(np.concatenate(times)))
+                flat = np.asarray(interpolate(np.concatenate(times)), dtype=float)
+                flat = flat.reshape(-1, q.shape[1])
                 parts = np.split(flat, np.cumsum([len(x) for x in times])[:-1])
             else:
                 parts = [q[i] + ((x - t[i]) / (t[i + 1] - t[i]))[:, None] * (q[i + 1] - q[i])
@@ -727,36 +735,13 @@ class CollisionChecker:
                     counts[i] *= 2
                     again.append(i)
             todo = again
-        out_t, out_q = [], []
+        out_t, out_q, out_s = [], [], []
         for i in range(len(t)):
             out_t.append(t[i:i + 1])
             out_q.append(q[i:i + 1])
+            out_s.append([True])
             if i in inner:
                 out_t.append(inner[i][0])
                 out_q.append(inner[i][1])
-        return np.concatenate(out_t), np.vstack(out_q)
-        t = np.asarray(t, dtype=float)
-        q = np.atleast_2d(np.asarray(q, dtype=float))
-        bound = self._motion_bound(q)
-        for i in range(len(t)):
-            c = self.violation(q[i], t[i])
-            if c is not None:
-                return c
-            if i + 1 < len(t) and bound[i] > self.STEP:
-                count = int(math.ceil(bound[i] / self.STEP))
-                while True:  # the sub-steps of a curved motion may still be too long
-                    times = np.linspace(t[i], t[i + 1], count + 1)[1:-1]
-                    if interpolate is not None:
-                        qs = np.atleast_2d(interpolate(times))
-                    else:
-                        w = (times - t[i]) / (t[i + 1] - t[i])
-                        qs = q[i] + w[:, None] * (q[i + 1] - q[i])
-                    steps = self._motion_bound(np.vstack([q[i], qs, q[i + 1]]))
-                    if np.max(steps) <= self.STEP * 1.0001 or count >= 4096:
-                        break
-                    count *= 2
-                for tt, qq in zip(times, qs):
-                    c = self.violation(qq, tt)
-                    if c is not None:
-                        return c
-        return None
+                out_s.append(np.zeros(len(inner[i][0]), dtype=bool))
+        return np.concatenate(out_t), np.vstack(out_q), np.concatenate(out_s)

@@ -283,9 +283,10 @@ def test_trajectory_check_of_a_curved_motion_agrees_with_brute_force(erd_ur5):
     calls.clear()
     assert free.check(t, path(t), interpolate) is None and len(calls) <= 3
     calls.clear()
-    times, rows = free._dense(t, path(t), interpolate)
+    times, rows, sample = free._dense(t, path(t), interpolate)
     assert np.all(np.diff(times) > 0) and np.max(free._motion_bound(rows)) <= \
         free.STEP * 1.0001 and len(calls) <= 3
+    assert np.array_equal(times[sample], t) and np.array_equal(rows[sample], path(t))
 
 
 def test_bundled_ur5_has_collision_geometry():

@@ -25,7 +25,7 @@ class _Searches:
     """Every ConstrainedSearch a plan makes, and the control points of every follow."""
 
     def __init__(self, monkeypatch):
-        self.made, self.points = [], []
+        self.made, self.points, self.kwargs = [], [], []
         init, follow = ConstrainedSearch.__init__, ConstrainedSearch.follow
         searches = self
 
@@ -35,6 +35,7 @@ class _Searches:
 
         def spy_follow(self, name, path, points, *args, **kwargs):
             searches.points.append(points)
+            searches.kwargs.append(kwargs)
             return follow(self, name, path, points, *args, **kwargs)
         monkeypatch.setattr(ConstrainedSearch, '__init__', spy_init)
         monkeypatch.setattr(ConstrainedSearch, 'follow', spy_follow)
@@ -158,9 +159,20 @@ def test_coarse_optima_stuck_in_obstacles_are_not_followed_and_the_answer_is_the
     searches = _Searches(monkeypatch)
     skipping = planner.plan(request)
     assert sum(s.hopeless for s in searches.made) >= 1
+    followed = len(searches.points)
     monkeypatch.setattr(ConstrainedSearch, 'HOPELESS', math.inf)
     searches.made.clear()
     following = planner.plan(request)
     assert sum(s.hopeless for s in searches.made) == 0
-    assert len(searches.points) > 0 and searches.bounded >= 1
+    assert len(searches.points) - followed > followed and searches.bounded >= 1
     assert skipping.cost == pytest.approx(following.cost, rel=1e-6)
+    # The early candidate's PMP solution fails here (it would cross an obstacle): the follow
+    # is resumed from the weight it stopped at, and ends where a follow from the first one does.
+    resumed = [k for k in searches.kwargs if k.get('stage', 0) >= 1]
+    assert resumed and all(k['mu'] < ConstrainedSearch.INACTIVE_WEIGHT * s.mu0 * 1.001
+                           for k in resumed for s in searches.made[:1])
+    follow = ConstrainedSearch.follow
+    monkeypatch.setattr(ConstrainedSearch, 'follow', lambda self, *a, stage=0, mu=None, **k:
+                        follow(self, *a, **k))
+    restarted = planner.plan(request)
+    assert restarted.cost == pytest.approx(skipping.cost, rel=1e-5)

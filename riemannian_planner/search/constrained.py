@@ -318,12 +318,12 @@ class ConstrainedSearch:
         distinct.sort(key=lambda item: item[2])
         return distinct
 
-    def follow(self, name: str, path, points: int, early: bool = True,
-               stage: int = 0) -> Optional[ConstrainedCandidate]:
+    def follow(self, name: str, path, points: int, early: bool = True, stage: int = 0,
+               mu: Optional[float] = None) -> Optional[ConstrainedCandidate]:
         """From a path (q(t) as a function of the times), the barrier problems of decreasing
-        weight on the fine transcription, from the continuation's ``stage`` (its weight and
-        delta: a follow stopped early is resumed where it stopped). None when stopped before
-        the first was solved.
+        weight on the fine transcription, from the continuation's ``stage`` (its delta) and
+        weight ``mu`` (default: the stage's): a follow stopped early is resumed where it
+        stopped. None when stopped before the first was solved.
 
         A limit exceeded between the barrier's points while the points themselves are inside
         is narrowed *at the points around the excess* by NARROWING times it (``shrink``, one
@@ -334,7 +334,7 @@ class ConstrainedSearch:
         tt = np.linspace(0.0, self.T, 4 * points)
         C = solver.spline(self.T).fit(tt, path(tt))
         points_t = solver.t_unit * self.T
-        mu = self.mu0 * self.DECREASE ** stage
+        mu = self.mu0 * self.DECREASE ** stage if mu is None else mu
         delta = max(self.DELTA_START * self.DECREASE ** (2 * stage), self.DELTA_MIN)
         m = len(self.constraints)
         narrow = np.full((max(1, m), len(points_t)), self.SAFETY)
@@ -536,7 +536,7 @@ class ConstrainedSearch:
         return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), found, mu,
                                     mu * self.T * self.m, float(narrow.max()), converged,
                                     name=name, path_points=points,
-                                    correction=self._correction)
+                                    correction=self._correction, stage=stage)
 
     def _change_from(self, old) -> float:
         if old is None or self._correction is None:
@@ -834,7 +834,7 @@ class ConstrainedSearch:
             # the stage it stopped at (the early one stays a feasible answer, uncertified, if
             # that is cut short).
             again = self.follow(best.name, best.solution.positions, best.path_points,
-                                early=False, stage=best.stage)
+                                early=False, stage=best.stage, mu=best.mu)
             if again is not None and again.feasible:
                 cands.append(again)
                 best = min([c for c in cands if c.feasible], key=lambda c: c.cost)
