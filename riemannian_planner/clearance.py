@@ -28,12 +28,14 @@ check by coal (:class:`riemannian_planner.collision.CollisionChecker`).
 from __future__ import annotations
 
 import math
+import threading
 from typing import List, Optional, Tuple
 
 import casadi as ca
 import numpy as np
 
 from .collision import RobotGeometry, Scene, Shape
+from .compiled.codegen import BufferedCall
 
 __all__ = ['SCALE', 'SLOTS', 'cover_with_spheres', 'Clearance']
 
@@ -277,7 +279,7 @@ class Clearance:
         starts = np.flatnonzero(np.r_[True, np.diff(owner) != 0]) if len(owner) else owner
         return dict(slots=slots, names=tuple(names), spheres=spheres, q=q, scene=scene,
                     function=function, of_centres=of_centres, centres=centre_fn,
-                    owner=owner, starts=starts, maps={})
+                    owner=owner, starts=starts, maps=threading.local())
 
     def with_scene(self, scene: Scene, margin: Optional[float] = None) -> 'Clearance':
         """The same constraints in another workcell (no function is built again unless the
@@ -336,13 +338,16 @@ class Clearance:
             rows = np.arange(len(q))
             return np.stack([np.interp(rows, keep, coarse[:, k])
                              for k in range(coarse.shape[1])], axis=1)
-        maps = self._shared['maps']
+        # Per thread (a BufferedCall is not thread-safe): the DM conversions of a plain call
+        # took 40 % of it (222 terms of the 6-joint UR5 at 1000 rows: 64 ms, 37 ms so).
+        local = self._shared['maps']
+        maps = local.__dict__.setdefault('calls', {})
         count = len(q)
         if count not in maps:
             if len(maps) > 16:
                 maps.clear()
-            maps[count] = self._shared['function'].map(count)
-        terms = np.asarray(maps[count](q.T, self.parameters())).T
+            maps[count] = BufferedCall(self._shared['function'].map(count))
+        terms = maps[count](q.T, self.parameters())[0].T
         return np.minimum.reduceat(terms, self._shared['starts'], axis=1)
 
     def label(self, k: int) -> str:
