@@ -48,6 +48,9 @@ MESH_EXTENSIONS = ('.stl', '.obj', '.ply')
 MAX_MESH_BYTES = 20_000_000
 MAX_MESH_TRIANGLES = 200_000
 MAX_SIZE = 100.0  # [m]: larger obstacles are refused (a typo, or the world itself)
+#: [m]: shapes posed farther than this from their frame's origin (along an axis) are refused
+#: (a typo; from 1e154 m on, the distances overflow and every start is found in collision)
+MAX_DISTANCE = 1e3
 
 
 def pose_matrix(xyz=(0, 0, 0), rpy=None, quaternion=None) -> np.ndarray:
@@ -103,6 +106,10 @@ class Shape:
         pose = np.asarray(self.pose, dtype=float)
         if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
             raise InvalidRequest(f'{where}: the pose is not finite', 'pose')
+        if float(np.max(np.abs(pose[:3, 3]))) > MAX_DISTANCE:
+            raise InvalidRequest(f'{where}: the {self.kind} is posed at '
+                                 f'{pose[:3, 3].tolist()}, farther than {MAX_DISTANCE:g} m from '
+                                 'its frame\'s origin along an axis', 'pose')
         object.__setattr__(self, 'size', size)
         object.__setattr__(self, 'pose', pose)
 
@@ -184,8 +191,11 @@ class Obstacle:
             if 'pose' in s:
                 pose = np.asarray(s['pose'], dtype=float)
             else:
-                pose = pose_matrix(s.get('position', (0, 0, 0)),
-                                   quaternion=s.get('orientation', (0, 0, 0, 1)))
+                try:
+                    pose = pose_matrix(s.get('position', (0, 0, 0)),
+                                       quaternion=s.get('orientation', (0, 0, 0, 1)))
+                except InvalidRequest as exc:
+                    raise InvalidRequest(f'obstacle {oid!r}: {exc}', exc.field) from None
             dims = s.get('dimensions', ())
             dims = [dims] if isinstance(dims, (int, float)) else list(dims)
             out.append(Shape(str(s.get('type', '')), tuple(dims), pose, source=oid))
@@ -216,11 +226,21 @@ class Scene:
         return Scene(self.obstacles.values(), self.max_objects)
 
     def add(self, obstacle: Obstacle) -> None:
-        """Add an obstacle, or replace the one with its id (as MoveIt's ADD does)."""
+        """Add an obstacle, or replace the one with its id (as MoveIt's ADD does). At most
+        ``max_objects`` objects, and as many shapes in all: the optimiser's functions take
+        one slot per shape (a scene of 32 objects of 32 spheres each had them built for 1024
+        shapes, and the next plan waited 94 s)."""
         if obstacle.id not in self.obstacles and len(self.obstacles) >= self.max_objects:
             raise InvalidRequest(f'the scene holds {len(self.obstacles)} objects, the most '
                                  f'allowed (max_scene_objects); {obstacle.id!r} not added',
                                  'scene')
+        shapes = len(obstacle.shapes) + sum(len(o.shapes) for k, o in self.obstacles.items()
+                                            if k != obstacle.id)
+        if shapes > self.max_objects:
+            raise InvalidRequest(f'obstacle {obstacle.id!r} would bring the scene to {shapes} '
+                                 f'shapes (primitives), more than the {self.max_objects} '
+                                 'allowed (max_scene_objects, which bounds the shapes too); '
+                                 'not added', 'scene')
         self.obstacles[obstacle.id] = obstacle
 
     def remove(self, oid: str) -> None:
@@ -242,7 +262,8 @@ class Scene:
         the id of a workcell object (or of another of the request's) is refused, since
         replacing it would plan through the object it stands for."""
         extra = list(extra)
-        out = Scene(self.obstacles.values(), self.max_objects + len(extra))
+        out = Scene(self.obstacles.values(),
+                    max(self.max_objects, len(self.shapes)) + sum(len(o.shapes) for o in extra))
         for o in extra:
             if o.id in out.obstacles:
                 where = ('the workcell' if o.id in self.obstacles

@@ -137,7 +137,13 @@ def test_srdf_refusals():
     (dict(id='a', type='box', dimensions=[1, 1, -1], position=[0, 0, 0]), 'positive'),
     (dict(id='a', type='box', dimensions=[1, 1, 1], position=[0, math.nan, 0]), 'not finite'),
     (dict(id='a', type='cone', dimensions=[1, 1], position=[0, 0, 0]), 'unknown shape'),
-    (dict(id='a', type='sphere', dimensions=[0.1], orientation=[0, 0, 0, 0]), 'quaternion'),
+    (dict(id='a', type='sphere', dimensions=[0.1], orientation=[0, 0, 0, 0]),
+     "obstacle 'a': orientation .* is not a rotation quaternion"),
+    (dict(id='far', type='box', dimensions=[0.1] * 3, position=[1e308, 0, 0]), 'farther than'),
+    (dict(id='far', type='box', dimensions=[0.1] * 3, position=[1e154, 1e154, 0]),
+     'farther than'),
+    (dict(id='far', type='box', dimensions=[0.1] * 3, position=[0, 0, 1001.0]),
+     'farther than 1000 m'),
     (dict(id='a', type='sphere', dimensions=[0.1, 0.2]), '1 dimensions'),
     (dict(id='', type='sphere', dimensions=[0.1]), 'non-empty id'),
 ])
@@ -161,6 +167,49 @@ def test_scene_operations_and_bound():
     assert list(s.obstacles) == ['b']
     again = Scene.from_list(s.to_list())
     assert again.to_list() == s.to_list()
+
+
+def test_the_scene_bounds_its_shapes_as_its_objects():
+    """max_scene_objects bounds the primitives too (the optimiser takes one slot per shape):
+    an object of many primitives counts as many."""
+    def spheres(oid, count):
+        return Obstacle.from_dict(dict(id=oid, shapes=[
+            dict(type='sphere', dimensions=[0.01], position=[5.0, 0.1 * k, 0.0])
+            for k in range(count)]))
+    s = Scene(max_objects=4)
+    s.add(spheres('a', 3))
+    with pytest.raises(InvalidRequest, match="'b' would bring the scene to 5 shapes"):
+        s.add(spheres('b', 2))
+    s.add(spheres('a', 4))      # a replacement counts without the object it replaces
+    with pytest.raises(InvalidRequest, match='max_scene_shapes|max_scene_objects'):
+        Scene([spheres('big', 5)], max_objects=4)
+    # a request's own obstacles come on top of a full workcell (the planner bounds them by
+    # its functions' slots)
+    assert len(s.merged([spheres('own', 2)]).shapes) == 6
+
+
+def test_messages_name_the_object_and_a_request_obstacle_must_be_an_add():
+    from geometry_msgs.msg import Pose
+    from shape_msgs.msg import SolidPrimitive
+    from riemannian_planner.ros.scene import apply_objects, request_obstacle
+    from riemannian_planner_interfaces.msg import CollisionObject
+
+    def message(oid, op=CollisionObject.ADD, w=1.0, primitive_w=1.0):
+        msg = CollisionObject(id=oid, operation=op)
+        msg.header.frame_id = 'base_link'
+        msg.pose.orientation.w = w
+        msg.primitives = [SolidPrimitive(type=SolidPrimitive.BOX, dimensions=[0.1] * 3)]
+        msg.primitive_poses = [Pose()]
+        msg.primitive_poses[0].orientation.w = primitive_w
+        return msg
+    with pytest.raises(InvalidRequest, match="obstacle 'q0': orientation"):
+        apply_objects(Scene(), [message('q0', w=0.0)], 'base_link')
+    with pytest.raises(InvalidRequest, match="obstacle 'q1' primitive 0: orientation"):
+        apply_objects(Scene(), [message('q1', primitive_w=math.nan)], 'base_link')
+    assert request_obstacle(message('ok'), 'base_link').id == 'ok'
+    for op in (CollisionObject.REMOVE, CollisionObject.MOVE, 7):
+        with pytest.raises(InvalidRequest, match="request obstacle 'r': operation"):
+            request_obstacle(message('r', op=op), 'base_link')
 
 
 def test_sphere_cover_holds_each_shape():

@@ -926,7 +926,7 @@ class PlannerNode(LifecycleNode):
                 handle.publish_feedback(fb)
 
             cfg = self.config
-            obstacles = [scene_msgs.obstacle_from_msg(o, self.base_frame)
+            obstacles = [scene_msgs.request_obstacle(o, self.base_frame)
                          for o in job.obstacles]
             result = solve(planner, q0, v0, qT, vT, job.duration, job.cost, job.search,
                            obstacles=obstacles,
@@ -1018,7 +1018,7 @@ class PlannerNode(LifecycleNode):
             (f'{name}/scene', 'std_msgs/msg/String', String(data=json.dumps(dict(
                 enabled=self.planner.limits.clearance is not None,
                 margin=self.config.clearance, objects=self.scene.to_list(),
-                request_objects=[scene_msgs.obstacle_from_msg(o, self.base_frame).to_dict()
+                request_objects=[scene_msgs.request_obstacle(o, self.base_frame).to_dict()
                                  for o in job.obstacles] if self._valid(job) else []))),
              job.received_ns)]
         published = None
@@ -1062,7 +1062,7 @@ class PlannerNode(LifecycleNode):
     def _valid(self, job) -> bool:
         try:
             for o in job.obstacles:
-                scene_msgs.obstacle_from_msg(o, self.base_frame)
+                scene_msgs.request_obstacle(o, self.base_frame)
             return True
         except PlannerError:
             return False

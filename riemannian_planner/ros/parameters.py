@@ -86,7 +86,8 @@ PARAMETERS = {
                                '(box, sphere, cylinder), .dimensions (box: x y z; sphere: r; '
                                'cylinder: radius length) [m], .position [m] and .orientation '
                                '(x y z w), in the base frame', True, None),
-    'max_scene_objects': (32, 'objects the workcell may hold (parameters, topic and service)',
+    'max_scene_objects': (32, 'objects the workcell may hold (parameters, topic and service), '
+                          'and primitive shapes in all',
                           True, (1, 1000)),
     'time_limit': (_D.time_limit, 'wall-clock limit of one request from its arrival, queue '
                                   'wait and duration search included [s]', False,

@@ -15,8 +15,8 @@ from ..collision import Obstacle, Scene, Shape, pose_matrix
 from ..exceptions import InvalidRequest
 from riemannian_planner_interfaces.msg import CollisionObject
 
-__all__ = ['obstacle_from_msg', 'obstacle_to_msg', 'apply_objects', 'scene_markers',
-           'path_markers', 'markers_frame', 'root_link', 'end_effector_frame']
+__all__ = ['obstacle_from_msg', 'request_obstacle', 'obstacle_to_msg', 'apply_objects',
+           'scene_markers', 'path_markers', 'markers_frame', 'root_link', 'end_effector_frame']
 
 _TYPES = {SolidPrimitive.BOX: 'box', SolidPrimitive.SPHERE: 'sphere',
           SolidPrimitive.CYLINDER: 'cylinder'}
@@ -25,9 +25,13 @@ _NAMES = {v: k for k, v in _TYPES.items()}
 
 def _pose(p: Pose, where: str) -> np.ndarray:
     q = p.orientation
-    return pose_matrix((p.position.x, p.position.y, p.position.z),
-                       quaternion=(q.x, q.y, q.z, q.w)) if all(
-        np.isfinite([p.position.x, p.position.y, p.position.z])) else _bad(where)
+    if not all(np.isfinite([p.position.x, p.position.y, p.position.z])):
+        _bad(where)
+    try:
+        return pose_matrix((p.position.x, p.position.y, p.position.z),
+                           quaternion=(q.x, q.y, q.z, q.w))
+    except InvalidRequest as exc:
+        raise InvalidRequest(f'{where}: {exc}', exc.field) from None
 
 
 def _bad(where):
@@ -61,9 +65,21 @@ def obstacle_from_msg(msg: CollisionObject, base_frame: str) -> Obstacle:
                 raise InvalidRequest(f'{where}: a CYLINDER takes (height, radius), got {dims}',
                                      'dimensions')
             dims = [dims[1], dims[0]]   # shape_msgs: (height, radius); the core: (radius, length)
-        shapes.append(Shape(kind, tuple(dims), base @ _pose(pose, f'{where} primitive {i}'),
-                            source=msg.id))
+        with np.errstate(over='ignore', invalid='ignore'):  # non-finite: refused by Shape
+            placed = base @ _pose(pose, f'{where} primitive {i}')
+        shapes.append(Shape(kind, tuple(dims), placed, source=f'{msg.id} primitive {i}'))
     return Obstacle(msg.id, tuple(shapes))
+
+
+def request_obstacle(msg: CollisionObject, base_frame: str) -> Obstacle:
+    """The core obstacle of one of a request's own obstacles: an ADD, for that request alone
+    (a REMOVE or MOVE there has nothing to act on, and was added as if it were an ADD)."""
+    op = _byte(msg.operation)
+    if op != _byte(CollisionObject.ADD):
+        raise InvalidRequest(f'request obstacle {msg.id!r}: operation {op}; a request\'s '
+                             'obstacles are added for that request alone: give ADD (0)',
+                             'obstacles')
+    return obstacle_from_msg(msg, base_frame)
 
 
 def obstacle_to_msg(obstacle: Obstacle, base_frame: str) -> CollisionObject:
