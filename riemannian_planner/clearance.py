@@ -341,7 +341,9 @@ class Clearance:
         # Per thread (a BufferedCall is not thread-safe): the DM conversions of a plain call
         # took 40 % of it (222 terms of the 6-joint UR5 at 1000 rows: 64 ms, 37 ms so).
         local = self._shared['maps']
-        maps = local.__dict__.setdefault('calls', {})
+        maps = getattr(local, 'calls', None)
+        if maps is None:
+            maps = local.calls = {}
         count = len(q)
         if count not in maps:
             if len(maps) > 16:

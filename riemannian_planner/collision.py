@@ -53,17 +53,18 @@ MAX_SIZE = 100.0  # [m]: larger obstacles are refused (a typo, or the world itse
 MAX_DISTANCE = 1e3
 
 
-def pose_matrix(xyz=(0, 0, 0), rpy=None, quaternion=None) -> np.ndarray:
+def pose_matrix(xyz=(0, 0, 0), rpy=None, quaternion=None, where: str = '') -> np.ndarray:
     """A 4x4 homogeneous pose from a translation and roll-pitch-yaw or a (x, y, z, w)
-    quaternion (normalised; a zero or non-finite one is refused)."""
+    quaternion (normalised; a zero or non-finite one is refused, naming ``where``: the
+    object it poses)."""
     T = np.eye(4)
     T[:3, 3] = np.asarray(xyz, dtype=float)
     if quaternion is not None:
         qv = np.asarray(quaternion, dtype=float)
         norm = float(np.linalg.norm(qv)) if np.all(np.isfinite(qv)) else float('nan')
         if not (math.isfinite(norm) and norm > 1e-9):
-            raise InvalidRequest(f'orientation {qv.tolist()} is not a rotation quaternion',
-                                 'pose')
+            raise InvalidRequest(f'{where}: ' * bool(where) + f'orientation {qv.tolist()} is '
+                                 'not a rotation quaternion', 'pose')
         x, y, z, w = qv / norm
         T[:3, :3] = pin.Quaternion(w, x, y, z).toRotationMatrix()
     elif rpy is not None:
@@ -191,11 +192,9 @@ class Obstacle:
             if 'pose' in s:
                 pose = np.asarray(s['pose'], dtype=float)
             else:
-                try:
-                    pose = pose_matrix(s.get('position', (0, 0, 0)),
-                                       quaternion=s.get('orientation', (0, 0, 0, 1)))
-                except InvalidRequest as exc:
-                    raise InvalidRequest(f'obstacle {oid!r}: {exc}', exc.field) from None
+                pose = pose_matrix(s.get('position', (0, 0, 0)),
+                                   quaternion=s.get('orientation', (0, 0, 0, 1)),
+                                   where=f'obstacle {oid!r}')
             dims = s.get('dimensions', ())
             dims = [dims] if isinstance(dims, (int, float)) else list(dims)
             out.append(Shape(str(s.get('type', '')), tuple(dims), pose, source=oid))
@@ -716,24 +715,26 @@ class CollisionChecker:
         q = np.atleast_2d(np.asarray(q, dtype=float))
         # The samples first: only the motion before the first one nearer than the margin can
         # hold an earlier contact.
-        first = next(((i, c) for i in range(len(t))
-                      for c in [self.violation(q[i], t[i])] if c is not None), None)
-        end = len(t) if first is None else first[0] + 1
+        end, first = len(t), None
+        for i in range(len(t)):
+            first = self.violation(q[i], t[i])
+            if first is not None:
+                end = i + 1
+                break
         times, rows, sample = self._dense(t[:end], q[:end], interpolate)
         for tt, qq in zip(times[~sample], rows[~sample]):   # the samples were checked above
             c = self.violation(qq, tt)
             if c is not None:
                 return c
-        return None if first is None else first[1]
+        return first
 
     def _dense(self, t: np.ndarray, q: np.ndarray, interpolate) -> tuple:
         """The samples, and between two of them that a point of the robot may move more than
         STEP apart the configurations in between, in time order: (times, rows, whether each
-        row is one of the samples). The
-        sub-steps of a curved motion may still be too long: their count is doubled there (up
-        to 4096). ``interpolate`` is called once per round for every segment still to do (a
-        spline's motion builds its basis once per call: called per segment, that was most of
-        the check's time on the two-link arm)."""
+        row is one of the samples). The sub-steps of a curved motion may still be too long:
+        their count is doubled there (up to 4096). ``interpolate`` is called once per round
+        for every segment still to do (a spline's motion builds its basis once per call:
+        called per segment, that was most of the check's time on the two-link arm)."""
         bound = self._motion_bound(q)
         counts = np.where(bound > self.STEP, np.ceil(bound / self.STEP), 1).astype(int)
         todo = [i for i in range(len(t) - 1) if counts[i] > 1]

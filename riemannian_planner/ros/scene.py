@@ -27,11 +27,8 @@ def _pose(p: Pose, where: str) -> np.ndarray:
     q = p.orientation
     if not all(np.isfinite([p.position.x, p.position.y, p.position.z])):
         _bad(where)
-    try:
-        return pose_matrix((p.position.x, p.position.y, p.position.z),
-                           quaternion=(q.x, q.y, q.z, q.w))
-    except InvalidRequest as exc:
-        raise InvalidRequest(f'{where}: {exc}', exc.field) from None
+    return pose_matrix((p.position.x, p.position.y, p.position.z),
+                       quaternion=(q.x, q.y, q.z, q.w), where=where)
 
 
 def _bad(where):
