@@ -28,6 +28,7 @@ check by coal (:class:`riemannian_planner.collision.CollisionChecker`).
 from __future__ import annotations
 
 import math
+import os
 import threading
 from typing import List, Optional, Tuple
 
@@ -37,7 +38,7 @@ import numpy as np
 from .collision import RobotGeometry, Scene, Shape
 from .compiled.codegen import BufferedCall
 
-__all__ = ['SCALE', 'SLOTS', 'cover_with_spheres', 'Clearance']
+__all__ = ['SCALE', 'SLOTS', 'REACH', 'cover_with_spheres', 'Clearance', 'ClearanceBarrier']
 
 SCALE = 0.1        # [m]: a clearance margin of 1 is 10 cm
 SLOTS = 2          # obstacle shapes the functions take, at least (powers of two above)
@@ -240,8 +241,9 @@ class Clearance:
         red = model.model
         # The terms are written in the spheres' centres C (symbols), C(q) apart: the
         # barrier's derivatives go through the chain rule (direct.barrier_point_functions).
-        fk, centres, flat_q, flat_c = {}, {}, [], []
+        fk, centres, flat_q, flat_c, first = {}, {}, [], [], {}
         for link in geometry.links:
+            first[link] = len(flat_c)
             fr = red.frames[geometry.frames[link]]
             jd = fw[fr.parentJoint]
             Rf, pf = ca.DM(fr.placement.rotation), ca.DM(fr.placement.translation)
@@ -250,13 +252,19 @@ class Clearance:
             flat_q += fk[link]
             flat_c += centres[link]
         names, terms, owner = [], [], []
+        # per term: its sphere, the other sphere (self-collision) or -1, its obstacle slot
+        # or -1 (ClearanceBarrier evaluates the derivatives of the near terms alone)
+        term_a, term_b, term_slot = [], [], []
         margin = scene[slots * PARAMS]
         for link in geometry.moving:
             names.append(f'{link}/scene')
-            for c, (_, r) in zip(centres[link], spheres[link]):
+            for i, (c, (_, r)) in enumerate(zip(centres[link], spheres[link])):
                 for k in range(slots):
                     terms.append(_signed_distance(c, scene[k * PARAMS:(k + 1) * PARAMS]) - r)
                     owner.append(len(names) - 1)
+                    term_a.append(first[link] + i)
+                    term_b.append(-1)
+                    term_slot.append(k)
         near = _reachable_sphere_pairs(model, geometry, spheres, fk, q)
         for a, b in geometry.pairs:
             kept = [(i, j) for i, j in near[(a, b)]]
@@ -268,6 +276,9 @@ class Clearance:
                 terms.append(ca.sqrt(ca.sumsqr(centres[a][i] - centres[b][j])
                                      + SMOOTH * SMOOTH) - ra - rb)
                 owner.append(len(names) - 1)
+                term_a.append(first[a] + i)
+                term_b.append(first[b] + j)
+                term_slot.append(-1)
         t = (ca.vertcat(*terms) - margin) / SCALE if terms else ca.SX(0, 1)
         C = ca.vertcat(*flat_c) if flat_c else ca.SX(0, 1)
         Cq = ca.vertcat(*flat_q) if flat_q else ca.SX(0, 1)
@@ -277,9 +288,53 @@ class Clearance:
                                ['q', 'scene'], ['g'])
         owner = np.array(owner, dtype=int)
         starts = np.flatnonzero(np.r_[True, np.diff(owner) != 0]) if len(owner) else owner
+        # The pieces of the sparse barrier (ClearanceBarrier): the centres with their
+        # Jacobian, the kinematics' curvature weighted by a gradient in the centres, and one
+        # signed distance's gradient in its point (the same for every sphere and slot).
+        spheres_flat = [r for lk in geometry.links for _, r in spheres[lk]]
+        margin_in = ca.SX.sym('margin')
+        Jc = ca.jacobian(Cq, q) if flat_q else ca.SX(0, model.n)
+        kinematics = ca.Function('clearance_kinematics', [q], [ca.densify(Cq), ca.densify(Jc)],
+                                 ['q'], ['C', 'Jc'])
+        weight = ca.SX.sym('w', Cq.shape[0])
+        curvature = ca.Function('clearance_curvature', [q, weight],
+                                [ca.densify(ca.hessian(ca.dot(weight, Cq), q)[0])],
+                                ['q', 'w'], ['H'])
+        p, slot = ca.SX.sym('p', 3), ca.SX.sym('slot', PARAMS)
+        sd = _signed_distance(p, slot)
+        distance = ca.Function('clearance_distance', [p, slot],
+                               [sd, ca.densify(ca.gradient(sd, p))], ['p', 'slot'], ['d', 'g'])
+        distance_value = ca.Function('clearance_distance_value', [p, slot], [sd],
+                                     ['p', 'slot'], ['d'])
+        # The screen: per obstacle term a lower bound of its relative margin (the distance
+        # of its sphere's centre to the axis-aligned box around the shape, in the L-infinity
+        # way: boxes, 6 per slot, from ClearanceBarrier._boxes), per self-collision term its
+        # relative margin itself. A few instructions a term where the signed distance takes
+        # about a hundred.
+        boxes = ca.SX.sym('boxes', 6 * slots)
+        screen = []
+        for t_, (a_, b_, k_) in enumerate(zip(term_a, term_b, term_slot)):
+            c = flat_c[a_]
+            if k_ >= 0:
+                m, e = boxes[6 * k_:6 * k_ + 3], boxes[6 * k_ + 3:6 * k_ + 6]
+                d = ca.fabs(c - m) - e
+                screen.append(ca.fmax(ca.fmax(d[0], d[1]), d[2]) - float(spheres_flat[a_]))
+            else:
+                screen.append(ca.sqrt(ca.sumsqr(c - flat_c[b_]) + SMOOTH * SMOOTH)
+                              - float(spheres_flat[a_]) - float(spheres_flat[b_]))
+        screen = ca.Function(
+            'clearance_screen', [C, boxes, margin_in],
+            [(ca.vertcat(*screen) - margin_in) / SCALE if screen else ca.SX(0, 1)],
+            ['C', 'boxes', 'margin'], ['g'])
         return dict(slots=slots, names=tuple(names), spheres=spheres, q=q, scene=scene,
                     function=function, of_centres=of_centres, centres=centre_fn,
-                    owner=owner, starts=starts, maps=threading.local())
+                    owner=owner, starts=starts, maps=threading.local(),
+                    term_a=np.array(term_a, dtype=int), term_b=np.array(term_b, dtype=int),
+                    term_slot=np.array(term_slot, dtype=int),
+                    radii=np.array([r for lk in geometry.links for _, r in spheres[lk]]),
+                    kinematics=kinematics, curvature=curvature,
+                    distance=distance, distance_value=distance_value, screen=screen,
+                    vector=None, vector_lock=threading.Lock())
 
     def with_scene(self, scene: Scene, margin: Optional[float] = None) -> 'Clearance':
         """The same constraints in another workcell (no function is built again unless the
@@ -352,8 +407,278 @@ class Clearance:
         terms = maps[count](q.T, self.parameters())[0].T
         return np.minimum.reduceat(terms, self._shared['starts'], axis=1)
 
+    def vector_functions(self) -> dict:
+        """The sparse barrier's functions as vector code (compiled on first use, from the
+        disk cache when there; :class:`ClearanceBarrier`)."""
+        shared = self._shared
+        with shared['vector_lock']:
+            if shared['vector'] is None:
+                from .compiled.vectorised import compile_vectorised
+                shared['vector'] = compile_vectorised(
+                    {name: shared[name] for name in ('centres', 'kinematics', 'curvature',
+                                                     'screen', 'distance', 'distance_value')})
+            return shared['vector']
+
     def label(self, k: int) -> str:
         return self.names[k]
 
     def to_dict(self) -> dict:
         return dict(margin=self.margin, scene=self.scene.to_list())
+
+
+#: [m]: a term whose margin is this far beyond the clearance margin has no barrier (the
+#: sparse barrier's reach: ClearanceBarrier)
+REACH = 0.05
+
+
+def _assemble(p, a, b, ga, gb, d1, d2, Jc, grad, H, GC):
+    """NumPy's :func:`_assembly_library`: Jc (3 spheres, N, n); grad, H and GC added to."""
+    Ja = Jc.reshape(-1, 3, *Jc.shape[1:])        # (spheres, 3, N, n)
+    Jq = np.einsum('ki,kin->kn', ga, Ja[a, :, p])
+    pair = np.flatnonzero(b >= 0)
+    if len(pair):
+        Jq[pair] += np.einsum('ki,kin->kn', gb[pair], Ja[b[pair], :, p[pair]])
+    np.add.at(grad, p, d1[:, None] * Jq)
+    np.add.at(H, p, d2[:, None, None] * Jq[:, :, None] * Jq[:, None, :])
+    spheres = Ja.shape[0]
+    GC3 = GC.reshape(len(GC), spheres, 3)
+    np.add.at(GC3, (p, a), d1[:, None] * ga)
+    if len(pair):
+        np.add.at(GC3, (p[pair], b[pair]), d1[pair, None] * gb[pair])
+
+
+_ASSEMBLY_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'compiled',
+                                'clearance_assembly.c')
+_assembly_lock = threading.Lock()
+_assembly_fn = None
+
+
+def _assembly_library():
+    """The C helper that assembles the near terms' gradients and Hessians (compiled once per
+    machine into the compile cache), or None without a compiler (then NumPy's
+    :func:`_assemble`: the same sums)."""
+    global _assembly_fn
+    with _assembly_lock:
+        if _assembly_fn is None:
+            import ctypes
+
+            from .compiled.codegen import CompileError, compile_source
+            try:
+                with open(_ASSEMBLY_SOURCE, encoding='utf-8') as f:
+                    source = f.read()
+                lib = ctypes.CDLL(compile_source('rpc', source, flags=(
+                    '-O2', '-march=native', '-fPIC', '-shared'), quick=True))
+                fn = lib.clearance_assemble
+                fn.restype = None
+                fn.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 11
+                _assembly_fn = fn
+            except (CompileError, OSError):
+                _assembly_fn = False
+        return _assembly_fn or None
+
+
+def _barrier_terms(x, mu_b, delta, rho):
+    """psi(x) = mu_b beta_delta(x) + rho sp(-x)^2 and its first two derivatives (NumPy; the
+    dense formulation's, :func:`riemannian_planner.direct.barrier_point_functions`)."""
+    from .direct import PENALTY_WIDTH
+    inside = x >= delta
+    xs = np.where(inside, x, delta)
+    b = np.where(inside, -np.log(xs), 0.5 * (((x - 2 * delta) / delta) ** 2 - 1)
+                 - math.log(delta))
+    b1 = np.where(inside, -1.0 / xs, (x - 2 * delta) / delta ** 2)
+    b2 = np.where(inside, 1.0 / xs ** 2, 1.0 / delta ** 2)
+    w2 = PENALTY_WIDTH ** 2
+    r = np.sqrt(x * x + w2)
+    sp, sp1, sp2 = 0.5 * (r - x), 0.5 * (x / r - 1.0), 0.5 * w2 / r ** 3
+    return (mu_b * b + rho * sp * sp, mu_b * b1 + 2 * rho * sp * sp1,
+            mu_b * b2 + 2 * rho * (sp1 * sp1 + sp * sp2))
+
+
+class ClearanceBarrier:
+    r"""The clearances' share of the barrier problems' running cost, evaluated sparsely.
+
+    The dense formulation (:func:`riemannian_planner.direct.barrier_point_functions` with
+    ``clearances=True``) puts every term's barrier :math:`\psi(x)`, :math:`x` the term's
+    relative margin less its constraint's shrink, into the per-point functions with its
+    derivatives: on the 6-joint UR5 among a table and two boxes, 118 000 of the barrier point
+    function's 149 000 instructions, although at a configuration only 13 to 24 of its 222
+    terms come within 3 to 10 cm of anything. Here each term's barrier is truncated at the
+    reach :math:`R` (:data:`REACH`, relative):
+
+    .. math::
+
+        \psi_R(x) = \psi(x) - \psi(R) - \psi'(R)(x - R) - \tfrac12\psi''(R)(x - R)^2
+        \quad (x < R), \qquad \psi_R(x) = 0 \quad (x \ge R),
+
+    which is :math:`C^2`, convex where :math:`\psi` is (:math:`\psi''` decreases), and zero
+    with its derivatives beyond the reach: only the terms within it are differentiated. The
+    duality-gap bound of the continuation holds as before: for the logarithm the multiplier
+    :math:`\lambda = -\mu_b\psi_R'(x)` gives :math:`\lambda x = \mu_b(1 - x/R)^2 \le \mu_b`.
+
+    Per point: the spheres' centres and their Jacobian, every term's value (compiled code),
+    then, for the terms within the reach, their gradients in the centres (one signed
+    distance's gradient for all spheres and slots, or a self-collision pair's by hand), and
+    the Hessian :math:`J^T \operatorname{diag}(\psi_R'') J` plus the kinematics' curvature
+    weighted by the gradient in the centres, as the dense formulation has it. ``reach=None``
+    gives the dense formulation's values (no truncation; every term), for the tests.
+
+    Args:
+        clearance: the :class:`Clearance` (its structure: the scene is an input).
+        shrink_index: per clearance constraint, its entry in the barrier's ``shrink`` (one
+            value per constraint, or a column per point).
+        reach: the truncation [m] beyond the margin, or None.
+        vector: use the vector code of :meth:`Clearance.vector_functions` (compiled).
+    """
+
+    def __init__(self, clearance: 'Clearance', shrink_index, reach: Optional[float] = REACH,
+                 vector: bool = False):
+        self.clearance = clearance
+        self._shared = clearance._shared
+        self._term_shrink = np.asarray(shrink_index, dtype=int)[self._shared['owner']]
+        self.reach = None if reach is None else float(reach) / SCALE
+        self._vector = clearance.vector_functions() if vector else None
+        self._local = threading.local()
+
+    def _call(self, name: str, count: int):
+        calls = getattr(self._local, 'calls', None)
+        if calls is None:
+            calls = self._local.calls = {}
+        key = (name, count)
+        call = calls.get(key)
+        if call is None:
+            if len(calls) > 32:
+                calls.clear()
+            call = calls[key] = (self._vector[name].map(count) if self._vector is not None
+                                 else BufferedCall(self._shared[name].map(count)))
+        return call
+
+    #: [m]: the screen's allowance for the smoothing of the signed distances (a smooth
+    #: distance is never below the exact one by more than 3.5 SMOOTH)
+    SLACK = 10 * SMOOTH
+
+    def _boxes(self, scene: np.ndarray) -> np.ndarray:
+        """Per slot of the scene vector, the centre and half sizes of an axis-aligned box
+        around its shape, grown by SLACK (6 per slot)."""
+        key = scene.tobytes()
+        cached = getattr(self._local, 'boxes', None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        slots = self._shared['slots']
+        out = np.zeros((slots, 6))
+        for k in range(slots):
+            v = scene[k * PARAMS:(k + 1) * PARAMS]
+            R, c, h, rho, cyl = v[0:9].reshape(3, 3, order='F'), v[9:12], v[12:15], v[15], v[16]
+            half = np.array([h[0], h[0], h[2]]) if cyl > 0.5 else h
+            out[k, :3], out[k, 3:] = c, np.abs(R) @ half + rho + self.SLACK
+        out = out.reshape(-1)
+        self._local.boxes = (key, out)
+        return out
+
+    def _shifts(self, shrink, count: int) -> np.ndarray:
+        """Per term, its constraint's shrink: (terms,) or, per point, (count, terms)."""
+        shrink = np.asarray(shrink, dtype=float)
+        if shrink.ndim == 2 and shrink.shape[1] > 1:   # per point (constraints, count)
+            return shrink[self._term_shrink].T
+        return shrink.reshape(-1)[self._term_shrink]
+
+    def _near(self, C, scene, shrink, gradients: bool):
+        """The terms within the reach at the centres C (3 spheres, N): their points, terms,
+        margins x (less their shrink) and, with ``gradients``, the gradients of the obstacle
+        terms' margins in their sphere's centre (zero for self-collision terms)."""
+        count = C.shape[1]
+        shift = self._shifts(shrink, count)
+        x = self._call('screen', count)(C, self._boxes(scene), scene[-2])[0].T - shift
+        a_all, slot_all = self._shared['term_a'], self._shared['term_slot']
+        if self.reach is None:
+            p, t = np.nonzero(np.ones(x.shape, dtype=bool))
+        else:
+            p, t = np.nonzero(x < self.reach)
+        xv = x[p, t]
+        grad = np.zeros((len(t), 3)) if gradients else None
+        obstacle = np.flatnonzero(slot_all[t] >= 0)
+        if len(obstacle):
+            po, to = p[obstacle], t[obstacle]
+            Cp = C.T.reshape(count, -1, 3)
+            d = self._distances(Cp[po, a_all[to]], scene, slot_all[to], gradients)
+            radius = self._shared['radii'][a_all[to]]
+            own = shift[po, to] if shift.ndim == 2 else shift[to]
+            xv[obstacle] = (d[0] - radius - scene[-2]) / SCALE - own
+            if gradients:
+                grad[obstacle] = d[1] / SCALE
+        if self.reach is not None:   # the screen's candidates that are not within it
+            keep = xv < self.reach
+            p, t, xv = p[keep], t[keep], xv[keep]
+            grad = grad[keep] if gradients else None
+        return p, t, xv, grad
+
+    def _psi(self, x, mu_b, delta, rho):
+        """The truncated barrier and its first two derivatives at the margins x."""
+        v, d1, d2 = _barrier_terms(x, mu_b, delta, rho)
+        if self.reach is None:
+            return v, d1, d2
+        vR, d1R, d2R = _barrier_terms(np.array([self.reach]), mu_b, delta, rho)
+        h = np.minimum(x - self.reach, 0.0)   # (zero beyond the reach)
+        within = x < self.reach
+        return (np.where(within, v - vR - d1R * h - 0.5 * d2R * h * h, 0.0),
+                np.where(within, d1 - d1R - d2R * h, 0.0), np.where(within, d2 - d2R, 0.0))
+
+    def value(self, q, mu_b, delta, shrink, scene) -> np.ndarray:
+        """The clearances' running cost at the rows of q (N, n): (N,)."""
+        scene = np.asarray(scene, dtype=float).reshape(-1)
+        count = len(q)
+        if not len(self._term_shrink) or (mu_b == 0 and scene[-1] == 0):
+            return np.zeros(count)
+        C = self._call('centres', count)(np.asarray(q, dtype=float).T)[0]
+        p, _, x, _ = self._near(C, scene, shrink, False)
+        return np.bincount(p, self._psi(x, mu_b, delta, scene[-1])[0], minlength=count)
+
+    def derivatives(self, q, mu_b, delta, shrink, scene):
+        """Running cost (N,), its gradient in q (N, n) and its Hessian in q (N, n, n) at the
+        rows of q (N, n)."""
+        q = np.asarray(q, dtype=float)
+        scene = np.asarray(scene, dtype=float).reshape(-1)
+        count, n = q.shape
+        if not len(self._term_shrink):
+            return np.zeros(count), np.zeros((count, n)), np.zeros((count, n, n))
+        C, Jc = self._call('kinematics', count)(q.T)   # (3 spheres, N), (3 spheres, n N)
+        spheres = C.shape[0] // 3
+        p, t, x, ga = self._near(C, scene, shrink, True)
+        v, d1, d2 = self._psi(x, mu_b, delta, scene[-1])
+        L = np.bincount(p, v, minlength=count)
+        a, b = self._shared['term_a'][t], self._shared['term_b'][t]
+        gb = np.zeros((len(t), 3))
+        pair = np.flatnonzero(b >= 0)
+        if len(pair):
+            Cp = C.T.reshape(count, spheres, 3)
+            diff = Cp[p[pair], a[pair]] - Cp[p[pair], b[pair]]
+            u = diff / (np.sqrt(np.sum(diff * diff, axis=1) + SMOOTH * SMOOTH)[:, None]
+                        * SCALE)
+            ga[pair], gb[pair] = u, -u
+        grad, H, GC = (np.zeros((count, n)), np.zeros((count, n, n)),
+                       np.zeros((count, 3 * spheres)))
+        Jc = np.ascontiguousarray(Jc)
+        assemble = _assembly_library() if self._vector is not None else None
+        if assemble is not None:
+            p_, a_, b_ = (np.ascontiguousarray(z, dtype=np.int64) for z in (p, a, b))
+            ga, gb, d1, d2 = (np.ascontiguousarray(z, dtype=float) for z in (ga, gb, d1, d2))
+            assemble(len(t), n, spheres, n * count, *(z.ctypes.data for z in (
+                p_, a_, b_, ga, gb, d1, d2, Jc, grad, H, GC)))
+        else:
+            _assemble(p, a, b, ga, gb, d1, d2, Jc.reshape(3 * spheres, count, n), grad, H, GC)
+        H += self._call('curvature', count)(q.T, GC.T)[0].reshape(n, count, n).transpose(
+            1, 0, 2)
+        return L, grad, H
+
+    def _distances(self, points, scene, slots, gradients: bool):
+        """The smooth signed distances (K,) of points (K, 3) to the slots' shapes and, with
+        ``gradients``, their gradients (K, 3)."""
+        K = len(points)
+        size = max(64, 1 << (K - 1).bit_length())   # a few map sizes, padded
+        P = np.zeros((3, size))
+        P[:, :K] = points.T
+        S = np.tile(scene[:PARAMS, None], (1, size))
+        S[:, :K] = scene[:self._shared['slots'] * PARAMS].reshape(-1, PARAMS)[slots].T
+        if gradients:
+            d, g = self._call('distance', size)(P, S)
+            return d[0, :K], g[:, :K].T
+        return (self._call('distance_value', size)(P, S)[0][0, :K],)

@@ -190,8 +190,11 @@ class DirectNewton:
     def __init__(self, system: OptimalControlSystem, control_points: int = 60,
                  quadrature_points: int = 4, max_iterations: int = 100,
                  point_functions: Optional[tuple] = None, threads: int = 1,
-                 compiled_steps: bool = True, rule: str = 'gauss', scaled: bool = False):
+                 compiled_steps: bool = True, rule: str = 'gauss', scaled: bool = False,
+                 clearance=None):
         n = system.n
+        # the clearances' barrier, added to the point functions' (ClearanceBarrier), or None
+        self._clearance = clearance
         self.compiled_steps = compiled_steps
         self.scaled = scaled
         if control_points < 6:
@@ -350,7 +353,9 @@ class DirectNewton:
         """The cost of every iterate of C (S, K, n); ``params`` the point functions' scalar
         inputs after (q, q', q'')."""
         q, v, a = self._qva(C, T)
-        L = self._calls(len(C))[1](q.T, v.T, a.T, *params)[0]
+        L = self._calls(len(C))[1](q.T, v.T, a.T, *params)[0].reshape(-1)
+        if self._clearance is not None:
+            L = L + self._clearance.value(q, *params[2:])
         return T * (L.reshape(len(C), self._P) @ self.w_unit)
 
     def cost(self, C, T, s, mu, barrier: Sequence[float] = ()) -> float:
@@ -366,6 +371,12 @@ class DirectNewton:
         hessians, _, src, dst = self._calls(starts)
         # Raw buffers: per point L_i, g_i over (derivative, joint), H_i column-major.
         L, g, H = hessians.raw(q.T, v.T, a.T, *params)
+        if self._clearance is not None:
+            # (the buffers are this call's: added to in place)
+            Lc, gc, Hc = self._clearance.derivatives(q, *params[2:])
+            L = L + Lc
+            g.reshape(-1, 3, n)[:, 0, :] += gc
+            H.reshape(-1, 3 * n, 3 * n)[:, :n, :n] += Hc
         Phi, Bg = self._scaled(T)
         # (start, I, i, b, l, a, j) -> (I, (i, a, b), (start, j, l))
         Hr = H.reshape(starts, I, Q, 3, n, 3, n).transpose(1, 2, 5, 3, 0, 6, 4).reshape(
@@ -623,13 +634,19 @@ def _effort_only(barrier: Sequence) -> tuple:
 PENALTY_WIDTH = 1e-3
 
 
-def barrier_point_functions(system: OptimalControlSystem, limits, constraints):
+def barrier_point_functions(system: OptimalControlSystem, limits, constraints,
+                            clearances: bool = True):
     r"""(point, value) as :func:`direct_point_functions`, with the limits' barrier added:
     inputs ``(q, q', q'', s, mu, mu_b, delta, shrink)`` (and ``scene``, the clearances'
     workcell, when the limits hold clearances: :mod:`riemannian_planner.clearance`), running cost
     :math:`L + \mu B(q) + \mu_b \sum_i \beta_\delta(g_i - \text{shrink}_i)` over the
     ``constraints`` of ``limits`` (:mod:`riemannian_planner.limits`), the torque of the effort
     limits the inverse dynamics of the cost's effects (:meth:`OptimalControlSystem.motion_cost`).
+
+    With ``clearances=False`` the clearances' terms are left out (the inputs stay the same):
+    :class:`~riemannian_planner.clearance.ClearanceBarrier` adds them, term by term where they
+    are near, to a :class:`DirectNewton` built with it (the planner's way; the dense terms here
+    are the cross-check).
     """
     n = system.n
     q, v, a = (ca.SX.sym(x, n) for x in ('q', 'v', 'a'))
@@ -644,7 +661,7 @@ def barrier_point_functions(system: OptimalControlSystem, limits, constraints):
     B = sum(relaxed_log_barrier(g[i], delta) for i in range(g.shape[0])) if g.shape[0] else 0
     L = L + mu * system.penalty(q) + mu_b * B
     H, grad = ca.hessian(L, ca.vertcat(q, v, a))
-    if clear:
+    if clear and clearances:
         # The clearances term by term (each pair of a sphere and an obstacle shape or another
         # sphere: clearance.Clearance), shifted by its constraint's shrink. Their Hessian is
         # assembled as beta''(g) J^T J + sum_j beta'(g_j) grad^2 g_j: CasADi's Hessian of the

@@ -17,6 +17,7 @@ from ..compiled.banded import damped_cholesky_steps_library
 from ..compiled.codegen import (COMPILE_LIMIT, OPTIMISE_LIMIT, BufferedCall, CompileError,
                                 compile_groups, instructions, is_large)
 from ..compiled.vectorised import VectorFunction, compile_vectorised
+from ..clearance import ClearanceBarrier
 from ..direct import DirectNewton, barrier_point_functions, direct_point_functions
 from ..limits import JointLimits, limits_of
 from ..model import RobotModel
@@ -365,7 +366,8 @@ class Problem:
         """The direct method's per-point functions with the limits' barrier (built on first
         use)."""
         if self._barrier_functions is None:
-            point, value = barrier_point_functions(self.system, self.limits, self.constraints)
+            point, value = barrier_point_functions(self.system, self.limits, self.constraints,
+                                                   clearances=False)
             self._barrier_functions = (point, value)
             if getattr(self, '_parent', None) is None:
                 # the SX functions, for the optimised build's vector code (and their limits)
@@ -381,6 +383,26 @@ class Problem:
                     self._barrier_functions
                 parent._views_sx[self._view_name] = (self.limits, point, value)
         return self._barrier_functions
+
+    def clearance_barrier(self) -> Optional[ClearanceBarrier]:
+        """The clearances' part of the barrier problems (:class:`~riemannian_planner.
+        clearance.ClearanceBarrier`: the near terms alone), or None without clearances."""
+        clearance = self.limits.clearance
+        clear = [i for i, c in enumerate(self.constraints) if c[1] == 'clearance']
+        if clearance is None or not clear:
+            return None
+        built = getattr(self, '_clearance_barriers', None)
+        if built is None:
+            built = self._clearance_barriers = {}
+        key = (id(clearance._shared), tuple(clear))
+        if key not in built or not clearance.same_structure(built[key].clearance):
+            vector = self._compile_mode == 'sync'
+            try:
+                built[key] = ClearanceBarrier(clearance, clear, vector=vector)
+            except (ValueError, CompileError, OSError, RuntimeError) as exc:
+                _log.warning('keeping CasADi\'s code for the clearances: %s', exc)
+                built[key] = ClearanceBarrier(clearance, clear)
+        return built[key]
 
     def _compile_barriers(self, point, value):
         """The compiled (point, value) barrier functions (from the disk cache when there),
@@ -406,6 +428,7 @@ class Problem:
         if enforce_limits:
             self.barrier_functions()
             if self.limits.clearance is not None:
+                self.clearance_barrier()
                 self.without_clearances().barrier_functions()
         elif search == 'global' and self.system.cost != 'euclidean':
             self.positions_only().barrier_functions()
@@ -421,7 +444,10 @@ class Problem:
         effort = self.system.cost != 'euclidean'
         for lim in [limits] + ([limits.with_clearance(None)] if limits.clearance else []):
             self._compile_barriers(*barrier_point_functions(self.system, lim,
-                                                            lim.constraints(effort)))
+                                                            lim.constraints(effort),
+                                                            clearances=False))
+            if lim.clearance is not None:
+                lim.clearance.vector_functions()
 
     def barrier_direct(self, control_points: int) -> DirectNewton:
         """The direct solver of the barrier problems with this many control points."""
@@ -429,7 +455,8 @@ class Problem:
             self._barrier_direct[control_points] = DirectNewton(
                 self.system, control_points, quadrature_points=self.BARRIER_POINTS,
                 point_functions=self.barrier_functions(), threads=self.threads,
-                compiled_steps=self.compiled, rule='lobatto', scaled=True)
+                compiled_steps=self.compiled, rule='lobatto', scaled=True,
+                clearance=self.clearance_barrier())
         return self._barrier_direct[control_points]
 
     def direct(self, control_points: int) -> DirectNewton:

@@ -1,0 +1,175 @@
+"""The clearances' sparse barrier (riemannian_planner.clearance.ClearanceBarrier).
+
+Cross-checks: without its reach, the sparse evaluation against the dense formulation of the
+barrier point functions (CasADi's derivatives of every term); with it, against a brute-force
+sum over every term's exact margin, and its gradient against finite differences of its value;
+the screen's bounds against the exact margins; the C assembly against NumPy's.
+"""
+import math
+import os
+
+import numpy as np
+import pytest
+
+from riemannian_planner.clearance import (REACH, SCALE, Clearance, ClearanceBarrier,
+                                          _assemble, _assembly_library, _barrier_terms)
+from riemannian_planner.collision import MeshResolver, Obstacle, RobotGeometry, Scene
+from riemannian_planner.direct import barrier_point_functions
+from riemannian_planner.limits import limits_of
+from riemannian_planner.model import RobotModel
+from riemannian_planner.pmp import OptimalControlSystem
+
+import example_robot_data  # noqa: F401 - the package whose share/ holds the UR5 meshes
+
+SHARE = os.path.realpath(os.path.join(os.path.dirname(example_robot_data.__file__), '..', '..',
+                                      '..', '..', 'share'))
+ERD = os.path.join(SHARE, 'example-robot-data', 'robots', 'ur_description')
+SCENE = [dict(id='table', type='box', dimensions=[2, 2, 0.1], position=[0, 0, -0.051]),
+         dict(id='crate', type='box', dimensions=[0.2, 0.3, 0.25], position=[0.4, 0.2, 0.2],
+              orientation=[0.0, 0.0, math.sin(0.4), math.cos(0.4)]),
+         dict(id='post', type='cylinder', dimensions=[0.05, 0.6], position=[-0.3, 0.3, 0.3],
+              orientation=[math.sin(0.3), 0.0, 0.0, math.cos(0.3)]),
+         dict(id='ball', type='sphere', dimensions=[0.08], position=[0.1, -0.4, 0.4])]
+
+
+@pytest.fixture(scope='module')
+def cell():
+    model = RobotModel(os.path.join(ERD, 'urdf', 'ur5_robot.urdf'))
+    geometry = RobotGeometry(model, srdf=os.path.join(ERD, 'srdf', 'ur5.srdf'),
+                             resolver=MeshResolver('', [SHARE]))
+    clearance = Clearance(geometry, Scene([Obstacle.from_dict(o) for o in SCENE]), 0.01)
+    limits = limits_of(model).with_clearance(clearance)
+    constraints = limits.constraints(effort=True)
+    clear = [i for i, c in enumerate(constraints) if c[1] == 'clearance']
+    return model, clearance, limits, constraints, clear
+
+
+def _configurations(model, count, seed):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-1, 1, (count, model.n)) * np.array([2.5, 1.5, 2.5, 2.5, 2.5, 2.5])
+    q[:, 1] -= 1.0
+    return q
+
+
+def test_without_its_reach_the_sparse_barrier_is_the_dense_formulation(cell):
+    """reach=None: every term, no truncation. Its running cost, gradient and Hessian in q
+    are those of the dense barrier point function's clearance terms (the function with them
+    less the function without), to rounding, with a shrink per point."""
+    model, clearance, limits, constraints, clear = cell
+    system = OptimalControlSystem(model, cost='torque')
+    with_, _ = barrier_point_functions(system, limits, constraints)
+    without, _ = barrier_point_functions(system, limits, constraints, clearances=False)
+    barrier = ClearanceBarrier(clearance, clear, reach=None)
+    n, N = model.n, 30
+    rng = np.random.default_rng(3)
+    Q = _configurations(model, N, 4)
+    V, A = rng.normal(size=(N, n)), rng.normal(size=(N, n))
+    shrink = rng.uniform(-0.1, 0.05, (len(constraints), N))
+    scene = clearance.parameters(penalty=40.0)
+    mu_b, delta = 0.2, 0.1
+    L, g, H = barrier.derivatives(Q, mu_b, delta, shrink, scene)
+    value = barrier.value(Q, mu_b, delta, shrink, scene)
+    for k in range(N):
+        args = (Q[k], V[k], A[k], 1.0, 0.0, mu_b, delta, shrink[:, k], scene)
+        d, s = with_(*args), without(*args)
+        Lk = float(d[0]) - float(s[0])
+        gk = (np.array(d[1]) - np.array(s[1])).ravel()
+        Hk = np.array(d[2]) - np.array(s[2])
+        assert abs(L[k] - Lk) <= 1e-10 * max(1.0, abs(Lk))
+        assert abs(value[k] - Lk) <= 1e-10 * max(1.0, abs(Lk))
+        assert np.allclose(g[k], gk[:n], rtol=1e-9, atol=1e-9 * np.abs(gk).max())
+        assert np.allclose(gk[n:], 0.0)
+        assert np.allclose(H[k], Hk[:n, :n], rtol=1e-9, atol=1e-9 * np.abs(Hk).max())
+        assert np.allclose(Hk[n:, :], 0.0) and np.allclose(Hk[:, n:], 0.0)
+
+
+def test_the_truncated_barrier_is_c2_convex_and_zero_beyond_its_reach(cell):
+    _, clearance, _, _, clear = cell
+    barrier = ClearanceBarrier(clearance, clear)
+    R = barrier.reach
+    assert R == pytest.approx(REACH / SCALE)
+    mu_b, delta, rho = 0.3, 0.05, 1e3
+    x = np.linspace(-0.2, 1.5 * R, 4001)
+    v, d1, d2 = barrier._psi(x, mu_b, delta, rho)
+    beyond = x >= R
+    assert np.all(v[beyond] == 0) and np.all(d1[beyond] == 0) and np.all(d2[beyond] == 0)
+    inside = x < R
+    assert np.all(d2[inside] >= 0), 'not convex'
+    # continuous with its derivatives at the reach
+    e = 1e-7
+    vR, d1R, d2R = barrier._psi(np.array([R - e]), mu_b, delta, rho)
+    assert abs(vR[0]) < 1e-10 and abs(d1R[0]) < 1e-5 and abs(d2R[0]) < 1e-3
+    # its derivatives are its value's (central differences)
+    h = 1e-6
+    xs = np.array([-0.1, 0.02, delta, 0.3, 0.9 * R])
+    vp, vm = barrier._psi(xs + h, mu_b, delta, rho)[0], barrier._psi(xs - h, mu_b, delta, rho)[0]
+    _, g1, g2 = barrier._psi(xs, mu_b, delta, rho)
+    assert np.allclose((vp - vm) / (2 * h), g1, rtol=1e-5, atol=1e-6)
+    d1p, d1m = barrier._psi(xs + h, mu_b, delta, rho)[1], barrier._psi(xs - h, mu_b, delta, rho)[1]
+    assert np.allclose((d1p - d1m) / (2 * h), g2, rtol=1e-4, atol=1e-4)
+    # the duality-gap bound: lambda x <= mu_b for the logarithm (rho = 0)
+    xl = np.linspace(delta, R, 200)
+    lam = -barrier._psi(xl, mu_b, delta, 0.0)[1]
+    assert np.all(lam * xl <= mu_b * (1 + 1e-12))
+
+
+def test_the_screen_never_exceeds_a_margin_and_the_sparse_sum_is_the_brute_force_one(cell):
+    """At 600 configurations in a workcell of a box, a rotated box, a tilted cylinder and a
+    sphere: every obstacle term's screen bound is at or below its exact margin, the self-
+    collision terms' are their margins; the truncated barrier's value is the brute-force sum
+    over every term's exact margin within the reach, and its gradient in q is its value's."""
+    model, clearance, _, constraints, clear = cell
+    shared = clearance._shared
+    barrier = ClearanceBarrier(clearance, clear)
+    N = 600
+    Q = _configurations(model, N, 7)
+    scene = clearance.parameters(penalty=40.0)
+    exact = np.array(shared['function'].map(N)(Q.T, scene)).T            # (N, terms)
+    C = np.array(shared['centres'].map(N)(Q.T))
+    screen = np.array(shared['screen'].map(N)(C, barrier._boxes(scene), scene[-2])).T
+    obstacle = shared['term_slot'] >= 0
+    assert np.all(screen[:, obstacle] <= exact[:, obstacle] + 1e-12)
+    assert np.allclose(screen[:, ~obstacle], exact[:, ~obstacle], rtol=0, atol=1e-12)
+    near = exact < barrier.reach
+    assert 5 < near.sum(axis=1).mean() < 0.5 * exact.shape[1], 'a test of nothing'
+    rng = np.random.default_rng(8)
+    shrink = rng.uniform(-0.1, 0.05, (len(constraints), N))
+    mu_b, delta, rho = 0.2, 0.1, 40.0
+    x = exact - shrink[barrier._term_shrink].T
+    v, d1, d2 = _barrier_terms(x, mu_b, delta, rho)
+    vR, d1R, d2R = _barrier_terms(np.array([barrier.reach]), mu_b, delta, rho)
+    h = x - barrier.reach
+    brute = np.where(x < barrier.reach, v - vR - d1R * h - 0.5 * d2R * h * h, 0.0).sum(axis=1)
+    value = barrier.value(Q, mu_b, delta, shrink, scene)
+    assert np.allclose(value, brute, rtol=1e-10, atol=1e-12)
+    L, g, _ = barrier.derivatives(Q[:40], mu_b, delta, shrink[:, :40], scene)
+    assert np.allclose(L, value[:40], rtol=1e-12)
+    e = 1e-6
+    for j in range(model.n):
+        step = np.zeros(model.n)
+        step[j] = e
+        fd = (barrier.value(Q[:40] + step, mu_b, delta, shrink[:, :40], scene)
+              - barrier.value(Q[:40] - step, mu_b, delta, shrink[:, :40], scene)) / (2 * e)
+        assert np.allclose(g[:, j], fd, rtol=1e-5, atol=1e-5 * max(1.0, np.abs(g).max()))
+
+
+def test_the_c_assembly_is_numpys():
+    fn = _assembly_library()
+    if fn is None:
+        pytest.skip('no C compiler: NumPy assembles')
+    rng = np.random.default_rng(5)
+    K, n, spheres, N = 500, 6, 9, 40
+    p = np.sort(rng.integers(0, N, K))
+    a = rng.integers(0, spheres, K)
+    b = np.where(rng.random(K) < 0.4, rng.integers(0, spheres, K), -1)
+    ga, gb = rng.normal(size=(K, 3)), np.where((b >= 0)[:, None], rng.normal(size=(K, 3)), 0.0)
+    d1, d2 = rng.normal(size=K), rng.random(K)
+    Jc = rng.normal(size=(3 * spheres, N * n))
+    out_c = [np.zeros((N, n)), np.zeros((N, n, n)), np.zeros((N, 3 * spheres))]
+    out_np = [np.zeros((N, n)), np.zeros((N, n, n)), np.zeros((N, 3 * spheres))]
+    args = [np.ascontiguousarray(z, dtype=np.int64) for z in (p, a, b)] + [
+        np.ascontiguousarray(z, dtype=float) for z in (ga, gb, d1, d2, Jc)]
+    fn(K, n, spheres, n * N, *(z.ctypes.data for z in args + out_c))
+    _assemble(p, a, b, ga, gb, d1, d2, Jc.reshape(3 * spheres, N, n), *out_np)
+    for c, m in zip(out_c, out_np):
+        assert np.allclose(c, m, rtol=1e-12, atol=1e-12)
