@@ -537,6 +537,7 @@ class ClearanceBarrier:
         self._term_shrink = np.asarray(shrink_index, dtype=int)[self._shared['owner']]
         self.reach = None if reach is None else float(reach) / SCALE
         self._vector = clearance.vector_functions() if vector else None
+        self.vector = self._vector is not None
         self._local = threading.local()
 
     def _call(self, name: str, count: int):

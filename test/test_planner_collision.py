@@ -234,3 +234,23 @@ def test_every_barrier_function_a_plan_uses_is_built_before_its_time_limit(monke
     r = planner.plan(PlanRequest(Q0, goal, T))
     assert r.converged and not r.limits_enforced
     assert built == [], 'a plan built barrier functions inside its time limit'
+
+
+def test_the_background_build_gives_the_clearances_vector_code_between_plans():
+    """compile='background': the first plans evaluate the clearances' sparse barrier on
+    CasADi's interpreted code; once the optimised build is done, the next plan's barrier
+    solver evaluates it on vector code, and plans the same motion."""
+    model = RobotModel(ERD_URDF, joints=UR5_ARM, locked=UR5_WRIST_LOCK)
+    geometry = RobotGeometry(model, srdf=ERD_SRDF, resolver=MeshResolver('', [SHARE]))
+    planner = Planner(model, PlannerSettings(compile='background', joint_friction=False),
+                      limits_of(model).with_clearance(Clearance(geometry, Scene([TABLE]),
+                                                                MARGIN)))
+    goal = Q0 + np.array([0.3, 0.1, -0.1])
+    first = planner.plan(PlanRequest(Q0, goal, T, search='local'))
+    problem = planner.problem('torque')
+    assert not problem.clearance_barrier().vector
+    assert problem.wait_compiled(timeout=600, optimised=True)
+    second = planner.plan(PlanRequest(Q0, goal, T, search='local'))
+    assert problem.clearance_barrier().vector
+    assert first.converged and second.converged
+    assert second.cost == pytest.approx(first.cost, rel=1e-6)

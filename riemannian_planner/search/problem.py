@@ -54,6 +54,10 @@ class Problem:
         self._barrier_functions = None
         self._barrier_direct = {}
         self._barrier_sx = None
+        #: the clearances' sparse barriers (clearance_barrier), and whether their vector code
+        #: is built (in 'background' mode: by the optimiser)
+        self._clearance_barriers = {}
+        self._vector_clearances = False
         #: per view of this problem (:meth:`without_clearances`, :meth:`positions_only`), its
         #: barrier functions and solvers, kept here so that every plan's view shares them
         self._views = {}
@@ -206,6 +210,16 @@ class Problem:
                     self._ready = ('vector code', dict(ready))
                 except (ValueError, CompileError, OSError, RuntimeError) as exc:
                     _log.warning('keeping CasADi\'s code for the %s view: %s', name, exc)
+            clearance = self.limits.clearance
+            if clearance is not None and not self._retired.is_set():
+                # the sparse clearance barrier's pieces (ClearanceBarrier), installed with a
+                # rebuilt barrier solver between plans
+                try:
+                    clearance.vector_functions()
+                    ready['clearance_vector'] = clearance
+                    self._ready = ('vector code', dict(ready))
+                except (ValueError, CompileError, OSError, RuntimeError) as exc:
+                    _log.warning('keeping CasADi\'s code for the clearances: %s', exc)
             self.optimised = True
         # Started after the first plan (start_optimiser): a minute of gcc beside the first
         # plan slowed it by up to 40 % on two cores, even at the lowest priority.
@@ -265,6 +279,12 @@ class Problem:
                     not built[0].same_as(self._view_limits(name)):
                 continue
             self._views[name] = [(built[1], built[2]), {}]
+        held = c.get('clearance_vector')
+        if held is not None and held.same_structure(self.limits.clearance):
+            self._vector_clearances = True
+            if any(not b.vector for b in self._clearance_barriers.values()):
+                self._clearance_barriers = {}
+                self._barrier_direct = {}
         self._direct = {}
         self._installed = c
         self.compiled = True
@@ -319,6 +339,9 @@ class Problem:
     def use_limits(self, limits: JointLimits):
         """Hold these limits from the next plan on (the barrier functions are rebuilt)."""
         unclear = self.limits.with_clearance(None).same_as(limits.with_clearance(None))
+        if limits.clearance is None or not limits.clearance.same_structure(
+                self.limits.clearance):
+            self._vector_clearances = False   # (a new structure's vector code: not built yet)
         self.limits = limits
         self.constraints = limits.constraints(effort=self.system.cost != 'euclidean')
         self._barrier_functions = None
@@ -391,12 +414,10 @@ class Problem:
         clear = [i for i, c in enumerate(self.constraints) if c[1] == 'clearance']
         if clearance is None or not clear:
             return None
-        built = getattr(self, '_clearance_barriers', None)
-        if built is None:
-            built = self._clearance_barriers = {}
+        built = self._clearance_barriers
         key = (id(clearance._shared), tuple(clear))
         if key not in built or not clearance.same_structure(built[key].clearance):
-            vector = self._compile_mode == 'sync'
+            vector = self._compile_mode == 'sync' or self._vector_clearances
             try:
                 built[key] = ClearanceBarrier(clearance, clear, vector=vector)
             except (ValueError, CompileError, OSError, RuntimeError) as exc:
