@@ -400,11 +400,14 @@ class Clearance:
         if maps is None:
             maps = local.calls = {}
         count = len(q)
-        if count not in maps:
+        vector = self._shared['vector']   # (once a ClearanceBarrier has had it built)
+        if (count, vector is None) not in maps:
             if len(maps) > 16:
                 maps.clear()
-            maps[count] = BufferedCall(self._shared['function'].map(count))
-        terms = maps[count](q.T, self.parameters())[0].T
+            maps[count, vector is None] = (
+                BufferedCall(self._shared['function'].map(count)) if vector is None
+                else vector['function'].map(count))
+        terms = maps[count, vector is None](q.T, self.parameters())[0].T
         return np.minimum.reduceat(terms, self._shared['starts'], axis=1)
 
     def vector_functions(self) -> dict:
@@ -415,8 +418,9 @@ class Clearance:
             if shared['vector'] is None:
                 from .compiled.vectorised import compile_vectorised
                 shared['vector'] = compile_vectorised(
-                    {name: shared[name] for name in ('centres', 'kinematics', 'curvature',
-                                                     'screen', 'distance', 'distance_value')})
+                    {name: shared[name] for name in ('function', 'centres', 'kinematics',
+                                                     'curvature', 'screen', 'distance',
+                                                     'distance_value')})
             return shared['vector']
 
     def label(self, k: int) -> str:

@@ -173,3 +173,20 @@ def test_the_c_assembly_is_numpys():
     _assemble(p, a, b, ga, gb, d1, d2, Jc.reshape(3 * spheres, N, n), *out_np)
     for c, m in zip(out_c, out_np):
         assert np.allclose(c, m, rtol=1e-12, atol=1e-12)
+
+
+def test_margins_and_the_barrier_on_vector_code_are_those_on_casadis(cell):
+    """The vector code of the clearances' functions (compiled: what a plan uses) gives the
+    interpreted functions' margins and barrier."""
+    model, clearance, _, constraints, clear = cell
+    fresh = Clearance(clearance.geometry, clearance.scene, clearance.margin)   # no vector yet
+    Q = _configurations(model, 300, 11)
+    before = fresh.margins(Q)
+    interpreted = ClearanceBarrier(fresh, clear)
+    compiled = ClearanceBarrier(fresh, clear, vector=True)
+    assert compiled.vector and not interpreted.vector
+    assert np.allclose(fresh.margins(Q), before, rtol=1e-12, atol=1e-12)
+    shrink, scene = np.zeros(len(constraints)), fresh.parameters(penalty=40.0)
+    for x, y in zip(interpreted.derivatives(Q, 0.2, 0.1, shrink, scene),
+                    compiled.derivatives(Q, 0.2, 0.1, shrink, scene)):
+        assert np.allclose(x, y, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(x).max()))
