@@ -28,7 +28,7 @@ import scipy.interpolate
 import scipy.sparse
 
 from .compiled.banded import damped_cholesky_steps
-from .compiled.codegen import BufferedCall, ParallelMap
+from .compiled.codegen import BufferedCall, ParallelMap, submit
 from .compiled.vectorised import VectorFunction
 from .exceptions import InvalidRequest
 from .limits import constraint_margins, relaxed_log_barrier
@@ -304,7 +304,9 @@ class DirectNewton:
         if calls is None:
             point, value = self._functions
             count = starts * self._P
-            split = self._threads > 1 and self.parallel_worthwhile(starts)
+            # (With clearances, the second thread evaluates them instead: _derivatives_many.)
+            split = self._threads > 1 and self.parallel_worthwhile(starts) and \
+                self._clearance is None
             if isinstance(point, VectorFunction):
                 hessians = point.map(count, self._threads if split else 1)
                 values = value.map(count)
@@ -353,9 +355,15 @@ class DirectNewton:
         """The cost of every iterate of C (S, K, n); ``params`` the point functions' scalar
         inputs after (q, q', q'')."""
         q, v, a = self._qva(C, T)
-        L = self._calls(len(C))[1](q.T, v.T, a.T, *params)[0].reshape(-1)
-        if self._clearance is not None:
-            L = L + self._clearance.value(q, *params[2:])
+        values = self._calls(len(C))[1]
+        if self._clearance is not None and self._threads > 1:   # as _derivatives_many
+            future = submit(1, [(self._clearance.value, (q, *params[2:]))])[0]
+            L = values(q.T, v.T, a.T, *params)[0].reshape(-1) + future.result()
+        elif self._clearance is not None:
+            L = values(q.T, v.T, a.T, *params)[0].reshape(-1) + \
+                self._clearance.value(q, *params[2:])
+        else:
+            L = values(q.T, v.T, a.T, *params)[0].reshape(-1)
         return T * (L.reshape(len(C), self._P) @ self.w_unit)
 
     def cost(self, C, T, s, mu, barrier: Sequence[float] = ()) -> float:
@@ -370,10 +378,19 @@ class DirectNewton:
         q, v, a = self._qva(C, T)
         hessians, _, src, dst = self._calls(starts)
         # Raw buffers: per point L_i, g_i over (derivative, joint), H_i column-major.
-        L, g, H = hessians.raw(q.T, v.T, a.T, *params)
-        if self._clearance is not None:
+        if self._clearance is not None and self._threads > 1:
+            # The clearances on the second thread while this one evaluates the limits' point
+            # functions (their vector code and C assembly release the GIL).
+            future = submit(1, [(self._clearance.derivatives, (q, *params[2:]))])[0]
+            L, g, H = hessians.raw(q.T, v.T, a.T, *params)
+            clearances = future.result()
+        else:
+            L, g, H = hessians.raw(q.T, v.T, a.T, *params)
+            clearances = None if self._clearance is None else \
+                self._clearance.derivatives(q, *params[2:])
+        if clearances is not None:
             # (the buffers are this call's: added to in place)
-            Lc, gc, Hc = self._clearance.derivatives(q, *params[2:])
+            Lc, gc, Hc = clearances
             L = L + Lc
             g.reshape(-1, 3, n)[:, 0, :] += gc
             H.reshape(-1, 3 * n, 3 * n)[:, :n, :n] += Hc
