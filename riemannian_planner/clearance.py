@@ -37,6 +37,7 @@ import numpy as np
 
 from .collision import RobotGeometry, Scene, Shape
 from .compiled.codegen import BufferedCall
+from .compiled.vectorised import VectorFunction
 
 __all__ = ['SCALE', 'SLOTS', 'REACH', 'cover_with_spheres', 'Clearance', 'ClearanceBarrier']
 
@@ -400,27 +401,42 @@ class Clearance:
         if maps is None:
             maps = local.calls = {}
         count = len(q)
-        vector = self._shared['vector']   # (once a ClearanceBarrier has had it built)
-        if (count, vector is None) not in maps:
+        compiled = self._shared['vector']   # (once a ClearanceBarrier has had it built)
+        if (count, compiled is None) not in maps:
             if len(maps) > 16:
                 maps.clear()
-            maps[count, vector is None] = (
-                BufferedCall(self._shared['function'].map(count)) if vector is None
-                else vector['function'].map(count))
-        terms = maps[count, vector is None](q.T, self.parameters())[0].T
+            maps[count, compiled is None] = BufferedCall(
+                (self._shared if compiled is None else compiled)['function'].map(count))
+        terms = maps[count, compiled is None](q.T, self.parameters())[0].T
         return np.minimum.reduceat(terms, self._shared['starts'], axis=1)
 
-    def vector_functions(self) -> dict:
-        """The sparse barrier's functions as vector code (compiled on first use, from the
-        disk cache when there; :class:`ClearanceBarrier`)."""
+    #: instructions of the sparse barrier's pieces up to which they are built as vector code
+    #: (the 6-joint UR5 among 3 obstacles: 8 600, 18 s of gcc at -O3; among 32, 19 300): above,
+    #: CasADi's own C code, built in seconds
+    VECTOR_LIMIT = 12_000
+    PIECES = ('centres', 'kinematics', 'curvature', 'screen', 'distance', 'distance_value')
+
+    def vector_functions(self, quick: bool = True) -> dict:
+        """The sparse barrier's functions compiled (:class:`ClearanceBarrier`; on first use,
+        from the disk cache when there): vector code up to VECTOR_LIMIT instructions, else
+        CasADi's generated code; and the margins' per-term function (:meth:`margins`) in
+        CasADi's generated code. ``quick``: built at normal priority (a caller waits).
+
+        Raises:
+            CompileError: no compiler, or it failed.
+        """
         shared = self._shared
         with shared['vector_lock']:
             if shared['vector'] is None:
+                from .compiled.codegen import compile_functions
                 from .compiled.vectorised import compile_vectorised
-                shared['vector'] = compile_vectorised(
-                    {name: shared[name] for name in ('function', 'centres', 'kinematics',
-                                                     'curvature', 'screen', 'distance',
-                                                     'distance_value')})
+                pieces = {name: shared[name] for name in self.PIECES}
+                if sum(f.n_instructions() for f in pieces.values()) <= self.VECTOR_LIMIT:
+                    built = dict(compile_vectorised(pieces, quick=quick))
+                else:
+                    built = compile_functions(pieces)
+                built.update(compile_functions({'function': shared['function']}))
+                shared['vector'] = built
             return shared['vector']
 
     def label(self, k: int) -> str:
@@ -481,6 +497,15 @@ def _assembly_library():
         return _assembly_fn or None
 
 
+def _keep_nan(L, C):
+    """L, NaN at the points whose centres are not finite (a screen of NaN finds no term
+    near, where the dense formulation's cost is NaN)."""
+    bad = ~np.isfinite(C).all(axis=0)
+    if bad.any():
+        L[bad] = np.nan
+    return L
+
+
 def _barrier_terms(x, mu_b, delta, rho):
     """psi(x) = mu_b beta_delta(x) + rho sp(-x)^2 and its first two derivatives (NumPy; the
     dense formulation's, :func:`riemannian_planner.direct.barrier_point_functions`)."""
@@ -531,7 +556,8 @@ class ClearanceBarrier:
         shrink_index: per clearance constraint, its entry in the barrier's ``shrink`` (one
             value per constraint, or a column per point).
         reach: the truncation [m] beyond the margin, or None.
-        vector: use the vector code of :meth:`Clearance.vector_functions` (compiled).
+        vector: use the compiled functions of :meth:`Clearance.vector_functions` (vector
+            code, or CasADi's C code for large ones) and the C assembly.
     """
 
     def __init__(self, clearance: 'Clearance', shrink_index, reach: Optional[float] = REACH,
@@ -541,7 +567,7 @@ class ClearanceBarrier:
         self._term_shrink = np.asarray(shrink_index, dtype=int)[self._shared['owner']]
         self.reach = None if reach is None else float(reach) / SCALE
         self._vector = clearance.vector_functions() if vector else None
-        self.vector = self._vector is not None
+        self.compiled = self._vector is not None
         self._local = threading.local()
 
     def _call(self, name: str, count: int):
@@ -551,10 +577,11 @@ class ClearanceBarrier:
         key = (name, count)
         call = calls.get(key)
         if call is None:
-            if len(calls) > 32:
-                calls.clear()
-            call = calls[key] = (self._vector[name].map(count) if self._vector is not None
-                                 else BufferedCall(self._shared[name].map(count)))
+            if len(calls) > 96:   # the oldest map goes (dicts keep their order)
+                calls.pop(next(iter(calls)))
+            f = self._shared[name] if self._vector is None else self._vector[name]
+            call = calls[key] = (f.map(count) if isinstance(f, VectorFunction)
+                                 else BufferedCall(f.map(count)))
         return call
 
     #: [m]: the screen's allowance for the smoothing of the signed distances (a smooth
@@ -584,6 +611,8 @@ class ClearanceBarrier:
         shrink = np.asarray(shrink, dtype=float)
         if shrink.ndim == 2 and shrink.shape[1] > 1:   # per point (constraints, count)
             return shrink[self._term_shrink].T
+        if shrink.size == 1:                            # one value for every constraint
+            return np.full(len(self._term_shrink), float(shrink.reshape(-1)[0]))
         return shrink.reshape(-1)[self._term_shrink]
 
     def _near(self, C, scene, shrink, gradients: bool):
@@ -591,6 +620,10 @@ class ClearanceBarrier:
         margins x (less their shrink) and, with ``gradients``, the gradients of the obstacle
         terms' margins in their sphere's centre (zero for self-collision terms)."""
         count = C.shape[1]
+        if scene.size != self._shared['slots'] * PARAMS + 2:
+            raise ValueError(f'the scene vector has {scene.size} values, the clearances\' '
+                             f'structure {self._shared["slots"]} slots '
+                             f'({self._shared["slots"] * PARAMS + 2} values)')
         shift = self._shifts(shrink, count)
         x = self._call('screen', count)(C, self._boxes(scene), scene[-2])[0].T - shift
         a_all, slot_all = self._shared['term_a'], self._shared['term_slot']
@@ -635,7 +668,8 @@ class ClearanceBarrier:
             return np.zeros(count)
         C = self._call('centres', count)(np.asarray(q, dtype=float).T)[0]
         p, _, x, _ = self._near(C, scene, shrink, False)
-        return np.bincount(p, self._psi(x, mu_b, delta, scene[-1])[0], minlength=count)
+        L = np.bincount(p, self._psi(x, mu_b, delta, scene[-1])[0], minlength=count)
+        return _keep_nan(L, C)
 
     def derivatives(self, q, mu_b, delta, shrink, scene):
         """Running cost (N,), its gradient in q (N, n) and its Hessian in q (N, n, n) at the
@@ -649,7 +683,7 @@ class ClearanceBarrier:
         spheres = C.shape[0] // 3
         p, t, x, ga = self._near(C, scene, shrink, True)
         v, d1, d2 = self._psi(x, mu_b, delta, scene[-1])
-        L = np.bincount(p, v, minlength=count)
+        L = _keep_nan(np.bincount(p, v, minlength=count), C)
         a, b = self._shared['term_a'][t], self._shared['term_b'][t]
         gb = np.zeros((len(t), 3))
         pair = np.flatnonzero(b >= 0)

@@ -175,18 +175,65 @@ def test_the_c_assembly_is_numpys():
         assert np.allclose(c, m, rtol=1e-12, atol=1e-12)
 
 
-def test_margins_and_the_barrier_on_vector_code_are_those_on_casadis(cell):
-    """The vector code of the clearances' functions (compiled: what a plan uses) gives the
-    interpreted functions' margins and barrier."""
+@pytest.mark.parametrize('vector_limit', [Clearance.VECTOR_LIMIT, 0])
+def test_margins_and_the_barrier_on_compiled_code_are_those_on_casadis(cell, vector_limit,
+                                                                       monkeypatch):
+    """The compiled clearance functions (what a plan uses: vector code, or CasADi's C code
+    beyond VECTOR_LIMIT) give the interpreted functions' margins and barrier."""
     model, clearance, _, constraints, clear = cell
-    fresh = Clearance(clearance.geometry, clearance.scene, clearance.margin)   # no vector yet
+    monkeypatch.setattr(Clearance, 'VECTOR_LIMIT', vector_limit)
+    fresh = Clearance(clearance.geometry, clearance.scene, clearance.margin)   # none built
     Q = _configurations(model, 300, 11)
     before = fresh.margins(Q)
     interpreted = ClearanceBarrier(fresh, clear)
     compiled = ClearanceBarrier(fresh, clear, vector=True)
-    assert compiled.vector and not interpreted.vector
+    assert compiled.compiled and not interpreted.compiled
     assert np.allclose(fresh.margins(Q), before, rtol=1e-12, atol=1e-12)
     shrink, scene = np.zeros(len(constraints)), fresh.parameters(penalty=40.0)
     for x, y in zip(interpreted.derivatives(Q, 0.2, 0.1, shrink, scene),
                     compiled.derivatives(Q, 0.2, 0.1, shrink, scene)):
         assert np.allclose(x, y, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(x).max()))
+
+
+@pytest.mark.parametrize('threads', [1, 2])
+def test_the_direct_method_with_the_sparse_barrier_is_the_dense_one(cell, threads):
+    """DirectNewton on the point functions without the clearances plus ClearanceBarrier
+    (reach=None) against DirectNewton on the dense point functions: the same costs, gradients
+    and banded Hessians (the raw buffers' layouts), two iterates at once, on one thread and on
+    two (the clearances then on the second)."""
+    from riemannian_planner.direct import DirectNewton
+    model, clearance, limits, constraints, clear = cell
+    system = OptimalControlSystem(model, cost='torque')
+    dense = barrier_point_functions(system, limits, constraints)
+    without = barrier_point_functions(system, limits, constraints, clearances=False)
+    kw = dict(quadrature_points=3, rule='lobatto', scaled=True, threads=threads)
+    a = DirectNewton(system, 8, point_functions=dense, **kw)
+    b = DirectNewton(system, 8, point_functions=without,
+                     clearance=ClearanceBarrier(clearance, clear, reach=None), **kw)
+    rng = np.random.default_rng(2)
+    C = _configurations(model, 2, 12)[:, None, :] + 0.2 * rng.normal(size=(2, 8, model.n))
+    params = (1.0, 0.0, 0.2, 0.1, rng.uniform(-0.1, 0.05, len(constraints)),
+              clearance.parameters(penalty=40.0))
+    for x, y in zip(a._derivatives_many(C, 2.0, params), b._derivatives_many(C, 2.0, params)):
+        assert np.allclose(x, y, rtol=1e-10, atol=1e-10 * np.abs(x).max())
+    assert np.allclose(a._costs(C, 2.0, params), b._costs(C, 2.0, params), rtol=1e-12)
+    assert not np.allclose(b._costs(C, 2.0, params),
+                           DirectNewton(system, 8, point_functions=without, **kw)._costs(
+                               C, 2.0, params)), 'the clearances added nothing'
+
+
+def test_bad_inputs_of_the_sparse_barrier(cell):
+    """A scalar shrink holds for every constraint; a scene vector of another structure is
+    refused; a configuration that is not finite gives a cost that is not either."""
+    model, clearance, _, constraints, clear = cell
+    barrier = ClearanceBarrier(clearance, clear)
+    Q = _configurations(model, 5, 13)
+    scene = clearance.parameters(penalty=40.0)
+    assert np.allclose(barrier.value(Q, 0.2, 0.1, 0.03, scene),
+                       barrier.value(Q, 0.2, 0.1, np.full(len(constraints), 0.03), scene))
+    with pytest.raises(ValueError, match='slots'):
+        barrier.value(Q, 0.2, 0.1, 0.0, scene[:-17])
+    Q[2, 1] = np.nan
+    L = barrier.value(Q, 0.2, 0.1, 0.0, scene)
+    assert np.isnan(L[2]) and np.all(np.isfinite(np.delete(L, 2)))
+    assert np.isnan(barrier.derivatives(Q, 0.2, 0.1, 0.0, scene)[0][2])

@@ -248,9 +248,9 @@ def test_the_background_build_gives_the_clearances_vector_code_between_plans():
     goal = Q0 + np.array([0.3, 0.1, -0.1])
     first = planner.plan(PlanRequest(Q0, goal, T, search='local'))
     problem = planner.problem('torque')
-    assert not problem.clearance_barrier().vector
+    assert not problem.clearance_barrier().compiled
     assert problem.wait_compiled(timeout=600, optimised=True)
     second = planner.plan(PlanRequest(Q0, goal, T, search='local'))
-    assert problem.clearance_barrier().vector
+    assert problem.clearance_barrier().compiled
     assert first.converged and second.converged
     assert second.cost == pytest.approx(first.cost, rel=1e-6)

@@ -233,10 +233,10 @@ class VectorMap:
 
 
 def compile_vectorised(functions: Dict[str, ca.Function], folder: str | None = None,
-                       flags=FLAGS, compiler: str = 'gcc',
-                       lanes: int = LANES) -> Dict[str, VectorFunction]:
+                       flags=FLAGS, compiler: str = 'gcc', lanes: int = LANES,
+                       quick: bool = False) -> Dict[str, VectorFunction]:
     """Vectorised versions of ``functions`` (name -> SX Function), built into one library
-    (from the cache when present).
+    (from the cache when present); ``quick``: at normal priority (else the lowest).
 
     Raises:
         ValueError: a function cannot be vectorised (see :func:`vector_source`).
@@ -244,5 +244,5 @@ def compile_vectorised(functions: Dict[str, ca.Function], folder: str | None = N
     """
     symbols = {name: f'rpv_{name}' for name in functions}
     source = ''.join(vector_source(f, symbols[name], lanes) for name, f in functions.items())
-    lib = compile_source('rpv', source, folder, flags, compiler)
+    lib = compile_source('rpv', source, folder, flags, compiler, quick=quick)
     return {n: VectorFunction(f, lib, symbols[n]) for n, f in functions.items()}

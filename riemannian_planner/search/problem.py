@@ -215,7 +215,7 @@ class Problem:
                 # the sparse clearance barrier's pieces (ClearanceBarrier), installed with a
                 # rebuilt barrier solver between plans
                 try:
-                    clearance.vector_functions()
+                    clearance.vector_functions(quick=False)
                     ready['clearance_vector'] = clearance
                     self._ready = ('vector code', dict(ready))
                 except (ValueError, CompileError, OSError, RuntimeError) as exc:
@@ -282,7 +282,7 @@ class Problem:
         held = c.get('clearance_vector')
         if held is not None and held.same_structure(self.limits.clearance):
             self._vector_clearances = True
-            if any(not b.vector for b in self._clearance_barriers.values()):
+            if any(not b.compiled for b in self._clearance_barriers.values()):
                 self._clearance_barriers = {}
                 self._barrier_direct = {}
         self._direct = {}
