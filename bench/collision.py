@@ -96,7 +96,7 @@ def main(argv=None):
     # warm: build and compile both planners' functions, the optimised build's vector code
     # included (it would otherwise compile beside the timed plans)
     for planner in (with_geometry, without):
-        planner.problem('torque').barrier_functions()
+        planner.problem('torque').build_barriers(True, 'global')   # (and the clearances')
         planner.problem('torque').wait_compiled(optimised=True)
     rows = []
     for i, (q0, qT, T) in enumerate(reqs):

@@ -229,6 +229,12 @@ def _threads(dask_worker=None):
                       if p['user_api'] == 'blas'])
 
 
+def _planners(dask_worker=None):
+    """The ids of a worker process's planners."""
+    from riemannian_planner import batch as worker_batch
+    return sorted(id(p) for p in worker_batch._PLANNERS.values())
+
+
 def test_a_local_cluster_as_the_scheduler(tmp_path):
     cluster = batch.local_cluster(2)
     try:
@@ -248,10 +254,16 @@ def test_a_local_cluster_as_the_scheduler(tmp_path):
         pids = {int(w.rsplit(':', 1)[1]) for w in workers}
         with Client(cluster) as client:
             assert pids == set(client.run(os.getpid).values())
-        # The same cluster again: the workers kept their planners (no model build).
+        # The same cluster again: the workers kept their planners (no model build). (Asked
+        # of the workers, not timed: a wall time under 1 s failed once on a loaded machine.)
+        with Client(cluster) as client:
+            kept = client.run(_planners)
         again = run_batch(requests[:4], scheduler=cluster.scheduler_address)
         assert [r['id'] for r in again] == [r['id'] for r in records[:4]]
-        assert all(r['wall_time'] < 1.0 for r in again if r['success'])
+        assert all(r['success'] for r in again)
+        with Client(cluster) as client:
+            assert client.run(_planners) == kept
+        assert all(len(ids) == 1 for ids in kept.values()), kept
     finally:
         cluster.close()
 
