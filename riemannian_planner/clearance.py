@@ -307,7 +307,8 @@ class Clearance:
                                [sd, ca.densify(ca.gradient(sd, p))], ['p', 'slot'], ['d', 'g'])
         distance_value = ca.Function('clearance_distance_value', [p, slot], [sd],
                                      ['p', 'slot'], ['d'])
-        # The screen: per obstacle term a lower bound of its relative margin (the distance
+        # The screen (the symbolic writing of ClearanceBarrier._screen, its cross-check in the
+        # tests): per obstacle term a lower bound of its relative margin (the distance
         # of its sphere's centre to the axis-aligned box around the shape, in the L-infinity
         # way: boxes, 6 per slot, from ClearanceBarrier._boxes), per self-collision term its
         # relative margin itself. A few instructions a term where the signed distance takes
@@ -402,6 +403,8 @@ class Clearance:
             maps = local.calls = {}
         count = len(q)
         compiled = self._shared['vector']   # (once a ClearanceBarrier has had it built)
+        if compiled is not None:
+            return self._sparse_margins(q, compiled)
         if (count, compiled is None) not in maps:
             if len(maps) > 16:
                 maps.clear()
@@ -414,7 +417,40 @@ class Clearance:
     #: (the 6-joint UR5 among 3 obstacles: 8 600, 18 s of gcc at -O3; among 32, 19 300): above,
     #: CasADi's own C code, built in seconds
     VECTOR_LIMIT = 12_000
-    PIECES = ('centres', 'kinematics', 'curvature', 'screen', 'distance', 'distance_value')
+    PIECES = ('centres', 'kinematics', 'curvature', 'distance', 'distance_value')
+
+    def _sparse_margins(self, q, compiled) -> np.ndarray:
+        """:meth:`margins` by the sparse barrier's screen: per constraint, the exact minimum
+        of its terms, evaluating only the terms whose screen bound is below a margin one of
+        its terms reaches (the others cannot be the minimum)."""
+        barrier = getattr(self._shared['maps'], 'screener', None)
+        if barrier is None or barrier.clearance is not self:
+            barrier = self._shared['maps'].screener = ClearanceBarrier(self, np.zeros(
+                len(self.names), dtype=int))
+            barrier._vector = compiled
+        scene = self.parameters()
+        count = len(q)
+        C = barrier._call('centres', count)(q.T)[0]
+        x = barrier._screen(C, scene)
+        shared = self._shared
+        a, k, owner, starts = shared['term_a'], shared['term_slot'], shared['owner'], \
+            shared['starts']
+        exact = np.broadcast_to(k < 0, x.shape).copy()
+        Cp = C.T.reshape(count, -1, 3)
+
+        def evaluate(mask):
+            p, t = np.nonzero(mask)
+            if len(t):
+                d = barrier._distances(Cp[p, a[t]], scene, k[t], False)[0]
+                x[p, t] = (d - shared['radii'][a[t]] - self.margin) / SCALE
+                exact[p, t] = True
+        # the least bound of each constraint's terms, exactly; then every term below the
+        # least exact margin of its constraint
+        least = np.minimum.reduceat(x, starts, axis=1)
+        evaluate(~exact & (x <= least[:, owner]))
+        upper = np.minimum.reduceat(np.where(exact, x, np.inf), starts, axis=1)
+        evaluate(~exact & (x < upper[:, owner]))
+        return np.minimum.reduceat(np.where(exact, x, np.inf), starts, axis=1)
 
     def vector_functions(self, quick: bool = True) -> dict:
         """The sparse barrier's functions compiled (:class:`ClearanceBarrier`; on first use,
@@ -606,6 +642,32 @@ class ClearanceBarrier:
         self._local.boxes = (key, out)
         return out
 
+    def _screen(self, C, scene) -> np.ndarray:
+        """The screen at the centres C (3 spheres, N): (N, terms), per obstacle term a lower
+        bound of its relative margin (the L-infinity distance of its sphere's centre to the
+        box of :meth:`_boxes` around its shape; FAR / SCALE for an empty slot), per self-collision
+        term its relative margin. (NumPy: its cost grows with the scene's shapes, not with its
+        slots, and no code is built per slot count.)"""
+        shared = self._shared
+        count = C.shape[1]
+        Cp = C.T.reshape(count, -1, 3)
+        radii, margin = shared['radii'], scene[-2]
+        a, b, k = shared['term_a'], shared['term_b'], shared['term_slot']
+        x = np.full((count, len(a)), FAR / SCALE)
+        boxes = self._boxes(scene).reshape(-1, 6)
+        used = np.abs(boxes[:, :3]).max(axis=1) < 0.5 * FAR     # (an empty slot sits at FAR)
+        obstacle = np.flatnonzero((k >= 0) & used[np.maximum(k, 0)])
+        if len(obstacle):
+            box = boxes[k[obstacle]]
+            d = np.abs(Cp[:, a[obstacle]] - box[:, :3]) - box[:, 3:]
+            x[:, obstacle] = (d.max(axis=2) - radii[a[obstacle]] - margin) / SCALE
+        pair = np.flatnonzero(k < 0)
+        if len(pair):
+            diff = Cp[:, a[pair]] - Cp[:, b[pair]]
+            x[:, pair] = (np.sqrt(np.einsum('pki,pki->pk', diff, diff) + SMOOTH * SMOOTH)
+                          - radii[a[pair]] - radii[b[pair]] - margin) / SCALE
+        return x
+
     def _shifts(self, shrink, count: int) -> np.ndarray:
         """Per term, its constraint's shrink: (terms,) or, per point, (count, terms)."""
         shrink = np.asarray(shrink, dtype=float)
@@ -625,7 +687,7 @@ class ClearanceBarrier:
                              f'structure {self._shared["slots"]} slots '
                              f'({self._shared["slots"] * PARAMS + 2} values)')
         shift = self._shifts(shrink, count)
-        x = self._call('screen', count)(C, self._boxes(scene), scene[-2])[0].T - shift
+        x = self._screen(C, scene) - shift
         a_all, slot_all = self._shared['term_a'], self._shared['term_slot']
         if self.reach is None:
             p, t = np.nonzero(np.ones(x.shape, dtype=bool))

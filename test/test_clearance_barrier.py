@@ -126,7 +126,10 @@ def test_the_screen_never_exceeds_a_margin_and_the_sparse_sum_is_the_brute_force
     scene = clearance.parameters(penalty=40.0)
     exact = np.array(shared['function'].map(N)(Q.T, scene)).T            # (N, terms)
     C = np.array(shared['centres'].map(N)(Q.T))
-    screen = np.array(shared['screen'].map(N)(C, barrier._boxes(scene), scene[-2])).T
+    screen = barrier._screen(C, scene)
+    # the NumPy screen is the symbolic one (two writings of the same bounds)
+    symbolic = np.array(shared['screen'].map(N)(C, barrier._boxes(scene), scene[-2])).T
+    assert np.allclose(screen, symbolic, rtol=1e-12, atol=1e-12)
     obstacle = shared['term_slot'] >= 0
     assert np.all(screen[:, obstacle] <= exact[:, obstacle] + 1e-12)
     assert np.allclose(screen[:, ~obstacle], exact[:, ~obstacle], rtol=0, atol=1e-12)
