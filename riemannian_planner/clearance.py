@@ -405,17 +405,16 @@ class Clearance:
         compiled = self._shared['vector']   # (once a ClearanceBarrier has had it built)
         if compiled is not None:
             return self._sparse_margins(q, compiled)
-        if (count, compiled is None) not in maps:
+        if count not in maps:
             if len(maps) > 16:
                 maps.clear()
-            maps[count, compiled is None] = BufferedCall(
-                (self._shared if compiled is None else compiled)['function'].map(count))
-        terms = maps[count, compiled is None](q.T, self.parameters())[0].T
+            maps[count] = BufferedCall(self._shared['function'].map(count))
+        terms = maps[count](q.T, self.parameters())[0].T
         return np.minimum.reduceat(terms, self._shared['starts'], axis=1)
 
     #: instructions of the sparse barrier's pieces up to which they are built as vector code
-    #: (the 6-joint UR5 among 3 obstacles: 8 600, 18 s of gcc at -O3; among 32, 19 300): above,
-    #: CasADi's own C code, built in seconds
+    #: (the 6-joint UR5: 5 000, whatever the scene, the screen being NumPy's): above, CasADi's
+    #: own C code, built in seconds
     VECTOR_LIMIT = 12_000
     PIECES = ('centres', 'kinematics', 'curvature', 'distance', 'distance_value')
 
@@ -455,8 +454,8 @@ class Clearance:
     def vector_functions(self, quick: bool = True) -> dict:
         """The sparse barrier's functions compiled (:class:`ClearanceBarrier`; on first use,
         from the disk cache when there): vector code up to VECTOR_LIMIT instructions, else
-        CasADi's generated code; and the margins' per-term function (:meth:`margins`) in
-        CasADi's generated code. ``quick``: built at normal priority (a caller waits).
+        CasADi's generated code (:meth:`margins` then uses them too). ``quick``: built at
+        normal priority (a caller waits).
 
         Raises:
             CompileError: no compiler, or it failed.
@@ -471,7 +470,6 @@ class Clearance:
                     built = dict(compile_vectorised(pieces, quick=quick))
                 else:
                     built = compile_functions(pieces)
-                built.update(compile_functions({'function': shared['function']}))
                 shared['vector'] = built
             return shared['vector']
 
