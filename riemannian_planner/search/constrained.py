@@ -347,7 +347,7 @@ class ConstrainedSearch:
             out[:m] -= self.widening(points_t).T
             return out
         d, found = None, []
-        stopped = False
+        stopped = stalled = False
         excesses = []   # (delta, the largest excess or None) of the stages since a narrowing
         trail_here = {}   # kept (for the duplicate test) only if this follow ends feasible
         narrowings = 0
@@ -379,13 +379,17 @@ class ConstrainedSearch:
             found = self.violations_of(margins)
             return True
 
-        def inside_at_points() -> bool:
-            """Whether d holds the (narrowed) limits at the barrier's own points, to within
-            NEAR delta."""
+        def points_margin() -> float:
+            """d's smallest (narrowed) margin at the barrier's own points."""
             q, v, a, tau = self.motion(d, points_t)
             at_points = constraint_margins(self.limits, self.constraints, q, v, a, tau,
                                            barrier_shrink()[:m])
-            return bool(at_points.size) and at_points.min() >= -self.NEAR * max(delta, 1e-6)
+            return float(at_points.min()) if at_points.size else -math.inf
+
+        def inside_at_points() -> bool:
+            """Whether d holds the (narrowed) limits at the barrier's own points, to within
+            NEAR delta."""
+            return points_margin() >= -self.NEAR * max(delta, 1e-6)
 
         margins = None
         while stage < self.MAX_STAGES:
@@ -428,15 +432,21 @@ class ConstrainedSearch:
             small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
             if not found and small_gap:
                 break
-            # The limits stay exceeded as the barrier steepens (and the solve converged: a
-            # solve cut short by its iteration limit says nothing): infeasible.
+            # The limits stay exceeded as the barrier steepens: infeasible. Said by a solve
+            # that converged, or by one that stopped at its iteration limit (the problem,
+            # with barrier points out, ever stiffer as delta shrinks; alone it would say
+            # nothing, but its excess did not shrink either: a 6-joint follow among obstacles,
+            # a self-collision pair 2 mm short at its points, ran 20 such solves, 50 s and
+            # past the time limit, its excess shrinking by 1 % a stage).
             previous = next((e for w, e in reversed(excesses)
                              if w >= self.STEEPER * delta * (1 - 1e-9)),
                             None)
+            stiff = trial.status == 'maximum iterations reached'
             if found and mu <= self.STALL_WEIGHT * self.mu0 * (1 + 1e-9) \
-                    and found[0].excess > self.SMALL_EXCESS \
+                    and (found[0].excess > self.SMALL_EXCESS or stiff) \
                     and previous is not None and found[0].excess > self.STALL * previous \
-                    and trial.status == 'Solve_Succeeded':
+                    and (trial.status == 'Solve_Succeeded' or stiff):
+                stalled = True
                 break
             excesses.append((delta, found[0].excess) if found else (delta, None))
             if found:
@@ -446,6 +456,13 @@ class ConstrainedSearch:
                     narrowings += 1
                     excesses.clear()
                     continue  # the same weight again, with the narrowed limits
+                if small_gap and trial.status == 'Solve_Succeeded' and \
+                        points_margin() >= delta:
+                    # The weight is final and every barrier point is inside the relaxation's
+                    # delta (a smaller one changes nothing there): the next stage would solve
+                    # the same problem again (the bench's plans among obstacles did, 14 times
+                    # in one follow, each in one iteration). The repairs below take it on.
+                    break
             if not small_gap:
                 mu *= self.DECREASE
             delta = max(delta * self.DECREASE ** 2, self.DELTA_MIN)
@@ -454,7 +471,8 @@ class ConstrainedSearch:
             return None
         # The clearances' exact correction to its fixed point: solved again while it moves.
         rounds = 0
-        while self.checker is not None and not stopped and change > self.CORRECT_TOL \
+        while self.checker is not None and not stopped and not stalled \
+                and change > self.CORRECT_TOL \
                 and rounds < self.CORRECT_ROUNDS and not ctx.stop():
             rounds += 1
             old = self._correction
@@ -463,7 +481,7 @@ class ConstrainedSearch:
                 break
             change = self._change_from(old)
         repairs = 0
-        while found and not stopped and found[0].excess < self.SMALL_EXCESS \
+        while found and not stopped and not stalled and found[0].excess < self.SMALL_EXCESS \
                 and repairs < self.REPAIRS and not ctx.stop():
             # Nearly inside at the last weight (the points themselves may still be a little
             # out: a stiff solve that stopped at its iteration limit): narrow where the limits
