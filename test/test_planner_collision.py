@@ -135,23 +135,28 @@ def test_inactive_clearances_give_the_optimum_with_them(monkeypatch):
     assert np.abs(q_lazy - q_full).max() < 1e-3
 
 
-def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances(monkeypatch):
-    """A disc on the unconstrained optimum's path but off the straight one: the optimum
-    without clearances hits it, so the search with them runs, and its answer is clear."""
+@pytest.fixture(scope='module')
+def disc_on_the_free_optimum():
+    """(the free optimum, a disc at its tip somewhere, away from the straight path)."""
     model, geometry, _ = _two_link([])
     free = Planner(model, PlannerSettings(search='global')).plan(
         PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
     straight = np.linspace(TWO_LINK_Q0, TWO_LINK_QT, 100)
     from riemannian_planner.figures import _arm_points
-    placed = None   # the disc at the tip of the free optimum, away from the straight path
     for frac in np.linspace(0.2, 0.8, 13):
         q = free.trajectory.q[int(frac * (len(free.trajectory.q) - 1))]
         x, z = _arm_points(model, q)[-1]
         check = geometry.checker(Scene([_disc(x, z)]), 3 * MARGIN)
         if all(check.violation(x) is None for x in straight):
-            placed = _disc(x, z)
-            break
-    assert placed is not None, 'no place for the disc on the optimum and off the straight path'
+            return free, _disc(x, z)
+    pytest.fail('no place for the disc on the optimum and off the straight path')
+
+
+def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances(
+        monkeypatch, disc_on_the_free_optimum):
+    """A disc on the unconstrained optimum's path but off the straight one: the optimum
+    without clearances hits it, so the search with them runs, and its answer is clear."""
+    free, placed = disc_on_the_free_optimum
     model, geometry, planner = _two_link([placed])
     placed = Scene([placed])
     lazy = []   # what the pass without clearances answered
@@ -168,6 +173,47 @@ def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances(m
                               t)[0]
     assert min(exact.closest(x).distance for x in q[::5]) >= MARGIN - 1e-6
     assert r.cost > free.cost
+
+
+def test_the_pass_without_clearances_stops_when_its_explored_optima_go_deep(
+        monkeypatch, disc_on_the_free_optimum):
+    """Where every optimum the pass without clearances explored goes deeper than LAZY_DEPTH
+    into the disc (the exact geometry says so, at some time), that pass follows none of them,
+    and the answer is the one it gives when made to follow them (and refuse their end). (The
+    barrier continuation's global search: a slow motion's shortcut, the unconstrained search,
+    is turned off.)"""
+    from riemannian_planner.search import constrained
+    free, placed = disc_on_the_free_optimum
+    model, geometry, planner = _two_link([placed])
+    monkeypatch.setattr(constrained.ConstrainedSearch, 'slow_motion', lambda self: False)
+    request = PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0)
+    seen = {'explored': [], 'follows': 0}
+    explore, follow = constrained.ConstrainedSearch.explore, constrained.ConstrainedSearch.follow
+
+    def explore_(self, *a):
+        out = explore(self, *a)
+        if self.limits.clearance is None:   # the pass without clearances
+            seen['explored'] += [d for _, d, _ in out]
+        return out
+
+    def follow_(self, *a, **k):
+        seen['follows'] += self.limits.clearance is None
+        return follow(self, *a, **k)
+    monkeypatch.setattr(constrained.ConstrainedSearch, 'explore', explore_)
+    monkeypatch.setattr(constrained.ConstrainedSearch, 'follow', follow_)
+    stopped = planner.plan(request)
+    assert seen['explored'] and seen['follows'] == 0
+    exact = geometry.checker(Scene([placed]), 0.0)
+    t = np.linspace(0.0, 2.0, 101)
+    for d in seen['explored']:
+        assert min(exact.closest(x).distance for x in d.positions(t)) < -Planner.LAZY_DEPTH
+    monkeypatch.setattr(Planner, 'LAZY_DEPTH', np.inf)   # never stopped
+    seen['follows'] = 0
+    followed = planner.plan(request)
+    assert seen['follows'] >= 1
+    for r in (stopped, followed):
+        assert 'no clearance active' not in r.message
+    assert stopped.cost == pytest.approx(followed.cost, rel=1e-9)
 
 
 def test_no_admissible_smooth_perturbation_lowers_the_cost_among_obstacles(

@@ -73,6 +73,10 @@ class ConstrainedCandidate:
         return self.converged and not self.violations
 
 
+class Abandoned(Exception):
+    """The search's ``abandon`` test said its explored optima are not worth following."""
+
+
 class ConstrainedSearch:
     """The barrier continuation of one request (shares the request's :class:`_Context`)."""
 
@@ -167,8 +171,12 @@ class ConstrainedSearch:
     #: squared relative margin (1 mm inside a clearance costs 1e-2 of the cost)
     PENALTY = 1e5
 
-    def __init__(self, ctx, limits: JointLimits, sample_times: np.ndarray, checker=None):
+    def __init__(self, ctx, limits: JointLimits, sample_times: np.ndarray, checker=None,
+                 abandon=None):
         self.ctx, self.prob, self.limits = ctx, ctx.prob, limits
+        #: a test of the global search's explored optima (their DirectSolutions, before any
+        #: is followed): True raises :class:`Abandoned` (the lazy clearances' pass)
+        self.abandon = abandon
         #: the exact (coal) checker of the clearances, or None
         self.checker = checker if limits.clearance is not None else None
         self._correction = None   # (times, widening per clearance constraint name)
@@ -650,6 +658,9 @@ class ConstrainedSearch:
         # must not miss): on a 6-joint benchmark problem it was the cheapest with the limits
         # held (610.9), and the three lowest coarse objectives led to 812.7.
         cubic = [e for e in explored if e[0] == 'cubic']
+        if self.abandon is not None and explored and \
+                self.abandon([d for _, d, _ in chosen + cubic]):
+            raise Abandoned()
         if clear:
             chosen += [e for e in cubic if e not in chosen]
         else:

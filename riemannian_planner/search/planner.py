@@ -21,7 +21,7 @@ from ..result import PlanResult
 from ..sampling import output_times, quintic_interpolation
 from .problem import Problem
 from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, ValidatedRequest, wrap_angle
-from .constrained import ConstrainedSearch
+from .constrained import Abandoned, ConstrainedSearch
 from .duration import proven_infeasible
 from .strategies import SearchRequest, SearchState, _Context
 
@@ -460,14 +460,22 @@ class Planner:
 
     #: the share of a plan's time limit the pass without clearances may take (lazy clearances)
     LAZY_SHARE = 0.5
+    #: the pass without clearances is abandoned when each of its explored optima goes this
+    #: deep [m] into an obstacle or a link somewhere (the links' convex hulls at LAZY_SAMPLES
+    #: times). On the collision bench's first 10 requests (a table under the base, two
+    #: boxes) the pass ran on 8 and none of its answers was clear: 2.4 to 5 s of each plan
+    #: lost. With this test, 5 of the 8 stop after their exploration (0.4 to 0.8 s; their
+    #: explored optima 8 to 25 cm deep); the other 3 had optima 2 cm deep or clear.
+    LAZY_DEPTH = 0.02
+    LAZY_SAMPLES = 50
 
     def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit,
-                          shortcut: bool = True, seed=None) -> PlanResult:
+                          shortcut: bool = True, seed=None, abandon=None) -> PlanResult:
         """The optimum with the limits held (ConstrainedSearch), or, for a slow motion (and
         ``shortcut``), the unconstrained optimum when it holds them with room."""
         T, search, samples = checked.duration, checked.search, checked.samples
         constrained = ConstrainedSearch(ctx, limits, np.linspace(0.0, T, samples),
-                                        checker=checker)
+                                        checker=checker, abandon=abandon)
         # (Not for an exhaustive search: the unconstrained one would spend its whole budget.)
         if shortcut and search != 'exhaustive' and constrained.slow_motion():
             # Far inside every limit (a slow motion): the unconstrained search first; its
@@ -507,8 +515,22 @@ class Planner:
         16 clearances made the paper's request 12 times slower), and most requests never come
         near an obstacle or the robot's own links. A request infeasible without clearances
         is infeasible with them (LimitsInfeasible propagates)."""
-        result = self._plan_constrained(ctx, checked, checked.limits.with_clearance(None),
-                                        None, state, t0, limit)
+        T, names = checked.duration, checked.limits.clearance.names
+
+        def deep(explored) -> bool:
+            """Whether every explored optimum goes deeper than LAZY_DEPTH into an obstacle
+            or the robot itself somewhere (at LAZY_SAMPLES times; by the links' convex hulls,
+            whose penetration depth coal gives, where a mesh's is zero): then their follows
+            (which bend them to the joint limits, not out of the obstacles) end there too."""
+            t = np.linspace(0.0, T, self.LAZY_SAMPLES)
+            depth = [float(checker.convex.constraint_distances(d.positions(t), names).min())
+                     for d in explored]
+            return max(depth) < -self.LAZY_DEPTH
+        try:
+            result = self._plan_constrained(ctx, checked, checked.limits.with_clearance(None),
+                                            None, state, t0, limit, abandon=deep)
+        except Abandoned:
+            return None
         traj = result.trajectory
         contact = checker.check(traj.t, traj.q, lambda t: quintic_interpolation(
             traj.t, traj.q, traj.v, traj.a, t)[0])
