@@ -441,15 +441,17 @@ class ConstrainedSearch:
             if not found and small_gap:
                 break
             # The limits stay exceeded as the barrier steepens: infeasible. Said by a solve
-            # that converged, or by one that stopped at its iteration limit (the problem,
-            # with barrier points out, ever stiffer as delta shrinks; alone it would say
-            # nothing, but its excess did not shrink either: a 6-joint follow among obstacles,
-            # a self-collision pair 2 mm short at its points, ran 20 such solves, 50 s and
-            # past the time limit, its excess shrinking by 1 % a stage).
+            # that converged, or at the last weight by one that stopped at its iteration limit
+            # (the problem, with barrier points out, ever stiffer as delta shrinks; alone it
+            # would say nothing, but its excess did not shrink either: a 6-joint follow among
+            # obstacles, a self-collision pair 2 mm short at its points, ran 20 such solves,
+            # 50 s and past the time limit, its excess shrinking by 1 % a stage). Not before
+            # the last weight: a Panda follow (bench/global_search.py's limits/0) had such
+            # solves there, then ended inside its limits.
             previous = next((e for w, e in reversed(excesses)
                              if w >= self.STEEPER * delta * (1 - 1e-9)),
                             None)
-            stiff = trial.status == 'maximum iterations reached'
+            stiff = small_gap and trial.status == 'maximum iterations reached'
             if found and mu <= self.STALL_WEIGHT * self.mu0 * (1 + 1e-9) \
                     and (found[0].excess > self.SMALL_EXCESS or stiff) \
                     and previous is not None and found[0].excess > self.STALL * previous \
