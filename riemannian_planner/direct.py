@@ -356,15 +356,26 @@ class DirectNewton:
         inputs after (q, q', q'')."""
         q, v, a = self._qva(C, T)
         values = self._calls(len(C))[1]
-        if self._clearance is not None and self._threads > 1:   # as _derivatives_many
-            future = submit(1, [(self._clearance.value, (q, *params[2:]))])[0]
-            L = values(q.T, v.T, a.T, *params)[0].reshape(-1) + future.result()
-        elif self._clearance is not None:
-            L = values(q.T, v.T, a.T, *params)[0].reshape(-1) + \
-                self._clearance.value(q, *params[2:])
-        else:
-            L = values(q.T, v.T, a.T, *params)[0].reshape(-1)
+        L, clearances = self._beside(
+            'value', lambda: values(q.T, v.T, a.T, *params)[0].reshape(-1), q, params)
+        if clearances is not None:
+            L = L + clearances
         return T * (L.reshape(len(C), self._P) @ self.w_unit)
+
+    def _beside(self, kind: str, own: Callable, q: np.ndarray, params):
+        """(own(), the clearances' ``kind`` ('value' or 'derivatives') at the rows of q, or
+        None without clearances): with two threads, the clearances on the second while this
+        one runs own() (the limits' point functions). Splitting the clearances' rows between
+        the threads as well gained nothing: their NumPy share holds the GIL (measured on the
+        6-joint UR5 among a table and two boxes: 192 of 330 rows took as long as all)."""
+        barrier = self._clearance
+        if barrier is None:
+            return own(), None
+        evaluate = getattr(barrier, kind)
+        if self._threads <= 1:
+            return own(), evaluate(q, *params[2:])
+        future = submit(1, [(evaluate, (q, *params[2:]))])[0]
+        return own(), future.result()
 
     def cost(self, C, T, s, mu, barrier: Sequence[float] = ()) -> float:
         return float(self._costs(np.asarray(C, float)[None], T, (s, mu, *barrier))[0])
@@ -377,17 +388,10 @@ class DirectNewton:
         P, Q, I = self._P, self._per_interval, self._intervals
         q, v, a = self._qva(C, T)
         hessians, _, src, dst = self._calls(starts)
-        # Raw buffers: per point L_i, g_i over (derivative, joint), H_i column-major.
-        if self._clearance is not None and self._threads > 1:
-            # The clearances on the second thread while this one evaluates the limits' point
-            # functions (their vector code and C assembly release the GIL).
-            future = submit(1, [(self._clearance.derivatives, (q, *params[2:]))])[0]
-            L, g, H = hessians.raw(q.T, v.T, a.T, *params)
-            clearances = future.result()
-        else:
-            L, g, H = hessians.raw(q.T, v.T, a.T, *params)
-            clearances = None if self._clearance is None else \
-                self._clearance.derivatives(q, *params[2:])
+        # Raw buffers: per point L_i, g_i over (derivative, joint), H_i column-major. (The
+        # clearances' vector code and C assembly release the GIL: _beside.)
+        (L, g, H), clearances = self._beside(
+            'derivatives', lambda: hessians.raw(q.T, v.T, a.T, *params), q, params)
         if clearances is not None:
             # (the buffers are this call's: added to in place)
             Lc, gc, Hc = clearances
