@@ -504,16 +504,18 @@ def _assemble(p, a, b, ga, gb, d1, d2, Jc, grad, H, GC):
 _ASSEMBLY_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'compiled',
                                 'clearance_assembly.c')
 _assembly_lock = threading.Lock()
-_assembly_fn = None
+_assembly_fns = None
 
 
 def _assembly_library():
-    """The C helper that assembles the near terms' gradients and Hessians (compiled once per
-    machine into the compile cache), or None without a compiler (then NumPy's
-    :func:`_assemble`: the same sums)."""
-    global _assembly_fn
+    """The C helpers of the sparse barrier, compiled once per machine into the compile cache:
+    ``(assemble, screen, candidates)``, the near terms' gradients and Hessians, the screen,
+    and the screen's candidates within the reach; or None
+    without a compiler (then NumPy's :func:`_assemble` and :meth:`ClearanceBarrier._screen`:
+    the same sums and bounds)."""
+    global _assembly_fns
     with _assembly_lock:
-        if _assembly_fn is None:
+        if _assembly_fns is None:
             import ctypes
 
             from .compiled.codegen import CompileError, compile_source
@@ -522,13 +524,20 @@ def _assembly_library():
                     source = f.read()
                 lib = ctypes.CDLL(compile_source('rpc', source, flags=(
                     '-O2', '-march=native', '-fPIC', '-shared'), quick=True))
-                fn = lib.clearance_assemble
-                fn.restype = None
-                fn.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 11
-                _assembly_fn = fn
-            except (CompileError, OSError):
-                _assembly_fn = False
-        return _assembly_fn or None
+                assemble, screen, candidates = (lib.clearance_assemble, lib.clearance_screen,
+                                                lib.clearance_candidates)
+                assemble.restype = screen.restype = None
+                candidates.restype = ctypes.c_long
+                assemble.argtypes = [ctypes.c_long] * 4 + [ctypes.c_void_p] * 11
+                common = [ctypes.c_long] * 2 + [ctypes.c_void_p] * 6 + \
+                    [ctypes.c_double] * 4 + [ctypes.c_void_p]
+                screen.argtypes = common + [ctypes.c_void_p]
+                candidates.argtypes = common + [ctypes.c_void_p, ctypes.c_long,
+                                                ctypes.c_double] + [ctypes.c_void_p] * 3
+                _assembly_fns = (assemble, screen, candidates)
+            except (CompileError, OSError, AttributeError):
+                _assembly_fns = False
+        return _assembly_fns or None
 
 
 def _keep_nan(L, C):
@@ -648,12 +657,18 @@ class ClearanceBarrier:
         slots, and no code is built per slot count.)"""
         shared = self._shared
         count = C.shape[1]
-        Cp = C.T.reshape(count, -1, 3)
         radii, margin = shared['radii'], scene[-2]
         a, b, k = shared['term_a'], shared['term_b'], shared['term_slot']
-        x = np.full((count, len(a)), FAR / SCALE)
+        library = _assembly_library() if self._vector is not None else None
+        if library is not None:   # the same in C, in one pass
+            x = np.empty((count, len(a)))
+            args, keep = self._screen_arguments(C, scene)
+            library[1](*args, x.ctypes.data)
+            return x
         boxes = self._boxes(scene).reshape(-1, 6)
         used = np.abs(boxes[:, :3]).max(axis=1) < 0.5 * FAR     # (an empty slot sits at FAR)
+        Cp = C.T.reshape(count, -1, 3)
+        x = np.full((count, len(a)), FAR / SCALE)
         obstacle = np.flatnonzero((k >= 0) & used[np.maximum(k, 0)])
         if len(obstacle):
             box = boxes[k[obstacle]]
@@ -665,6 +680,41 @@ class ClearanceBarrier:
             x[:, pair] = (np.sqrt(np.einsum('pki,pki->pk', diff, diff) + SMOOTH * SMOOTH)
                           - radii[a[pair]] - radii[b[pair]] - margin) / SCALE
         return x
+
+    def _screen_arguments(self, C, scene):
+        """The C screen's arguments up to the centres C (and the arrays they point into,
+        to keep while it runs)."""
+        shared = self._shared
+        index = self._local.__dict__.get('screen_index')
+        if index is None:
+            index = self._local.screen_index = tuple(
+                np.ascontiguousarray(shared[z], dtype=np.int64)
+                for z in ('term_a', 'term_b', 'term_slot')) + (
+                np.ascontiguousarray(shared['radii'], dtype=float),)
+        boxes = np.ascontiguousarray(self._boxes(scene).reshape(-1, 6))
+        used = np.ascontiguousarray(np.abs(boxes[:, :3]).max(axis=1) < 0.5 * FAR,
+                                    dtype=np.uint8)     # (an empty slot sits at FAR)
+        C = np.ascontiguousarray(C, dtype=float)
+        args = (C.shape[1], len(index[0]), *(z.ctypes.data for z in index[:3]),
+                used.ctypes.data, index[3].ctypes.data, boxes.ctypes.data, float(scene[-2]),
+                FAR / SCALE, SCALE, SMOOTH * SMOOTH, C.ctypes.data)
+        return args, (index, boxes, used, C)
+
+    def _candidates(self, C, scene, shift):
+        """In C: the (point, term) pairs whose screen bound less its shift is below the
+        reach, and that value: (p, t, x), as NumPy's nonzero would order them."""
+        library = _assembly_library()
+        args, keep = self._screen_arguments(C, scene)
+        size = args[0] * args[1]
+        buffers = self._local.__dict__.get('candidates')
+        if buffers is None or len(buffers[0]) < size:
+            buffers = self._local.candidates = (np.empty(size, dtype=np.int64),
+                                                np.empty(size, dtype=np.int64),
+                                                np.empty(size))
+        shift = np.ascontiguousarray(shift, dtype=float)
+        K = library[2](*args, shift.ctypes.data, int(shift.ndim == 2), float(self.reach),
+                       *(z.ctypes.data for z in buffers))
+        return tuple(z[:K].copy() for z in buffers)
 
     def _shifts(self, shrink, count: int) -> np.ndarray:
         """Per term, its constraint's shrink: (terms,) or, per point, (count, terms)."""
@@ -685,13 +735,17 @@ class ClearanceBarrier:
                              f'structure {self._shared["slots"]} slots '
                              f'({self._shared["slots"] * PARAMS + 2} values)')
         shift = self._shifts(shrink, count)
-        x = self._screen(C, scene) - shift
         a_all, slot_all = self._shared['term_a'], self._shared['term_slot']
-        if self.reach is None:
-            p, t = np.nonzero(np.ones(x.shape, dtype=bool))
+        if self.reach is not None and self._vector is not None and \
+                _assembly_library() is not None:
+            p, t, xv = self._candidates(C, scene, shift)
         else:
-            p, t = np.nonzero(x < self.reach)
-        xv = x[p, t]
+            x = self._screen(C, scene) - shift
+            if self.reach is None:
+                p, t = np.nonzero(np.ones(x.shape, dtype=bool))
+            else:
+                p, t = np.nonzero(x < self.reach)
+            xv = x[p, t]
         grad = np.zeros((len(t), 3)) if gradients else None
         obstacle = np.flatnonzero(slot_all[t] >= 0)
         if len(obstacle):
@@ -756,8 +810,9 @@ class ClearanceBarrier:
         grad, H, GC = (np.zeros((count, n)), np.zeros((count, n, n)),
                        np.zeros((count, 3 * spheres)))
         Jc = np.ascontiguousarray(Jc)
-        assemble = _assembly_library() if self._vector is not None else None
-        if assemble is not None:
+        library = _assembly_library() if self._vector is not None else None
+        if library is not None:
+            assemble = library[0]
             p_, a_, b_ = (np.ascontiguousarray(z, dtype=np.int64) for z in (p, a, b))
             ga, gb, d1, d2 = (np.ascontiguousarray(z, dtype=float) for z in (ga, gb, d1, d2))
             assemble(len(t), n, spheres, n * count, *(z.ctypes.data for z in (

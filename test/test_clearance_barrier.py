@@ -11,7 +11,7 @@ import os
 import numpy as np
 import pytest
 
-from riemannian_planner.clearance import (REACH, SCALE, Clearance, ClearanceBarrier,
+from riemannian_planner.clearance import (FAR, REACH, SCALE, Clearance, ClearanceBarrier,
                                           _assemble, _assembly_library, _barrier_terms)
 from riemannian_planner.collision import MeshResolver, Obstacle, RobotGeometry, Scene
 from riemannian_planner.direct import barrier_point_functions
@@ -157,9 +157,10 @@ def test_the_screen_never_exceeds_a_margin_and_the_sparse_sum_is_the_brute_force
 
 
 def test_the_c_assembly_is_numpys():
-    fn = _assembly_library()
-    if fn is None:
+    library = _assembly_library()
+    if library is None:
         pytest.skip('no C compiler: NumPy assembles')
+    fn = library[0]
     rng = np.random.default_rng(5)
     K, n, spheres, N = 500, 6, 9, 40
     p = np.sort(rng.integers(0, N, K))
@@ -176,6 +177,36 @@ def test_the_c_assembly_is_numpys():
     _assemble(p, a, b, ga, gb, d1, d2, Jc.reshape(3 * spheres, N, n), *out_np)
     for c, m in zip(out_c, out_np):
         assert np.allclose(c, m, rtol=1e-12, atol=1e-12)
+
+
+def test_the_c_screen_is_numpys(cell):
+    """The screen in C (compiled barriers) gives NumPy's bounds, and its candidates within
+    the reach NumPy's, with every slot in use and with an empty one (FAR), at 300
+    configurations."""
+    if _assembly_library() is None:
+        pytest.skip('no C compiler: NumPy screens')
+    model, clearance, _, constraints, clear = cell
+    Q = _configurations(model, 300, 11)
+    C = np.array(clearance._shared['centres'].map(len(Q))(Q.T))
+    fewer = clearance.with_scene(Scene([Obstacle.from_dict(o) for o in SCENE[:-1]]))
+    assert fewer.same_structure(clearance)   # (the same slots: one of them empty)
+    for scene in (clearance.parameters(penalty=40.0), fewer.parameters(penalty=40.0)):
+        numpy = ClearanceBarrier(clearance, clear)._screen(C, scene)
+        compiled = ClearanceBarrier(clearance, clear, vector=True)
+        assert compiled._vector is not None
+        in_c = compiled._screen(C, scene)
+        assert np.allclose(in_c, numpy, rtol=1e-13, atol=1e-13)
+        # the candidates within the reach, less a shift per constraint or per point
+        rng = np.random.default_rng(3)
+        for shrink in (rng.uniform(-0.1, 0.05, len(constraints)),
+                       rng.uniform(-0.1, 0.05, (len(constraints), len(Q)))):
+            mine = ClearanceBarrier(clearance, clear)._near(C, scene, shrink, False)
+            theirs = compiled._near(C, scene, shrink, False)
+            assert len(mine[0]) > 100
+            for x, y in zip(mine[:2], theirs[:2]):
+                assert np.array_equal(x, y)
+            assert np.allclose(mine[2], theirs[2], rtol=1e-12, atol=1e-12)
+    assert (numpy >= FAR / SCALE * (1 - 1e-12)).any(), 'no empty slot'
 
 
 @pytest.mark.parametrize('vector_limit', [Clearance.VECTOR_LIMIT, 0])
