@@ -768,7 +768,12 @@ class ClearanceBarrier:
         v, d1, d2 = _barrier_terms(x, mu_b, delta, rho)
         if self.reach is None:
             return v, d1, d2
-        vR, d1R, d2R = _barrier_terms(np.array([self.reach]), mu_b, delta, rho)
+        key = (float(mu_b), float(delta), float(rho))
+        at_reach = self._local.__dict__.get('at_reach')
+        if at_reach is None or at_reach[0] != key:   # (the same through a solve)
+            at_reach = self._local.at_reach = (key, _barrier_terms(
+                np.array([self.reach]), mu_b, delta, rho))
+        vR, d1R, d2R = at_reach[1]
         h = np.minimum(x - self.reach, 0.0)   # (zero beyond the reach)
         within = x < self.reach
         return (np.where(within, v - vR - d1R * h - 0.5 * d2R * h * h, 0.0),
