@@ -712,6 +712,9 @@ class ClearanceBarrier:
                                                 np.empty(size, dtype=np.int64),
                                                 np.empty(size))
         shift = np.ascontiguousarray(shift, dtype=float)
+        if shift.shape not in ((args[1],), (args[0], args[1])):
+            raise ValueError(f'a shift of shape {shift.shape} for {args[0]} points and '
+                             f'{args[1]} terms')
         K = library[2](*args, shift.ctypes.data, int(shift.ndim == 2), float(self.reach),
                        *(z.ctypes.data for z in buffers))
         return tuple(z[:K].copy() for z in buffers)

@@ -207,6 +207,16 @@ def test_the_c_screen_is_numpys(cell):
                 assert np.array_equal(x, y)
             assert np.allclose(mine[2], theirs[2], rtol=1e-12, atol=1e-12)
     assert (numpy >= FAR / SCALE * (1 - 1e-12)).any(), 'no empty slot'
+    # a coordinate that is not finite: NaN bounds where NumPy's are (its max keeps a NaN)
+    C[1::3, 7] = np.nan   # every sphere's y at point 7
+    scene = clearance.parameters(penalty=40.0)
+    numpy = ClearanceBarrier(clearance, clear)._screen(C, scene)
+    in_c = ClearanceBarrier(clearance, clear, vector=True)._screen(C, scene)
+    assert np.isnan(numpy[7]).any()
+    assert np.array_equal(np.isnan(in_c), np.isnan(numpy))
+    assert np.allclose(in_c, numpy, rtol=1e-13, atol=1e-13, equal_nan=True)
+    with pytest.raises(ValueError, match='shift of shape'):
+        compiled._candidates(C, scene, np.zeros((5, 3)))
 
 
 @pytest.mark.parametrize('vector_limit', [Clearance.VECTOR_LIMIT, 0])

@@ -300,3 +300,21 @@ def test_the_background_build_gives_the_clearances_vector_code_between_plans():
     assert problem.clearance_barrier().compiled
     assert first.converged and second.converged
     assert second.cost == pytest.approx(first.cost, rel=1e-6)
+
+
+def test_shapes_on_fixed_links_alone_make_no_clearance_and_the_plan_answers(monkeypatch):
+    """A robot whose only collision shapes are on its fixed base: no clearance constraint (no
+    moving link, no pair), and the pass without clearances (its stop test included) answers."""
+    from riemannian_planner.collision import robot_geometry
+    from riemannian_planner.collision_figures import two_link_with_collisions
+    from riemannian_planner.search import constrained
+    model = RobotModel(two_link_with_collisions())
+    shapes = robot_geometry(model).shapes
+    geometry = RobotGeometry(model, shapes={'base_link': shapes['link1']})
+    clearance = Clearance(geometry, Scene([]), MARGIN)
+    assert clearance.names == ()
+    monkeypatch.setattr(constrained.ConstrainedSearch, 'slow_motion', lambda self: False)
+    planner = Planner(model, PlannerSettings(search='global'),
+                      limits_of(model).with_clearance(clearance))
+    r = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
+    assert r.converged and 'no clearance active' in r.message

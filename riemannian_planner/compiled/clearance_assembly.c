@@ -69,8 +69,9 @@ static inline double screen_term(long N, long P, long t, const long *a, const lo
         double d = fabs(ca0 - box[0]) - box[3];
         const double d1 = fabs(ca1 - box[1]) - box[4];
         const double d2 = fabs(ca2 - box[2]) - box[5];
-        if (d1 > d) d = d1;
-        if (d2 > d) d = d2;
+        /* (NaN propagates, as in NumPy's max) */
+        if (d1 > d || isnan(d1)) d = d1;
+        if (d2 > d || isnan(d2)) d = d2;
         return (d - radii[A] - margin) / scale;
     }
     const long B = b[t];

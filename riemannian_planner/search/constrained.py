@@ -491,8 +491,9 @@ class ConstrainedSearch:
                 break
             change = self._change_from(old)
         repairs = 0
-        while found and not stopped and not stalled and found[0].excess < self.SMALL_EXCESS \
-                and repairs < self.REPAIRS and not ctx.stop():
+        # (A stalled follow gets one repair: the narrowing may still bring it inside.)
+        while found and not stopped and found[0].excess < self.SMALL_EXCESS \
+                and repairs < (1 if stalled else self.REPAIRS) and not ctx.stop():
             # Nearly inside at the last weight (the points themselves may still be a little
             # out: a stiff solve that stopped at its iteration limit): narrow where the limits
             # are exceeded and solve again.

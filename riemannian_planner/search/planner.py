@@ -522,6 +522,8 @@ class Planner:
             or the robot itself somewhere (at LAZY_SAMPLES times; by the links' convex hulls,
             whose penetration depth coal gives, where a mesh's is zero): then their follows
             (which bend them to the joint limits, not out of the obstacles) end there too."""
+            if not names or not explored:
+                return False
             t = np.linspace(0.0, T, self.LAZY_SAMPLES)
             depth = [float(checker.convex.constraint_distances(d.positions(t), names).min())
                      for d in explored]
