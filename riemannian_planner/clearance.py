@@ -404,7 +404,7 @@ class Clearance:
         count = len(q)
         compiled = self._shared['vector']   # (once a ClearanceBarrier has had it built)
         if compiled is not None:
-            return self._sparse_margins(q, compiled)
+            return self._sparse_margins(q)
         if count not in maps:
             if len(maps) > 16:
                 maps.clear()
@@ -418,15 +418,14 @@ class Clearance:
     VECTOR_LIMIT = 12_000
     PIECES = ('centres', 'kinematics', 'curvature', 'distance', 'distance_value')
 
-    def _sparse_margins(self, q, compiled) -> np.ndarray:
+    def _sparse_margins(self, q) -> np.ndarray:
         """:meth:`margins` by the sparse barrier's screen: per constraint, the exact minimum
         of its terms, evaluating only the terms whose screen bound is below a margin one of
         its terms reaches (the others cannot be the minimum)."""
         barrier = getattr(self._shared['maps'], 'screener', None)
         if barrier is None or barrier.clearance is not self:
             barrier = self._shared['maps'].screener = ClearanceBarrier(self, np.zeros(
-                len(self.names), dtype=int))
-            barrier._vector = compiled
+                len(self.names), dtype=int), vector=True)   # (compiled: already built)
         scene = self.parameters()
         count = len(q)
         C = barrier._call('centres', count)(q.T)[0]
@@ -634,6 +633,11 @@ class ClearanceBarrier:
     def _boxes(self, scene: np.ndarray) -> np.ndarray:
         """Per slot of the scene vector, the centre and half sizes of an axis-aligned box
         around its shape, grown by SLACK (6 per slot)."""
+        return self._slot_boxes(scene)[0].reshape(-1)
+
+    def _slot_boxes(self, scene: np.ndarray):
+        """(the boxes of :meth:`_boxes`, (slots, 6); per slot whether it holds a shape, as
+        uint8: an empty slot sits at FAR), once per scene and thread."""
         key = scene.tobytes()
         cached = getattr(self._local, 'boxes', None)
         if cached is not None and cached[0] == key:
@@ -645,9 +649,14 @@ class ClearanceBarrier:
             R, c, h, rho, cyl = v[0:9].reshape(3, 3, order='F'), v[9:12], v[12:15], v[15], v[16]
             half = np.array([h[0], h[0], h[2]]) if cyl > 0.5 else h
             out[k, :3], out[k, 3:] = c, np.abs(R) @ half + rho + self.SLACK
-        out = out.reshape(-1)
-        self._local.boxes = (key, out)
-        return out
+        used = np.ascontiguousarray(np.abs(out[:, :3]).max(axis=1) < 0.5 * FAR, dtype=np.uint8)
+        self._local.boxes = (key, (out, used))
+        return out, used
+
+    def _library(self):
+        """The C helpers (:func:`_assembly_library`) for a compiled barrier, else None
+        (NumPy's writing of the same)."""
+        return _assembly_library() if self._vector is not None else None
 
     def _screen(self, C, scene) -> np.ndarray:
         """The screen at the centres C (3 spheres, N): (N, terms), per obstacle term a lower
@@ -655,18 +664,18 @@ class ClearanceBarrier:
         box of :meth:`_boxes` around its shape; FAR / SCALE for an empty slot), per self-collision
         term its relative margin. (NumPy: its cost grows with the scene's shapes, not with its
         slots, and no code is built per slot count.)"""
+        library = self._library()
+        if library is not None:   # the same in C, in one pass
+            args, keep = self._screen_arguments(C, scene)
+            x = np.empty((args[0], args[1]))
+            library[1](*args, x.ctypes.data)
+            return x
         shared = self._shared
         count = C.shape[1]
         radii, margin = shared['radii'], scene[-2]
         a, b, k = shared['term_a'], shared['term_b'], shared['term_slot']
-        library = _assembly_library() if self._vector is not None else None
-        if library is not None:   # the same in C, in one pass
-            x = np.empty((count, len(a)))
-            args, keep = self._screen_arguments(C, scene)
-            library[1](*args, x.ctypes.data)
-            return x
-        boxes = self._boxes(scene).reshape(-1, 6)
-        used = np.abs(boxes[:, :3]).max(axis=1) < 0.5 * FAR     # (an empty slot sits at FAR)
+        boxes, used = self._slot_boxes(scene)
+        used = used.astype(bool)
         Cp = C.T.reshape(count, -1, 3)
         x = np.full((count, len(a)), FAR / SCALE)
         obstacle = np.flatnonzero((k >= 0) & used[np.maximum(k, 0)])
@@ -691,9 +700,7 @@ class ClearanceBarrier:
                 np.ascontiguousarray(shared[z], dtype=np.int64)
                 for z in ('term_a', 'term_b', 'term_slot')) + (
                 np.ascontiguousarray(shared['radii'], dtype=float),)
-        boxes = np.ascontiguousarray(self._boxes(scene).reshape(-1, 6))
-        used = np.ascontiguousarray(np.abs(boxes[:, :3]).max(axis=1) < 0.5 * FAR,
-                                    dtype=np.uint8)     # (an empty slot sits at FAR)
+        boxes, used = self._slot_boxes(scene)
         C = np.ascontiguousarray(C, dtype=float)
         args = (C.shape[1], len(index[0]), *(z.ctypes.data for z in index[:3]),
                 used.ctypes.data, index[3].ctypes.data, boxes.ctypes.data, float(scene[-2]),
@@ -703,7 +710,7 @@ class ClearanceBarrier:
     def _candidates(self, C, scene, shift):
         """In C: the (point, term) pairs whose screen bound less its shift is below the
         reach, and that value: (p, t, x), as NumPy's nonzero would order them."""
-        library = _assembly_library()
+        library = self._library()
         args, keep = self._screen_arguments(C, scene)
         size = args[0] * args[1]
         buffers = self._local.__dict__.get('candidates')
@@ -739,8 +746,7 @@ class ClearanceBarrier:
                              f'({self._shared["slots"] * PARAMS + 2} values)')
         shift = self._shifts(shrink, count)
         a_all, slot_all = self._shared['term_a'], self._shared['term_slot']
-        if self.reach is not None and self._vector is not None and \
-                _assembly_library() is not None:
+        if self.reach is not None and self._library() is not None:
             p, t, xv = self._candidates(C, scene, shift)
         else:
             x = self._screen(C, scene) - shift
@@ -818,7 +824,7 @@ class ClearanceBarrier:
         grad, H, GC = (np.zeros((count, n)), np.zeros((count, n, n)),
                        np.zeros((count, 3 * spheres)))
         Jc = np.ascontiguousarray(Jc)
-        library = _assembly_library() if self._vector is not None else None
+        library = self._library()
         if library is not None:
             assemble = library[0]
             p_, a_, b_ = (np.ascontiguousarray(z, dtype=np.int64) for z in (p, a, b))

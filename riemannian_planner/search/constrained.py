@@ -394,10 +394,11 @@ class ConstrainedSearch:
                                            barrier_shrink()[:m])
             return float(at_points.min()) if at_points.size else -math.inf
 
-        def inside_at_points() -> bool:
+        def inside_at_points(at_points: Optional[float] = None) -> bool:
             """Whether d holds the (narrowed) limits at the barrier's own points, to within
-            NEAR delta."""
-            return points_margin() >= -self.NEAR * max(delta, 1e-6)
+            NEAR delta (``at_points``: their :func:`points_margin`, when known)."""
+            at_points = points_margin() if at_points is None else at_points
+            return at_points >= -self.NEAR * max(delta, 1e-6)
 
         margins = None
         while stage < self.MAX_STAGES:
@@ -460,14 +461,14 @@ class ConstrainedSearch:
                 break
             excesses.append((delta, found[0].excess) if found else (delta, None))
             if found:
-                if inside_at_points() and found[0].excess < self.SMALL_EXCESS \
+                at_points = points_margin()
+                if inside_at_points(at_points) and found[0].excess < self.SMALL_EXCESS \
                         and narrowings < self.MAX_NARROWINGS:
                     narrow[:m] += self.local_narrowing(d, points_t, margins=margins)
                     narrowings += 1
                     excesses.clear()
                     continue  # the same weight again, with the narrowed limits
-                if small_gap and trial.status == 'Solve_Succeeded' and \
-                        points_margin() >= delta:
+                if small_gap and trial.status == 'Solve_Succeeded' and at_points >= delta:
                     # The weight is final and every barrier point is inside the relaxation's
                     # delta (a smaller one changes nothing there): the next stage would solve
                     # the same problem again (the bench's plans among obstacles did, 14 times
