@@ -318,3 +318,35 @@ def test_shapes_on_fixed_links_alone_make_no_clearance_and_the_plan_answers(monk
                       limits_of(model).with_clearance(clearance))
     r = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
     assert r.converged and 'no clearance active' in r.message
+
+
+def test_a_start_near_a_concave_link_is_corrected_on_the_meshes():
+    """A 6-joint UR5 start whose tool flange (ee_link's box) sits 13 mm from the forearm's
+    mesh and 0.4 mm from its convex hull, below the 1 cm margin: corrected on the hulls, the
+    start was out of its clearance and every follow left it at once, 24 % over the wrist's
+    velocity limit (LIMITS_INFEASIBLE). On the meshes the plan holds every limit and clears
+    every body by the margin at 1 ms spacing."""
+    model = RobotModel(ERD_URDF)
+    geometry = RobotGeometry(model, srdf=ERD_SRDF, resolver=MeshResolver('', [SHARE]))
+    scene = Scene([TABLE])
+    q0 = np.array([-1.992, -0.383, -0.521, 0.974, -2.063, -1.238])
+    qT = np.array([-1.059, -1.587, 2.337, 1.77, -2.067, 0.386])
+    T6 = 2.926
+    checker = geometry.checker(scene, MARGIN)
+    clearance = Clearance(geometry, scene, MARGIN)
+    k = clearance.names.index('forearm_link/ee_link')
+    hull = checker.convex.constraint_distances(q0[None], clearance.names)[0, k]
+    mesh = checker.constraint_distances(q0[None], clearance.names)[0, k]
+    assert hull < 1e-3 and mesh > 1.2e-2 and checker.violation(q0) is None
+    planner = Planner(model, PlannerSettings(compile='sync', joint_friction=False),
+                      limits_of(model).with_clearance(clearance))
+    r = planner.plan(PlanRequest(q0, qT, T6))
+    assert r.converged and r.limits_enforced
+    tr = r.trajectory
+    t = np.arange(0.0, T6 + 1e-12, 1e-3)
+    q = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0]
+    exact = geometry.checker(scene, 0.0)
+    assert min(exact.closest(x).distance for x in q) >= MARGIN - 1e-9
+    tau = _torque(model, tr.q, tr.v, tr.a, friction=False)
+    assert np.all(np.abs(tr.v) <= model.velocity_limit * (1 + 1e-9))
+    assert np.all(np.abs(tau) <= model.effort_limit * (1 + 1e-9))

@@ -102,6 +102,12 @@ class ConstrainedSearch:
     MAX_NARROWINGS = 6
     #: narrowing rounds after the last weight for a follow still slightly outside its limits
     REPAIRS = 3
+    #: ... and more, up to MORE_REPAIRS, while each cuts the largest excess by REPAIRING: a
+    #: 6-joint follow among obstacles, its wrists' velocities out by 1.9e-4 after its last
+    #: weight, went from one wrist to another down to 3e-6 in three, then was followed again
+    #: from its start on twice the control points (mesh refinement below), 12 s of its 18
+    MORE_REPAIRS = 8
+    REPAIRING = 0.5
     #: the final verification's samples per check interval
     FINE = 4
     #: a constraint whose relative margin is below this somewhere is reported active
@@ -195,6 +201,21 @@ class ConstrainedSearch:
             for i in clear:
                 k = self.constraints[i][0]
                 self.relax[i] = max(0.0, self.BOUNDARY_ROOM - float(g[:, k].min()))
+        #: per clearance constraint (of limits.clearance.names), whether its exact correction
+        #: is measured on the meshes: those whose convex hulls come within BOUNDARY_ROOM of
+        #: the margin at the start or the goal, where the meshes (the final check's) are clear.
+        #: A hull is never farther than its mesh and may be much nearer (a concave link: a
+        #: UR5 start whose tool flange sat 13 mm from its forearm's mesh, 0.4 mm from its
+        #: hull); corrected on the hulls, such an end is out of its limit, and every follow
+        #: left it at once, 24 % over the wrist's velocity limit.
+        self._on_meshes = None
+        if clear and self.checker is not None:
+            clearance = limits.clearance
+            hull = self.checker.convex.constraint_distances(ends, clearance.names)
+            from ..clearance import SCALE
+            short = ((hull - clearance.margin) / SCALE < self.BOUNDARY_ROOM).any(axis=0)
+            if short.any():
+                self._on_meshes = short
         self.m = max(1, len(self.constraints))
         self.scale = max(ctx.interpolation_cost(), 1e-9)
         #: the barrier functions' workcell input (when the limits hold clearances)
@@ -241,7 +262,11 @@ class ConstrainedSearch:
         return g + self.widening(times) if g.size else g
 
     #: the exact correction is computed where a clearance's sphere margin is below this
-    #: (relative: 5 cm); elsewhere it is zero
+    #: (relative: 5 cm, the sparse barrier's reach, clearance.REACH, beyond which a term is
+    #: zero); elsewhere it is zero, and the corrected margin is at most this: it is then
+    #: continuous where the sphere margin crosses it (a link pair whose spheres were 5 cm
+    #: apart and exact distance 9 cm jumped by 4 cm between solves, its barrier term zero on
+    #: both sides; the jump, taken for a moving correction, kept the re-solves going)
     CORRECT_NEAR = 0.5
     #: the correction is iterated until it changes by less than this (relative: 10 um)
     CORRECT_TOL = 1e-4
@@ -250,8 +275,8 @@ class ConstrainedSearch:
     def correct(self, q: np.ndarray, t: np.ndarray) -> float:
         """The clearances' exact correction from the path q at the times t: at each time,
         the exact margin (coal, on the links' convex hulls: never above the meshes' distances,
-        and 20-100 times faster) minus the spheres' margin, for every clearance within
-        CORRECT_NEAR. The barrier then holds the exact clearances at its
+        and 20-100 times faster), at most CORRECT_NEAR, minus the spheres' margin, for every
+        clearance within CORRECT_NEAR. The barrier then holds the exact clearances at its
         points, with the spheres' gradients (their conservatism, 1 to 4 cm on the UR5's
         meshes, cost 4 % on a box-passing motion). Returns the largest change."""
         if self.checker is None:
@@ -265,7 +290,12 @@ class ConstrainedSearch:
         sphere = clearance.margins(q)
         near = sphere < self.CORRECT_NEAR
         exact = self.checker.convex.constraint_distances(q, clearance.names, near)
-        corr = np.where(near, (exact - clearance.margin) / SCALE - sphere, 0.0)
+        if self._on_meshes is not None:   # (see __init__)
+            meshes = near & self._on_meshes[None, :]
+            exact = np.where(meshes, self.checker.constraint_distances(
+                q, clearance.names, meshes), exact)
+        exact = np.minimum((exact - clearance.margin) / SCALE, self.CORRECT_NEAR)
+        corr = np.where(near, exact - sphere, 0.0)
         corr = np.where(np.isfinite(corr), corr, 0.0)
         old, self._correction = self._correction, (t, corr)
         return self._change_from(old)
@@ -491,14 +521,16 @@ class ConstrainedSearch:
                 stopped = True
                 break
             change = self._change_from(old)
-        repairs = 0
+        repairs, last = 0, math.inf
         # (A stalled follow gets one repair: the narrowing may still bring it inside.)
         while found and not stopped and found[0].excess < self.SMALL_EXCESS \
-                and repairs < (1 if stalled else self.REPAIRS) and not ctx.stop():
+                and (repairs < (1 if stalled else self.REPAIRS) or
+                     (not stalled and repairs < self.MORE_REPAIRS and
+                      found[0].excess < self.REPAIRING * last)) and not ctx.stop():
             # Nearly inside at the last weight (the points themselves may still be a little
             # out: a stiff solve that stopped at its iteration limit): narrow where the limits
             # are exceeded and solve again.
-            repairs += 1
+            repairs, last = repairs + 1, found[0].excess
             if not narrow_and_solve(None, margins):
                 stopped = True
                 break
