@@ -320,33 +320,58 @@ def test_shapes_on_fixed_links_alone_make_no_clearance_and_the_plan_answers(monk
     assert r.converged and 'no clearance active' in r.message
 
 
-def test_a_start_near_a_concave_link_is_corrected_on_the_meshes():
+#: bench/collision.py's workcell: the table and two boxes in front of the robot
+BENCH_SCENE = Scene([TABLE] + [Obstacle.from_dict(o) for o in (
+    dict(id='box_a', type='box', dimensions=[0.2, 0.2, 0.3], position=[0.45, 0.25, 0.15]),
+    dict(id='box_b', type='box', dimensions=[0.15, 0.3, 0.2], position=[0.4, -0.35, 0.1]))])
+
+
+@pytest.fixture(scope='module')
+def ur5_six_on_a_table():
+    model = RobotModel(ERD_URDF)
+    geometry = RobotGeometry(model, srdf=ERD_SRDF, resolver=MeshResolver('', [SHARE]))
+    clearance = Clearance(geometry, BENCH_SCENE, MARGIN)
+    planner = Planner(model, PlannerSettings(compile='sync', joint_friction=False),
+                      limits_of(model).with_clearance(clearance))
+    return model, geometry, clearance, planner
+
+
+def _holds_everything(model, geometry, r, T_):
+    """coal on the meshes at 1 ms clears every body by the margin; every limit holds."""
+    assert r.converged and r.limits_enforced
+    tr = r.trajectory
+    t = np.arange(0.0, T_ + 1e-12, 1e-3)
+    q = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0]
+    exact = geometry.checker(BENCH_SCENE, 0.0)
+    assert min(exact.closest(x).distance for x in q) >= MARGIN - 1e-9
+    tau = _torque(model, tr.q, tr.v, tr.a, friction=False)
+    assert np.all(np.abs(tr.v) <= model.velocity_limit * (1 + 1e-9))
+    assert np.all(np.abs(tau) <= model.effort_limit * (1 + 1e-9))
+
+
+def test_a_start_near_a_concave_link_is_corrected_on_the_meshes(ur5_six_on_a_table):
     """A 6-joint UR5 start whose tool flange (ee_link's box) sits 13 mm from the forearm's
     mesh and 0.4 mm from its convex hull, below the 1 cm margin: corrected on the hulls, the
     start was out of its clearance and every follow left it at once, 24 % over the wrist's
     velocity limit (LIMITS_INFEASIBLE). On the meshes the plan holds every limit and clears
     every body by the margin at 1 ms spacing."""
-    model = RobotModel(ERD_URDF)
-    geometry = RobotGeometry(model, srdf=ERD_SRDF, resolver=MeshResolver('', [SHARE]))
-    scene = Scene([TABLE])
+    model, geometry, clearance, planner = ur5_six_on_a_table
     q0 = np.array([-1.992, -0.383, -0.521, 0.974, -2.063, -1.238])
     qT = np.array([-1.059, -1.587, 2.337, 1.77, -2.067, 0.386])
-    T6 = 2.926
-    checker = geometry.checker(scene, MARGIN)
-    clearance = Clearance(geometry, scene, MARGIN)
+    checker = geometry.checker(BENCH_SCENE, MARGIN)
     k = clearance.names.index('forearm_link/ee_link')
     hull = checker.convex.constraint_distances(q0[None], clearance.names)[0, k]
     mesh = checker.constraint_distances(q0[None], clearance.names)[0, k]
     assert hull < 1e-3 and mesh > 1.2e-2 and checker.violation(q0) is None
-    planner = Planner(model, PlannerSettings(compile='sync', joint_friction=False),
-                      limits_of(model).with_clearance(clearance))
-    r = planner.plan(PlanRequest(q0, qT, T6))
-    assert r.converged and r.limits_enforced
-    tr = r.trajectory
-    t = np.arange(0.0, T6 + 1e-12, 1e-3)
-    q = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0]
-    exact = geometry.checker(scene, 0.0)
-    assert min(exact.closest(x).distance for x in q) >= MARGIN - 1e-9
-    tau = _torque(model, tr.q, tr.v, tr.a, friction=False)
-    assert np.all(np.abs(tr.v) <= model.velocity_limit * (1 + 1e-9))
-    assert np.all(np.abs(tau) <= model.effort_limit * (1 + 1e-9))
+    _holds_everything(model, geometry, planner.plan(PlanRequest(q0, qT, 2.926)), 2.926)
+
+
+def test_a_flange_that_passes_its_forearm_is_held_on_the_meshes(ur5_six_on_a_table):
+    """A motion whose optimum brings the tool flange past the forearm, within the forearm's
+    convex hull but clear of its mesh: on the hulls, every follow ended 3 mm short
+    (LIMITS_INFEASIBLE); corrected on the meshes where a hull comes within 5 mm of the
+    margin, it plans."""
+    model, geometry, clearance, planner = ur5_six_on_a_table
+    q0 = np.array([-0.794, -2.012, -0.612, 0.269, 2.363, -1.133])
+    qT = np.array([1.795, -0.143, -0.664, 0.379, -2.366, 2.406])
+    _holds_everything(model, geometry, planner.plan(PlanRequest(q0, qT, 2.239)), 2.239)

@@ -201,21 +201,6 @@ class ConstrainedSearch:
             for i in clear:
                 k = self.constraints[i][0]
                 self.relax[i] = max(0.0, self.BOUNDARY_ROOM - float(g[:, k].min()))
-        #: per clearance constraint (of limits.clearance.names), whether its exact correction
-        #: is measured on the meshes: those whose convex hulls come within BOUNDARY_ROOM of
-        #: the margin at the start or the goal, where the meshes (the final check's) are clear.
-        #: A hull is never farther than its mesh and may be much nearer (a concave link: a
-        #: UR5 start whose tool flange sat 13 mm from its forearm's mesh, 0.4 mm from its
-        #: hull); corrected on the hulls, such an end is out of its limit, and every follow
-        #: left it at once, 24 % over the wrist's velocity limit.
-        self._on_meshes = None
-        if clear and self.checker is not None:
-            clearance = limits.clearance
-            hull = self.checker.convex.constraint_distances(ends, clearance.names)
-            from ..clearance import SCALE
-            short = ((hull - clearance.margin) / SCALE < self.BOUNDARY_ROOM).any(axis=0)
-            if short.any():
-                self._on_meshes = short
         self.m = max(1, len(self.constraints))
         self.scale = max(ctx.interpolation_cost(), 1e-9)
         #: the barrier functions' workcell input (when the limits hold clearances)
@@ -268,17 +253,26 @@ class ConstrainedSearch:
     #: apart and exact distance 9 cm jumped by 4 cm between solves, its barrier term zero on
     #: both sides; the jump, taken for a moving correction, kept the re-solves going)
     CORRECT_NEAR = 0.5
+    #: the correction is measured on the meshes where the convex hulls come within this of
+    #: the margin (relative: 5 mm), on the hulls elsewhere. A hull is never farther than its
+    #: mesh, and it is 46 times faster (UR5, 0.011 ms against 0.5 ms a pair), but a concave
+    #: link's may be much nearer. On the hulls, a 6-joint UR5 start whose tool flange sat
+    #: 13 mm from its forearm's mesh and 0.4 mm from its hull was out of its clearance,
+    #: and every follow left it at once, 24 % over a wrist's velocity limit; a motion whose
+    #: flange had to pass its forearm ended 3 mm short of the hull on every follow. Both were
+    #: LIMITS_INFEASIBLE, and both are planned on the meshes.
+    ON_MESHES = 0.05
     #: the correction is iterated until it changes by less than this (relative: 10 um)
     CORRECT_TOL = 1e-4
     CORRECT_ROUNDS = 4
 
     def correct(self, q: np.ndarray, t: np.ndarray) -> float:
         """The clearances' exact correction from the path q at the times t: at each time,
-        the exact margin (coal, on the links' convex hulls: never above the meshes' distances,
-        and 20-100 times faster), at most CORRECT_NEAR, minus the spheres' margin, for every
-        clearance within CORRECT_NEAR. The barrier then holds the exact clearances at its
-        points, with the spheres' gradients (their conservatism, 1 to 4 cm on the UR5's
-        meshes, cost 4 % on a box-passing motion). Returns the largest change."""
+        the exact margin (coal, on the links' convex hulls, or where those come within
+        ON_MESHES of the margin on the meshes), at most CORRECT_NEAR, minus the spheres'
+        margin, for every clearance within CORRECT_NEAR. The barrier then holds the exact
+        clearances at its points, with the spheres' gradients (their conservatism, 1 to 4 cm
+        on the UR5's meshes, cost 4 % on a box-passing motion). Returns the largest change."""
         if self.checker is None:
             return 0.0
         from ..clearance import SCALE
@@ -290,11 +284,17 @@ class ConstrainedSearch:
         sphere = clearance.margins(q)
         near = sphere < self.CORRECT_NEAR
         exact = self.checker.convex.constraint_distances(q, clearance.names, near)
-        if self._on_meshes is not None:   # (see __init__)
-            meshes = near & self._on_meshes[None, :]
-            exact = np.where(meshes, self.checker.constraint_distances(
-                q, clearance.names, meshes), exact)
-        exact = np.minimum((exact - clearance.margin) / SCALE, self.CORRECT_NEAR)
+        exact = (exact - clearance.margin) / SCALE
+        # Where a hull comes within ON_MESHES of the margin, the meshes' margin (the final
+        # check's) up to ON_MESHES: continuous where the hull's crosses it (a mesh is never
+        # nearer than its hull)
+        meshes = near & (exact < self.ON_MESHES)
+        if meshes.any():
+            on_meshes = (self.checker.constraint_distances(q, clearance.names, meshes)
+                         - clearance.margin) / SCALE
+            exact = np.where(meshes, np.maximum(exact, np.minimum(on_meshes, self.ON_MESHES)),
+                             exact)
+        exact = np.minimum(exact, self.CORRECT_NEAR)
         corr = np.where(near, exact - sphere, 0.0)
         corr = np.where(np.isfinite(corr), corr, 0.0)
         old, self._correction = self._correction, (t, corr)
