@@ -40,6 +40,9 @@ riemannian_planner:
     # workcell:
     #   table: {type: box, dimensions: [2.0, 2.0, 0.1], position: [0.0, 0.0, -0.051],
     #           orientation: [0.0, 0.0, 0.0, 1.0]}
+    # dimensions as in a URDF: box [x, y, z] lengths, sphere [radius], cylinder [radius,
+    # length] along its z (a CollisionObject's SolidPrimitive gives a cylinder as [height,
+    # radius]: the topic and the services convert it)
     max_scene_objects: 32
     time_limit: 30.0
     time_budget: 60.0             # search: exhaustive explores this long [s] (or the request's)
