@@ -168,6 +168,7 @@ class ConstrainedSearch:
     #: points, is followed again on twice its control points, up to REFINED_POINTS
     REFINE_EXCESS = 0.5
     REFINED_POINTS = 256
+    REFINE_STAGE = 2
     #: an exhaustive search explores for this share of its budget
     EXPLORE_SHARE = 0.85
     explore_until = math.inf
@@ -588,8 +589,14 @@ class ConstrainedSearch:
             # on twice as many control points (mesh refinement), from where it started: from its
             # end path, at its first weight or its last, two Panda requests ended out of
             # other limits, slower.
+            # Among obstacles, from its end path at the REFINE_STAGE's weight: a 6-joint UR5
+            # follow, 0.6 % over three wrists' velocity limits at 60 points, took 28.8 s
+            # followed again from its start on 120, and 7.9 s this way, to the same optimum
+            # (994.341 against 994.349; bench/collision.py --seed 41, request 0).
             if inside_at_points():
-                again = self.follow(name, path, 2 * points, early)
+                again = self.follow(name, path, 2 * points, early) if self.checker is None \
+                    else self.follow(name, d.positions, 2 * points, early,
+                                     stage=self.REFINE_STAGE)
                 if again is not None and (again.feasible or not again.violations or
                                           again.violations[0].excess < found[0].excess):
                     return again
