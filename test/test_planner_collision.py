@@ -340,7 +340,9 @@ def ur5_six_on_a_table():
 
 
 def _holds_everything(model, geometry, r, T_):
-    """coal on the meshes at 1 ms clears every body by the margin; every limit holds."""
+    """coal on the meshes at 1 ms clears every body by the margin; every limit holds at the
+    returned samples (velocity, effort by independent dynamics, position). Returns the path
+    at 1 ms."""
     assert r.converged and r.limits_enforced
     tr = r.trajectory
     t = np.arange(0.0, T_ + 1e-12, 1e-3)
@@ -350,6 +352,8 @@ def _holds_everything(model, geometry, r, T_):
     tau = _torque(model, tr.q, tr.v, tr.a, friction=False)
     assert np.all(np.abs(tr.v) <= model.velocity_limit * (1 + 1e-9))
     assert np.all(np.abs(tau) <= model.effort_limit * (1 + 1e-9))
+    assert np.all(tr.q >= model.lower - 1e-9) and np.all(tr.q <= model.upper + 1e-9)
+    return q
 
 
 def test_a_start_near_a_concave_link_is_corrected_on_the_meshes(ur5_six_on_a_table):
@@ -377,4 +381,8 @@ def test_a_flange_that_passes_its_forearm_is_held_on_the_meshes(ur5_six_on_a_tab
     model, geometry, clearance, planner = ur5_six_on_a_table
     q0 = np.array([-0.794, -2.012, -0.612, 0.269, 2.363, -1.133])
     qT = np.array([1.795, -0.143, -0.664, 0.379, -2.366, 2.406])
-    _holds_everything(model, geometry, planner.plan(PlanRequest(q0, qT, 2.239)), 2.239)
+    q = _holds_everything(model, geometry, planner.plan(PlanRequest(q0, qT, 2.239)), 2.239)
+    # it passes nearer the forearm's hull than the margin: the hulls alone forbid it
+    hull = geometry.checker(BENCH_SCENE, MARGIN).convex.constraint_distances(
+        q[::10], clearance.names)[:, clearance.names.index('forearm_link/ee_link')]
+    assert hull.min() < MARGIN

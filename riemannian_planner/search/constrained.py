@@ -105,7 +105,7 @@ class ConstrainedSearch:
     #: ... and more, up to MORE_REPAIRS, while each cuts the largest excess by REPAIRING: a
     #: 6-joint follow among obstacles, its wrists' velocities out by 1.9e-4 after its last
     #: weight, went from one wrist to another down to 3e-6 in three, then was followed again
-    #: from its start on twice the control points (mesh refinement below), 12 s of its 18
+    #: on twice the control points (mesh refinement, then from its start), 12 s of its 18
     MORE_REPAIRS = 8
     REPAIRING = 0.5
     #: the final verification's samples per check interval
@@ -168,6 +168,7 @@ class ConstrainedSearch:
     #: points, is followed again on twice its control points, up to REFINED_POINTS
     REFINE_EXCESS = 0.5
     REFINED_POINTS = 256
+    #: ... with clearances, from its end path at this stage's weight (see follow)
     REFINE_STAGE = 2
     #: an exhaustive search explores for this share of its budget
     EXPLORE_SHARE = 0.85
@@ -250,9 +251,11 @@ class ConstrainedSearch:
     #: the exact correction is computed where a clearance's sphere margin is below this
     #: (relative: 5 cm, the sparse barrier's reach, clearance.REACH, beyond which a term is
     #: zero); elsewhere it is zero, and the corrected margin is at most this: it is then
-    #: continuous where the sphere margin crosses it (a link pair whose spheres were 5 cm
-    #: apart and exact distance 9 cm jumped by 4 cm between solves, its barrier term zero on
-    #: both sides; the jump, taken for a moving correction, kept the re-solves going)
+    #: continuous where the sphere margin crosses it, wherever the exact margin is at least
+    #: the spheres' there (a link pair whose spheres were 5 cm apart and exact distance 9 cm
+    #: jumped by 4 cm between solves, its barrier term zero on both sides; the jump, taken for
+    #: a moving correction, kept the re-solves going). A concave link's hull may be nearer
+    #: than its spheres, and there it still jumps.
     CORRECT_NEAR = 0.5
     #: the correction is measured on the meshes where the convex hulls come within this of
     #: the margin (relative: 5 mm), on the hulls elsewhere. A hull is never farther than its
@@ -293,11 +296,11 @@ class ConstrainedSearch:
         if meshes.any():
             on_meshes = (self.checker.constraint_distances(q, clearance.names, meshes)
                          - clearance.margin) / SCALE
-            exact = np.where(meshes, np.maximum(exact, np.minimum(on_meshes, self.ON_MESHES)),
+            # (fmax, fmin: a NaN mesh distance leaves the hull's)
+            exact = np.where(meshes, np.fmax(exact, np.fmin(on_meshes, self.ON_MESHES)),
                              exact)
-        exact = np.minimum(exact, self.CORRECT_NEAR)
-        corr = np.where(near, exact - sphere, 0.0)
-        corr = np.where(np.isfinite(corr), corr, 0.0)
+        corr = np.where(near, np.minimum(exact, self.CORRECT_NEAR) - sphere, 0.0)
+        corr = np.where(near & np.isfinite(exact) & np.isfinite(corr), corr, 0.0)
         old, self._correction = self._correction, (t, corr)
         return self._change_from(old)
 
@@ -585,21 +588,23 @@ class ConstrainedSearch:
             # Inside the limits at the barrier's own points, out between them: the spline is
             # too coarse for this motion (a Panda's last joint, 12 Nm on a small inertia,
             # runs at its velocity limit up to the last knot interval and stops within it:
-            # 18 % over at 60 control points, inside at 127). Followed again from this path
-            # on twice as many control points (mesh refinement), from where it started: from its
-            # end path, at its first weight or its last, two Panda requests ended out of
-            # other limits, slower.
-            # Among obstacles, from its end path at the REFINE_STAGE's weight: a 6-joint UR5
+            # 18 % over at 60 control points, inside at 127). Followed again on twice as many
+            # control points (mesh refinement). With the limits alone, from where it
+            # started: from its end path, at its first weight or its last, two Panda
+            # requests ended out of other limits, slower. With clearances (self-collision or
+            # obstacles), from its end path at the REFINE_STAGE's weight: a 6-joint UR5
             # follow, 0.6 % over three wrists' velocity limits at 60 points, took 28.8 s
             # followed again from its start on 120, and 7.9 s this way, to the same optimum
             # (994.341 against 994.349; bench/collision.py --seed 41, request 0).
             if inside_at_points():
+                own = self._correction   # (the refinement's follow computes its own)
                 again = self.follow(name, path, 2 * points, early) if self.checker is None \
                     else self.follow(name, d.positions, 2 * points, early,
                                      stage=self.REFINE_STAGE)
                 if again is not None and (again.feasible or not again.violations or
                                           again.violations[0].excess < found[0].excess):
                     return again
+                self._correction = own
         if converged and not found:
             self._trails.append(trail_here)
         return ConstrainedCandidate(f'{name}+barrier', d, float(d.cost), found, mu,
