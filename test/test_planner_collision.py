@@ -63,18 +63,12 @@ def test_the_plan_clears_every_body_on_the_exact_meshes(around_the_box, cell):
     for path in (np.linspace(Q0, QT, 200), free.trajectory.q):
         assert min(box_only.closest(q).distance for q in path) < 0
     # coal on the exact meshes, every pair (the SRDF's disabled ones aside), at 1 ms spacing
-    # along the controller's interpolation of the returned points
-    t = np.arange(0.0, T + 1e-12, 1e-3)
-    q = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0]
-    exact = geometry.checker(Scene([TABLE, BOX]), 0.0)
-    closest = min(exact.closest(x).distance for x in q)
-    assert closest >= MARGIN - 1e-9, closest
+    # along the controller's interpolation of the returned points; every limit by
+    # independent dynamics
+    q, tau = _holds_everything(model, geometry, r, T, Scene([TABLE, BOX]))
     # the box is what shapes the motion: it comes near it
     assert min(box_only.closest(x).distance for x in q[::10]) < 0.05
-    # every limit by independent dynamics, the boundary states, the cost recomputed
-    tau = _torque(model, tr.q, tr.v, tr.a, friction=False)
-    assert np.all(np.abs(tr.v) <= model.velocity_limit * (1 + 1e-9))
-    assert np.all(np.abs(tau) <= model.effort_limit * (1 + 1e-9))
+    # the boundary states, the cost recomputed
     np.testing.assert_allclose(tr.q[[0, -1]], [Q0, QT], atol=1e-9)
     np.testing.assert_allclose(tr.v[[0, -1]], 0.0, atol=1e-9)
     assert abs(_simpson(np.sum(tau ** 2, axis=1), tr.t) - r.cost) <= 1e-6 * r.cost
@@ -339,21 +333,22 @@ def ur5_six_on_a_table():
     return model, geometry, clearance, planner
 
 
-def _holds_everything(model, geometry, r, T_):
-    """coal on the meshes at 1 ms clears every body by the margin; every limit holds at the
-    returned samples (velocity, effort by independent dynamics, position). Returns the path
-    at 1 ms."""
+def _holds_everything(model, geometry, r, T_, scene):
+    """coal on the meshes at 1 ms clears every body of the scene by the margin; every limit
+    holds at the returned samples (velocity, effort by independent dynamics, position).
+    Returns the path at 1 ms and the torques at the samples."""
     assert r.converged and r.limits_enforced
     tr = r.trajectory
     t = np.arange(0.0, T_ + 1e-12, 1e-3)
     q = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0]
-    exact = geometry.checker(BENCH_SCENE, 0.0)
-    assert min(exact.closest(x).distance for x in q) >= MARGIN - 1e-9
+    exact = geometry.checker(scene, 0.0)
+    closest = min(exact.closest(x).distance for x in q)
+    assert closest >= MARGIN - 1e-9, closest
     tau = _torque(model, tr.q, tr.v, tr.a, friction=False)
     assert np.all(np.abs(tr.v) <= model.velocity_limit * (1 + 1e-9))
     assert np.all(np.abs(tau) <= model.effort_limit * (1 + 1e-9))
     assert np.all(tr.q >= model.lower - 1e-9) and np.all(tr.q <= model.upper + 1e-9)
-    return q
+    return q, tau
 
 
 def test_a_start_near_a_concave_link_is_corrected_on_the_meshes(ur5_six_on_a_table):
@@ -370,7 +365,8 @@ def test_a_start_near_a_concave_link_is_corrected_on_the_meshes(ur5_six_on_a_tab
     hull = checker.convex.constraint_distances(q0[None], clearance.names)[0, k]
     mesh = checker.constraint_distances(q0[None], clearance.names)[0, k]
     assert hull < 1e-3 and mesh > 1.2e-2 and checker.violation(q0) is None
-    _holds_everything(model, geometry, planner.plan(PlanRequest(q0, qT, 2.926)), 2.926)
+    _holds_everything(model, geometry, planner.plan(PlanRequest(q0, qT, 2.926)), 2.926,
+                      BENCH_SCENE)
 
 
 def test_a_flange_that_passes_its_forearm_is_held_on_the_meshes(ur5_six_on_a_table):
@@ -381,7 +377,8 @@ def test_a_flange_that_passes_its_forearm_is_held_on_the_meshes(ur5_six_on_a_tab
     model, geometry, clearance, planner = ur5_six_on_a_table
     q0 = np.array([-0.794, -2.012, -0.612, 0.269, 2.363, -1.133])
     qT = np.array([1.795, -0.143, -0.664, 0.379, -2.366, 2.406])
-    q = _holds_everything(model, geometry, planner.plan(PlanRequest(q0, qT, 2.239)), 2.239)
+    q, _ = _holds_everything(model, geometry, planner.plan(PlanRequest(q0, qT, 2.239)), 2.239,
+                             BENCH_SCENE)
     # it passes nearer the forearm's hull than the margin: the hulls alone forbid it
     hull = geometry.checker(BENCH_SCENE, MARGIN).convex.constraint_distances(
         q[::10], clearance.names)[:, clearance.names.index('forearm_link/ee_link')]
