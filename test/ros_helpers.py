@@ -91,13 +91,23 @@ def wait_for(predicate, timeout, period=0.05):
     return False
 
 
-def connected_client(ros_node, srv_type, name, proc=None, timeout=60.0):
+def _plan_warmup(srv_type):
+    """An invalid plan request, answered at once (logged as an error naming '__warmup__')."""
+    from sensor_msgs.msg import JointState
+    req = srv_type.Request(duration=1.0)
+    req.start = JointState(name=['__warmup__'], position=[0.0])
+    return req
+
+
+def connected_client(ros_node, srv_type, name, proc=None, timeout=60.0, warmup=_plan_warmup):
     """A service client that has had one answer from the server.
 
     DDS can drop the response to a request sent right after ``wait_for_service`` (the server
-    has matched the request topic but not yet the client's response reader); a cheap invalid
-    request is re-sent until it is answered, so that the test's real requests are not lost.
-    The warm-up requests are answered (and logged) as errors naming the joint '__warmup__'.
+    has matched the request topic but not yet the client's response reader); a request that
+    changes nothing, ``warmup(srv_type)``, is re-sent until it is answered, so that the test's
+    real requests are not lost. The default warm-up is an invalid plan request, answered (and
+    logged) as an error naming the joint '__warmup__'; other services pass their own (an
+    unknown lifecycle transition, an empty parameter list).
 
     Returns (client, number of warm-up requests sent).
     """
@@ -108,16 +118,24 @@ def connected_client(ros_node, srv_type, name, proc=None, timeout=60.0):
     end = time.monotonic() + timeout
     sent = 0
     while time.monotonic() < end:
-        from sensor_msgs.msg import JointState
-        req = srv_type.Request(duration=1.0)  # invalid: answered at once
-        req.start = JointState(name=['__warmup__'], position=[0.0])
-        fut = client.call_async(req)
+        fut = client.call_async(warmup(srv_type))
         sent += 1
         if wait_for(fut.done, 2.0):
             if sent > 1:
                 time.sleep(2.5)  # let every earlier try be answered (and logged)
             return client, sent
     raise AssertionError(f'service {name} never answered')
+
+
+def unknown_transition(srv_type):
+    """A lifecycle ChangeState request that changes nothing: a label no state has."""
+    from lifecycle_msgs.msg import Transition
+    return srv_type.Request(transition=Transition(label='__warmup__'))
+
+
+def no_request(srv_type):
+    """An empty request (GetState; SetParameters of no parameter; ClearScene is not one)."""
+    return srv_type.Request()
 
 
 @contextlib.contextmanager

@@ -12,7 +12,7 @@ import pytest
 
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import ros_client_node, two_link_node, wait_for
+from ros_helpers import connected_client, no_request, ros_client_node, two_link_node, wait_for
 from test_node import call, long_request, request
 
 E = PlanTrajectory.Response
@@ -49,8 +49,8 @@ def test_duration_zero_picks_the_shortest_duration_within_the_urdf_limits(node):
 def test_time_limit_answers_timed_out_and_the_node_stays_free(node, ros):
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
-    cli = ros.create_client(SetParameters, '/riemannian_planner/set_parameters')
-    assert cli.wait_for_service(timeout_sec=10)
+    cli, _ = connected_client(ros, SetParameters, '/riemannian_planner/set_parameters',
+                              warmup=no_request)
 
     def set_param(name, value):
         fut = cli.call_async(SetParameters.Request(

@@ -12,7 +12,7 @@ from riemannian_planner.ros import diagnostics
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
 from ros_helpers import (ros_client_node, NodeProcess, connected_client, fill_disk,
-                         two_link_params, wait_for)
+                         two_link_params, unknown_transition, wait_for)
 from test_node import call, request
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -191,8 +191,8 @@ def test_lifecycle_states_and_the_compile_stages_in_diagnostics(tmp_path, ros):
         assert values(status)['state'] == 'unconfigured' and status.level == OK
         assert status.hardware_id == '' and 'no robot model' in status.message
         assert monitor.latest('worker').level == OK  # no worker expected yet
-        change = ros.create_client(ChangeState, '/riemannian_planner/change_state')
-        assert change.wait_for_service(timeout_sec=30)
+        change, _ = connected_client(ros, ChangeState, '/riemannian_planner/change_state', proc,
+                                     warmup=unknown_transition)
 
         def set_state(label):
             fut = change.call_async(ChangeState.Request(transition=Transition(label=label)))

@@ -18,7 +18,7 @@ from riemannian_planner_interfaces.msg import PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
 from ros_helpers import (ros_client_node, description_publisher, NodeProcess, connected_client,
-                         two_link_params, wait_for)
+                         no_request, two_link_params, unknown_transition, wait_for)
 from test_node import NAMES, QT, call, long_request, request
 
 E = PlanTrajectory.Response
@@ -40,10 +40,12 @@ class Lifecycle:
     """A lifecycle client of the node, as `ros2 lifecycle set/get` is one."""
 
     def __init__(self, ros, proc):
-        self.change = ros.create_client(ChangeState, f'{NODE}/change_state')
-        self.get = ros.create_client(GetState, f'{NODE}/get_state')
-        for c in (self.change, self.get):
-            assert c.wait_for_service(timeout_sec=60), proc.output()
+        # Answered once each before the test's own requests (the first transition sent right
+        # after wait_for_service once went unanswered in CI: its response was dropped).
+        self.change, _ = connected_client(ros, ChangeState, f'{NODE}/change_state', proc,
+                                          warmup=unknown_transition)
+        self.get, _ = connected_client(ros, GetState, f'{NODE}/get_state', proc,
+                                       warmup=no_request)
 
     def set(self, label: str) -> bool:
         req = ChangeState.Request(transition=Transition(label=label))
@@ -74,8 +76,7 @@ def _action(action_client, req):
 
 
 def _set_parameter(ros, name, value: int):
-    client = ros.create_client(SetParameters, f'{NODE}/set_parameters')
-    assert client.wait_for_service(timeout_sec=30)
+    client, _ = connected_client(ros, SetParameters, f'{NODE}/set_parameters', warmup=no_request)
     p = Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
                                                   integer_value=value))
     return _wait(client.call_async(SetParameters.Request(parameters=[p]))).results[0]

@@ -13,7 +13,7 @@ from sensor_msgs.msg import JointState
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
 from conftest import UR5_ARM, example_robot_data_ur5
-from ros_helpers import NodeProcess, connected_client, ros_client_node, write_params
+from ros_helpers import NodeProcess, connected_client, no_request, ros_client_node, write_params
 
 E = PlanTrajectory.Response
 Q0, QT = [0.1, 0.1, math.pi / 2], [math.pi / 2, -1.0, 1.0]
@@ -36,8 +36,8 @@ def limited_node(tmp_path_factory, ros):
                           robot_description_timeout=0.0, collision_checking=False)
     proc = NodeProcess(params, d / 'node.log', env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'})
     client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
-    params_client = ros.create_client(SetParameters, '/riemannian_planner/set_parameters')
-    assert params_client.wait_for_service(timeout_sec=30)
+    params_client, _ = connected_client(ros, SetParameters, '/riemannian_planner/set_parameters',
+                                        proc, warmup=no_request)
     yield dict(proc=proc, client=client, params=params_client, dir=d)
     proc.kill()
 

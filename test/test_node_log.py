@@ -13,8 +13,8 @@ from sensor_msgs.msg import JointState
 from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import (plan_topic_goal, ros_client_node, rosbags_read, two_link_node,
-                         wait_for)
+from ros_helpers import (connected_client, no_request, plan_topic_goal, ros_client_node,
+                         rosbags_read, two_link_node, wait_for)
 from test_node import NAMES, call, long_request, request
 
 E = PlanTrajectory.Response
@@ -71,8 +71,8 @@ def _plan_one_of_each_kind(node, ros):
     result = send_goal(long_request(), cancel=True)
     assert result.error_code == E.PREEMPTED, result.message
 
-    cli = ros.create_client(SetParameters, '/riemannian_planner/set_parameters')
-    assert cli.wait_for_service(timeout_sec=10)
+    cli, _ = connected_client(ros, SetParameters, '/riemannian_planner/set_parameters',
+                              warmup=no_request)
 
     def set_param(name, value):
         fut = cli.call_async(SetParameters.Request(

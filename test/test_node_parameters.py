@@ -3,7 +3,7 @@ import os
 
 import pytest
 
-from ros_helpers import ros_client_node, two_link_node, wait_for
+from ros_helpers import connected_client, no_request, ros_client_node, two_link_node, wait_for
 from test_node import call, request
 
 
@@ -22,8 +22,8 @@ def node(tmp_path_factory, ros):
 def test_runtime_parameter_change_is_validated(node, ros):
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
-    cli = ros.create_client(SetParameters, '/riemannian_planner/set_parameters')
-    assert cli.wait_for_service(timeout_sec=10)
+    cli, _ = connected_client(ros, SetParameters, '/riemannian_planner/set_parameters',
+                              warmup=no_request)
 
     def set_param(name, value):
         req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])

@@ -15,7 +15,7 @@ from riemannian_planner.model import bundled_urdf
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
 from ros_helpers import (ros_client_node, description_publisher, NodeProcess, connected_client,
-                         two_link_params, wait_for, write_params)
+                         no_request, two_link_params, wait_for, write_params)
 from test_node import call, request
 
 import urdfs
@@ -108,8 +108,8 @@ def test_injected_faults_are_each_followed_by_a_normal_plan(tmp_path, ros):
         # ... unless the node is told to take the goal angle as given
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
-        setter = ros.create_client(SetParameters, '/riemannian_planner/set_parameters')
-        assert setter.wait_for_service(timeout_sec=10)
+        setter, _ = connected_client(ros, SetParameters, '/riemannian_planner/set_parameters',
+                                     warmup=no_request)
         fut = setter.call_async(SetParameters.Request(parameters=[
             Parameter('continuous_short_way', value=False).to_parameter_msg()]))
         assert wait_for(fut.done, 10) and fut.result().results[0].successful
@@ -341,8 +341,8 @@ def test_duration_zero_answers_within_its_time_limit(tmp_path, ros):
                          env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'})
     try:
         client, _ = connected_client(ros, PlanTrajectory, '/rp_duration/plan', proc)
-        setter = ros.create_client(SetParameters, '/rp_duration/set_parameters')
-        assert setter.wait_for_service(timeout_sec=10)
+        setter, _ = connected_client(ros, SetParameters, '/rp_duration/set_parameters',
+                                     warmup=no_request)
         req = request(start=JointState(name=UR5_ARM, position=PAPER_UR5['start']),
                       goal=JointState(name=UR5_ARM, position=PAPER_UR5['goal']), duration=0.0)
         for limit in (0.5, 1.0, 3.0, 10.0, 30.0):
