@@ -17,7 +17,22 @@ The issue's target: the median time with geometry at most 3 times the median wit
 printed: each answer's closest approach (coal on the meshes, at 1 ms) and how far the plan
 without geometry goes into the obstacles.
 
+References (``--references``, long: minutes a request): the lowest cost an independent
+multi-start search finds for each request, stored in ``bench/collision_references.json`` by
+seed and index. IPOPT (:class:`riemannian_planner.reference.ipopt.DirectSolver`: the B-spline
+transcription, exact Hessians, every joint limit and every sphere term of the clearances a hard
+constraint) from the cubic and random bumps of up to pi on every joint (another random
+generator than the planner's); a solution counts if coal finds it clear of everything by the
+margin (less 1 mm) on the meshes at 1 ms. The spheres cover the links with room to spare, and
+IPOPT's spline is coarser than the planner's, so a reference is the cost of a feasible motion in
+its basin, above that basin's optimum on the meshes: what it checks is that the planner finds no
+dearer basin than IPOPT's best (the issue: within 2 %), not how close it comes to the exact
+optimum. With references stored, the benchmark prints each answer's cost against its
+request's.
+
     .venv/bin/python bench/collision.py [--count 5] [--seed 7] [--json out.json]
+    .venv/bin/python bench/collision.py --references [--count 5] [--seed 7] [--starts 3]
+        [--budget 900]
 """
 from __future__ import annotations
 
@@ -35,9 +50,11 @@ sys.path.insert(0, os.path.dirname(HERE))
 from riemannian_planner.clearance import Clearance  # noqa: E402
 from riemannian_planner.collision import (MeshResolver, Obstacle, RobotGeometry,  # noqa: E402
                                           Scene)
+from riemannian_planner.direct import BSpline, cubic_interpolation  # noqa: E402
 from riemannian_planner.exceptions import PlannerError  # noqa: E402
 from riemannian_planner.limits import limits_of  # noqa: E402
 from riemannian_planner.model import RobotModel  # noqa: E402
+from riemannian_planner.reference.ipopt import DirectSolver  # noqa: E402
 from riemannian_planner.sampling import quintic_interpolation  # noqa: E402
 from riemannian_planner.search import Planner, PlannerSettings, PlanRequest  # noqa: E402
 
@@ -45,6 +62,8 @@ sys.path.insert(0, HERE)
 from limits import erd_ur5  # noqa: E402
 
 MARGIN = 0.01
+REFERENCES = os.path.join(HERE, 'collision_references.json')
+WITHIN = 0.02
 SCENE = [dict(id='table', type='box', dimensions=[2.0, 2.0, 0.1], position=[0, 0, -0.051]),
          dict(id='box_a', type='box', dimensions=[0.2, 0.2, 0.3], position=[0.45, 0.25, 0.15]),
          dict(id='box_b', type='box', dimensions=[0.15, 0.3, 0.2], position=[0.4, -0.35, 0.1])]
@@ -79,11 +98,86 @@ def closest(checker, result) -> float:
     return min(checker.closest(x).distance for x in q)
 
 
+def _load() -> dict:
+    if not os.path.exists(REFERENCES):
+        return {}
+    with open(REFERENCES) as f:
+        return json.load(f)
+
+
+def _save(stored: dict):
+    with open(REFERENCES + '.tmp', 'w') as f:
+        json.dump(stored, f, indent=1, sort_keys=True)
+    os.replace(REFERENCES + '.tmp', REFERENCES)
+
+
+def _key(seed: int, i: int) -> str:
+    return f'{seed}/{i}'
+
+
+def _same(stored: dict, q0, qT, T) -> bool:
+    """Whether a stored reference is this request's."""
+    return stored.get('q0') == list(q0) and stored.get('qT') == list(qT) and \
+        stored.get('T') == T
+
+
+def make_references(model, geometry, scene, reqs, seed: int, starts: int, budget: float):
+    """IPOPT from ``starts`` initial paths per request (the cubic, then random bumps), within
+    ``budget`` seconds a request; stored as they come."""
+    clearance = Clearance(geometry, scene, MARGIN)
+    system = Planner(model, PlannerSettings(joint_friction=False)).problem('torque').system
+    exact = geometry.checker(scene, 0.0)
+    clear = geometry.checker(scene, MARGIN - 1e-3)
+    stored, solvers = _load(), {}
+    for i, (q0, qT, T) in enumerate(reqs):
+        key = _key(seed, i)
+        old = stored.get(key, {})
+        if _same(old, q0, qT, T) and old.get('reference') is not None \
+                and len(old['found']) >= starts:
+            continue   # (a request with no reference yet, or fewer starts, is computed again)
+        K = max(20, int(np.ceil(8 * T)))
+        if K not in solvers:
+            solvers[K] = DirectSolver(system, control_points=K, limits=limits_of(model),
+                                      clearance=clearance, tol=1e-8)
+        solver, n = solvers[K], model.n
+        start, goal = np.r_[q0, np.zeros(n)], np.r_[qT, np.zeros(n)]
+        tt = np.linspace(0, T, 4 * K)
+        spline = BSpline(K, T)
+        base = cubic_interpolation(start, goal, T, tt)[0]
+        bump = np.sin(np.pi * tt / T)[:, None] ** 2
+        rng = np.random.default_rng((seed, i, 7))
+        found, end = [], time.monotonic() + budget
+        for k in range(starts):
+            if time.monotonic() > end:
+                break
+            t0 = time.monotonic()
+            path = base if k == 0 else base + bump * rng.uniform(-np.pi, np.pi, n)
+            d = solver.solve(start, goal, T, guess=spline.fit(tt, path),
+                             should_stop=lambda: time.monotonic() > end)
+            q = d.positions(np.arange(0.0, T + 1e-12, 1e-3))
+            contact = next((c for c in map(clear.violation, q) if c is not None), None)
+            found.append(dict(start=k, how='the cubic' if k == 0 else 'a random bump',
+                              status=d.status, success=bool(d.success), cost=float(d.cost),
+                              clear=contact is None,
+                              contact=None if contact is None else
+                              f'{contact.body_a}/{contact.body_b} {contact.distance:.4f} m',
+                              closest=float(min(exact.closest(x).distance for x in q)),
+                              seconds=time.monotonic() - t0, control_points=K))
+            print(key, json.dumps(found[-1]), flush=True)
+        ok = [f for f in found if f['success'] and f['clear']]
+        stored[key] = dict(q0=list(q0), qT=list(qT), T=T, found=found,
+                           reference=min(f['cost'] for f in ok) if ok else None)
+        _save(stored)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--count', type=int, default=5)
     p.add_argument('--seed', type=int, default=7)
     p.add_argument('--json', default='')
+    p.add_argument('--references', action='store_true')
+    p.add_argument('--starts', type=int, default=3)
+    p.add_argument('--budget', type=float, default=900.0)
     args = p.parse_args(argv)
     model, geometry, scene = cell()
     settings = PlannerSettings(compile='sync', joint_friction=False)
@@ -93,6 +187,10 @@ def main(argv=None):
     checker = geometry.checker(scene, MARGIN)
     exact = geometry.checker(scene, 0.0)
     reqs = requests(model, checker, args.count, args.seed)
+    if args.references:
+        return make_references(model, geometry, scene, reqs, args.seed, args.starts,
+                               args.budget)
+    stored = _load()
     # warm: build and compile both planners' functions, the optimised build's vector code
     # included (it would otherwise compile beside the timed plans)
     for planner in (with_geometry, without):
@@ -116,6 +214,11 @@ def main(argv=None):
             except PlannerError as exc:
                 row[f'{name}_time'] = time.perf_counter() - t0
                 row[f'{name}_error'] = f'{type(exc).__name__}: {exc}'[:160]
+        ref = stored.get(_key(args.seed, i), {})
+        if _same(ref, q0, qT, T) and ref.get('reference') is not None:
+            row['reference'] = ref['reference']
+            if 'with_cost' in row:
+                row['above_reference'] = row['with_cost'] / ref['reference'] - 1.0
         rows.append(row)
         print(json.dumps(row), flush=True)
     tw = [r['with_time'] for r in rows if 'with_cost' in r]
@@ -126,6 +229,13 @@ def main(argv=None):
               f'ratio {ratio:.2f} (target <= 3); {len(tw)}/{len(rows)} planned with geometry, '
               f'closest approach {min(r["with_closest"] for r in rows if "with_cost" in r):.4f}'
               f' m (margin {MARGIN})')
+    compared = [r for r in rows if 'above_reference' in r]
+    if compared:
+        print(f'{sum(r["above_reference"] <= WITHIN for r in compared)}/{len(compared)} within '
+              f'{WITHIN:.0%} of the reference (or below), the worst '
+              f'{max(r["above_reference"] for r in compared):+.2%}; '
+              f'{sum("reference" in r and "with_cost" not in r for r in rows)} with a '
+              f'reference not planned')
     if args.json:
         with open(args.json, 'w') as f:
             json.dump(rows, f, indent=1)

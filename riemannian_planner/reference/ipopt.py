@@ -9,6 +9,7 @@ from typing import Callable, Optional
 import casadi as ca
 import numpy as np
 
+from ..clearance import SCALE
 from ..direct import BSpline, DirectSolution, cubic_interpolation
 from ..limits import JointLimits, constraint_margins
 from ..pmp import OptimalControlSystem
@@ -69,11 +70,22 @@ class DirectSolver:
             constraints at ``constraint_points`` evenly spaced times (default 8 per control
             point), each limit's relative margin >= 0: the reference for the constrained
             planner.
+        clearance: hold these clearances (a :class:`~riemannian_planner.clearance.Clearance`,
+            in its scene) as hard constraints at ``clearance_points`` evenly spaced times
+            (default 2 per control point): every term, a sphere of a link against an
+            obstacle shape or a sphere of another link, its relative margin >= 0 (no soft
+            minimum). The spheres cover the links, so what this holds the exact shapes hold
+            at those times, with the spheres' room to spare (a few centimetres on the UR5's
+            meshes, where the planner corrects its spheres to the exact distances). A term
+            already below its margin at the start or the goal (the spheres of a link seated
+            on a table reach into it where the link does not) is held at no less than its
+            lower end value, less a millimetre.
     """
 
     def __init__(self, system: OptimalControlSystem, control_points: int = 14,
                  quadrature_points: int = 4, tol: float = 1e-9, max_iterations: int = 500,
-                 limits: Optional[JointLimits] = None, constraint_points: int = 0):
+                 limits: Optional[JointLimits] = None, constraint_points: int = 0,
+                 clearance=None, clearance_points: int = 0):
         n = system.n
         self.system, self.n, self.count = system, n, control_points
         unit = BSpline(control_points, 1.0)
@@ -106,12 +118,25 @@ class DirectSolver:
             self._limit_rows = G.numel()
         else:
             self._limit_rows = 0
+        p = ca.vertcat(T, s, mu)
+        self.clearance = clearance
+        if clearance is not None and clearance.names:
+            tc = np.linspace(0.0, 1.0, clearance_points or 2 * control_points)
+            Qc = ca.DM(unit.basis(tc, 0)) @ C
+            G = ca.vertcat(*[clearance.symbolic_terms(Qc[k, :].T) for k in range(len(tc))])
+            g = ca.vertcat(g, G)
+            p = ca.vertcat(p, clearance.scene_symbol)
+            qs = ca.SX.sym('q', n)
+            self._terms = ca.Function('terms', [qs, clearance.scene_symbol],
+                                      [clearance.symbolic_terms(qs)])
+            self._clearance_points = len(tc)
+            self._limit_rows += G.numel()
         self._stop = _StopCallback(control_points * n, g.shape[0])
         opts = {'ipopt.print_level': 0, 'print_time': False, 'ipopt.sb': 'yes',
                 'ipopt.tol': tol, 'ipopt.max_iter': max_iterations,
                 'iteration_callback': self._stop}
         self._solver = ca.nlpsol('direct', 'ipopt',
-                                 {'x': ca.vec(C), 'f': J, 'g': g, 'p': ca.vertcat(T, s, mu)}, opts)
+                                 {'x': ca.vec(C), 'f': J, 'g': g, 'p': p}, opts)
 
     def solve(self, start: np.ndarray, goal: np.ndarray, duration: float,
               guess: Optional[np.ndarray] = None, s: float = 1.0, limits: bool = True,
@@ -145,8 +170,20 @@ class DirectSolver:
         guess = np.clip(guess, lbx, ubx)
         self._stop.should_stop = should_stop
         lbg = np.concatenate([rhs, np.zeros(self._limit_rows)])
+        if self.clearance is not None and self.clearance.names:
+            scene = self.clearance.parameters()
+            ends = [np.array(self._terms(x[:n], scene)).ravel() for x in (start, goal)]
+            low = np.minimum(*ends)
+            # (less a millimetre: such a term is often constant, the shoulder's spheres
+            # against the table turning about a vertical axis, and a constraint active
+            # everywhere with no gradient stalls IPOPT)
+            low = np.where(low < 0.0, low - 1e-3 / SCALE, 0.0)
+            lbg[len(lbg) - low.size * self._clearance_points:] = np.tile(
+                low, self._clearance_points)
         ubg = np.concatenate([rhs, np.full(self._limit_rows, np.inf)])
-        out = self._solver(x0=ca.vec(ca.DM(guess)), p=[T, s, mu], lbg=lbg, ubg=ubg,
+        p = [T, s, mu] + (list(scene)
+                          if self.clearance is not None and self.clearance.names else [])
+        out = self._solver(x0=ca.vec(ca.DM(guess)), p=p, lbg=lbg, ubg=ubg,
                            lbx=lbx.reshape(-1, order='F'), ubx=ubx.reshape(-1, order='F'))
         self._stop.should_stop = None
         stats = self._solver.stats()
