@@ -169,6 +169,67 @@ def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances(
     assert r.cost > free.cost
 
 
+def test_an_independent_solver_with_hard_clearances_finds_no_cheaper_motion(
+        disc_on_the_free_optimum):
+    """IPOPT (the reference transcription, every joint limit and every sphere term of the
+    clearances a hard constraint) from the cubic, from bumps on either side of the disc and
+    from the plan's own path: no motion it finds clear of the disc (the exact geometry, at
+    1 ms) is cheaper than the plan, and from the plan's path it ends in the plan's basin
+    (its spheres hold more room than the plan's exact correction: a little dearer)."""
+    from riemannian_planner.direct import BSpline, cubic_interpolation
+    from riemannian_planner.reference.ipopt import DirectSolver
+    free, placed = disc_on_the_free_optimum
+    model, geometry, planner = _two_link([placed])
+    duration = 2.0
+    r = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, duration))
+    K = 30
+    ref = DirectSolver(planner.problem('torque').system, control_points=K,
+                       limits=limits_of(model), clearance=planner.limits.clearance)
+    start, goal = np.r_[TWO_LINK_Q0, 0.0, 0.0], np.r_[TWO_LINK_QT, 0.0, 0.0]
+    tt = np.linspace(0.0, duration, 4 * K)
+    spline = BSpline(K, duration)
+    cubic = cubic_interpolation(start, goal, duration, tt)[0]
+    bump = np.sin(np.pi * tt / duration)[:, None] ** 2
+    tr = r.trajectory
+    own = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, tt)[0]
+    paths = [cubic, own] + [cubic + bump * np.array(b) for b in
+                            ([1.0, 0.0], [-1.0, 0.0], [0.0, 1.5], [0.0, -1.5])]
+    exact = geometry.checker(Scene([placed]), 0.0)
+    t = np.arange(0.0, duration + 1e-12, 1e-3)
+    costs = []
+    for path in paths:
+        d = ref.solve(start, goal, duration, guess=spline.fit(tt, path))
+        clear = min(exact.closest(x).distance for x in d.positions(t)) >= MARGIN - 1e-3
+        costs.append(d.cost if d.success and clear else np.inf)
+    assert np.isfinite(costs[1]), 'IPOPT from the plan ended nowhere'
+    assert r.cost <= min(costs) * (1 + 1e-3), (r.cost, costs)
+    assert costs[1] <= r.cost * 1.02, (r.cost, costs[1])
+
+
+def test_barrier_problems_started_from_the_extrapolated_central_path_end_where_the_plain_do(
+        monkeypatch, cell):
+    """The follows among obstacles start a barrier problem from the central path
+    extrapolated from the last two (when that lowers its cost): some do on the box-passing
+    motion, and the plan ends at the optimum of the follows from the last end (to the
+    continuation's gap)."""
+    from riemannian_planner.search import constrained
+    model, geometry, planner = cell
+    taken = []
+    extrapolated = constrained.ConstrainedSearch._extrapolated
+
+    def spy(self, solver, ends, *a):
+        out = extrapolated(self, solver, ends, *a)
+        taken.append(out is not ends[1][0])
+        return out
+    monkeypatch.setattr(constrained.ConstrainedSearch, '_extrapolated', spy)
+    with_it = planner.plan(PlanRequest(Q0, QT, T))
+    assert any(taken), taken
+    monkeypatch.setattr(constrained.ConstrainedSearch, 'EXTRAPOLATE', False)
+    plain = planner.plan(PlanRequest(Q0, QT, T))
+    assert with_it.cost == pytest.approx(plain.cost, rel=1e-5)
+    assert with_it.total_iterations != plain.total_iterations   # (another path to it)
+
+
 def test_the_pass_without_clearances_stops_when_its_explored_optima_go_deep(
         monkeypatch, disc_on_the_free_optimum):
     """Where every optimum the pass without clearances explored goes deeper than LAZY_DEPTH

@@ -170,6 +170,9 @@ class ConstrainedSearch:
     REFINED_POINTS = 256
     #: ... with clearances, from its end path at this stage's weight (see follow)
     REFINE_STAGE = 2
+    #: each barrier problem from the central path extrapolated from the last two (see
+    #: :meth:`_extrapolated`)
+    EXTRAPOLATE = True
     #: an exhaustive search explores for this share of its budget
     EXPLORE_SHARE = 0.85
     explore_until = math.inf
@@ -214,6 +217,7 @@ class ConstrainedSearch:
         #: every basin to the end to count it (bounding: set by :meth:`plan`)
         self.best, self.bounded, self.bounding = math.inf, 0, True
         self.hopeless = 0   # coarse optima not followed (HOPELESS)
+        self.extrapolated = 0   # barrier problems started from the extrapolation
         # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
         # with the square of a time scaling while the spacing's square grows with it.
         self.spacing = spacing = max(min(self.CHECK_SPACING, self.T / self.CHECK_PER_DURATION),
@@ -435,10 +439,16 @@ class ConstrainedSearch:
             return at_points >= -self.NEAR * max(delta, 1e-6)
 
         margins = None
+        # the last two stages' ends: (control points, weight, narrowings then)
+        ends = []
         while stage < self.MAX_STAGES:
             if ctx.stop():
                 stopped = True
                 break
+            if self.EXTRAPOLATE and self.checker is not None and len(ends) == 2 and \
+                    ends[0][2] == ends[1][2] == narrowings and mu < ends[1][1] < ends[0][1]:
+                C = self._extrapolated(solver, ends, mu,
+                                       (mu, delta, barrier_shrink()) + self.scene)
             trial = solve()
             if trial.status == 'User_Requested_Stop' and d is not None:
                 stopped = True
@@ -508,6 +518,7 @@ class ConstrainedSearch:
                     # the same problem again (the bench's plans among obstacles did, 14 times
                     # in one follow, each in one iteration). The repairs below take it on.
                     break
+            ends = ends[-1:] + [(C.copy(), mu, narrowings)]
             if not small_gap:
                 mu *= self.DECREASE
             delta = max(delta * self.DECREASE ** 2, self.DELTA_MIN)
@@ -611,6 +622,19 @@ class ConstrainedSearch:
                                     mu * self.T * self.m, float(narrow.max()), converged,
                                     name=name, path_points=points,
                                     correction=self._correction, stage=stage)
+
+    def _extrapolated(self, solver, ends, mu: float, barrier) -> np.ndarray:
+        """The next barrier problem's start: the central path extrapolated, linear in the
+        weight, from the last two stages' ends to ``mu`` (the classical barrier method's
+        extrapolation), if its cost at the new weight is below the last end's; else that
+        end."""
+        (C0, mu0, _), (C1, mu1, _) = ends
+        guess = C1 + (C1 - C0) * ((mu - mu1) / (mu1 - mu0))
+        T = self.T
+        if solver.cost(guess, T, 1.0, 0.0, barrier) < solver.cost(C1, T, 1.0, 0.0, barrier):
+            self.extrapolated += 1
+            return guess
+        return C1
 
     def _change_from(self, old) -> float:
         if old is None or self._correction is None:
