@@ -89,6 +89,27 @@ def test_obstacles_of_a_request_apply_to_it_alone(cell, around_the_box):
     assert min(box_only.closest(q).distance for q in table_only.trajectory.q) < MARGIN
 
 
+def test_a_request_whose_obstacles_overflow_the_functions_slots_is_planned(
+        disc_on_the_free_optimum):
+    """A workcell that fills its clearance functions' slots (two shapes, two slots), and a
+    request with an obstacle of its own: functions with more slots are built before its plan
+    (not a refusal), and it is planned as the same three obstacles in the workcell are."""
+    free, placed = disc_on_the_free_optimum
+    far = [Obstacle.from_dict(dict(id=f'far_{k}', type='sphere', dimensions=[0.1],
+                                   position=[2.5 * k, 0.0, 2.0])) for k in (-1, 1)]
+    model, geometry, planner = _two_link(far)
+    assert planner.limits.clearance.slots == 2
+    request = PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0)
+    own = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0, obstacles=(placed,)))
+    assert planner.limits.clearance.slots == 4   # kept for the plans that follow
+    assert len(planner.limits.clearance.scene.shapes) == 2   # the request's alone
+    _, _, whole = _two_link(far + [placed])
+    assert own.cost == pytest.approx(whole.plan(request).cost, rel=1e-6)
+    exact = geometry.checker(Scene([placed]), 0.0)
+    assert min(exact.closest(q).distance for q in own.trajectory.q) >= MARGIN - 1e-6
+    assert planner.plan(request).cost == pytest.approx(free.cost, rel=1e-6)
+
+
 # --- the lazy clearances: the limits without them first, when the straight path is clear ---
 
 def _two_link(scene):

@@ -156,6 +156,7 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
 
     best = None  # the feasible plan of the shortest duration so far
     try:
+        planner.make_room(request.obstacles)
         validated = planner.validate(dataclasses.replace(request, duration=default_duration))
         if np.array_equal(validated.start, validated.goal) and not np.any(validated.start[m.n:]):
             # Nothing to move: any duration holds the limits that the state itself holds; the

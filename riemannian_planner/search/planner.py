@@ -10,6 +10,7 @@ from typing import Callable, Optional
 import numpy as np
 import threadpoolctl
 
+from ..clearance import Clearance
 from ..direct import cubic_interpolation
 from ..exceptions import (Cancelled, CollisionFound, GoalInCollision, InvalidRequest,
                           LimitsInfeasible, StartInCollision, NotWithinLimits,
@@ -126,7 +127,7 @@ class Planner:
             raise InvalidRequest('the request carries obstacles, but the planner holds no '
                                  'clearances (no robot geometry)', 'obstacles')
         scene = lim.clearance.scene.merged(obstacles)
-        if len(scene.shapes) > lim.clearance.slots:
+        if len(scene.shapes) > lim.clearance.slots:   # (plan makes room first: _make_room)
             raise InvalidRequest(f'the workcell and the request\'s obstacles have '
                                  f'{len(scene.shapes)} shapes, more than the '
                                  f'{lim.clearance.slots} the functions take', 'obstacles')
@@ -136,21 +137,48 @@ class Planner:
         """Hold these limits from the next plan on (waits for a plan in progress)."""
         if tuple(limits.joint_names) != tuple(self.model.joint_names):
             raise InvalidRequest('the limits are not those of the planning joints', 'limits')
+        with self._plan_lock:
+            self._hold_limits(limits)
+
+    def _hold_limits(self, limits: JointLimits):
+        """:meth:`set_limits`, the plan lock held."""
+        self._checkers.clear()
         if limits.same_as(self.limits):
             # The same functions (a workcell is their input): no build.
-            with self._plan_lock:
-                self.limits = limits
-                for prob in self._problems.values():
-                    prob.limits = limits
-                self._checkers.clear()
-            return
-        with self._plan_lock:
-            self._checkers.clear()
             self.limits = limits
             for prob in self._problems.values():
-                prob.use_limits(limits)
-                # now, not inside the next plan's time limit
-                prob.build_barriers(self.settings.enforce_limits, self.settings.search)
+                prob.limits = limits
+            return
+        self.limits = limits
+        for prob in self._problems.values():
+            prob.use_limits(limits)
+            # now, not inside the next plan's time limit
+            prob.build_barriers(self.settings.enforce_limits, self.settings.search)
+
+    def make_room(self, obstacles) -> None:
+        """:meth:`_make_room` (waits for a plan in progress): before :meth:`validate` of a
+        request with obstacles, outside :meth:`plan` (which makes room itself)."""
+        with self._plan_lock:
+            self._make_room(obstacles)
+
+    def _make_room(self, obstacles) -> None:
+        """Where the workcell and a request's own obstacles have more shapes than the
+        clearances' functions take, functions with room for them (twice the slots, or more)
+        are built now, before the plan's time limit, and kept for the plans that follow: the
+        request is planned, not refused. (The workcell's and the requests' sizes are bounded,
+        so few such builds happen; each plan is a little slower with more slots, about 5 %
+        with 8 against 4 on the 6-joint UR5.)"""
+        lim = self.limits
+        if not obstacles or lim.clearance is None:
+            return
+        need = len(lim.clearance.scene.merged(obstacles).shapes)
+        if need <= lim.clearance.slots:
+            return
+        slots = lim.clearance.slots
+        while slots < need:
+            slots *= 2
+        c = lim.clearance
+        self._hold_limits(lim.with_clearance(Clearance(c.geometry, c.scene, c.margin, slots)))
 
     def compile_limits_ahead(self, limits: JointLimits) -> None:
         """Compile the functions :meth:`set_limits` would build for these limits into the
@@ -323,6 +351,7 @@ class Planner:
                 prob.start_optimiser()
 
     def _plan(self, request, should_stop, feedback, deadline=None) -> PlanResult:
+        self._make_room(request.obstacles)
         checked = self.validate(request)
         start, goal, T = checked.start, checked.goal, checked.duration
         cost = checked.cost
