@@ -32,7 +32,7 @@ request's.
 
     .venv/bin/python bench/collision.py [--count 5] [--seed 7] [--json out.json]
     .venv/bin/python bench/collision.py --references [--count 5] [--seed 7] [--starts 3]
-        [--budget 900]
+        [--budget 900] [--only 1,4]
 """
 from __future__ import annotations
 
@@ -121,15 +121,18 @@ def _same(stored: dict, q0, qT, T) -> bool:
         stored.get('T') == T
 
 
-def make_references(model, geometry, scene, reqs, seed: int, starts: int, budget: float):
+def make_references(model, geometry, scene, reqs, seed: int, starts: int, budget: float,
+                    only=()):
     """IPOPT from ``starts`` initial paths per request (the cubic, then random bumps), within
-    ``budget`` seconds a request; stored as they come."""
+    ``budget`` seconds a request; stored as they come. ``only``: these requests' indices."""
     clearance = Clearance(geometry, scene, MARGIN)
     system = Planner(model, PlannerSettings(joint_friction=False)).problem('torque').system
     exact = geometry.checker(scene, 0.0)
     clear = geometry.checker(scene, MARGIN - 1e-3)
     stored, solvers = _load(), {}
     for i, (q0, qT, T) in enumerate(reqs):
+        if only and i not in only:
+            continue
         key = _key(seed, i)
         old = stored.get(key, {})
         if _same(old, q0, qT, T) and old.get('reference') is not None \
@@ -178,6 +181,7 @@ def main(argv=None):
     p.add_argument('--references', action='store_true')
     p.add_argument('--starts', type=int, default=3)
     p.add_argument('--budget', type=float, default=900.0)
+    p.add_argument('--only', default='', help='references of these requests only: 1,4,7')
     args = p.parse_args(argv)
     model, geometry, scene = cell()
     settings = PlannerSettings(compile='sync', joint_friction=False)
@@ -188,8 +192,9 @@ def main(argv=None):
     exact = geometry.checker(scene, 0.0)
     reqs = requests(model, checker, args.count, args.seed)
     if args.references:
+        only = {int(k) for k in args.only.split(',') if k.strip()}
         return make_references(model, geometry, scene, reqs, args.seed, args.starts,
-                               args.budget)
+                               args.budget, only)
     stored = _load()
     # warm: build and compile both planners' functions, the optimised build's vector code
     # included (it would otherwise compile beside the timed plans)
