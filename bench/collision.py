@@ -60,6 +60,7 @@ from riemannian_planner.search import Planner, PlannerSettings, PlanRequest  # n
 
 sys.path.insert(0, HERE)
 from limits import erd_ur5  # noqa: E402
+import references  # noqa: E402
 
 MARGIN = 0.01
 REFERENCES = os.path.join(HERE, 'collision_references.json')
@@ -99,16 +100,11 @@ def closest(checker, result) -> float:
 
 
 def _load() -> dict:
-    if not os.path.exists(REFERENCES):
-        return {}
-    with open(REFERENCES) as f:
-        return json.load(f)
+    return references.load(REFERENCES)
 
 
 def _save(stored: dict):
-    with open(REFERENCES + '.tmp', 'w') as f:
-        json.dump(stored, f, indent=1, sort_keys=True)
-    os.replace(REFERENCES + '.tmp', REFERENCES)
+    references.save(REFERENCES, stored)
 
 
 def _key(seed: int, i: int) -> str:

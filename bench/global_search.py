@@ -48,6 +48,9 @@ from riemannian_planner.reference.ipopt import DirectSolver  # noqa: E402
 from riemannian_planner.search import Planner, PlannerSettings, PlanRequest  # noqa: E402
 from riemannian_planner.search.duration import proven_infeasible  # noqa: E402
 
+sys.path.insert(0, HERE)
+import references  # noqa: E402
+
 REFERENCES = os.path.join(HERE, 'global_search_references.json')
 PER_CLASS = 5
 SEED = 2026
@@ -214,16 +217,11 @@ def _proof(planner, p: dict):
 
 
 def _load() -> dict:
-    if not os.path.exists(REFERENCES):
-        return {}
-    with open(REFERENCES) as f:
-        return json.load(f)
+    return references.load(REFERENCES)
 
 
 def _save(stored: dict):
-    with open(REFERENCES + '.tmp', 'w') as f:
-        json.dump(stored, f, indent=1, sort_keys=True)
-    os.replace(REFERENCES + '.tmp', REFERENCES)
+    references.save(REFERENCES, stored)
 
 
 # --- the benchmark -------------------------------------------------------------------------
