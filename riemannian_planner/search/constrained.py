@@ -217,7 +217,6 @@ class ConstrainedSearch:
         #: every basin to the end to count it (bounding: set by :meth:`plan`)
         self.best, self.bounded, self.bounding = math.inf, 0, True
         self.hopeless = 0   # coarse optima not followed (HOPELESS)
-        self.extrapolated = 0   # barrier problems started from the extrapolation
         # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
         # with the square of a time scaling while the spacing's square grows with it.
         self.spacing = spacing = max(min(self.CHECK_SPACING, self.T / self.CHECK_PER_DURATION),
@@ -632,7 +631,6 @@ class ConstrainedSearch:
         guess = C1 + (C1 - C0) * ((mu - mu1) / (mu1 - mu0))
         T = self.T
         if solver.cost(guess, T, 1.0, 0.0, barrier) < solver.cost(C1, T, 1.0, 0.0, barrier):
-            self.extrapolated += 1
             return guess
         return C1
 
