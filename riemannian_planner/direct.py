@@ -261,6 +261,9 @@ class DirectNewton:
         self._band_shape = (bw + 1, m)
         self._intervals = len(first)
         self._functions = point_functions or direct_point_functions(system)
+        # the point functions' inputs after (q, q', q''): the barrier parameters beyond them
+        # (the workcell, which the clearance barrier alone reads) are not passed to them
+        self._arity = _input_count(self._functions[0]) - 3
         self._threads = threads
         self._maps = {}
         self._scaled_cache = {}
@@ -357,7 +360,8 @@ class DirectNewton:
         q, v, a = self._qva(C, T)
         values = self._calls(len(C))[1]
         L, clearances = self._beside(
-            'value', lambda: values(q.T, v.T, a.T, *params)[0].reshape(-1), q, params)
+            'value', lambda: values(q.T, v.T, a.T, *params[:self._arity])[0].reshape(-1), q,
+            params)
         if clearances is not None:
             L = L + clearances
         return T * (L.reshape(len(C), self._P) @ self.w_unit)
@@ -391,7 +395,8 @@ class DirectNewton:
         # Raw buffers: per point L_i, g_i over (derivative, joint), H_i column-major. (The
         # clearances' vector code and C assembly release the GIL: _beside.)
         (L, g, H), clearances = self._beside(
-            'derivatives', lambda: hessians.raw(q.T, v.T, a.T, *params), q, params)
+            'derivatives', lambda: hessians.raw(q.T, v.T, a.T, *params[:self._arity]), q,
+            params)
         if clearances is not None:
             # (the buffers are this call's: added to in place)
             Lc, gc, Hc = clearances
@@ -626,6 +631,11 @@ class DirectNewton:
                 for i in range(count)]
 
 
+def _input_count(function) -> int:
+    """How many inputs a point function (a CasADi Function or its vector code) takes."""
+    return (function.function if isinstance(function, VectorFunction) else function).n_in()
+
+
 def direct_point_functions(system: OptimalControlSystem):
     """(point, value): the running cost with its gradient and Hessian in (q, q', q''), and the
     running cost alone."""
@@ -659,15 +669,19 @@ def barrier_point_functions(system: OptimalControlSystem, limits, constraints,
                             clearances: bool = True):
     r"""(point, value) as :func:`direct_point_functions`, with the limits' barrier added:
     inputs ``(q, q', q'', s, mu, mu_b, delta, shrink)`` (and ``scene``, the clearances'
-    workcell, when the limits hold clearances: :mod:`riemannian_planner.clearance`), running cost
+    workcell, when they hold the clearances' terms: :mod:`riemannian_planner.clearance`),
+    running cost
     :math:`L + \mu B(q) + \mu_b \sum_i \beta_\delta(g_i - \text{shrink}_i)` over the
     ``constraints`` of ``limits`` (:mod:`riemannian_planner.limits`), the torque of the effort
     limits the inverse dynamics of the cost's effects (:meth:`OptimalControlSystem.motion_cost`).
 
-    With ``clearances=False`` the clearances' terms are left out (the inputs stay the same):
-    :class:`~riemannian_planner.clearance.ClearanceBarrier` adds them, term by term where they
-    are near, to a :class:`DirectNewton` built with it (the planner's way; the dense terms here
-    are the cross-check).
+    With ``clearances=False`` the clearances' terms are left out, and the workcell input with
+    them: :class:`~riemannian_planner.clearance.ClearanceBarrier` adds them, term by term where
+    they are near, to a :class:`DirectNewton` built with it (the planner's way; the dense terms
+    here are the cross-check). These functions are then the same for every workcell and
+    every number of the clearances' obstacle slots: a scene that needs more slots builds no
+    code again (the code was 40 s of gcc for the 6-joint UR5, on a cold cache, before the
+    next plan).
     """
     n = system.n
     q, v, a = (ca.SX.sym(x, n) for x in ('q', 'v', 'a'))
@@ -729,7 +743,8 @@ def barrier_point_functions(system: OptimalControlSystem, limits, constraints,
         grad = grad + ca.vertcat(grad_q, ca.SX.zeros(2 * n))
     inputs = [q, v, a, s, mu, mu_b, delta, shrink]
     names = ['q', 'v', 'a', 's', 'mu', 'mu_b', 'delta', 'shrink']
-    if limits.clearance is not None:  # the workcell: an input, so it changes without a build
+    if limits.clearance is not None and clearances:
+        # the workcell: an input, so it changes without a build
         inputs.append(limits.clearance.scene_symbol)
         names.append('scene')
     point = ca.Function('barrier_point', inputs, [L, ca.densify(grad), ca.densify(H)], names,

@@ -71,7 +71,7 @@ def test_without_its_reach_the_sparse_barrier_is_the_dense_formulation(cell):
     value = barrier.value(Q, mu_b, delta, shrink, scene)
     for k in range(N):
         args = (Q[k], V[k], A[k], 1.0, 0.0, mu_b, delta, shrink[:, k], scene)
-        d, s = with_(*args), without(*args)
+        d, s = with_(*args), without(*args[:-1])   # (no workcell input without them)
         Lk = float(d[0]) - float(s[0])
         gk = (np.array(d[1]) - np.array(s[1])).ravel()
         Hk = np.array(d[2]) - np.array(s[2])
@@ -81,6 +81,30 @@ def test_without_its_reach_the_sparse_barrier_is_the_dense_formulation(cell):
         assert np.allclose(gk[n:], 0.0)
         assert np.allclose(H[k], Hk[:n, :n], rtol=1e-9, atol=1e-9 * np.abs(Hk).max())
         assert np.allclose(Hk[n:, :], 0.0) and np.allclose(Hk[:, n:], 0.0)
+
+
+def test_the_barrier_point_functions_without_the_clearances_are_those_of_every_slot_count(
+        cell):
+    """The point functions the planner compiles (the clearances' terms left to
+    ClearanceBarrier) take no workcell: functions with twice the obstacle slots are the same
+    functions (the same library key, so the same compiled code from the cache), where the dense
+    ones, whose input the workcell is, differ with the slots."""
+    from riemannian_planner.compiled.codegen import library_key
+    model, clearance, limits, constraints, _ = cell
+    system = OptimalControlSystem(model, cost='torque')
+    grown = Clearance(clearance.geometry, clearance.scene, clearance.margin,
+                      slots=2 * clearance.slots)
+    wider = limits.with_clearance(grown)
+    assert grown.slots > clearance.slots and wider.constraints(effort=True) == constraints
+
+    def key(lim, clearances):
+        point, value = barrier_point_functions(system, lim, constraints, clearances=clearances)
+        return library_key({'barrier_point': point, 'barrier_value': value}), point
+
+    (a, pa), (b, _) = key(limits, False), key(wider, False)
+    assert a == b and 'scene' not in pa.name_in()
+    (c, pc), (d, _) = key(limits, True), key(wider, True)
+    assert c != d and pc.name_in()[-1] == 'scene'
 
 
 def test_the_truncated_barrier_is_c2_convex_and_zero_beyond_its_reach(cell):

@@ -32,7 +32,9 @@ def cell():
     clearance = Clearance(geometry, Scene([TABLE, BOX]), MARGIN)
     planner = Planner(model, PlannerSettings(compile='sync', joint_friction=False),
                       limits_of(model).with_clearance(clearance))
-    return model, geometry, planner
+    yield model, geometry, planner
+    # (its optimised build would go on compiling into the next module's cache folder)
+    planner.retire(wait=300.0)
 
 
 @pytest.fixture(scope='module')
@@ -100,8 +102,11 @@ def test_a_request_whose_obstacles_overflow_the_functions_slots_is_planned(
     model, geometry, planner = _two_link(far)
     assert planner.limits.clearance.slots == 2
     request = PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0)
+    barrier = planner.prepare().barrier_functions()
     own = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0, obstacles=(placed,)))
     assert planner.limits.clearance.slots == 4   # kept for the plans that follow
+    # the limits' barrier functions (no workcell in them) are kept, not built again
+    assert planner.prepare().barrier_functions() is barrier
     assert len(planner.limits.clearance.scene.shapes) == 2   # the request's alone
     _, _, whole = _two_link(far + [placed])
     assert own.cost == pytest.approx(whole.plan(request).cost, rel=1e-6)
@@ -359,6 +364,7 @@ def test_every_barrier_function_a_plan_uses_is_built_before_its_time_limit(monke
     r = planner.plan(PlanRequest(Q0, goal, T))
     assert r.converged and not r.limits_enforced
     assert built == [], 'a plan built barrier functions inside its time limit'
+    planner.retire(wait=300.0)
 
 
 def test_the_background_build_gives_the_clearances_vector_code_between_plans():
@@ -412,7 +418,8 @@ def ur5_six_on_a_table():
     clearance = Clearance(geometry, BENCH_SCENE, MARGIN)
     planner = Planner(model, PlannerSettings(compile='sync', joint_friction=False),
                       limits_of(model).with_clearance(clearance))
-    return model, geometry, clearance, planner
+    yield model, geometry, clearance, planner
+    planner.retire(wait=300.0)
 
 
 def _holds_everything(model, geometry, r, T_, scene):

@@ -186,10 +186,14 @@ class Planner:
         for prob in list(self._problems.values()):
             prob.compile_barriers_for(limits, self.settings.enforce_limits)
 
-    def retire(self):
-        """Stop the background builds of this planner's functions (it is being replaced)."""
+    def retire(self, wait: Optional[float] = None):
+        """Stop the background builds of this planner's functions (it is being replaced);
+        with ``wait``, wait up to that many seconds for the stage each is in to end."""
         for prob in self._problems.values():
             prob.retire()
+        if wait is not None:
+            for prob in self._problems.values():
+                prob.wait_retired(wait)
 
     def problem(self, cost: str) -> Problem:
         if cost not in self._problems:

@@ -231,6 +231,13 @@ class Problem:
         stage (a replaced robot model's compilers must not compete with the new one's plans)."""
         self._retired.set()
 
+    def wait_retired(self, timeout: float) -> None:
+        """After :meth:`retire`: wait up to ``timeout`` seconds for the background builds to
+        end (a compiler already running finishes its library)."""
+        for t in (self._thread, self._optimiser):
+            if t is not None and t.ident is not None:
+                t.join(timeout)
+
     def start_optimiser(self):
         """Start the optimised build if it is waiting (the planner calls this after a plan)."""
         with self._optimiser_lock:
@@ -267,7 +274,7 @@ class Problem:
                                 c.get('value', self.point_functions[1]))
         if c.get('check_torque') is not self._vector_torque:
             self._vector_torque = c.get('check_torque')
-        if 'barrier_point' in c and c['barrier_limits'].same_as(self.limits) and \
+        if 'barrier_point' in c and self._same_barrier(c['barrier_limits'], self.limits) and \
                 (self._barrier_functions is None or
                  self._barrier_functions[0] is not c['barrier_point']):
             self._barrier_functions = (c['barrier_point'], c['barrier_value'])
@@ -337,20 +344,33 @@ class Problem:
     BARRIER_POINTS = 6
 
     def use_limits(self, limits: JointLimits):
-        """Hold these limits from the next plan on (the barrier functions are rebuilt)."""
+        """Hold these limits from the next plan on (the barrier functions are rebuilt, unless
+        only the clearances' structure changed: :meth:`_same_barrier`)."""
         unclear = self.limits.with_clearance(None).same_as(limits.with_clearance(None))
         if limits.clearance is None or not limits.clearance.same_structure(
                 self.limits.clearance):
             self._vector_clearances = False   # (a new structure's vector code: not built yet)
+        keep = self._same_barrier(self.limits, limits)
         self.limits = limits
         self.constraints = limits.constraints(effort=self.system.cost != 'euclidean')
-        self._barrier_functions = None
-        self._barrier_direct = {}
-        self._barrier_sx = None   # the optimiser builds no vector code for the old limits
+        self._barrier_direct = {}   # (their clearance barrier is of the old structure)
+        if not keep:
+            self._barrier_functions = None
+            self._barrier_sx = None   # the optimiser builds no vector code for the old limits
         # (The positions-only view holds the model's position limits: it is kept.)
         if not unclear:
             self._views.pop('unclear', None)
             self._views_sx.pop('unclear', None)
+
+    def _same_barrier(self, a: JointLimits, b: JointLimits) -> bool:
+        """Whether the barrier point functions of limits ``a`` are those of ``b``: the same
+        joint limits and the same constraints. The clearances' terms and their workcell are
+        not in them (:class:`~riemannian_planner.clearance.ClearanceBarrier` adds them), so
+        functions of the clearances with more obstacle slots keep them, compiled code
+        and vector code alike."""
+        effort = self.system.cost != 'euclidean'
+        return a.with_clearance(None).same_as(b.with_clearance(None)) and \
+            list(a.constraints(effort)) == list(b.constraints(effort))
 
     def without_clearances(self) -> 'Problem':
         """This problem with the same limits but no clearances: a view that shares the
