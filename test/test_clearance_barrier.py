@@ -263,6 +263,44 @@ def test_margins_and_the_barrier_on_compiled_code_are_those_on_casadis(cell, vec
         assert np.allclose(x, y, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(x).max()))
 
 
+def test_the_barrier_in_one_c_pass_is_numpys(cell):
+    """The one-pass C barrier (what a plan runs: screen, exact margins, truncated barrier,
+    chain rule) gives the value, gradient and Hessian of NumPy's writing (the screen, the
+    signed distances' CasADi code, _psi, _assemble) at 300 configurations, some of them in
+    an obstacle: per-constraint and per-point shrinks, every slot in use or one empty, and a
+    NaN configuration's cost is NaN."""
+    if _assembly_library() is None:
+        pytest.skip('no C compiler: NumPy barriers')
+    model, clearance, _, constraints, clear = cell
+    Q = _configurations(model, 300, 17)
+    fewer = clearance.with_scene(Scene([Obstacle.from_dict(o) for o in SCENE[:-1]]))
+    numpy = ClearanceBarrier(clearance, clear, vector=True)
+    numpy._library = lambda: None   # (NumPy, with the signed distances' vector code)
+    fused = ClearanceBarrier(clearance, clear, vector=True)
+    assert fused._fusable()
+    rng = np.random.default_rng(5)
+    C = numpy._call('centres', len(Q))(Q.T)[0]
+    for scene in (clearance.parameters(penalty=40.0), fewer.parameters(penalty=0.0)):
+        for shrink in (rng.uniform(-0.1, 0.05, len(constraints)),
+                       rng.uniform(-0.1, 0.05, (len(constraints), len(Q)))):
+            _, t, x, _ = numpy._near(C, scene, shrink, False)
+            assert len(t) > 1000 and (x < 0).any() and (x > 0.05).any()   # in and out
+            for mu_b, delta in ((0.2, 0.1), (1e-3, 1e-4)):
+                want = numpy.derivatives(Q, mu_b, delta, shrink, scene)
+                got = fused.derivatives(Q, mu_b, delta, shrink, scene)
+                for w, g in zip(want, got):
+                    assert np.allclose(g, w, rtol=1e-11, atol=1e-11 * np.abs(w).max())
+                assert np.allclose(fused.value(Q, mu_b, delta, shrink, scene), want[0],
+                                   rtol=1e-11, atol=1e-11 * np.abs(want[0]).max())
+    Q[4, 2] = np.nan
+    scene = clearance.parameters(penalty=40.0)
+    L = fused.value(Q, 0.2, 0.1, 0.0, scene)
+    assert np.isnan(L[4]) and np.all(np.isfinite(np.delete(L, 4)))
+    assert np.isnan(fused.derivatives(Q, 0.2, 0.1, 0.0, scene)[0][4])
+    with pytest.raises(ValueError, match='slots'):
+        fused.value(Q, 0.2, 0.1, 0.0, scene[:-17])
+
+
 @pytest.mark.parametrize('threads', [1, 2])
 def test_the_direct_method_with_the_sparse_barrier_is_the_dense_one(cell, threads):
     """DirectNewton on the point functions without the clearances plus ClearanceBarrier
