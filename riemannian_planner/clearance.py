@@ -599,8 +599,9 @@ class ClearanceBarrier:
     but the kinematics and its curvature is one pass of C per call (:meth:`_fused`: the
     screen, the signed distances and their gradients by hand, the barrier, the chain rule),
     which halved the derivatives' time and cut the values' by two thirds against NumPy's
-    writing with the same compiled pieces (6-joint UR5 among three obstacles, 330 points). ``reach=None``
-    gives the dense formulation's values (no truncation; every term), for the tests.
+    writing with the same compiled pieces (6-joint UR5 among three obstacles, 330 points).
+    ``reach=None`` gives the dense formulation's values (no truncation; every term), for the
+    tests.
 
     Args:
         clearance: the :class:`Clearance` (its structure: the scene is an input).

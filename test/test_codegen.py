@@ -61,6 +61,29 @@ def test_compiled_plan_equals_interpreted(two_link, tmp_path, monkeypatch):
     assert {x: os.stat(tmp_path / x).st_mtime_ns for x in libs} == stamps
 
 
+def test_a_planner_on_a_warm_cache_is_optimised_before_its_first_plan(two_link, tmp_path,
+                                                                      monkeypatch):
+    """On a cold cache prepare() leaves the optimised build for after the first plan (its
+    gcc would slow it); once it is in the cache, the next planner's prepare() installs it:
+    its first plan runs on the vector code, the same plan, and nothing is compiled again."""
+    monkeypatch.setenv('RIEMANNIAN_PLANNER_CACHE', str(tmp_path))
+    q0, qT = PAPER_TWO_LINK
+    req = PlanRequest(q0=q0, qT=qT, duration=2.0)
+    settings = PlannerSettings(enforce_limits=False, compile='sync')
+    cold = Planner(two_link, settings)
+    prob = cold.prepare()
+    assert not prob.quick_from_cache and not prob.optimised and prob.stage != 'vector code'
+    first = cold.plan(req)
+    assert prob.wait_compiled(optimised=True) and prob.optimised
+    stamps = {x: os.stat(tmp_path / x).st_mtime_ns for x in os.listdir(tmp_path)}
+    warm = Planner(two_link, settings)
+    again = warm.prepare()
+    assert again.quick_from_cache and again.optimised and again.stage == 'vector code'
+    assert all(isinstance(f, VectorFunction) for f in again.point_functions)
+    assert warm.plan(req).cost == pytest.approx(first.cost, rel=1e-10)
+    assert {x: os.stat(tmp_path / x).st_mtime_ns for x in os.listdir(tmp_path)} == stamps
+
+
 def test_cache_key_follows_the_function(two_link, tmp_path):
     import casadi as ca
     x = ca.SX.sym('x')

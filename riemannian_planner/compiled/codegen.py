@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 __all__ = ['cache_dir', 'compile_functions', 'compile_groups', 'compile_source', 'CompileError',
-           'BufferedCall', 'ParallelMap']
+           'is_cached', 'BufferedCall', 'ParallelMap']
 
 _log = logging.getLogger(__name__)
 _log.addHandler(logging.NullHandler())
@@ -112,7 +112,7 @@ def compile_functions(functions: Dict[str, ca.Function], folder: str | None = No
         CompileError: no compiler, or it failed.
     """
     folder = folder or cache_dir()
-    key = library_key(functions, tuple(flags) + (('quick',) if quick else ()))
+    key = _functions_key(functions, flags, quick)
 
     def write_source(src):
         gen = ca.CodeGenerator(os.path.basename(src), {'with_header': False})
@@ -123,6 +123,18 @@ def compile_functions(functions: Dict[str, ca.Function], folder: str | None = No
 
     lib = build_library(f'rp_{key}', write_source, folder, flags, compiler, quick)
     return {name: ca.external(f.name(), lib) for name, f in functions.items()}
+
+
+def _functions_key(functions, flags, quick: bool) -> str:
+    return library_key(functions, tuple(flags) + (('quick',) if quick else ()))
+
+
+def is_cached(functions: Dict[str, ca.Function], folder: str | None = None, flags=FLAGS,
+              quick: bool = True) -> bool:
+    """Whether :func:`compile_functions` would load these functions from the cache (no
+    compiler run)."""
+    key = _functions_key(functions, flags, quick)
+    return os.path.isfile(os.path.join(folder or cache_dir(), f'rp_{key}.so'))
 
 
 def build_library(name: str, write_source, folder: str, flags, compiler: str = 'gcc',

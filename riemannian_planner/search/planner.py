@@ -209,9 +209,11 @@ class Planner:
         """Build (and compile) what a plan of the planner's settings uses: its cost's problem
         and the barrier functions of its limits and search mode (the node calls this before it
         serves, and again when its settings change between plans, so that a request's time
-        limit does not pay for them)."""
+        limit does not pay for them); and, where this machine has built them before, the
+        optimised build from the cache (:meth:`Problem.install_cached_build`)."""
         prob = self.problem(self.settings.cost)
         prob.build_barriers(self.settings.enforce_limits, self.settings.search)
+        prob.install_cached_build()
         return prob
 
     def built_problem(self, cost: str) -> Optional[Problem]:

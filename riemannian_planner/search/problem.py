@@ -15,7 +15,7 @@ import numpy as np
 
 from ..compiled.banded import damped_cholesky_steps_library
 from ..compiled.codegen import (COMPILE_LIMIT, OPTIMISE_LIMIT, BufferedCall, CompileError,
-                                compile_groups, instructions, is_large)
+                                compile_groups, instructions, is_cached, is_large)
 from ..compiled.vectorised import VectorFunction, compile_vectorised
 from ..clearance import ClearanceBarrier
 from ..direct import DirectNewton, barrier_point_functions, direct_point_functions
@@ -78,6 +78,9 @@ class Problem:
         self._installed = None
         self._thread = None
         self._optimiser = None
+        #: whether the quick build came from the compile cache (this machine built these
+        #: functions before): then so, most likely, does the optimised one
+        self.quick_from_cache = False
         self._optimiser_lock = threading.Lock()
         self._retired = threading.Event()  # a replaced model's optimiser stops between stages
         self._field_jac_size = self.kernels.field_jac.n_instructions()
@@ -149,6 +152,7 @@ class Problem:
         quick = [g for g, big in zip(quick, too_large) if not big]
         groups = [g for g in groups if instructions(g) <= OPTIMISE_LIMIT]
         try:
+            self.quick_from_cache = bool(quick) and all(is_cached(g) for g in quick)
             ready = compile_groups(quick) if quick else {}
             # Small groups' quick build is the optimised one (only large ones get -O0).
             self._ready = ('optimised build' if ready and not any(map(is_large, quick))
@@ -230,6 +234,22 @@ class Problem:
         """This problem will not be used again: its optimised build stops after its current
         stage (a replaced robot model's compilers must not compete with the new one's plans)."""
         self._retired.set()
+
+    #: [s]: how long :meth:`install_cached_build` waits for the optimised build
+    CACHED_WAIT = 20.0
+
+    def install_cached_build(self) -> None:
+        """Where the quick build came from the cache, the optimised build now, before any
+        plan: its libraries load from the cache in seconds (waited for up to CACHED_WAIT),
+        where the first plan on the quick build ran 2 to 3 times slower (a node's first plan
+        among obstacles on the 6-joint UR5: 6.1 s, the next ones 2.3 s). On a cold cache
+        the optimised build still starts after the first plan (its gcc would slow it)."""
+        if (self._thread is not None and self._thread.is_alive()) or \
+                not self.quick_from_cache or self.optimised or self._optimiser is None:
+            return   # (compile='background': the quick build is still running)
+        self.start_optimiser()
+        self._optimiser.join(self.CACHED_WAIT)
+        self.install_compiled()
 
     def wait_retired(self, timeout: float) -> None:
         """After :meth:`retire`: wait up to ``timeout`` seconds for the background builds to
