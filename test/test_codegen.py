@@ -82,6 +82,19 @@ def test_a_planner_on_a_warm_cache_is_optimised_before_its_first_plan(two_link, 
     assert all(isinstance(f, VectorFunction) for f in again.point_functions)
     assert warm.plan(req).cost == pytest.approx(first.cost, rel=1e-10)
     assert {x: os.stat(tmp_path / x).st_mtime_ns for x in os.listdir(tmp_path)} == stamps
+    # an optimiser already started is not waited for by a prepare() between plans
+    busy = Planner(two_link, settings)
+    busy.problem('torque').CACHED_WAIT = 0.0
+    started = busy.prepare()
+    started._optimiser.join = lambda *a, **k: pytest.fail('prepare() waited for the optimiser')
+    busy.prepare()
+    del started._optimiser.join
+    assert started.wait_compiled(optimised=True)
+    # a retired planner (replaced by a new model) prepares without its optimised build
+    retired = Planner(two_link, settings)
+    retired.problem('torque')
+    retired.retire()
+    assert not retired.prepare().optimised
 
 
 def test_cache_key_follows_the_function(two_link, tmp_path):

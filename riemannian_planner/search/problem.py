@@ -243,12 +243,18 @@ class Problem:
         plan: its libraries load from the cache in seconds (waited for up to CACHED_WAIT),
         where the first plan on the quick build ran 2 to 3 times slower (a node's first plan
         among obstacles on the 6-joint UR5: 6.1 s, the next ones 2.3 s). On a cold cache
-        the optimised build still starts after the first plan (its gcc would slow it)."""
+        the optimised build still starts after the first plan (its gcc would slow it). Only
+        the quick build's libraries are looked up: where later stages are not cached (other
+        joint limits or geometry on a robot built before), this waits CACHED_WAIT while
+        they compile, and the rest goes on in the background. An optimiser already started
+        (by a plan) is not waited for: between plans, that would hold the queue."""
         if (self._thread is not None and self._thread.is_alive()) or \
-                not self.quick_from_cache or self.optimised or self._optimiser is None:
+                not self.quick_from_cache or self.optimised or self._optimiser is None or \
+                self._optimiser.ident is not None or self._retired.is_set():
             return   # (compile='background': the quick build is still running)
         self.start_optimiser()
-        self._optimiser.join(self.CACHED_WAIT)
+        if self._optimiser.ident is not None:
+            self._optimiser.join(self.CACHED_WAIT)
         self.install_compiled()
 
     def wait_retired(self, timeout: float) -> None:
