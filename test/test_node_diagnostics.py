@@ -183,9 +183,11 @@ def test_lifecycle_states_and_the_compile_stages_in_diagnostics(tmp_path, ros):
     from lifecycle_msgs.srv import ChangeState
     monitor = Monitor(ros)
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', autostart=False)
-    # Compiled functions (the production path): the quick build before the first plan, the
-    # vector code after it, each shown when it is installed.
-    proc = NodeProcess(params, tmp_path / 'node.log', env={'RIEMANNIAN_PLANNER_COMPILE': 'sync'})
+    # Compiled functions (the production path), on a cache of its own (empty): the quick
+    # build before the first plan, the vector code after it, each shown when it is installed;
+    # configured again on that cache, the vector code at once (Problem.install_cached_build).
+    proc = NodeProcess(params, tmp_path / 'node.log', env={
+        'RIEMANNIAN_PLANNER_COMPILE': 'sync', 'RIEMANNIAN_PLANNER_CACHE': str(tmp_path / 'cache')})
     try:
         _, status = monitor.wait('lifecycle', lambda s: True)
         assert values(status)['state'] == 'unconfigured' and status.level == OK
@@ -210,9 +212,10 @@ def test_lifecycle_states_and_the_compile_stages_in_diagnostics(tmp_path, ros):
         set_state('activate')
         monitor.wait('lifecycle', lambda s: values(s)['state'] == 'active')
         client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
-        # The vector code is installed between plans: plan until it is.
+        # The vector code is installed between plans: plan until it is, and built whole.
         end = time.monotonic() + 240
-        while values(monitor.latest('compiled functions'))['stage'] != 'vector code':
+        while values(monitor.latest('compiled functions'))['stage'] != 'vector code' or \
+                values(monitor.latest('compiled functions'))['building'] != 'false':
             assert time.monotonic() < end, monitor.latest('compiled functions')
             assert call(client, request()).success
             time.sleep(1.0)
@@ -223,6 +226,10 @@ def test_lifecycle_states_and_the_compile_stages_in_diagnostics(tmp_path, ros):
         set_state('cleanup')
         _, status = monitor.wait('lifecycle', lambda s: values(s)['state'] == 'unconfigured')
         assert values(monitor.latest('compiled functions'))['stage'] == ''
+        set_state('configure')
+        monitor.wait('lifecycle', lambda s: values(s)['state'] == 'inactive')
+        compiled = monitor.wait('compiled functions', lambda s: values(s)['stage'] != '')[1]
+        assert values(compiled)['stage'] == 'vector code', compiled
     finally:
         proc.kill()
 
