@@ -700,16 +700,22 @@ class ClearanceBarrier:
                           - radii[a[pair]] - radii[b[pair]] - margin) / SCALE
         return x
 
-    def _screen_arguments(self, C, scene):
-        """The C screen's arguments up to the centres C (and the arrays they point into,
-        to keep while it runs)."""
-        shared = self._shared
+    def _screen_index(self):
+        """The terms' spheres and slots (int64) and the spheres' radii, for the C helpers,
+        once per thread."""
         index = self._local.__dict__.get('screen_index')
         if index is None:
+            shared = self._shared
             index = self._local.screen_index = tuple(
                 np.ascontiguousarray(shared[z], dtype=np.int64)
                 for z in ('term_a', 'term_b', 'term_slot')) + (
                 np.ascontiguousarray(shared['radii'], dtype=float),)
+        return index
+
+    def _screen_arguments(self, C, scene):
+        """The C screen's arguments up to the centres C (and the arrays they point into,
+        to keep while it runs)."""
+        index = self._screen_index()
         boxes, used = self._slot_boxes(scene)
         C = np.ascontiguousarray(C, dtype=float)
         args = (C.shape[1], len(index[0]), *(z.ctypes.data for z in index[:3]),
@@ -804,10 +810,7 @@ class ClearanceBarrier:
         from .direct import PENALTY_WIDTH
         self._check_scene(scene)
         count = C.shape[1]
-        index = self._local.__dict__.get('screen_index')
-        if index is None:
-            self._screen_arguments(C, scene)   # (builds the index arrays)
-            index = self._local.screen_index
+        index = self._screen_index()
         boxes, used = self._slot_boxes(scene)
         shift = np.ascontiguousarray(self._shifts(shrink, count), dtype=float)
         if shift.shape not in ((len(index[0]),), (count, len(index[0]))):

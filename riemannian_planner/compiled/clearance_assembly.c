@@ -1,5 +1,29 @@
 #include <math.h>
 
+/* One term's margin gradient in q, jq = ga^T Jc[P, A] (+ gb^T Jc[P, B] for a self-collision
+ * term, B >= 0), with w1 (the barrier's slope) times its gradient in the centres added to
+ * GC[P] (the layouts as clearance_assemble's below). */
+static inline void term_gradient(long n, long row, long spheres, long P, long A, long B,
+                                 const double *ga, const double *gb, double w1,
+                                 const double *Jc, double *jq, double *GC)
+{
+    const double *ja = Jc + 3 * A * row + P * n;
+    for (long j = 0; j < n; ++j)
+        jq[j] = ga[0] * ja[j] + ga[1] * ja[row + j] + ga[2] * ja[2 * row + j];
+    double *gc = GC + P * 3 * spheres;
+    gc[3 * A] += w1 * ga[0];
+    gc[3 * A + 1] += w1 * ga[1];
+    gc[3 * A + 2] += w1 * ga[2];
+    if (B >= 0) {
+        const double *jb = Jc + 3 * B * row + P * n;
+        for (long j = 0; j < n; ++j)
+            jq[j] += gb[0] * jb[j] + gb[1] * jb[row + j] + gb[2] * jb[2 * row + j];
+        gc[3 * B] += w1 * gb[0];
+        gc[3 * B + 1] += w1 * gb[1];
+        gc[3 * B + 2] += w1 * gb[2];
+    }
+}
+
 /* The clearances' barrier, assembled term by term (riemannian_planner.clearance.
  * ClearanceBarrier): for each term k within the barrier's reach, at point p[k], of sphere
  * a[k] (and, for a self-collision term, sphere b[k] >= 0), with the margin's gradient ga, gb
@@ -17,25 +41,9 @@ void clearance_assemble(long K, long n, long spheres, long row, const long *p, c
 {
     double jq[n];
     for (long k = 0; k < K; ++k) {
-        const long P = p[k], A = a[k], B = b[k];
-        const double *g = ga + 3 * k;
-        const double *ja = Jc + 3 * A * row + P * n;
-        for (long j = 0; j < n; ++j)
-            jq[j] = g[0] * ja[j] + g[1] * ja[row + j] + g[2] * ja[2 * row + j];
-        double *gc = GC + P * 3 * spheres;
+        const long P = p[k];
         const double w1 = d1[k], w2 = d2[k];
-        gc[3 * A] += w1 * g[0];
-        gc[3 * A + 1] += w1 * g[1];
-        gc[3 * A + 2] += w1 * g[2];
-        if (B >= 0) {
-            const double *h = gb + 3 * k;
-            const double *jb = Jc + 3 * B * row + P * n;
-            for (long j = 0; j < n; ++j)
-                jq[j] += h[0] * jb[j] + h[1] * jb[row + j] + h[2] * jb[2 * row + j];
-            gc[3 * B] += w1 * h[0];
-            gc[3 * B + 1] += w1 * h[1];
-            gc[3 * B + 2] += w1 * h[2];
-        }
+        term_gradient(n, row, spheres, P, a[k], b[k], ga + 3 * k, gb + 3 * k, w1, Jc, jq, GC);
         double *gr = grad + P * n;
         double *hp = H + P * n * n;
         for (long i = 0; i < n; ++i) {
@@ -275,21 +283,7 @@ long clearance_barrier(long N, long terms, const long *a, const long *b, const l
             if (!Jc)
                 continue;
             const double w1 = v[1] - at_reach[1] - at_reach[2] * hh, w2 = v[2] - at_reach[2];
-            const double *ja = Jc + 3 * A * row + P * n;
-            for (long j = 0; j < n; ++j)
-                jq[j] = ga[0] * ja[j] + ga[1] * ja[row + j] + ga[2] * ja[2 * row + j];
-            double *gc = GC + P * 3 * spheres;
-            gc[3 * A] += w1 * ga[0];
-            gc[3 * A + 1] += w1 * ga[1];
-            gc[3 * A + 2] += w1 * ga[2];
-            if (B >= 0) {
-                const double *jb = Jc + 3 * B * row + P * n;
-                for (long j = 0; j < n; ++j)
-                    jq[j] += gb[0] * jb[j] + gb[1] * jb[row + j] + gb[2] * jb[2 * row + j];
-                gc[3 * B] += w1 * gb[0];
-                gc[3 * B + 1] += w1 * gb[1];
-                gc[3 * B + 2] += w1 * gb[2];
-            }
+            term_gradient(n, row, spheres, P, A, B, ga, gb, w1, Jc, jq, GC);
             for (long i = 0; i < n; ++i) {
                 gr[i] += w1 * jq[i];
                 const double wi = w2 * jq[i];
