@@ -27,6 +27,7 @@ apart (:mod:`.clearance`).
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -476,6 +477,9 @@ class Contact:
     body_b: str
     distance: float
     time: float = 0.0
+    #: the distance the check required of this pair [m] (its margin; a stricter checker's
+    #: may be more: :meth:`CollisionChecker.stricter`)
+    required: float = math.nan
 
     def describe(self, margin: float = 0.0) -> str:
         what = (f'penetrate by {-self.distance * 1000:.1f} mm' if self.distance < 0 else
@@ -556,6 +560,7 @@ class CollisionChecker:
             raise InvalidRequest(f'the clearance margin must be finite and >= 0, got {margin}',
                                  'clearance')
         self.geometry, self.scene, self.margin = geometry, scene, float(margin)
+        self._pair_margin = None   # per pair, when stricter than the margin (stricter())
         model = geometry.model.model
         gm = pin.GeometryModel()
         self._body = []  # geometry object index -> body name
@@ -607,6 +612,37 @@ class CollisionChecker:
             self._convex = CollisionChecker(self.geometry, self.scene, self.margin, convex=True)
         return self._convex
 
+    def stricter(self, extra: np.ndarray) -> 'CollisionChecker':
+        """The same check, each pair held ``extra`` [m] (one value per pair, >= 0) farther
+        than the margin: a motion that a sampled check passes may come nearer between its
+        samples, so the plan is verified with room to spare before the final check at the
+        margin (whose samples are other times). Shares the shapes (no geometry is built)."""
+        extra = np.asarray(extra, dtype=float)
+        if extra.shape != (self.pair_count,) or not np.all(extra >= 0):
+            raise ValueError(f'stricter: one non-negative value per pair '
+                             f'({self.pair_count}), got shape {extra.shape}')
+        out = copy.copy(self)
+        out.data = self.geometry.model.model.createData()
+        out.geometry_data = pin.GeometryData(self.geometry_model)
+        out._pair_margin = self.margin + extra
+        for request, m in zip(out.geometry_data.collisionRequests, out._pair_margin):
+            request.security_margin = float(m)
+            request.enable_contact = False
+        out._owner_of_pair = {}
+        return out
+
+    def pair_owners(self, names: Sequence[str]) -> np.ndarray:
+        """Per pair, the index in ``names`` of its clearance constraint (``'<link>/scene'``
+        or ``'<a>/<b>'``), or -1."""
+        names = tuple(names)
+        if self._owner_of_pair.get(names) is None:
+            index = {n: i for i, n in enumerate(names)}
+            self._owner_of_pair[names] = np.array([index.get(
+                f'{self._body[p.first]}/scene' if self._body[p.second] in self.scene.obstacles
+                else f'{self._body[p.first]}/{self._body[p.second]}', -1)
+                for p in self.geometry_model.collisionPairs], dtype=int)
+        return self._owner_of_pair[names]
+
     def constraint_distances(self, q: np.ndarray, names: Sequence[str],
                              near: Optional[np.ndarray] = None) -> np.ndarray:
         """Exact distances [m] per clearance constraint (``'<link>/scene'``: the link to the
@@ -615,13 +651,7 @@ class CollisionChecker:
         model = self.geometry.model
         q = np.atleast_2d(q)
         names = tuple(names)
-        if self._owner_of_pair.get(names) is None:   # pair -> its constraint (-1: none)
-            index = {n: i for i, n in enumerate(names)}
-            self._owner_of_pair[names] = np.array([index.get(
-                f'{self._body[p.first]}/scene' if self._body[p.second] in self.scene.obstacles
-                else f'{self._body[p.first]}/{self._body[p.second]}', -1)
-                for p in self.geometry_model.collisionPairs], dtype=int)
-        owner = self._owner_of_pair[names]
+        owner = self.pair_owners(names)
         out = np.full((len(q), len(names)), np.inf)
         for r, x in enumerate(q):
             wanted = np.flatnonzero(near[r]) if near is not None else np.arange(len(names))
@@ -670,16 +700,19 @@ class CollisionChecker:
         if not pin.computeCollisions(self.geometry_model, self.geometry_data, False):
             return None
         best = None
+        margin = self._pair_margin
         for k, res in enumerate(self.geometry_data.collisionResults):
             if res.isCollision():
                 pin.computeDistance(self.geometry_model, self.geometry_data, k)
                 d = float(self.geometry_data.distanceResults[k].min_distance)
-                if best is None or d < best[1]:
-                    best = (k, d)
-        if best is None or best[1] >= self.margin:
+                required = self.margin if margin is None else float(margin[k])
+                if d < required and (best is None or d - required < best[1] - best[2]):
+                    best = (k, d, required)
+        if best is None:
             return None
         pair = self.geometry_model.collisionPairs[best[0]]
-        return Contact(self._body[pair.first], self._body[pair.second], best[1], time)
+        return Contact(self._body[pair.first], self._body[pair.second], best[1], time,
+                       required=best[2])
 
     def _motion_bound(self, qs: np.ndarray) -> np.ndarray:
         """An upper bound on how far any point of the robot moves between consecutive rows."""

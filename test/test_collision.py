@@ -286,6 +286,38 @@ def test_security_margin_collisions_agree_with_distances(erd_ur5):
             assert c.distance == pytest.approx(d.min(), abs=1e-9)
 
 
+def test_a_stricter_check_holds_each_pair_its_own_distance(erd_ur5):
+    """CollisionChecker.stricter: each pair held its own distance beyond the margin, against
+    the pairs' exact distances (the follow's check of a motion that rides its clearance)."""
+    model, geom = erd_ur5
+    scene = Scene([Obstacle.from_dict(dict(id='table', type='box', dimensions=[2, 2, 0.1],
+                                           position=[0, 0, -0.06]))])
+    checker = geom.checker(scene, 0.02)
+    rng = np.random.default_rng(3)
+    extra = rng.uniform(0.0, 0.05, checker.pair_count)
+    strict = checker.stricter(extra)
+    flagged = 0
+    for q in rng.uniform(-math.pi, math.pi, (100, model.n)):
+        d = checker.distances(q)
+        c = strict.violation(q)
+        short = d < 0.02 + extra
+        assert (c is None) == (not short.any())
+        if c is not None:
+            flagged += checker.violation(q) is None
+            # the pair most short of its own distance, which it names
+            k = int(np.argmin(d - 0.02 - extra))
+            assert c.distance == pytest.approx(d[k], abs=1e-9)
+            assert c.required == pytest.approx(0.02 + extra[k])
+    assert flagged > 0   # configurations the margin alone passes
+    # the original keeps its margin; one value per pair, none negative
+    assert all((checker.violation(q) is None) == (checker.distances(q).min() >= 0.02)
+               for q in rng.uniform(-math.pi, math.pi, (20, model.n)))
+    with pytest.raises(ValueError, match='per pair'):
+        checker.stricter(extra[:-1])
+    with pytest.raises(ValueError, match='per pair'):
+        checker.stricter(-extra)
+
+
 def test_trajectory_check_finds_a_pass_between_far_samples(erd_ur5):
     """Two samples on either side of a post: the step rule checks the motion between them."""
     model, geom = erd_ur5

@@ -11,6 +11,7 @@ from riemannian_planner.limits import limits_of
 from riemannian_planner.model import RobotModel
 from riemannian_planner.sampling import quintic_interpolation
 from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
+from riemannian_planner.search.constrained import ConstrainedSearch
 
 from conftest import UR5_ARM, UR5_WRIST_LOCK
 from test_collision import ERD_SRDF, ERD_URDF, SHARE
@@ -191,7 +192,14 @@ def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances(
     t = np.arange(0.0, 2.0 + 1e-12, 1e-3)
     q = quintic_interpolation(r.trajectory.t, r.trajectory.q, r.trajectory.v, r.trajectory.a,
                               t)[0]
-    assert min(exact.closest(x).distance for x in q[::5]) >= MARGIN - 1e-6
+    # It rides the disc, and clears the margin at every millisecond with room to spare: a
+    # motion verified at its own check's sample times alone came 0.14 um nearer than the
+    # margin at the final check's (a 6-joint UR5 passing a table; CollisionFound). The
+    # barrier holds room beyond the margin (ConstrainedSearch.ROOM) and the follow's
+    # check half of it.
+    closest = min(exact.closest(x).distance for x in q)
+    room = ConstrainedSearch.ROOM
+    assert MARGIN + 0.25 * room <= closest < MARGIN + 3 * room, closest
     assert r.cost > free.cost
 
 
@@ -472,3 +480,47 @@ def test_a_flange_that_passes_its_forearm_is_held_on_the_meshes(ur5_six_on_a_tab
     hull = geometry.checker(BENCH_SCENE, MARGIN).convex.constraint_distances(
         q[::10], clearance.names)[:, clearance.names.index('forearm_link/ee_link')]
     assert hull.min() < MARGIN
+
+
+
+def test_a_start_just_beyond_the_margin_leaves_the_barrier_less_room(monkeypatch):
+    """A disc 50 um beyond the margin from the arm's tip at the start: the room the barrier
+    holds beyond the margin (ConstrainedSearch.ROOM) is what the start leaves there, so the
+    start stays feasible and the plan answers, clear of the margin at every millisecond."""
+    from riemannian_planner.figures import _arm_points
+    DURATION = 1.0
+    model, geometry, _ = _two_link([])
+    tip = np.asarray(_arm_points(model, TWO_LINK_Q0)[-1], dtype=float)
+    # (x, z): ahead of the tip, which must go round it
+    out = np.asarray(_arm_points(model, TWO_LINK_Q0 + 0.05 * (TWO_LINK_QT - TWO_LINK_Q0))[-1],
+                     dtype=float) - tip
+    out /= np.linalg.norm(out)
+
+    def distance(s):
+        return geometry.checker(Scene([_disc(*(tip + s * out))]), 0.0).closest(
+            TWO_LINK_Q0).distance
+    lo, hi = 0.0, 0.5   # bisection to 50 um beyond the margin, on the exact geometry
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if distance(mid) < MARGIN + 5e-5 else (lo, mid)
+    disc = _disc(*(tip + hi * out))
+    d = geometry.checker(Scene([disc]), 0.0).closest(TWO_LINK_Q0).distance
+    assert abs(d - MARGIN - 5e-5) < 2e-6
+    model, geometry, planner = _two_link([disc])
+    rooms = []
+    room = ConstrainedSearch.room
+    # (the barrier's follows, not the unconstrained optimum of a slow motion)
+    monkeypatch.setattr(ConstrainedSearch, 'slow_motion', lambda self: False)
+    monkeypatch.setattr(ConstrainedSearch, 'room', lambda self: rooms.append(
+        (self.limits.clearance.names, room(self))) or rooms[-1][1])
+    r = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, DURATION))
+    names, held = rooms[0]
+    # the disc's clearance gets what the start leaves; the other link, the whole room
+    assert held[names.index('link2/scene')] == pytest.approx(5e-5, abs=1e-6)
+    assert held[names.index('link1/scene')] == ConstrainedSearch.ROOM
+    assert 'constrained optimum' in r.message
+    tr = r.trajectory
+    t = np.arange(0.0, DURATION + 1e-12, 1e-3)
+    q = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0]
+    exact = geometry.checker(Scene([disc]), 0.0)
+    assert min(exact.closest(x).distance for x in q) >= MARGIN

@@ -191,6 +191,7 @@ class ConstrainedSearch:
         #: the exact (coal) checker of the clearances, or None
         self.checker = checker if limits.clearance is not None else None
         self._correction = None   # (times, widening per clearance constraint name)
+        self._room = self._strict = None   # (room(), strict())
         self.T, self.n = ctx.T, ctx.n
         self.constraints = self.prob.constraints
         #: per constraint, how much its margin is widened (the barrier's ``shrink`` is
@@ -269,6 +270,13 @@ class ConstrainedSearch:
     #: flange had to pass its forearm ended 3 mm short of the hull on every follow. Both were
     #: LIMITS_INFEASIBLE, and both are planned on the meshes.
     ON_MESHES = 0.05
+    #: [m]: the barrier holds each exact clearance this much beyond the margin at its points
+    #: (less where the start or the goal is nearer), and the follow's exact check requires
+    #: half of it. Both checks are sampled, the final one (at the margin) at the output
+    #: points: between a check's samples a motion that rides its margin comes nearer (a
+    #: wrist passing a table, 0.14 um below the margin at the final check's times, where the
+    #: follow's check had found it clear; 2 of 6 UR5 requests through a box failed so)
+    ROOM = 2e-4
     #: the correction is iterated until it changes by less than this (relative: 10 um)
     CORRECT_TOL = 1e-4
     CORRECT_ROUNDS = 4
@@ -291,14 +299,15 @@ class ConstrainedSearch:
         sphere = clearance.margins(q)
         near = sphere < self.CORRECT_NEAR
         exact = self.checker.convex.constraint_distances(q, clearance.names, near)
-        exact = (exact - clearance.margin) / SCALE
+        room = clearance.margin + self.room()
+        exact = (exact - room) / SCALE
         # Where a hull comes within ON_MESHES of the margin, the meshes' margin (the final
         # check's) up to ON_MESHES: continuous where the hull's crosses it (a mesh is never
         # nearer than its hull)
         meshes = near & (exact < self.ON_MESHES)
         if meshes.any():
             on_meshes = (self.checker.constraint_distances(q, clearance.names, meshes)
-                         - clearance.margin) / SCALE
+                         - room) / SCALE
             # (fmax, fmin: a NaN mesh distance leaves the hull's)
             exact = np.where(meshes, np.fmax(exact, np.fmin(on_meshes, self.ON_MESHES)),
                              exact)
@@ -306,6 +315,26 @@ class ConstrainedSearch:
         corr = np.where(near & np.isfinite(exact) & np.isfinite(corr), corr, 0.0)
         old, self._correction = self._correction, (t, corr)
         return self._change_from(old)
+
+    def room(self) -> np.ndarray:
+        """Per clearance constraint, the room [m] beyond the margin the barrier holds
+        (ROOM, or less: what the start and the goal leave, on the meshes)."""
+        if self._room is None:
+            clearance = self.limits.clearance
+            n = self.n
+            ends = np.vstack([self.ctx.start[:n], self.ctx.goal[:n]])
+            d = self.checker.constraint_distances(ends, clearance.names).min(axis=0)
+            self._room = np.clip(d - clearance.margin, 0.0, self.ROOM)
+        return self._room
+
+    def strict(self):
+        """The follow's exact checker: each pair held half its constraint's room beyond the
+        margin (:meth:`room`; a pair of no constraint, at the margin)."""
+        if self._strict is None:
+            owners = self.checker.pair_owners(self.limits.clearance.names)
+            extra = np.where(owners >= 0, 0.5 * self.room()[np.maximum(owners, 0)], 0.0)
+            self._strict = self.checker.stricter(extra)
+        return self._strict
 
     def margins(self, d: DirectSolution, times=None) -> np.ndarray:
         """The constraints' relative margins at the check samples (or ``times``),
@@ -649,17 +678,19 @@ class ConstrainedSearch:
             return None
         from ..clearance import SCALE
         t = np.unique(np.concatenate([points_t, [0.0, self.T]]))
-        contact = self.checker.check(t, d.motion(t)[0], lambda tt: d.motion(tt)[0])
+        contact = self.strict().check(t, d.motion(t)[0], lambda tt: d.motion(tt)[0])
         if contact is None:
             return None
         self._contact = contact
         scene = self.limits.clearance.scene.obstacles
         names = [f'{contact.body_a}/scene' if contact.body_b in scene else
                  f'{contact.body_a}/{contact.body_b}', f'{contact.body_b}/{contact.body_a}']
-        deficit = (self.checker.margin - contact.distance) / SCALE
+        # (short of the whole room: the narrowing moves it there)
+        deficit = (contact.required - contact.distance) / SCALE
         for i, c in enumerate(self.constraints):
             if c[1] == 'clearance' and self.limits.clearance.names[c[0]] in names:
-                return i, deficit
+                k = self.constraints[i][0]
+                return i, deficit + 0.5 * float(self.room()[k]) / SCALE
         # a pair the optimiser does not hold (its spheres never come near): the first row
         # of its link
         for i, c in enumerate(self.constraints):
