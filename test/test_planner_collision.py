@@ -482,7 +482,6 @@ def test_a_flange_that_passes_its_forearm_is_held_on_the_meshes(ur5_six_on_a_tab
     assert hull.min() < MARGIN
 
 
-
 def test_a_start_just_beyond_the_margin_leaves_the_barrier_less_room(monkeypatch):
     """A disc 50 um beyond the margin from the arm's tip at the start: the room the barrier
     holds beyond the margin (ConstrainedSearch.ROOM) is what the start leaves there, so the
