@@ -30,9 +30,13 @@ dearer basin than IPOPT's best (the issue: within 2 %), not how close it comes t
 optimum. With references stored, the benchmark prints each answer's cost against its
 request's.
 
-    .venv/bin/python bench/collision.py [--count 5] [--seed 7] [--json out.json]
-    .venv/bin/python bench/collision.py --references [--count 5] [--seed 7] [--starts 3]
-        [--budget 900] [--only 1,4]
+    .venv/bin/python bench/collision.py [--count 5] [--seed 7] [--blocked] [--json out.json]
+    .venv/bin/python bench/collision.py --references [--count 5] [--seed 7] [--blocked]
+        [--starts 3] [--budget 900] [--only 1,4]
+
+``--blocked``: only requests whose straight path (the cubic interpolation in joint space) goes
+into a box: the motion must pass it over, under, left or right (the plain requests' straight
+paths are clear of the boxes, and their obstacle is mostly the table gravity pulls them into).
 """
 from __future__ import annotations
 
@@ -80,16 +84,32 @@ def cell():
     return model, geometry, Scene([Obstacle.from_dict(o) for o in SCENE])
 
 
-def requests(model, checker, count: int, seed: int):
-    """Random rest-to-rest requests whose start and goal clear everything by the margin."""
+def requests(model, checker, count: int, seed: int, blocked: bool = False):
+    """Random rest-to-rest requests whose start and goal clear everything by the margin;
+    ``blocked``: only those whose straight path (the cubic interpolation in joint space) goes
+    into a box (the paths around it, over, under, left or right, are the search's to find)."""
     rng = np.random.default_rng(seed)
     out = []
     while len(out) < count:
         q = rng.uniform(-1.0, 1.0, (2, 6)) * np.array([2.5, 1.5, 2.5, 2.5, 2.5, 2.5])
         q[:, 1] -= 1.0   # the upper arm above the table
         if all(checker.violation(x) is None for x in q):
-            out.append((q[0], q[1], float(rng.uniform(1.5, 3.0))))
+            T = float(rng.uniform(1.5, 3.0))
+            if not blocked or _into_a_box(checker, q[0], q[1], T):
+                out.append((q[0], q[1], T))
     return out
+
+
+def _into_a_box(checker, q0, qT, T) -> bool:
+    """Whether the cubic interpolation from q0 to qT comes within the margin of a box."""
+    n = len(q0)
+    q = cubic_interpolation(np.r_[q0, np.zeros(n)], np.r_[qT, np.zeros(n)], T,
+                            np.linspace(0.0, T, 100))[0]
+    for x in q:
+        c = checker.violation(x)
+        if c is not None and 'box' in c.body_a + c.body_b:
+            return True
+    return False
 
 
 def closest(checker, result) -> float:
@@ -107,8 +127,8 @@ def _save(stored: dict):
     references.save(REFERENCES, stored)
 
 
-def _key(seed: int, i: int) -> str:
-    return f'{seed}/{i}'
+def _key(seed: int, i: int, blocked: bool = False) -> str:
+    return f'{seed}{"b" if blocked else ""}/{i}'
 
 
 def _same(stored: dict, q0, qT, T) -> bool:
@@ -118,7 +138,7 @@ def _same(stored: dict, q0, qT, T) -> bool:
 
 
 def make_references(model, geometry, scene, reqs, seed: int, starts: int, budget: float,
-                    only=()):
+                    only=(), blocked: bool = False):
     """IPOPT from ``starts`` initial paths per request (the cubic, then random bumps), within
     ``budget`` seconds a request; stored as they come. ``only``: these requests' indices."""
     clearance = Clearance(geometry, scene, MARGIN)
@@ -129,7 +149,7 @@ def make_references(model, geometry, scene, reqs, seed: int, starts: int, budget
     for i, (q0, qT, T) in enumerate(reqs):
         if only and i not in only:
             continue
-        key = _key(seed, i)
+        key = _key(seed, i, blocked)
         old = stored.get(key, {})
         if _same(old, q0, qT, T) and old.get('reference') is not None \
                 and len(old['found']) >= starts:
@@ -178,6 +198,8 @@ def main(argv=None):
     p.add_argument('--starts', type=int, default=3)
     p.add_argument('--budget', type=float, default=900.0)
     p.add_argument('--only', default='', help='references of these requests only: 1,4,7')
+    p.add_argument('--blocked', action='store_true',
+                   help='requests whose straight path goes into a box (keys "<seed>b/<i>")')
     args = p.parse_args(argv)
     model, geometry, scene = cell()
     settings = PlannerSettings(compile='sync', joint_friction=False)
@@ -186,11 +208,11 @@ def main(argv=None):
     without = Planner(model, settings, limits_of(model))
     checker = geometry.checker(scene, MARGIN)
     exact = geometry.checker(scene, 0.0)
-    reqs = requests(model, checker, args.count, args.seed)
+    reqs = requests(model, checker, args.count, args.seed, args.blocked)
     if args.references:
         only = {int(k) for k in args.only.split(',') if k.strip()}
         return make_references(model, geometry, scene, reqs, args.seed, args.starts,
-                               args.budget, only)
+                               args.budget, only, args.blocked)
     stored = _load()
     # warm: build and compile both planners' functions, the optimised build's vector code
     # included (it would otherwise compile beside the timed plans)
@@ -215,7 +237,7 @@ def main(argv=None):
             except PlannerError as exc:
                 row[f'{name}_time'] = time.perf_counter() - t0
                 row[f'{name}_error'] = f'{type(exc).__name__}: {exc}'[:160]
-        ref = stored.get(_key(args.seed, i), {})
+        ref = stored.get(_key(args.seed, i, args.blocked), {})
         if _same(ref, q0, qT, T) and ref.get('reference') is not None:
             row['reference'] = ref['reference']
             if 'with_cost' in row:
