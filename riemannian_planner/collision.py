@@ -561,6 +561,9 @@ class CollisionChecker:
                                  'clearance')
         self.geometry, self.scene, self.margin = geometry, scene, float(margin)
         self._pair_margin = None   # per pair, when stricter than the margin (stricter())
+        self._convex_shapes = convex or not any(
+            s.kind == 'mesh' for link in geometry.links for s in geometry.shapes[link]) and \
+            not any(s.kind == 'mesh' for s in scene.shapes)
         model = geometry.model.model
         gm = pin.GeometryModel()
         self._body = []  # geometry object index -> body name
@@ -644,25 +647,43 @@ class CollisionChecker:
         return self._owner_of_pair[names]
 
     def constraint_distances(self, q: np.ndarray, names: Sequence[str],
-                             near: Optional[np.ndarray] = None) -> np.ndarray:
+                             near: Optional[np.ndarray] = None, within=None) -> np.ndarray:
         """Exact distances [m] per clearance constraint (``'<link>/scene'``: the link to the
         nearest obstacle; ``'<a>/<b>'``: two links) at the rows of q: (rows, len(names)).
-        Only where ``near`` (rows, len(names)) is True; inf elsewhere."""
+        Only where ``near`` (rows, len(names)) is True; inf elsewhere.
+
+        ``within`` [m] (one value, or one per constraint): a pair whose convex hulls are at
+        least this far apart is not measured on its meshes, and its hulls' distance stands, a
+        lower bound of its meshes' (a mesh is never nearer than its hull). A link near one
+        obstacle of three is measured on its mesh against that one alone (the meshes' pairs
+        took 0.8 ms each, the hulls' 15 us, on the UR5 among a table and two boxes)."""
         model = self.geometry.model
         q = np.atleast_2d(q)
         names = tuple(names)
         owner = self.pair_owners(names)
+        screen = self.convex if within is not None and not self._convex_shapes else None
+        if screen is not None:
+            limit = np.broadcast_to(np.asarray(within, dtype=float), (len(names),))
         out = np.full((len(q), len(names)), np.inf)
         for r, x in enumerate(q):
             wanted = np.flatnonzero(near[r]) if near is not None else np.arange(len(names))
             if not len(wanted):
                 continue
+            qp = model.to_pinocchio(np.asarray(x, dtype=float))
             pin.updateGeometryPlacements(model.model, self.data, self.geometry_model,
-                                         self.geometry_data,
-                                         model.to_pinocchio(np.asarray(x, dtype=float)))
+                                         self.geometry_data, qp)
+            if screen is not None:
+                pin.updateGeometryPlacements(model.model, screen.data, screen.geometry_model,
+                                             screen.geometry_data, qp)
             for k in np.flatnonzero(np.isin(owner, wanted)):
-                pin.computeDistance(self.geometry_model, self.geometry_data, int(k))
-                d = self.geometry_data.distanceResults[int(k)].min_distance
+                k = int(k)
+                d = math.inf
+                if screen is not None:
+                    pin.computeDistance(screen.geometry_model, screen.geometry_data, k)
+                    d = screen.geometry_data.distanceResults[k].min_distance
+                if screen is None or d < limit[owner[k]]:
+                    pin.computeDistance(self.geometry_model, self.geometry_data, k)
+                    d = self.geometry_data.distanceResults[k].min_distance
                 if d < out[r, owner[k]]:
                     out[r, owner[k]] = d
         return out

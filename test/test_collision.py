@@ -318,6 +318,30 @@ def test_a_stricter_check_holds_each_pair_its_own_distance(erd_ur5):
         checker.stricter(-extra)
 
 
+def test_distances_screened_on_the_hulls_agree_with_the_meshes_below_the_screen(erd_ur5):
+    """constraint_distances(within=w): a pair whose convex hulls are w apart is not measured
+    on its meshes. Below w every constraint's distance is the meshes', and none is above
+    (to GJK's tolerance on the hulls: a hull's distance came out up to 0.5 um above its
+    mesh's)."""
+    model, geom = erd_ur5
+    scene = Scene([Obstacle.from_dict(dict(id='table', type='box', dimensions=[2, 2, 0.1],
+                                           position=[0, 0, -0.06])),
+                   Obstacle.from_dict(dict(id='box', type='box', dimensions=[0.2, 0.2, 0.3],
+                                           position=[0.45, 0.0, 0.1]))])
+    checker = geom.checker(scene, 0.01)
+    names = sorted({f'{lk}/scene' for lk in geom.moving} | {f'{a}/{b}' for a, b in geom.pairs})
+    q = np.random.default_rng(4).uniform(-math.pi, math.pi, (60, model.n))
+    full = checker.constraint_distances(q, names)
+    for w in (0.02, np.linspace(0.0, 0.1, len(names))):
+        screened = checker.constraint_distances(q, names, within=w)
+        limit = np.broadcast_to(w, full.shape)
+        np.testing.assert_allclose(np.minimum(screened, limit), np.minimum(full, limit),
+                                   rtol=0, atol=2e-6)
+        assert np.all(screened <= full + 2e-6)
+    # screened pairs do occur (the box is far from most configurations' links)
+    assert np.any(checker.constraint_distances(q, names, within=0.02) < full - 1e-6)
+
+
 def test_trajectory_check_finds_a_pass_between_far_samples(erd_ur5):
     """Two samples on either side of a post: the step rule checks the motion between them."""
     model, geom = erd_ur5

@@ -306,8 +306,11 @@ class ConstrainedSearch:
         # nearer than its hull)
         meshes = near & (exact < self.ON_MESHES)
         if meshes.any():
-            on_meshes = (self.checker.constraint_distances(q, clearance.names, meshes)
-                         - room) / SCALE
+            # (a pair whose hulls are ON_MESHES beyond it is not measured on its meshes:
+            # its margin is clipped there all the same)
+            on_meshes = (self.checker.constraint_distances(
+                q, clearance.names, meshes, within=room + self.ON_MESHES * SCALE)
+                - room) / SCALE
             # (fmax, fmin: a NaN mesh distance leaves the hull's)
             exact = np.where(meshes, np.fmax(exact, np.fmin(on_meshes, self.ON_MESHES)),
                              exact)
