@@ -665,9 +665,11 @@ class CollisionChecker:
         if screen is not None:
             limit = np.broadcast_to(np.asarray(within, dtype=float), (len(names),))
         out = np.full((len(q), len(names)), np.inf)
+        owned = owner >= 0
         for r, x in enumerate(q):
-            wanted = np.flatnonzero(near[r]) if near is not None else np.arange(len(names))
-            if not len(wanted):
+            pairs = np.flatnonzero(owned & near[r][np.maximum(owner, 0)]) if near is not None \
+                else np.flatnonzero(owned)
+            if not len(pairs):
                 continue
             qp = model.to_pinocchio(np.asarray(x, dtype=float))
             pin.updateGeometryPlacements(model.model, self.data, self.geometry_model,
@@ -675,7 +677,7 @@ class CollisionChecker:
             if screen is not None:
                 pin.updateGeometryPlacements(model.model, screen.data, screen.geometry_model,
                                              screen.geometry_data, qp)
-            for k in np.flatnonzero(np.isin(owner, wanted)):
+            for k in pairs:
                 k = int(k)
                 d = math.inf
                 if screen is not None:
