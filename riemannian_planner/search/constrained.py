@@ -326,7 +326,8 @@ class ConstrainedSearch:
             clearance = self.limits.clearance
             n = self.n
             ends = np.vstack([self.ctx.start[:n], self.ctx.goal[:n]])
-            d = self.checker.constraint_distances(ends, clearance.names).min(axis=0)
+            d = self.checker.constraint_distances(
+                ends, clearance.names, within=clearance.margin + self.ROOM).min(axis=0)
             self._room = np.clip(d - clearance.margin, 0.0, self.ROOM)
         return self._room
 
