@@ -478,8 +478,8 @@ class Contact:
     distance: float
     time: float = 0.0
     #: the distance the check required of this pair [m] (its margin; a stricter checker's
-    #: may be more: :meth:`CollisionChecker.stricter`)
-    required: float = math.nan
+    #: may be more: :meth:`CollisionChecker.stricter`), or None (not from a check)
+    required: Optional[float] = None
 
     def describe(self, margin: float = 0.0) -> str:
         what = (f'penetrate by {-self.distance * 1000:.1f} mm' if self.distance < 0 else
