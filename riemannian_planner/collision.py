@@ -561,9 +561,10 @@ class CollisionChecker:
                                  'clearance')
         self.geometry, self.scene, self.margin = geometry, scene, float(margin)
         self._pair_margin = None   # per pair, when stricter than the margin (stricter())
+        # (the obstacles stay as they are in the convex checker: only the links' meshes
+        # have hulls)
         self._convex_shapes = convex or not any(
-            s.kind == 'mesh' for link in geometry.links for s in geometry.shapes[link]) and \
-            not any(s.kind == 'mesh' for s in scene.shapes)
+            s.kind == 'mesh' for link in geometry.links for s in geometry.shapes[link])
         model = geometry.model.model
         gm = pin.GeometryModel()
         self._body = []  # geometry object index -> body name
@@ -625,6 +626,7 @@ class CollisionChecker:
             raise ValueError(f'stricter: one non-negative value per pair '
                              f'({self.pair_count}), got shape {extra.shape}')
         out = copy.copy(self)
+        out.__dict__.pop('_convex', None)   # (its own, with its own data, if ever asked)
         out.data = self.geometry.model.model.createData()
         out.geometry_data = pin.GeometryData(self.geometry_model)
         out._pair_margin = self.margin + extra
@@ -683,7 +685,7 @@ class CollisionChecker:
                 if screen is not None:
                     pin.computeDistance(screen.geometry_model, screen.geometry_data, k)
                     d = screen.geometry_data.distanceResults[k].min_distance
-                if screen is None or d < limit[owner[k]]:
+                if screen is None or not d >= limit[owner[k]]:   # (NaN: measured)
                     pin.computeDistance(self.geometry_model, self.geometry_data, k)
                     d = self.geometry_data.distanceResults[k].min_distance
                 if d < out[r, owner[k]]:

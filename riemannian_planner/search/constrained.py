@@ -615,8 +615,14 @@ class ConstrainedSearch:
                 break
             row, deficit = contact
             if contact_rounds == self.REPAIRS:
-                found = [Violation(self.limits.label(self.constraints[row][0], 'clearance'),
-                                   'clearance', deficit, self._contact.time)]
+                # Out of repairs: short of the room, but clear of the margin itself, it is
+                # feasible (the final check holds the margin)
+                contact = self.exact_contact(d, points_t, strict=False)
+                if contact is not None:
+                    row, deficit = contact
+                    found = [Violation(self.limits.label(self.constraints[row][0],
+                                                         'clearance'),
+                                       'clearance', deficit, self._contact.time)]
                 break
             contact_rounds += 1
             reach = float(np.max(np.diff(np.unique(points_t))))
@@ -675,14 +681,17 @@ class ConstrainedSearch:
                         axis=1)
         return float(np.abs(corr - prev).max()) if corr.size else 0.0
 
-    def exact_contact(self, d: DirectSolution, points_t: np.ndarray):
+    def exact_contact(self, d: DirectSolution, points_t: np.ndarray, strict: bool = True):
         """The exact check of a solution's motion: None, or (constraint row, deficit
-        relative) of the first contact nearer than the margin (kept in ``_contact``)."""
+        relative) of the first contact nearer than the margin and half the room (``strict``:
+        :meth:`strict`), or than the margin alone, kept in ``_contact``; with ``strict`` the
+        deficit is to the whole room."""
         if self.checker is None:
             return None
         from ..clearance import SCALE
         t = np.unique(np.concatenate([points_t, [0.0, self.T]]))
-        contact = self.strict().check(t, d.motion(t)[0], lambda tt: d.motion(tt)[0])
+        checker = self.strict() if strict else self.checker
+        contact = checker.check(t, d.motion(t)[0], lambda tt: d.motion(tt)[0])
         if contact is None:
             return None
         self._contact = contact
@@ -694,7 +703,7 @@ class ConstrainedSearch:
         for i, c in enumerate(self.constraints):
             if c[1] == 'clearance' and self.limits.clearance.names[c[0]] in names:
                 k = self.constraints[i][0]
-                return i, deficit + 0.5 * float(self.room()[k]) / SCALE
+                return i, deficit + (0.5 * float(self.room()[k]) / SCALE if strict else 0.0)
         # a pair the optimiser does not hold (its spheres never come near): the first row
         # of its link
         for i, c in enumerate(self.constraints):
