@@ -595,13 +595,7 @@ class CollisionChecker:
                     gm.addCollisionPair(pin.CollisionPair(i, j))
         self.geometry_model = gm
         self._owner_of_pair = {}   # constraint names -> each pair's constraint index
-        self.data = model.createData()
-        self.geometry_data = pin.GeometryData(gm)
-        for request in self.geometry_data.collisionRequests:
-            # coal reports a collision when the distance is below the security margin: the
-            # boolean test (early exits in the BVH) is ~40x faster than the distances
-            request.security_margin = self.margin
-            request.enable_contact = False
+        self._new_data(np.full(len(gm.collisionPairs), self.margin))
         # bounding radius of each moving link's shapes about its frame (for the step rule)
         self._radius = {}
         for link in geometry.links:
@@ -627,14 +621,21 @@ class CollisionChecker:
                              f'({self.pair_count}), got shape {extra.shape}')
         out = copy.copy(self)
         out.__dict__.pop('_convex', None)   # (its own, with its own data, if ever asked)
-        out.data = self.geometry.model.model.createData()
-        out.geometry_data = pin.GeometryData(self.geometry_model)
+        out._new_data(self.margin + extra)
         out._pair_margin = self.margin + extra
-        for request, m in zip(out.geometry_data.collisionRequests, out._pair_margin):
-            request.security_margin = float(m)
-            request.enable_contact = False
         out._owner_of_pair = {}
         return out
+
+    def _new_data(self, margins: np.ndarray) -> None:
+        """Fresh pinocchio data for the geometry model, each pair's collision test at its
+        distance in ``margins`` [m]."""
+        self.data = self.geometry.model.model.createData()
+        self.geometry_data = pin.GeometryData(self.geometry_model)
+        for request, m in zip(self.geometry_data.collisionRequests, margins):
+            # coal reports a collision when the distance is below the security margin: the
+            # boolean test (early exits in the BVH) is ~40x faster than the distances
+            request.security_margin = float(m)
+            request.enable_contact = False
 
     def pair_owners(self, names: Sequence[str]) -> np.ndarray:
         """Per pair, the index in ``names`` of its clearance constraint (``'<link>/scene'``
