@@ -22,11 +22,13 @@ def two_link():
 
 
 class _Searches:
-    """Every ConstrainedSearch a plan makes, and the control points of every follow."""
+    """Every ConstrainedSearch a plan makes, and the control points of every follow (each
+    starts as a ``_follow``, run whole by ``follow`` or a stage at a time by the global
+    search)."""
 
     def __init__(self, monkeypatch):
         self.made, self.points, self.kwargs = [], [], []
-        init, follow = ConstrainedSearch.__init__, ConstrainedSearch.follow
+        init, follow = ConstrainedSearch.__init__, ConstrainedSearch._follow
         searches = self
 
         def spy_init(self, *args, **kwargs):
@@ -38,7 +40,7 @@ class _Searches:
             searches.kwargs.append(kwargs)
             return follow(self, name, path, points, *args, **kwargs)
         monkeypatch.setattr(ConstrainedSearch, '__init__', spy_init)
-        monkeypatch.setattr(ConstrainedSearch, 'follow', spy_follow)
+        monkeypatch.setattr(ConstrainedSearch, '_follow', spy_follow)
 
     @property
     def bounded(self) -> int:
@@ -124,13 +126,13 @@ def test_an_answer_the_time_limit_cut_short_says_so(two_link, monkeypatch):
                           np.array([-1.9546589581318723, 1.4529279070203138]), 2.645)
     whole = planner.plan(request)
     assert CUT_SHORT not in whole.message
-    follow_into = ConstrainedSearch._follow_into
+    add = ConstrainedSearch._add
 
     def then_expire(self, out, *args, **kwargs):
-        follow_into(self, out, *args, **kwargs)
+        add(self, out, *args, **kwargs)
         if any(c.feasible for c in out):
             self.ctx.state.deadline = 0.0
-    monkeypatch.setattr(ConstrainedSearch, '_follow_into', then_expire)
+    monkeypatch.setattr(ConstrainedSearch, '_add', then_expire)
     cut = planner.plan(request)
     assert CUT_SHORT in cut.message and cut.limits_enforced
     assert cut.cost >= whole.cost * (1 - 1e-9)
@@ -171,8 +173,76 @@ def test_coarse_optima_stuck_in_obstacles_are_not_followed_and_the_answer_is_the
     resumed = [k for k in searches.kwargs if k.get('stage', 0) >= 1]
     assert resumed and all(k['mu'] < ConstrainedSearch.INACTIVE_WEIGHT * s.mu0 * 1.001
                            for k in resumed for s in searches.made[:1])
-    follow = ConstrainedSearch.follow
-    monkeypatch.setattr(ConstrainedSearch, 'follow', lambda self, *a, stage=0, mu=None, **k:
+    follow = ConstrainedSearch._follow
+    monkeypatch.setattr(ConstrainedSearch, '_follow', lambda self, *a, stage=0, mu=None, **k:
                         follow(self, *a, **k))
     restarted = planner.plan(request)
     assert restarted.cost == pytest.approx(skipping.cost, rel=1e-5)
+
+
+def _scheduler(best=math.inf):
+    """A ConstrainedSearch with only what the best-first driver of follows uses."""
+    from types import SimpleNamespace
+    search = ConstrainedSearch.__new__(ConstrainedSearch)
+    found = []
+    search.ctx = SimpleNamespace(stop=lambda: False, report=lambda *a: None,
+                                 state=SimpleNamespace(found=found.append))
+    search.best, search.bounded, search.bounding, search.hopeless = best, 0, True, 0
+    search._correction, search.T, search.m = None, 1.0, 1
+    return search
+
+
+def test_follows_run_best_first_and_the_first_to_end_inside_stops_the_dearer(monkeypatch):
+    """Two follows of nearly the same coarse objective (the efforts of bench/collision.py's seed
+    23 request 2): the first's effort rises above the second's after three barrier problems,
+    and it would crawl on to end out of a limit. Best first, the second goes on then, ends
+    inside the limits, and its effort stops the first by the bound at its next problem; each
+    follow keeps its own clearances' correction between its steps."""
+    steps = []
+    efforts = {'A': [284.8, 353.5, 560.8, 638.2, 640.3, 639.3, 639.0, 820.0],
+               'B': [397.4, 483.4, 555.4, 558.1, 558.2, 558.23]}
+
+    def fake_follow(self, name, path, points, early=True, stage=0, mu=None):
+        self._correction = name
+        for k, effort in enumerate(efforts[name]):
+            assert self._correction == name   # (its own, whatever ran in between)
+            steps.append(name)
+            if k >= 1 and effort > self.best * (1 + self.BOUND_SLACK):
+                self.bounded += 1
+                return None
+            yield effort
+        return ConstrainedCandidate(name, SimpleNamespace(iterations=0), efforts[name][-1],
+                                    [] if name == 'B' else ['a velocity excess'], 0.0, 0.0,
+                                    0.0, True)
+    from types import SimpleNamespace
+    from riemannian_planner.search.constrained import ConstrainedCandidate
+    monkeypatch.setattr(ConstrainedSearch, '_follow', fake_follow)
+    search, out = _scheduler(), []
+    search._follow_best_first(out, [('A', None, None, 422.4), ('B', None, None, 426.0)], 60)
+    assert steps == ['A'] * 3 + ['B'] * 6 + ['A']
+    assert [c.strategy for c in out] == ['B'] and search.best == 558.23
+    assert search.bounded == 1
+    # Sequential, the first would have run its 8 problems to its end
+    steps.clear()
+    search, out = _scheduler(), []
+    for name in 'AB':
+        search._add(out, search.follow(name, None, 60))
+    assert steps == ['A'] * 8 + ['B'] * 6 and len(out) == 2
+
+
+def test_a_follow_that_meets_a_live_one_stops(two_link, monkeypatch):
+    """Two follows of the same path, best first: the second meets the first at the same weight
+    and stops (it would end where the first does); the first ends where a follow alone does."""
+    planner, request, ref = _tight(two_link)
+    searches = _Searches(monkeypatch)
+    alone = planner.plan(request)
+    search = searches.made[-1]
+    search.ctx.state.deadline = math.inf
+    search.best, search._trails = math.inf, []
+    out = []
+    points = search.ctx.fine_points
+    search._follow_best_first(out, [('first', search._cubic, None, 0.0),
+                                    ('second', search._cubic, None, 0.0)], points)
+    assert [c.name for c in out] == ['first'] and out[0].feasible
+    assert out[0].cost == pytest.approx(alone.direct_cost, rel=1e-9)
+    assert not search._live

@@ -277,7 +277,8 @@ def test_the_pass_without_clearances_stops_when_its_explored_optima_go_deep(
     monkeypatch.setattr(constrained.ConstrainedSearch, 'slow_motion', lambda self: False)
     request = PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0)
     seen = {'explored': [], 'follows': 0}
-    explore, follow = constrained.ConstrainedSearch.explore, constrained.ConstrainedSearch.follow
+    explore = constrained.ConstrainedSearch.explore
+    follow = constrained.ConstrainedSearch._follow
 
     def explore_(self, *a):
         out = explore(self, *a)
@@ -289,7 +290,7 @@ def test_the_pass_without_clearances_stops_when_its_explored_optima_go_deep(
         seen['follows'] += self.limits.clearance is None
         return follow(self, *a, **k)
     monkeypatch.setattr(constrained.ConstrainedSearch, 'explore', explore_)
-    monkeypatch.setattr(constrained.ConstrainedSearch, 'follow', follow_)
+    monkeypatch.setattr(constrained.ConstrainedSearch, '_follow', follow_)
     stopped = planner.plan(request)
     assert seen['explored'] and seen['follows'] == 0
     exact = geometry.checker(Scene([placed]), 0.0)

@@ -213,6 +213,7 @@ class ConstrainedSearch:
         self.scene = limits.scene_arguments(self.PENALTY * self.scale / self.T)
         self.mu0 = self.MU_START * self.scale / (self.T * self.m)
         self._trails = []  # per follow: its control points after each barrier weight
+        self._live = []    # the same, of the follows under way
         #: the lowest effort of a follow that ended inside every limit, and how many follows
         #: stopped because they could not beat it; not an exhaustive search's, which follows
         #: every basin to the end to count it (bounding: set by :meth:`plan`)
@@ -407,6 +408,33 @@ class ConstrainedSearch:
         is narrowed *at the points around the excess* by NARROWING times it (``shrink``, one
         value per constraint and point), and the same problem solved again: the rest of the
         arc keeps the whole limit."""
+        steps = self._follow(name, path, points, early=early, stage=stage, mu=mu)
+        while True:
+            try:
+                next(steps)
+            except StopIteration as end:
+                return end.value
+
+    def _follow(self, name: str, path, points: int, early: bool = True, stage: int = 0,
+                mu: Optional[float] = None):
+        """:meth:`follow`, a stage at a time: a generator that yields, after each barrier
+        problem of the continuation, the follow's lower bound on its optimum (its effort less
+        the duality-gap bound ``mu T m``), and returns the candidate (or None). Between two
+        steps the search may advance other follows (:meth:`_follow_best_first`): what a
+        follow keeps on ``self`` (its clearances' correction) the driver keeps for it, and
+        its trail is among the live ones (a follow that meets one at the same weight stops:
+        it would end where that one does)."""
+        trail = {}
+        self._live.append(trail)
+        try:
+            return (yield from self._stages(name, path, points, early, stage, mu, trail))
+        finally:
+            self._live = [t for t in self._live if t is not trail]   # (by identity)
+
+    def _stages(self, name: str, path, points: int, early: bool, stage: int,
+                mu: Optional[float], trail_here: dict):
+        """:meth:`_follow`'s body; ``trail_here``: its control points after each weight,
+        kept (for the duplicate test) only if it ends feasible."""
         ctx = self.ctx
         solver = self.prob.barrier_direct(points)
         tt = np.linspace(0.0, self.T, 4 * points)
@@ -427,7 +455,6 @@ class ConstrainedSearch:
         d, found = None, []
         stopped = stalled = False
         excesses = []   # (delta, the largest excess or None) of the stages since a narrowing
-        trail_here = {}   # kept (for the duplicate test) only if this follow ends feasible
         narrowings = 0
 
         def solve():
@@ -503,7 +530,7 @@ class ConstrainedSearch:
             if early and stage >= 1 and narrowings == 0 and any(
                     stage in trail and trail[stage].shape == C.shape
                     and np.abs(trail[stage] - C).max() < self.SAME_PATH
-                    for trail in self._trails):
+                    for trail in self._trails + self._live if trail is not trail_here):
                 return None
             trail_here[stage] = C.copy()
             # A follow whose optimum cannot beat the best feasible one stops: along the central
@@ -514,6 +541,7 @@ class ConstrainedSearch:
                     d.cost - mu * self.T * self.m > self.best * (1 + self.BOUND_SLACK):
                 self.bounded += 1
                 return None
+            yield float(d.cost - mu * self.T * self.m)
             small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
             if not found and small_gap:
                 break
@@ -786,16 +814,53 @@ class ConstrainedSearch:
             # that meets it stops: SAME_PATH). Not among obstacles, where the interpolation
             # goes through them: on the UR5 past a box its follow took 52 s, and ended out.
             chosen = cubic + [e for e in chosen if e[0] != 'cubic']
-            if not cubic and not ctx.stop():
-                self._follow_into(out, 'cubic', self._cubic, points)
-        for name, d, _ in chosen:
-            if ctx.stop():
-                break
-            if self.bounding and d.cost > self.HOPELESS * self.best:
-                self.hopeless += 1
-                continue
-            self._follow_into(out, f'direct[{name}]', d.positions, points)
+        follows = [(f'direct[{name}]', d.positions, d.cost, objective)
+                   for name, d, objective in chosen]
+        if not clear:
+            follows = [(f, p, c, -math.inf if f == 'direct[cubic]' else o)
+                       for f, p, c, o in follows]
+            if not cubic:
+                follows.insert(0, ('cubic', self._cubic, None, -math.inf))
+        self._follow_best_first(out, follows, points)
         return out
+
+    def _follow_best_first(self, out: list, follows: list, points: int):
+        """The follows of (name, path, coarse effort or None, priority), best first: the one
+        of the lowest priority is advanced by one barrier problem, and its priority becomes
+        its lower bound (:meth:`_follow`). So the follow that is cheapest so far goes on,
+        and a dearer one waits: once a cheaper one ends inside the limits, its effort stops
+        the dearer (the bound) where sequential follows ran each to its end first.
+
+        Why: among obstacles a follow can crawl for 20 s to end out of a limit while another
+        of nearly the same coarse objective ends inside in 3 s (bench/collision.py, seed 23,
+        request 2: the first followed ended 0.5 % over a velocity limit at 820.0 after 16
+        solves, 13 of them at their iteration limit; the second, 558.23 in 14 solves; after
+        three solves the first's effort was above the second's already)."""
+        ctx = self.ctx
+        # [priority, order, name, path, coarse effort, steps (None: not started), correction]
+        live = [[priority, k, name, path, effort, None, None]
+                for k, (name, path, effort, priority) in enumerate(follows)]
+        while live:
+            entry = min(live, key=lambda e: (e[0], e[1]))
+            name, path, effort, steps = entry[2:6]
+            if steps is None:
+                if ctx.stop():
+                    live.remove(entry)
+                    continue
+                if self.bounding and effort is not None and effort > self.HOPELESS * self.best:
+                    self.hopeless += 1
+                    live.remove(entry)
+                    continue
+                steps = entry[5] = self._follow(name, path, points, early=True, stage=0,
+                                                mu=None)
+            else:
+                self._correction = entry[6]
+            try:
+                entry[0] = next(steps)
+                entry[6] = self._correction
+            except StopIteration as end:
+                live.remove(entry)
+                self._add(out, end.value)
 
     def _cubic(self, t):
         """The cubic interpolation's positions at the times t."""
@@ -817,7 +882,10 @@ class ConstrainedSearch:
                 self._follow_into(out, f'direct[{name}]', d.positions, points)
 
     def _follow_into(self, out: list, name: str, path, points: int):
-        c = self.follow(name, path, points)
+        self._add(out, self.follow(name, path, points))
+
+    def _add(self, out: list, c: Optional[ConstrainedCandidate]):
+        """A follow's candidate (if any) into ``out``; a feasible one bounds the others."""
         if c is not None:
             out.append(c)
             if c.feasible:
