@@ -170,7 +170,7 @@ def test_coarse_optima_stuck_in_obstacles_are_not_followed_and_the_answer_is_the
     assert skipping.cost == pytest.approx(following.cost, rel=1e-6)
     # The early candidate's PMP solution fails here (it would cross an obstacle): the follow
     # is resumed from the weight it stopped at, and ends where a follow from the first one does.
-    resumed = [k for k in searches.kwargs if k.get('stage', 0) >= 1]
+    resumed = [k for k in searches.kwargs if k.get('mu') is not None]
     assert resumed and all(k['mu'] < ConstrainedSearch.INACTIVE_WEIGHT * s.mu0 * 1.001
                            for k in resumed for s in searches.made[:1])
     follow = ConstrainedSearch._follow
@@ -196,13 +196,13 @@ def test_follows_run_best_first_and_the_first_to_end_inside_stops_the_dearer(mon
     """Two follows of nearly the same coarse objective (the efforts of bench/collision.py's seed
     23 request 2): the first's effort rises above the second's after three barrier problems,
     and it would crawl on to end out of a limit. Best first, the second goes on then, ends
-    inside the limits, and its effort stops the first by the bound at its next problem; each
-    follow keeps its own clearances' correction between its steps."""
+    inside the limits, and its effort stops the first by the bound before its next problem;
+    each follow keeps its own clearances' correction between its steps."""
     steps = []
     efforts = {'A': [284.8, 353.5, 560.8, 638.2, 640.3, 639.3, 639.0, 820.0],
                'B': [397.4, 483.4, 555.4, 558.1, 558.2, 558.23]}
 
-    def fake_follow(self, name, path, points, early=True, stage=0, mu=None):
+    def fake_follow(self, name, path, points, **kwargs):
         self._correction = name
         for k, effort in enumerate(efforts[name]):
             assert self._correction == name   # (its own, whatever ran in between)
@@ -210,7 +210,7 @@ def test_follows_run_best_first_and_the_first_to_end_inside_stops_the_dearer(mon
             if k >= 1 and effort > self.best * (1 + self.BOUND_SLACK):
                 self.bounded += 1
                 return None
-            yield effort
+            yield effort, k
         return ConstrainedCandidate(name, SimpleNamespace(iterations=0), efforts[name][-1],
                                     [] if name == 'B' else ['a velocity excess'], 0.0, 0.0,
                                     0.0, True)
@@ -219,30 +219,61 @@ def test_follows_run_best_first_and_the_first_to_end_inside_stops_the_dearer(mon
     monkeypatch.setattr(ConstrainedSearch, '_follow', fake_follow)
     search, out = _scheduler(), []
     search._follow_best_first(out, [('A', None, None, 422.4), ('B', None, None, 426.0)], 60)
-    assert steps == ['A'] * 3 + ['B'] * 6 + ['A']
+    assert steps == ['A'] * 3 + ['B'] * 6
     assert [c.strategy for c in out] == ['B'] and search.best == 558.23
     assert search.bounded == 1
-    # Sequential, the first would have run its 8 problems to its end
-    steps.clear()
-    search, out = _scheduler(), []
-    for name in 'AB':
-        search._add(out, search.follow(name, None, 60))
-    assert steps == ['A'] * 8 + ['B'] * 6 and len(out) == 2
 
 
-def test_a_follow_that_meets_a_live_one_stops(two_link, monkeypatch):
+def test_a_follow_that_meets_a_live_one_waits_and_stops_when_that_one_ends_inside(
+        two_link, monkeypatch):
     """Two follows of the same path, best first: the second meets the first at the same weight
-    and stops (it would end where the first does); the first ends where a follow alone does."""
+    and waits; once the first ends inside the limits it stops (it would end where the first
+    does), and the first ends where a follow alone does."""
     planner, request, ref = _tight(two_link)
     searches = _Searches(monkeypatch)
     alone = planner.plan(request)
     search = searches.made[-1]
     search.ctx.state.deadline = math.inf
     search.best, search._trails = math.inf, []
-    out = []
+    out, yielded = [], {'first': [], 'second': []}
+    follow = search._follow
+
+    def recorded(name, *args, **kwargs):
+        steps = follow(name, *args, **kwargs)
+        try:
+            while True:
+                yielded[name].append(next(steps))
+                yield yielded[name][-1]
+        except StopIteration as end:
+            return end.value
+    search._follow = recorded
     points = search.ctx.fine_points
     search._follow_best_first(out, [('first', search._cubic, None, 0.0),
                                     ('second', search._cubic, None, 0.0)], points)
     assert [c.name for c in out] == ['first'] and out[0].feasible
+    assert None in yielded['second'] and None not in yielded['first']
     assert out[0].cost == pytest.approx(alone.direct_cost, rel=1e-9)
     assert not search._live
+
+
+def test_a_follow_the_time_limit_stops_before_its_verification_is_not_feasible(
+        two_link, monkeypatch):
+    """The time runs out between a follow's last barrier problem and its final verification
+    (denser samples, the exact checks): its answer was not verified, so it is not feasible
+    (a follow waiting at its last weight while others go on met that more often)."""
+    planner, request, ref = _tight(two_link)
+    searches = _Searches(monkeypatch)
+    planner.plan(request)
+    search = searches.made[-1]
+    search.ctx.state.deadline = math.inf
+    points = search.ctx.fine_points
+    whole = search.follow('cubic', search._cubic, points, early=False)
+    assert whole.feasible
+    fine_times = ConstrainedSearch.fine_times
+
+    def expire(self):
+        self.ctx.state.deadline = 0.0
+        return fine_times(self)
+    monkeypatch.setattr(ConstrainedSearch, 'fine_times', expire)
+    cut = search.follow('cubic', search._cubic, points, early=False)
+    assert cut is not None and not cut.feasible

@@ -408,7 +408,8 @@ class ConstrainedSearch:
         is narrowed *at the points around the excess* by NARROWING times it (``shrink``, one
         value per constraint and point), and the same problem solved again: the rest of the
         arc keeps the whole limit."""
-        steps = self._follow(name, path, points, early=early, stage=stage, mu=mu)
+        steps = self._follow(name, path, points, early=early, stage=stage, mu=mu,
+                             patient=False)
         while True:
             try:
                 next(steps)
@@ -416,23 +417,24 @@ class ConstrainedSearch:
                 return end.value
 
     def _follow(self, name: str, path, points: int, early: bool = True, stage: int = 0,
-                mu: Optional[float] = None):
+                mu: Optional[float] = None, patient: bool = False):
         """:meth:`follow`, a stage at a time: a generator that yields, after each barrier
-        problem of the continuation, the follow's lower bound on its optimum (its effort less
-        the duality-gap bound ``mu T m``), and returns the candidate (or None). Between two
-        steps the search may advance other follows (:meth:`_follow_best_first`): what a
-        follow keeps on ``self`` (its clearances' correction) the driver keeps for it, and
-        its trail is among the live ones (a follow that meets one at the same weight stops:
-        it would end where that one does)."""
+        problem of the continuation that does not end it, ``(bound, stage)``: the follow's
+        lower bound on its optimum (its effort less the duality-gap bound ``mu T m``), or
+        None while it waits for a follow under way that it has met (``patient``); it returns
+        the candidate (or None). Between two steps the search may advance other follows
+        (:meth:`_follow_best_first`): what a follow keeps on ``self`` (its clearances'
+        correction) the driver keeps for it, and its trail is among the live ones."""
         trail = {}
         self._live.append(trail)
         try:
-            return (yield from self._stages(name, path, points, early, stage, mu, trail))
+            return (yield from self._stages(name, path, points, early, stage, mu, trail,
+                                            patient))
         finally:
             self._live = [t for t in self._live if t is not trail]   # (by identity)
 
     def _stages(self, name: str, path, points: int, early: bool, stage: int,
-                mu: Optional[float], trail_here: dict):
+                mu: Optional[float], trail_here: dict, patient: bool):
         """:meth:`_follow`'s body; ``trail_here``: its control points after each weight,
         kept (for the duplicate test) only if it ends feasible."""
         ctx = self.ctx
@@ -525,13 +527,20 @@ class ConstrainedSearch:
                                             mu * self.T * self.m, self.SAFETY, True,
                                             inactive=True, name=name, path_points=points,
                                             correction=self._correction, stage=stage)
-            # A follow that meets an earlier one at the same barrier weight would end where it
-            # did: it stops (on the bench problems, 1 or 2 of every 3 follows did).
-            if early and stage >= 1 and narrowings == 0 and any(
-                    stage in trail and trail[stage].shape == C.shape
-                    and np.abs(trail[stage] - C).max() < self.SAME_PATH
-                    for trail in self._trails + self._live if trail is not trail_here):
-                return None
+            # A follow that meets another at the same barrier weight would end where it does:
+            # it stops where that one ended inside the limits (on the bench problems, 1 or 2
+            # of every 3 follows did). One under way (``patient``: followed best first) it
+            # waits for: if that one ends out of a limit or is stopped, this one goes on.
+            while early and stage >= 1 and narrowings == 0:
+                met = [trail for trail in self._trails + (self._live if patient else [])
+                       if trail is not trail_here and stage in trail
+                       and trail[stage].shape == C.shape
+                       and np.abs(trail[stage] - C).max() < self.SAME_PATH]
+                if any(trail is done for trail in met for done in self._trails):
+                    return None
+                if not met or ctx.stop():
+                    break
+                yield None
             trail_here[stage] = C.copy()
             # A follow whose optimum cannot beat the best feasible one stops: along the central
             # path the effort less the duality-gap bound mu T m is a lower bound of the
@@ -541,7 +550,6 @@ class ConstrainedSearch:
                     d.cost - mu * self.T * self.m > self.best * (1 + self.BOUND_SLACK):
                 self.bounded += 1
                 return None
-            yield float(d.cost - mu * self.T * self.m)
             small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
             if not found and small_gap:
                 break
@@ -571,6 +579,7 @@ class ConstrainedSearch:
                     narrow[:m] += self.local_narrowing(d, points_t, margins=margins)
                     narrowings += 1
                     excesses.clear()
+                    yield float(d.cost - mu * self.T * self.m), stage
                     continue  # the same weight again, with the narrowed limits
                 if small_gap and trial.status == 'Solve_Succeeded' and at_points >= delta:
                     # The weight is final and every barrier point is inside the relaxation's
@@ -578,6 +587,8 @@ class ConstrainedSearch:
                     # the same problem again (the bench's plans among obstacles did, 14 times
                     # in one follow, each in one iteration). The repairs below take it on.
                     break
+            # (not before a break: a follow that ends goes on to its verification at once)
+            yield float(d.cost - mu * self.T * self.m), stage
             ends = ends[-1:] + [(C.copy(), mu, narrowings)]
             if not small_gap:
                 mu *= self.DECREASE
@@ -616,6 +627,8 @@ class ConstrainedSearch:
         fine = self.fine_times()
         rounds, contact_rounds, grid_rounds = 0, 0, 0
         verify = not found   # a follow that ends out of a limit is not verified further
+        if verify and ctx.stop():
+            stopped = True   # (not verified: not feasible)
         while verify and not stopped and not ctx.stop():
             if found:
                 # A re-solve below left a limit a little out at the check samples: repaired
@@ -806,13 +819,14 @@ class ConstrainedSearch:
         if clear:
             chosen += [e for e in cubic if e not in chosen]
         else:
-            # Without clearances it is followed first: it usually ends inside the limits,
-            # and its effort bounds the other follows (a Panda request's two lowest coarse
-            # objectives took 13 s each to end out of the limits at 1.5 and 2.9 times the
-            # interpolation's 825.5). When the interpolation's coarse optimum is another
-            # start's, the interpolation itself is followed, as by the local search (a follow
-            # that meets it stops: SAME_PATH). Not among obstacles, where the interpolation
-            # goes through them: on the UR5 past a box its follow took 52 s, and ended out.
+            # Without clearances it is started first (then best first with the others): it
+            # usually ends inside the limits, and its effort bounds the other follows (a
+            # Panda request's two lowest coarse objectives took 13 s each to end out of the
+            # limits at 1.5 and 2.9 times the interpolation's 825.5, followed one after the
+            # other). When the interpolation's coarse optimum is another start's, the
+            # interpolation itself is followed, as by the local search (a follow that meets
+            # it stops: SAME_PATH). Not among obstacles, where the interpolation goes through
+            # them: on the UR5 past a box its follow took 52 s, and ended out.
             chosen = cubic + [e for e in chosen if e[0] != 'cubic']
         follows = [(f'direct[{name}]', d.positions, d.cost, objective)
                    for name, d, objective in chosen]
@@ -837,30 +851,57 @@ class ConstrainedSearch:
         solves, 13 of them at their iteration limit; the second, 558.23 in 14 solves; after
         three solves the first's effort was above the second's already)."""
         ctx = self.ctx
-        # [priority, order, name, path, coarse effort, steps (None: not started), correction]
-        live = [[priority, k, name, path, effort, None, None]
+        # [priority, order, name, path, coarse effort, steps (None: not started), correction,
+        #  waiting, stage]
+        live = [[priority, k, name, path, effort, None, None, False, 0]
                 for k, (name, path, effort, priority) in enumerate(follows)]
-        while live:
-            entry = min(live, key=lambda e: (e[0], e[1]))
-            name, path, effort, steps = entry[2:6]
-            if steps is None:
-                if ctx.stop():
+        try:
+            while live:
+                # (a waiting follow last: the one it waits for goes on meanwhile)
+                entry = min(live, key=lambda e: (e[7], e[0], e[1]))
+                name, path, effort, steps = entry[2:6]
+                if steps is None:
+                    if ctx.stop():
+                        live.remove(entry)
+                        continue
+                    if self.bounding and effort is not None and \
+                            effort > self.HOPELESS * self.best:
+                        self.hopeless += 1
+                        live.remove(entry)
+                        continue
+                    steps = entry[5] = self._follow(name, path, points, early=True, stage=0,
+                                                    mu=None, patient=True)
+                else:
+                    self._correction = entry[6]
+                try:
+                    step = next(steps)
+                except StopIteration as end:
                     live.remove(entry)
+                    self._add(out, end.value)
+                    self._stop_dominated(live)
                     continue
-                if self.bounding and effort is not None and effort > self.HOPELESS * self.best:
-                    self.hopeless += 1
-                    live.remove(entry)
-                    continue
-                steps = entry[5] = self._follow(name, path, points, early=True, stage=0,
-                                                mu=None)
-            else:
-                self._correction = entry[6]
-            try:
-                entry[0] = next(steps)
-                entry[6] = self._correction
-            except StopIteration as end:
+                entry[6], entry[7] = self._correction, step is None
+                if step is not None:
+                    # (a NaN effort: last)
+                    entry[0] = step[0] if not math.isnan(step[0]) else math.inf
+                    entry[8] = step[1]
+        finally:
+            for entry in live:
+                if entry[5] is not None:
+                    entry[5].close()
+
+    def _stop_dominated(self, live: list):
+        """The bound (:meth:`_follow`'s) on the follows under way, now: each whose lower bound
+        after its last barrier problem is above the best feasible optimum stops before its
+        next (which it would solve first)."""
+        if not self.bounding:
+            return
+        for entry in list(live):
+            if entry[5] is not None and not entry[7] and entry[8] >= 1 and \
+                    entry[0] > self.best * (1 + self.BOUND_SLACK):
+                entry[5].close()
                 live.remove(entry)
-                self._add(out, end.value)
+                self.bounded += 1
 
     def _cubic(self, t):
         """The cubic interpolation's positions at the times t."""
