@@ -277,3 +277,31 @@ def test_a_follow_the_time_limit_stops_before_its_verification_is_not_feasible(
     monkeypatch.setattr(ConstrainedSearch, 'fine_times', expire)
     cut = search.follow('cubic', search._cubic, points, early=False)
     assert cut is not None and not cut.feasible
+
+
+def test_follows_that_wait_in_a_chain_are_resumed_in_turn(monkeypatch):
+    """A waits for B, which waits for C (each met the other's path at a weight); once C ends,
+    A and B both wait, A first by its bound: resumed in turn, B ends its wait, then A does.
+    (Resumed by bound alone, A waited for ever: a 6-joint UR5 plan ran into its time limit.)"""
+    from types import SimpleNamespace
+    from riemannian_planner.search.constrained import ConstrainedCandidate
+    ended, waits = set(), []
+
+    def fake_follow(self, name, path, points, **kwargs):
+        yield {'A': 100.0, 'B': 300.0, 'C': 400.0}[name], 1
+        for _ in range(100):
+            if name == 'C' or path in ended:
+                break
+            waits.append(name)
+            yield None
+        else:
+            raise AssertionError(f'{name} waited for ever')
+        ended.add(name)
+        return ConstrainedCandidate(name, SimpleNamespace(iterations=0), 500.0, [], 0.0, 0.0,
+                                    0.0, True)
+    monkeypatch.setattr(ConstrainedSearch, '_follow', fake_follow)
+    search, out = _scheduler(), []
+    search._follow_best_first(out, [('A', 'B', None, 1.0), ('B', 'C', None, 3.0),
+                                    ('C', None, None, 2.0)], 60)
+    assert sorted(c.strategy for c in out) == ['A', 'B', 'C']
+    assert len(waits) <= 6

@@ -852,13 +852,16 @@ class ConstrainedSearch:
         three solves the first's effort was above the second's already)."""
         ctx = self.ctx
         # [priority, order, name, path, coarse effort, steps (None: not started), correction,
-        #  waiting, stage]
-        live = [[priority, k, name, path, effort, None, None, False, 0]
+        #  waiting, stage, times resumed while waiting]
+        live = [[priority, k, name, path, effort, None, None, False, 0, 0]
                 for k, (name, path, effort, priority) in enumerate(follows)]
         try:
             while live:
-                # (a waiting follow last: the one it waits for goes on meanwhile)
-                entry = min(live, key=lambda e: (e[7], e[0], e[1]))
+                # A waiting follow last: the one it waits for goes on meanwhile. Those all
+                # waiting, in turn: one may wait for another that waits for one that ended (a
+                # chain, never a cycle: each waits at a later weight than the one it met), and
+                # the first in it ends its wait when resumed.
+                entry = min(live, key=lambda e: (e[7], e[9] if e[7] else 0, e[0], e[1]))
                 name, path, effort, steps = entry[2:6]
                 if steps is None:
                     if ctx.stop():
@@ -881,6 +884,7 @@ class ConstrainedSearch:
                     self._stop_dominated(live)
                     continue
                 entry[6], entry[7] = self._correction, step is None
+                entry[9] = entry[9] + 1 if step is None else 0
                 if step is not None:
                     # (a NaN effort: last)
                     entry[0] = step[0] if not math.isnan(step[0]) else math.inf
