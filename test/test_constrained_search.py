@@ -196,8 +196,8 @@ def test_follows_run_best_first_and_the_first_to_end_inside_stops_the_dearer(mon
     """Two follows of nearly the same coarse objective (the efforts of bench/collision.py's seed
     23 request 2): the first's effort rises above the second's after three barrier problems,
     and it would crawl on to end out of a limit. Best first, the second goes on then, ends
-    inside the limits, and its effort stops the first by the bound before its next problem;
-    each follow keeps its own clearances' correction between its steps."""
+    inside the limits, and its effort stops the first by the bound at its next problem; each
+    follow keeps its own clearances' correction between its steps."""
     steps = []
     efforts = {'A': [284.8, 353.5, 560.8, 638.2, 640.3, 639.3, 639.0, 820.0],
                'B': [397.4, 483.4, 555.4, 558.1, 558.2, 558.23]}
@@ -219,7 +219,7 @@ def test_follows_run_best_first_and_the_first_to_end_inside_stops_the_dearer(mon
     monkeypatch.setattr(ConstrainedSearch, '_follow', fake_follow)
     search, out = _scheduler(), []
     search._follow_best_first(out, [('A', None, None, 422.4), ('B', None, None, 426.0)], 60)
-    assert steps == ['A'] * 3 + ['B'] * 6
+    assert steps == ['A'] * 3 + ['B'] * 6 + ['A']   # (its next problem: above the bound)
     assert [c.strategy for c in out] == ['B'] and search.best == 558.23
     assert search.bounded == 1
 

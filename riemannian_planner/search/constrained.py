@@ -849,7 +849,12 @@ class ConstrainedSearch:
         of nearly the same coarse objective ends inside in 3 s (bench/collision.py, seed 23,
         request 2: the first followed ended 0.5 % over a velocity limit at 820.0 after 16
         solves, 13 of them at their iteration limit; the second, 558.23 in 14 solves; after
-        three solves the first's effort was above the second's already)."""
+        three solves the first's effort was above the second's already).
+
+        A dearer follow is stopped by the bound only after its next barrier problem, not on
+        its last bound: a follow's effort may fall again (a Panda follow's went from 653.9
+        at the fourth weight to 430.9 at the fifth and ended at 375.5, below the 607.9 that
+        had ended first; stopped on its last bound, that basin was lost)."""
         ctx = self.ctx
         # [priority, order, name, path, coarse effort, steps (None: not started), correction,
         #  waiting, stage, times resumed while waiting]
@@ -881,7 +886,6 @@ class ConstrainedSearch:
                 except StopIteration as end:
                     live.remove(entry)
                     self._add(out, end.value)
-                    self._stop_dominated(live)
                     continue
                 entry[6], entry[7] = self._correction, step is None
                 entry[9] = entry[9] + 1 if step is None else 0
@@ -893,19 +897,6 @@ class ConstrainedSearch:
             for entry in live:
                 if entry[5] is not None:
                     entry[5].close()
-
-    def _stop_dominated(self, live: list):
-        """The bound (:meth:`_follow`'s) on the follows under way, now: each whose lower bound
-        after its last barrier problem is above the best feasible optimum stops before its
-        next (which it would solve first)."""
-        if not self.bounding:
-            return
-        for entry in list(live):
-            if entry[5] is not None and not entry[7] and entry[8] >= 1 and \
-                    entry[0] > self.best * (1 + self.BOUND_SLACK):
-                entry[5].close()
-                live.remove(entry)
-                self.bounded += 1
 
     def _cubic(self, t):
         """The cubic interpolation's positions at the times t."""
