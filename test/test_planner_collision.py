@@ -1,6 +1,8 @@
 """Collision-free optimal motions: the UR5 of example-robot-data (its collision meshes and
 SRDF) on a table, reaching past a box. Checked by coal on the exact meshes at 1 ms spacing,
 by independent dynamics (pinocchio's RNEA) for the limits, and the reported cost recomputed."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -467,12 +469,18 @@ def test_a_start_near_a_concave_link_is_corrected_on_the_meshes(ur5_six_on_a_tab
                       BENCH_SCENE)
 
 
-def test_a_flange_that_passes_its_forearm_is_held_on_the_meshes(ur5_six_on_a_table):
+def test_a_flange_that_passes_its_forearm_is_held_on_the_meshes(ur5_six_on_a_table,
+                                                                monkeypatch):
     """A motion whose optimum brings the tool flange past the forearm, within the forearm's
     convex hull but clear of its mesh: on the hulls, every follow ended 3 mm short
     (LIMITS_INFEASIBLE); corrected on the meshes where a hull comes within 5 mm of the
-    margin, it plans."""
+    margin, it plans. (With a 90 s limit: the module's first 6-joint plan runs before the
+    optimised build is in, and since the follows run best first its answer, 2118.05, takes
+    about 40 s there, its follow refined to 120 control points for a 4e-8 velocity excess;
+    sequentially it ended at 2119.63 in 24 s. What it tests is the meshes, not the time.)"""
     model, geometry, clearance, planner = ur5_six_on_a_table
+    monkeypatch.setattr(planner, 'settings', dataclasses.replace(planner.settings,
+                                                                 time_limit=90.0))
     q0 = np.array([-0.794, -2.012, -0.612, 0.269, 2.363, -1.133])
     qT = np.array([1.795, -0.143, -0.664, 0.379, -2.366, 2.406])
     q, _ = _holds_everything(model, geometry, planner.plan(PlanRequest(q0, qT, 2.239)), 2.239,
