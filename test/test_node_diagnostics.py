@@ -78,7 +78,10 @@ def test_health_published_every_second_with_the_model_and_state(tmp_path, ros):
     try:
         client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
         assert call(client, request()).success
-        time.sleep(0.5)
+        # (a change after the plan is published at once: 1.5 s for those under load; at 0.5 s
+        # a CI run saw an array inside the idle window, 0.39 s after the periodic one before
+        # it; which change it was is not known)
+        time.sleep(1.5)
         n0 = len(monitor.arrays)
         time.sleep(4.0)  # idle: only the periodic arrays
         periodic = monitor.arrays[n0:]
