@@ -857,8 +857,8 @@ class ConstrainedSearch:
         had ended first; stopped on its last bound, that basin was lost)."""
         ctx = self.ctx
         # [priority, order, name, path, coarse effort, steps (None: not started), correction,
-        #  waiting, stage, times resumed while waiting]
-        live = [[priority, k, name, path, effort, None, None, False, 0, 0]
+        #  waiting, times resumed while waiting]
+        live = [[priority, k, name, path, effort, None, None, False, 0]
                 for k, (name, path, effort, priority) in enumerate(follows)]
         try:
             while live:
@@ -866,7 +866,7 @@ class ConstrainedSearch:
                 # waiting, in turn: one may wait for another that waits for one that ended (a
                 # chain, never a cycle: each waits at a later weight than the one it met), and
                 # the first in it ends its wait when resumed.
-                entry = min(live, key=lambda e: (e[7], e[9] if e[7] else 0, e[0], e[1]))
+                entry = min(live, key=lambda e: (e[7], e[8] if e[7] else 0, e[0], e[1]))
                 name, path, effort, steps = entry[2:6]
                 if steps is None:
                     if ctx.stop():
@@ -888,11 +888,10 @@ class ConstrainedSearch:
                     self._add(out, end.value)
                     continue
                 entry[6], entry[7] = self._correction, step is None
-                entry[9] = entry[9] + 1 if step is None else 0
+                entry[8] = entry[8] + 1 if step is None else 0
                 if step is not None:
                     # (a NaN effort: last)
                     entry[0] = step[0] if not math.isnan(step[0]) else math.inf
-                    entry[8] = step[1]
         finally:
             for entry in live:
                 if entry[5] is not None:
