@@ -114,6 +114,12 @@ class ConstrainedSearch:
     ACTIVE = 1e-3
     #: a limit exceeded between the barrier's points is narrowed by this many times its excess
     NARROWING = 1.5
+    #: ... and by at least this (relative; its cost is of that order): a 6-joint UR5 follow
+    #: among obstacles (test_planner_collision.py's flange), a wrist's velocity out by
+    #: 1.2e-7, then 7.8e-8, then 4.6e-8 after three repairs of 1.5 times each, was followed
+    #: again on 120 control points (21.0 s the plan, 2118.05); with this, inside after the
+    #: second repair (15.7 s, 2118.98)
+    MIN_NARROWING = 1e-6
     #: narrowing starts once the barrier's own points are inside (to within NEAR delta) and
     #: the excess between them is below SMALL_EXCESS: early, where the barrier weight is still
     #: large enough for the solve to move the path inside in a few steps
@@ -771,7 +777,8 @@ class ConstrainedSearch:
                 lo = np.searchsorted(sorted_t, t - reach, side='left')
                 hi = np.searchsorted(sorted_t, t + reach, side='right')
                 near = order[lo:hi]
-                out[i, near] = np.maximum(out[i, near], self.NARROWING * excess)
+                out[i, near] = np.maximum(out[i, near],
+                                          max(self.NARROWING * excess, self.MIN_NARROWING))
         return out
 
     def candidates(self, search: str) -> list:
