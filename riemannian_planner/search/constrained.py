@@ -73,6 +73,26 @@ class ConstrainedCandidate:
         return self.converged and not self.violations
 
 
+@dataclasses.dataclass
+class _Follow:
+    """A follow of the global search's best-first driver (:meth:`ConstrainedSearch.
+    _follow_best_first`): it is advanced when its key is the lowest."""
+
+    priority: float           # its coarse objective, then its last lower bound
+    order: int                # (ties: the order given)
+    name: str
+    path: object
+    effort: Optional[float]   # the coarse optimum's effort (None: not explored)
+    steps: object = None      # its generator (:meth:`ConstrainedSearch._follow`), once started
+    correction: object = None   # its clearances' correction between its steps
+    waiting: bool = False     # for a follow under way that it met
+    waits: int = 0            # times resumed while waiting
+
+    def key(self):
+        """Those waiting last, in turn among themselves; the others by priority."""
+        return (self.waiting, self.waits if self.waiting else 0, self.priority, self.order)
+
+
 class Abandoned(Exception):
     """The search's ``abandon`` test said its explored optima are not worth following."""
 
@@ -552,8 +572,9 @@ class ConstrainedSearch:
             # path the effort less the duality-gap bound mu T m is a lower bound of the
             # constrained optimum's (exact for a convex problem; the relaxed barrier's
             # lambda g is at most mu too), and narrowing only raises it.
+            bound = float(d.cost - mu * self.T * self.m)
             if early and self.bounding and stage >= 1 and \
-                    d.cost - mu * self.T * self.m > self.best * (1 + self.BOUND_SLACK):
+                    bound > self.best * (1 + self.BOUND_SLACK):
                 self.bounded += 1
                 return None
             small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
@@ -585,7 +606,7 @@ class ConstrainedSearch:
                     narrow[:m] += self.local_narrowing(d, points_t, margins=margins)
                     narrowings += 1
                     excesses.clear()
-                    yield float(d.cost - mu * self.T * self.m), stage
+                    yield bound, stage
                     continue  # the same weight again, with the narrowed limits
                 if small_gap and trial.status == 'Solve_Succeeded' and at_points >= delta:
                     # The weight is final and every barrier point is inside the relaxation's
@@ -594,7 +615,7 @@ class ConstrainedSearch:
                     # in one follow, each in one iteration). The repairs below take it on.
                     break
             # (not before a break: a follow that ends goes on to its verification at once)
-            yield float(d.cost - mu * self.T * self.m), stage
+            yield bound, stage
             ends = ends[-1:] + [(C.copy(), mu, narrowings)]
             if not small_gap:
                 mu *= self.DECREASE
@@ -823,6 +844,7 @@ class ConstrainedSearch:
         if self.abandon is not None and explored and \
                 self.abandon([d for _, d, _ in chosen + cubic]):
             raise Abandoned()
+        follows = []
         if clear:
             chosen += [e for e in cubic if e not in chosen]
         else:
@@ -834,14 +856,11 @@ class ConstrainedSearch:
             # interpolation itself is followed, as by the local search (a follow that meets
             # it stops: SAME_PATH). Not among obstacles, where the interpolation goes through
             # them: on the UR5 past a box its follow took 52 s, and ended out.
-            chosen = cubic + [e for e in chosen if e[0] != 'cubic']
-        follows = [(f'direct[{name}]', d.positions, d.cost, objective)
-                   for name, d, objective in chosen]
-        if not clear:
-            follows = [(f, p, c, -math.inf if f == 'direct[cubic]' else o)
-                       for f, p, c, o in follows]
-            if not cubic:
-                follows.insert(0, ('cubic', self._cubic, None, -math.inf))
+            chosen = [e for e in chosen if e[0] != 'cubic']
+            follows = [(f'direct[{name}]', d.positions, d.cost, -math.inf)
+                       for name, d, _ in cubic] or [('cubic', self._cubic, None, -math.inf)]
+        follows += [(f'direct[{name}]', d.positions, d.cost, objective)
+                    for name, d, objective in chosen]
         self._follow_best_first(out, follows, points)
         return out
 
@@ -863,9 +882,7 @@ class ConstrainedSearch:
         at the fourth weight to 430.9 at the fifth and ended at 375.5, below the 607.9 that
         had ended first; stopped on its last bound, that basin was lost)."""
         ctx = self.ctx
-        # [priority, order, name, path, coarse effort, steps (None: not started), correction,
-        #  waiting, times resumed while waiting]
-        live = [[priority, k, name, path, effort, None, None, False, 0]
+        live = [_Follow(priority, k, name, path, effort)
                 for k, (name, path, effort, priority) in enumerate(follows)]
         try:
             while live:
@@ -873,36 +890,35 @@ class ConstrainedSearch:
                 # waiting, in turn: one may wait for another that waits for one that ended (a
                 # chain, never a cycle: each waits at a later weight than the one it met), and
                 # the first in it ends its wait when resumed.
-                entry = min(live, key=lambda e: (e[7], e[8] if e[7] else 0, e[0], e[1]))
-                name, path, effort, steps = entry[2:6]
-                if steps is None:
+                f = min(live, key=_Follow.key)
+                if f.steps is None:
                     if ctx.stop():
-                        live.remove(entry)
+                        live.remove(f)
                         continue
-                    if self.bounding and effort is not None and \
-                            effort > self.HOPELESS * self.best:
+                    if self.bounding and f.effort is not None and \
+                            f.effort > self.HOPELESS * self.best:
                         self.hopeless += 1
-                        live.remove(entry)
+                        live.remove(f)
                         continue
-                    steps = entry[5] = self._follow(name, path, points, early=True, stage=0,
-                                                    mu=None, patient=True)
+                    f.steps = self._follow(f.name, f.path, points, early=True, stage=0,
+                                           mu=None, patient=True)
                 else:
-                    self._correction = entry[6]
+                    self._correction = f.correction
                 try:
-                    step = next(steps)
+                    step = next(f.steps)
                 except StopIteration as end:
-                    live.remove(entry)
+                    live.remove(f)
                     self._add(out, end.value)
                     continue
-                entry[6], entry[7] = self._correction, step is None
-                entry[8] = entry[8] + 1 if step is None else 0
+                f.correction, f.waiting = self._correction, step is None
+                f.waits = f.waits + 1 if f.waiting else 0
                 if step is not None:
                     # (a NaN effort: last)
-                    entry[0] = step[0] if not math.isnan(step[0]) else math.inf
+                    f.priority = step[0] if not math.isnan(step[0]) else math.inf
         finally:
-            for entry in live:
-                if entry[5] is not None:
-                    entry[5].close()
+            for f in live:
+                if f.steps is not None:
+                    f.steps.close()
 
     def _cubic(self, t):
         """The cubic interpolation's positions at the times t."""
