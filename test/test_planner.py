@@ -228,16 +228,23 @@ def test_narrowed_limits_hold_at_every_sample(two_link):
     assert r.cost == pytest.approx(d.cost, rel=0.05)
 
 
-def test_position_limits_alone_are_held_by_the_barrier_where_the_penalty_acts():
+def test_position_limits_alone_are_held_by_the_barrier_where_the_penalty_acts(monkeypatch):
     """enforce_limits off, an optimum that rides on a narrowed position limit: the penalty's
     answer stops inside its band, so the position limits are held by the barrier continuation
     instead. The answer is inside them at every sample and touches them, costs less than the
     penalty's answer, and IPOPT with the position limits as hard constraints (at 400 times),
-    started from it, agrees within 0.5 %."""
+    started from it, agrees within 0.5 %. The penalty's answer, not returned, is never
+    sampled at output points (for a Panda request they were 3201, 3.4 s)."""
+    import riemannian_planner.search.planner as planner_module
+    pmp_outputs = []
+    output_times = planner_module.output_times
+    monkeypatch.setattr(planner_module, 'output_times', lambda *a, **k: pmp_outputs.append(
+        1) or output_times(*a, **k))
     m = RobotModel(bundled_urdf('two_link'), limits={'joint2': (0.0, 1.5)})
     planner = Planner(m, PlannerSettings(enforce_limits=False))
     q0, qT = np.array([-1.0, 0.5]), np.array([1.0, 0.5])
     r = planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
+    assert not pmp_outputs
     assert r.converged and r.within_limits and not r.limits_enforced
     assert 'barrier' in r.strategy
     q = r.trajectory.q

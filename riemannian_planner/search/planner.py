@@ -448,48 +448,57 @@ class Planner:
             # A local search answers with the paper's local method, or says why it failed
             # (a fold of its homotopy); an exhaustive one has spent its budget.
             return self._plan_pmp(ctx, checked, state, t0, limit)[0]
-        result, failure = None, None
+        found, failure = None, None
         try:
-            result = self._plan_pmp(ctx, checked, state, t0, limit)[0]
+            found = self._pmp_candidates(ctx, checked, state, limit)
         except SolverFailed as exc:
             if state.cancelled:
                 raise Cancelled('planning was cancelled') from None
             if state.timed_out:
                 raise
             failure = exc
-        if result is not None and not self._in_penalty_band(result):
-            return result
+        # (Tested on the PMP motion before its output points are chosen: an answer the
+        # penalty shaped near a limit needs many of them, 3201 for bench_solvers.py's Panda
+        # request, 3.4 s of its 12.5; it is rarely the one returned.)
+        if found is not None and not self._in_penalty_band(ctx.motion_at(
+                found[0].solution, np.linspace(0.0, checked.duration,
+                                               self.BAND_SAMPLES))[0]):
+            return self._pmp_result(ctx, checked, state, t0, *found)
         limits = positions_ctx.prob.limits
         seed = None
-        if result is not None:
+        if found is not None:
             # The penalty shaped this answer near a limit: followed with the limit held.
-            tr = result.trajectory
-            seed = (f'{result.strategy}+positions',
-                    lambda t: quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0])
+            best = found[0]
+            seed = (f'{best.strategy}+positions',
+                    lambda t: ctx.motion_at(best.solution, t)[0])
         try:
             held = self._plan_constrained(positions_ctx, checked, limits, None, state, t0,
                                           limit, shortcut=False, seed=seed)
         except (SolverFailed, LimitsInfeasible, TimedOut, np.linalg.LinAlgError,
                 FloatingPointError, ZeroDivisionError):
-            if result is not None:
-                return result
+            if found is not None:
+                return self._pmp_result(ctx, checked, state, t0, *found)
             if state.cancelled:
                 raise Cancelled('planning was cancelled') from None
             raise failure from None
-        if result is not None and result.cost <= held.cost:
-            return result
+        if found is not None and found[0].cost <= held.cost:
+            return self._pmp_result(ctx, checked, state, t0, *found)
         held.limits_enforced, held.limits = False, self.limits.to_dict()
         held.limit_penalty = 0.0
         held.message = held.message.replace('every limit held', 'the position limits held')
         held.message += ('; the position limits held by the barrier (the penalty\'s answer '
-                         + ('failed)' if result is None else f'cost {result.cost:.6g})'))
-        held.candidates = (result.candidates if result is not None else []) + held.candidates
+                         + ('failed)' if found is None else f'cost {found[0].cost:.6g})'))
+        held.candidates = (_candidate_rows(found[1]) if found is not None else []) + \
+            held.candidates
         return held
 
-    def _in_penalty_band(self, result: PlanResult) -> bool:
-        """Whether a trajectory comes within the position penalty's band of a limit."""
+    #: the PMP answer's samples at which the penalty band is tested
+    BAND_SAMPLES = 2001
+
+    def _in_penalty_band(self, q: np.ndarray) -> bool:
+        """Whether positions (samples, n) come within the position penalty's band of a
+        limit."""
         m, band = self.model, self.settings.limit_margin
-        q = result.trajectory.q
         with np.errstate(invalid='ignore'):
             return bool(np.any(q < m.lower + band) or np.any(q > m.upper - band))
 
@@ -601,8 +610,13 @@ class Planner:
     def _plan_pmp(self, ctx, checked, state, t0, limit):
         """The search without limits (the paper's problem; position limits by the penalty):
         (PlanResult, the winning BVPSolution)."""
-        start, goal, T = checked.start, checked.goal, checked.duration
-        cost, search, samples = checked.cost, checked.search, checked.samples
+        found = self._pmp_candidates(ctx, checked, state, limit)
+        return self._pmp_result(ctx, checked, state, t0, *found), found[0].solution
+
+    def _pmp_candidates(self, ctx, checked, state, limit):
+        """The PMP search's (best candidate, its candidates, the direct optimum's cost); its
+        failures raised (SolverFailed, TimedOut, Cancelled)."""
+        cost, search = checked.cost, checked.search
         candidates = []
         direct_cost = float('nan')
         if search == 'exhaustive' and cost != 'euclidean':
@@ -636,9 +650,14 @@ class Planner:
                            else ''))
             raise SolverFailed(why, best_res, state.iterations)
         good.sort(key=lambda c: (not c.certified, c.cost))
-        best = good[0]
         for c in good:
             state.found(c.cost)
+        return good[0], candidates, direct_cost
+
+    def _pmp_result(self, ctx, checked, state, t0, best, candidates, direct_cost) -> PlanResult:
+        """The PlanResult of the PMP search's best candidate, at the output times."""
+        start, goal, T = checked.start, checked.goal, checked.duration
+        cost, search, samples = checked.cost, checked.search, checked.samples
         m = self.model
 
         def inside(t, q, v, a):  # the interpolation stays inside the position limits
@@ -663,8 +682,12 @@ class Planner:
             interpolation_cost=ctx.interpolation_cost(), direct_cost=direct_cost,
             boundary_error=boundary_error, limit_penalty=best.solution.mu,
             within_limits=best.within_limits, limits=self.limits.to_dict(),
-            candidates=[dict(strategy=c.strategy, converged=c.solution.converged,
-                             cost=c.cost, certified=c.certified,
-                             within_limits=c.within_limits, residual=c.solution.residual)
-                        for c in candidates],
-            trajectory=traj).count_basins(state.basins), best.solution
+            candidates=_candidate_rows(candidates),
+            trajectory=traj).count_basins(state.basins)
+
+
+def _candidate_rows(candidates) -> list:
+    """The PMP candidates as a PlanResult lists them."""
+    return [dict(strategy=c.strategy, converged=c.solution.converged, cost=c.cost,
+                 certified=c.certified, within_limits=c.within_limits,
+                 residual=c.solution.residual) for c in candidates]
