@@ -25,6 +25,9 @@ the reference (or below it), and the median and worst plan times.
 
     .venv/bin/python bench/global_search.py [--only ur5-3] [--json out.json]
     .venv/bin/python bench/global_search.py --references [--budget 40] [--ipopt-starts 6]
+
+``--seed S`` draws another 40 problems (a validation set, against tuning the search on these
+40), whose references are stored in ``bench/global_search_references_seed<S>.json``.
 """
 from __future__ import annotations
 
@@ -84,9 +87,9 @@ def robots():
     }
 
 
-def problems():
+def problems(seed: int = SEED):
     """The 40 problems: dicts with id, robot, mode, q0, qT, T (seeded: always the same)."""
-    rng = np.random.default_rng(SEED)
+    rng = np.random.default_rng(seed)
     out = []
     for name, (make, box) in robots().items():
         model = None
@@ -163,9 +166,10 @@ def _warm(planner, p, warmed=set()):
     planner.problem('torque').wait_compiled(optimised=True)
 
 
-def make_references(budget: float, ipopt_starts: int, only: str = '', redo: bool = False):
-    stored = _load()
-    for p in problems():
+def make_references(budget: float, ipopt_starts: int, only: str = '', redo: bool = False,
+                    seed: int = SEED):
+    stored = _load(seed)
+    for p in problems(seed):
         if only and not p['id'].startswith(only):
             continue
         old = stored.get(p['id'], {})
@@ -177,7 +181,7 @@ def make_references(budget: float, ipopt_starts: int, only: str = '', redo: bool
             # No motion can hold the limits: the reference is that proof.
             stored[p['id']] = dict(q0=p['q0'], qT=p['qT'], T=p['T'], reference=None,
                                    infeasible=True, found=[dict(method='proof', how=proof)])
-            _save(stored)
+            _save(stored, seed)
             print(f"{p['id']:24s} infeasible: {proof}", flush=True)
             continue
         _warm(planner, p)
@@ -198,7 +202,7 @@ def make_references(budget: float, ipopt_starts: int, only: str = '', redo: bool
         costs = [f['cost'] for f in entry['found'] if math.isfinite(f.get('cost', math.inf))]
         entry['reference'] = min(costs) if costs else None
         stored[p['id']] = entry
-        _save(stored)
+        _save(stored, seed)
         found = ', '.join(f"{f['method']} {f.get('cost', float('nan')):.6g}"
                           for f in entry['found'])
         print(f"{p['id']:24s} reference {entry['reference']}  ({found}; "
@@ -216,20 +220,25 @@ def _proof(planner, p: dict):
     return None if e is None else f'{e.joint} {e.kind}: {e.proof}'
 
 
-def _load() -> dict:
-    return references.load(REFERENCES)
+def _references_file(seed: int) -> str:
+    return REFERENCES if seed == SEED else \
+        os.path.join(HERE, f'global_search_references_seed{seed}.json')
 
 
-def _save(stored: dict):
-    references.save(REFERENCES, stored)
+def _load(seed: int = SEED) -> dict:
+    return references.load(_references_file(seed))
+
+
+def _save(stored: dict, seed: int = SEED):
+    references.save(_references_file(seed), stored)
 
 
 # --- the benchmark -------------------------------------------------------------------------
 
-def run(only: str = ''):
-    stored = _load()
+def run(only: str = '', seed: int = SEED):
+    stored = _load(seed)
     rows = []
-    for p in problems():
+    for p in problems(seed):
         if only and not p['id'].startswith(only):
             continue
         ref = stored.get(p['id'], {})
@@ -292,11 +301,13 @@ def main(argv=None):
                    help='with --references: compute the stored ones again too')
     p.add_argument('--only', default='', help='problems whose id starts with this')
     p.add_argument('--json', default=None, help='write the rows as JSON')
+    p.add_argument('--seed', type=int, default=SEED,
+                   help='another 40 problems (their references in their own file)')
     args = p.parse_args(argv)
     if args.references:
-        make_references(args.budget, args.ipopt_starts, args.only, args.redo)
+        make_references(args.budget, args.ipopt_starts, args.only, args.redo, args.seed)
         return 0
-    rows = run(args.only)
+    rows = run(args.only, args.seed)
     if args.json:
         with open(args.json, 'w') as f:
             json.dump(rows, f, indent=1)
