@@ -166,10 +166,13 @@ class Shape:
 
 @dataclasses.dataclass(frozen=True)
 class Obstacle:
-    """A named object of the workcell: primitives posed in the robot's base frame."""
+    """A named object of the workcell: primitives posed in the robot's base frame, and the
+    object's own pose there (``pose``, 4x4; None: the base frame's origin), which a MOVE
+    replaces."""
 
     id: str
     shapes: Tuple[Shape, ...]
+    pose: Optional[np.ndarray] = dataclasses.field(default=None, compare=False)
 
     def __post_init__(self):
         if not isinstance(self.id, str) or not self.id.strip():
@@ -205,10 +208,13 @@ class Obstacle:
         return dict(id=self.id, shapes=[s.to_dict() for s in self.shapes])
 
     def moved(self, pose: np.ndarray) -> 'Obstacle':
-        """The obstacle with every shape moved by ``pose`` (MoveIt's MOVE: the new object
-        pose; the shapes keep their poses relative to it)."""
-        return Obstacle(self.id, tuple(dataclasses.replace(s, pose=pose @ s.pose)
-                                       for s in self.shapes))
+        """The obstacle at the object pose ``pose`` (MoveIt's MOVE: the new object pose, not
+        a displacement; the shapes keep their poses relative to the object)."""
+        pose = np.asarray(pose, dtype=float)
+        old = np.eye(4) if self.pose is None else self.pose
+        step = pose @ np.linalg.inv(old)
+        return Obstacle(self.id, tuple(dataclasses.replace(s, pose=step @ s.pose)
+                                       for s in self.shapes), pose)
 
 
 class Scene:

@@ -161,6 +161,10 @@ def test_scene_operations_and_bound():
         s.add(Obstacle.from_dict(dict(id='c', type='sphere', dimensions=[0.1])))
     s.move('a', pose_matrix((1, 2, 3)))
     assert np.allclose(s.obstacles['a'].shapes[0].pose[:3, 3], (1, 2, 3))
+    # a MOVE sets the object's pose: the same MOVE again leaves it there (it used to be
+    # composed with the last, and the box went on to (2, 4, 6): plans through the box)
+    s.move('a', pose_matrix((1, 2, 3)))
+    assert np.allclose(s.obstacles['a'].shapes[0].pose[:3, 3], (1, 2, 3))
     with pytest.raises(InvalidRequest, match="no obstacle 'zz'"):
         s.remove('zz')
     s.remove('a')

@@ -46,6 +46,23 @@ def _disc_msg(oid='box', pose=(0.2, 0.0, 1.45), op=CollisionObject.ADD, frame='b
     return msg
 
 
+def test_a_move_sets_the_object_pose_and_keeps_its_primitives_relative_poses():
+    """MoveIt's MOVE gives the object's new pose: the same MOVE twice leaves it where the
+    first put it, and a primitive offset from the object keeps its offset (a MOVE used to be
+    composed with the ADD's pose: a box moved to a goal's wrist went on past it, and the plan
+    went through where the user had put it)."""
+    from riemannian_planner.ros.scene import apply_objects
+    add = _disc_msg(pose=(0.5, 0.5, 1.0))
+    add.primitive_poses[0].position.x = 0.1   # a primitive 0.1 m along the object's x
+    scene = apply_objects(Scene(), [add], 'base_link')
+    assert np.allclose(scene.obstacles['box'].shapes[0].pose[:3, 3], (0.6, 0.5, 1.0))
+    move = _disc_msg(pose=(0.0, -0.6, 0.45), op=CollisionObject.MOVE)
+    move.primitives, move.primitive_poses = [], []
+    for _ in range(2):
+        scene = apply_objects(scene, [move], 'base_link')
+        assert np.allclose(scene.obstacles['box'].shapes[0].pose[:3, 3], (0.1, -0.6, 0.45))
+
+
 @pytest.fixture(scope='module')
 def ros():
     with ros_client_node('test_collision_client', 20 + os.getpid() % 60) as node:

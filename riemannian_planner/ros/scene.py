@@ -65,7 +65,7 @@ def obstacle_from_msg(msg: CollisionObject, base_frame: str) -> Obstacle:
         with np.errstate(over='ignore', invalid='ignore'):  # non-finite: refused by Shape
             placed = base @ _pose(pose, f'{where} primitive {i}')
         shapes.append(Shape(kind, tuple(dims), placed, source=f'{msg.id} primitive {i}'))
-    return Obstacle(msg.id, tuple(shapes))
+    return Obstacle(msg.id, tuple(shapes), base)
 
 
 def request_obstacle(msg: CollisionObject, base_frame: str) -> Obstacle:
