@@ -266,8 +266,17 @@ class Scene:
     def merged(self, extra: Iterable[Obstacle]) -> 'Scene':
         """This scene with a request's own obstacles added to it. They only add: one with
         the id of a workcell object (or of another of the request's) is refused, since
-        replacing it would plan through the object it stands for."""
+        replacing it would plan through the object it stands for. A request's obstacles have
+        at most ``max_objects`` shapes in all, as the workcell (the optimiser's functions
+        take a slot per shape, and are kept for the plans that follow: a request of 500
+        boxes took 29 s to be refused, and the next plain plan timed out)."""
         extra = list(extra)
+        count = sum(len(o.shapes) for o in extra)
+        if count > self.max_objects:
+            raise InvalidRequest(f'the request carries {count} obstacle shapes (primitives), '
+                                 f'more than the {self.max_objects} allowed '
+                                 '(max_scene_objects, which bounds a request\'s obstacles as '
+                                 'it bounds the workcell); not planned', 'obstacles')
         out = Scene(self.obstacles.values(),
                     max(self.max_objects, len(self.shapes)) + sum(len(o.shapes) for o in extra))
         for o in extra:

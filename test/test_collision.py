@@ -188,8 +188,13 @@ def test_the_scene_bounds_its_shapes_as_its_objects():
     with pytest.raises(InvalidRequest, match='max_scene_shapes|max_scene_objects'):
         Scene([spheres('big', 5)], max_objects=4)
     # a request's own obstacles come on top of a full workcell (the planner bounds them by
-    # its functions' slots)
+    # its functions' slots) ...
     assert len(s.merged([spheres('own', 2)]).shapes) == 6
+    # ... and they are bounded as the workcell is: at most max_objects shapes (500 boxes
+    # used to be taken, functions with room for them built, and kept for the plans after)
+    assert len(s.merged([spheres('own', 4)]).shapes) == 8
+    with pytest.raises(InvalidRequest, match='carries 5 obstacle shapes.*max_scene_objects'):
+        s.merged([spheres('own', 2), spheres('more', 3)])
 
 
 def test_messages_name_the_object_and_a_request_obstacle_must_be_an_add():
