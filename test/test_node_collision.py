@@ -185,6 +185,42 @@ def test_bad_obstacles_are_refused_with_a_reason(cell, change, reason):
     assert r.success
 
 
+def test_a_request_with_a_bad_obstacle_is_refused_and_the_log_replays_the_refusal(cell):
+    """A request's own obstacle with a NaN pose is refused; its log records the refusal, so
+    that the replay (below) answers as the node did (the obstacles used to be logged as none,
+    and the replay planned it: 'success changed')."""
+    req = request()
+    req.obstacles = [_disc_msg(oid='nan', pose=(math.nan, 0.0, 1.0))]
+    r = call(cell['client'], req)
+    assert not r.success and 'not finite' in r.message, r.message
+
+
+def test_a_plan_after_a_run_time_change_of_the_cost_replays_with_that_cost(cell, ros):
+    """A request with no cost takes the node's, changed at run time: its log records the
+    settings in force, and the replay (below) plans with them (it used to take the logged
+    parameters' cost: 'cost changed')."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from ros_helpers import no_request, wait_for
+    cli, _ = connected_client(ros, SetParameters, '/riemannian_planner/set_parameters',
+                              warmup=no_request)
+
+    def set_param(name, value):
+        fut = cli.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        assert wait_for(fut.done, 30)
+        assert fut.result().results[0].successful
+
+    torque = call(cell['client'], request())
+    set_param('cost', 'acceleration')
+    try:
+        r = call(cell['client'], request())
+        assert r.success, r.message
+        assert abs(r.cost - torque.cost) > 1e-3 * abs(torque.cost)
+    finally:
+        set_param('cost', 'torque')
+
+
 def test_the_log_replays_the_scene(cell):
     files = sorted(glob.glob(str(cell['dir'] / 'logs' / '*.mcap')))
     assert files

@@ -40,6 +40,7 @@ class Job:
     received: float = 0.0            # time.monotonic() when it arrived
     deadline: float = float('inf')   # time.monotonic() by which it must be answered
     answered: bool = False
+    held: object = None   # what the plan held, for its log record (Node._held)
 
 
 @dataclasses.dataclass

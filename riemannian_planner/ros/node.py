@@ -891,6 +891,11 @@ class PlannerNode(LifecycleNode):
         job.started_ns = self._now_ns()
         t_plan = time.monotonic()
         planner = self.planner  # a model swap between plans does not affect this one
+        # What this plan holds, for its log record: the workcell, limits and settings in
+        # force now (a change during the plan applies from the next one; logged as it was at
+        # the end, a box added 1 s into a plan was recorded with it, and replay found the
+        # goal in collision).
+        job.held = self._held(planner)
         model = planner.model
         start_msg = job.start
         try:
@@ -1010,17 +1015,21 @@ class PlannerNode(LifecycleNode):
         status.stamp = self.get_clock().now().to_msg()
         self._publish(self._status_pub, status)
         name = self.get_fully_qualified_name()
-        # The limits in force with every plan (replay holds the same ones).
-        records = [(f'{name}/limits', 'std_msgs/msg/String', String(data=json.dumps(dict(
-            enforced=bool(self.planner.settings.enforce_limits),
-            joints=self.planner.limits.to_dict()))), job.received_ns),
-            # The workcell in force (and the request's own obstacles): replay plans in it.
-            (f'{name}/scene', 'std_msgs/msg/String', String(data=json.dumps(dict(
-                enabled=self.planner.limits.clearance is not None,
-                margin=self.config.clearance, objects=self.scene.to_list(),
-                request_objects=[scene_msgs.request_obstacle(o, self.base_frame).to_dict()
-                                 for o in job.obstacles] if self._valid(job) else []))),
-             job.received_ns)]
+        held = job.held or self._held(self.planner)
+        limits, scene = held
+        # The request's own obstacles; those refused are recorded as refused, so that replay
+        # answers as the node did.
+        try:
+            scene['request_objects'] = [scene_msgs.request_obstacle(
+                o, self.base_frame).to_dict() for o in job.obstacles]
+        except PlannerError as exc:
+            scene['request_objects'], scene['request_objects_refused'] = [], str(exc)
+        # The limits and settings in force with every plan (replay holds the same ones), and
+        # the workcell (and the request's own obstacles): replay plans in it.
+        records = [(f'{name}/limits', 'std_msgs/msg/String', String(data=json.dumps(limits)),
+                    job.received_ns),
+                   (f'{name}/scene', 'std_msgs/msg/String', String(data=json.dumps(scene)),
+                    job.received_ns)]
         published = None
         if job.source == 'topic':
             if start_used is not None:
@@ -1059,13 +1068,19 @@ class PlannerNode(LifecycleNode):
             if self.context.ok():
                 raise
 
-    def _valid(self, job) -> bool:
-        try:
-            for o in job.obstacles:
-                scene_msgs.request_obstacle(o, self.base_frame)
-            return True
-        except PlannerError:
-            return False
+    def _held(self, planner) -> tuple:
+        """The planner's limits and settings (the defaults a request's empty fields take)
+        and its workcell, as a plan's log records them: (limits record, scene record)."""
+        clearance = planner.limits.clearance
+        st = planner.settings
+        limits = dict(enforced=bool(st.enforce_limits), joints=planner.limits.to_dict(),
+                      settings=dict(cost=st.cost, search=st.search, time_limit=st.time_limit,
+                                    time_budget=st.time_budget, samples=st.samples,
+                                    interpolation_tolerance=st.interpolation_tolerance))
+        scene = dict(enabled=clearance is not None,
+                     margin=clearance.margin if clearance is not None else self.config.clearance,
+                     objects=(clearance.scene if clearance is not None else self.scene).to_list())
+        return limits, scene
 
     def _log_preamble(self):
         """The robot description and the parameters, at the start of every log file."""

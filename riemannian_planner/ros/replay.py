@@ -194,7 +194,7 @@ def _replan(contents: LogContents, args):
     """Re-plan each logged request in-process; returns rows of the comparison table."""
     from sensor_msgs.msg import JointState
     from .conversions import joint_state_to_vectors
-    from ..exceptions import PlannerError
+    from ..exceptions import InvalidRequest, PlannerError
     from ..model import RobotModel, load_urdf_text
     from ..exceptions import ModelError
     from ..limits import JointLimits, load_joint_limits
@@ -241,8 +241,13 @@ def _replan(contents: LogContents, args):
         try:
             # The limits the log recorded with this plan (older logs: the URDF's).
             if plan.limits is not None and not args.params_file:
+                # (and the settings a request's empty fields took, where recorded: a cost
+                # changed at run time)
+                logged = {k: v for k, v in plan.limits.get('settings', {}).items()
+                          if k in REPLAYED_SETTINGS}
                 planner.settings = dataclasses.replace(
-                    settings, enforce_limits=bool(plan.limits.get('enforced', True)))
+                    settings, enforce_limits=bool(plan.limits.get('enforced', True)),
+                    **logged)
                 planner.set_limits(JointLimits.from_dict(model.joint_names,
                                                          plan.limits.get('joints', {})))
             else:
@@ -251,6 +256,9 @@ def _replan(contents: LogContents, args):
             # The workcell the log recorded with this plan (and its request's obstacles).
             obstacles = []
             recorded = plan.scene or {}
+            if recorded.get('request_objects_refused'):
+                # the node refused the request's obstacles: so does the replay
+                raise InvalidRequest(recorded['request_objects_refused'], 'obstacles')
             if recorded.get('enabled', geometry is not None and not plan.scene):
                 if geometry is None:
                     raise PlannerError(geometry_error or 'the log plans among obstacles but '
@@ -281,6 +289,12 @@ def _replan(contents: LogContents, args):
         row['regression'] = _regressed(row, args)
         rows.append(row)
     return rows
+
+
+#: the planner settings a plan's log records that replay takes (the defaults of a request's
+#: empty fields, and its output)
+REPLAYED_SETTINGS = ('cost', 'search', 'time_limit', 'time_budget', 'samples',
+                     'interpolation_tolerance')
 
 
 def not_reproducible(plan: LoggedPlan) -> str:
