@@ -18,6 +18,15 @@ def two_link():
     return RobotModel(bundled_urdf('two_link'))
 
 
+def test_the_basins_of_an_answer_with_every_limit_held_hold_them_too(two_link):
+    """With the limits held, the basins reported are of the constrained problem: none is
+    cheaper than the answer (the unconstrained optimum the search tries first for a slow
+    motion, 256.2 here, out of joint2's velocity limit by 40 %, used to be listed)."""
+    r = Planner(two_link).plan(PlanRequest(np.zeros(2), np.ones(2), 1.0))
+    assert r.limits_enforced and r.basins >= 1
+    assert min(r.basin_costs) == pytest.approx(r.cost, rel=1e-9), (r.cost, r.basin_costs)
+
+
 @pytest.mark.parametrize('enforce', [True, False])
 def test_exhaustive_is_never_worse_than_global_and_finds_more_basins(two_link, enforce):
     settings = PlannerSettings(enforce_limits=enforce)

@@ -8,7 +8,7 @@ import pytest
 
 from riemannian_planner.clearance import Clearance
 from riemannian_planner.collision import MeshResolver, Obstacle, RobotGeometry, Scene
-from riemannian_planner.exceptions import GoalInCollision, StartInCollision
+from riemannian_planner.exceptions import CollisionFound, GoalInCollision, StartInCollision
 from riemannian_planner.limits import limits_of
 from riemannian_planner.model import RobotModel
 from riemannian_planner.sampling import quintic_interpolation
@@ -205,6 +205,29 @@ def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances(
     assert r.cost > free.cost
 
 
+def test_with_the_limits_off_a_motion_through_an_obstacle_is_refused_never_answered(
+        disc_on_the_free_optimum):
+    """enforce_limits off (the paper's problem: no clearance in the optimisation): the free
+    optimum through a disc is refused as CollisionFound naming the pair, and a start in the
+    disc is START_STATE_IN_COLLISION (both used to be answered as successes)."""
+    free, placed = disc_on_the_free_optimum
+    model, geometry, planner = _two_link([placed])
+    planner.settings = dataclasses.replace(planner.settings, enforce_limits=False)
+    with pytest.raises(CollisionFound, match='disc'):
+        planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
+    inside = next(q for q in free.trajectory.q
+                  if geometry.checker(Scene([placed]), 0.0).violation(q) is not None)
+    with pytest.raises(StartInCollision, match='disc'):
+        planner.plan(PlanRequest(inside, TWO_LINK_QT, 2.0))
+    # clear of the disc (it moved away), the same optimum is answered
+    model, geometry, planner = _two_link([_disc(2.5, -1.0)])
+    planner.settings = dataclasses.replace(planner.settings, enforce_limits=False)
+    r = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
+    alone = Planner(model, PlannerSettings(search='global', enforce_limits=False)).plan(
+        PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
+    assert r.cost == pytest.approx(alone.cost, rel=1e-6) and 'clear of 1 obstacles' in r.message
+
+
 def test_an_independent_solver_with_hard_clearances_finds_no_cheaper_motion(
         disc_on_the_free_optimum):
     """IPOPT (the reference transcription, every joint limit and every sphere term of the
@@ -372,8 +395,11 @@ def test_every_barrier_function_a_plan_uses_is_built_before_its_time_limit(monke
     planner.prepare()
     monkeypatch.setattr(problem_module, 'barrier_point_functions',
                         lambda *a, **kw: built.append(a[1]) or original(*a, **kw))
-    r = planner.plan(PlanRequest(Q0, goal, T))
-    assert r.converged and not r.limits_enforced
+    try:
+        r = planner.plan(PlanRequest(Q0, goal, T))
+        assert r.converged and not r.limits_enforced
+    except CollisionFound:
+        pass   # (the paper's optimum, which knows no table, came within the margin: refused)
     assert built == [], 'a plan built barrier functions inside its time limit'
     planner.retire(wait=300.0)
 

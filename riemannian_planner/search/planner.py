@@ -300,7 +300,8 @@ class Planner:
             raise InvalidRequest(f'samples must be between 2 and 100000, got {samples}',
                                  'samples')
         limits = self.request_limits(request)
-        checker = self.checker(limits) if enforce else None
+        # (with the limits off too: a start or goal in collision is refused all the same)
+        checker = self.checker(limits)
         if checker is not None:
             for error, q in ((StartInCollision, q0), (GoalInCollision, qT)):
                 contact = checker.violation(q)
@@ -411,8 +412,13 @@ class Planner:
                                    f'{result.basins} basins, stopped by {why}')
             return result
         if not checked.enforce_limits:
-            return answer(self._plan_unconstrained(ctx, context(prob.positions_only()),
-                                                   checked, state, t0, limit))
+            # The paper's problem: no clearance in the optimisation, but a motion that comes
+            # nearer than the margin to an obstacle or to the robot's own links is refused
+            # (CollisionFound, naming the pair), never sent (it used to be answered as a
+            # success through a box on its path, 137 mm deep).
+            return answer(self._checked(self._plan_unconstrained(
+                ctx, context(prob.positions_only()), checked, state, t0, limit), checked,
+                state))
         if lazy:
             # At most LAZY_SHARE of the time: the search with the clearances gets the rest.
             state.deadline = t0 + self.LAZY_SHARE * limit
@@ -525,6 +531,8 @@ class Planner:
             # Far inside every limit (a slow motion): the unconstrained search first; its
             # optimum is the answer when it holds every limit with room (then no limit is
             # active at it, and the barrier continuation would end where it is).
+            # (the optima it counts are the limits' basins only when it is held)
+            basins, best = list(state.basins), state.best
             try:
                 result, sol = self._plan_pmp(ctx, checked, state, t0, limit)
                 held = constrained.accept_unconstrained(result, sol)
@@ -535,6 +543,10 @@ class Planner:
                     raise Cancelled('planning was cancelled') from None
                 if state.timed_out:
                     raise
+            # Refused (out of a limit somewhere): its optima are not counted, nor reported
+            # as the best so far (the answer's basin_costs listed one 40 % over a velocity
+            # limit, cheaper than the answer).
+            state.basins[:], state.best = basins, best
         return constrained.plan(search, samples, t0, limit, seed=seed)
 
     #: the straight path's exact check before the lazy clearances: at most this many samples
