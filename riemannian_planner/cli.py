@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import signal
 import sys
 import threading
@@ -264,6 +265,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parse_args(build_parser(), argv)
     # With --output -, stdout carries the JSON alone and the summary goes to stderr.
     out = sys.stderr if args.output == '-' else sys.stdout
+    if args.output and args.output != '-':
+        # (checked before planning: a plan of minutes is not lost to a typo)
+        folder = os.path.dirname(os.path.abspath(args.output))
+        if not os.path.isdir(folder) or not os.access(folder, os.W_OK) or \
+                os.path.isdir(args.output):
+            print(f'riemannian-plan: --output {args.output}: '
+                  + ('is a directory' if os.path.isdir(args.output) else
+                     f'the directory {folder} does not exist or cannot be written'),
+                  file=sys.stderr)
+            return 1
     interrupted = []
 
     def should_stop():   # Ctrl-C ends an exhaustive search with the best it found
@@ -283,7 +294,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               'it with the command line)', file=sys.stderr)
         return 3
     if args.output:
-        _write_json(args.output, result.to_dict())
+        try:
+            _write_json(args.output, result.to_dict())
+        except OSError as exc:
+            print(summary(result), file=out)
+            print(f'riemannian-plan: --output {args.output}: {exc}', file=sys.stderr)
+            return 1
     if args.plot:
         from .figures import plan_summary
         plan_summary(result, model, args.plot)

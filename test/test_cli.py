@@ -108,3 +108,26 @@ def test_riemannian_plan_with_a_negative_start(tmp_path):
     assert run.returncode == 0, run.stdout + run.stderr
     d = json.loads(out.read_text())
     assert d['converged']
+
+
+def test_an_output_file_that_cannot_be_written_is_refused_before_planning(capsys,
+                                                                          monkeypatch):
+    """--output in a folder that does not exist: a one-line error, exit 1, and no plan (it
+    used to plan, then die with a FileNotFoundError traceback)."""
+    import riemannian_planner.cli as cli
+    monkeypatch.setattr(cli, 'plan_from_args', lambda *a, **k: pytest.fail('planned'))
+    argv = ['--urdf', 'two_link', '--start', '0,0', '--goal', '1,1', '--duration', '1']
+    assert main(argv + ['--output', '/nonexistent/folder/plan.json']) == 1
+    err = capsys.readouterr().err
+    assert err.startswith('riemannian-plan: --output') and '/nonexistent/folder' in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_a_bad_setting_is_named():
+    """--samples 0 names the samples (the message used to list every setting's bound)."""
+    argv = ['--urdf', 'two_link', '--start', '0,0', '--goal', '1,1', '--duration', '1',
+            '--samples', '0']
+    run = subprocess.run([os.path.join(BIN, 'riemannian-plan'), *argv], capture_output=True,
+                         text=True, timeout=300, env=ENV)
+    assert run.returncode == 1 and 'samples must be at least 2, got 0' in run.stderr, \
+        run.stderr

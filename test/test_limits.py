@@ -359,8 +359,12 @@ def test_a_duration_search_cut_short_after_a_feasible_plan_returns_it(limited_pl
     q0, qT = PAPER_UR5
     request = PlanRequest(q0, qT, 2.0)
     cut = _CutAfter(limited_planner, attempts=3)
+    t0 = time.monotonic()
     r = plan_shortest(cut, request, 2.0)
+    took = time.monotonic() - t0
     assert len(cut.calls) == 3 and r.duration == min(cut.calls[:2])
+    # its solve time is the whole search's, its two plans' (it used to be the last one's)
+    assert 0.9 * took <= r.solve_time <= took
     assert r.limits_enforced and 'cut the duration search short' in r.message
     with pytest.raises(DurationSearchTimedOut) as info:
         plan_shortest(_CutAfter(limited_planner, attempts=3), request, 2.0, scale=1.5)

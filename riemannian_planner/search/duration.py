@@ -198,7 +198,7 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
         best.message += (f'; the time limit of {limit:.3g} s {DURATION_CUT_SHORT}: '
                          f'the shortest duration found holding every limit, {best.duration:.4g} '
                          f's{shown}, not refined to {tolerance:.0%}')
-        return best
+        return _whole_search(best, t0, iterations)
     shortest = best.duration
     stretched = None
     if scale > 1.0:
@@ -214,4 +214,12 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
     elif scale > 1.0:
         note += f' (stretched {scale:g} times it was not planned in time or not feasible)'
     best.message += note
-    return best
+    return _whole_search(best, t0, iterations)
+
+
+def _whole_search(result, t0: float, iterations: int):
+    """The duration search's answer, its solve time and iterations those of the whole search
+    (not of its last attempt: a 20 s search reported 2.6 s)."""
+    result.solve_time = time.monotonic() - t0
+    result.total_iterations = max(int(result.total_iterations), int(iterations))
+    return result

@@ -103,10 +103,11 @@ class PlannerSettings:
         if self.search not in SEARCH_MODES:
             raise InvalidRequest(f'unknown search mode {self.search!r}; expected one of '
                                  f'{", ".join(SEARCH_MODES)}', 'search')
-        if self.samples < 2 or self.segments < 1 or self.substeps < 1 or self.starts < 0 \
-                or self.threads < 1:
-            raise InvalidRequest('samples >= 2, segments >= 1, substeps >= 1, starts >= 0, '
-                                 'threads >= 1')
+        for name, least in (('samples', 2), ('segments', 1), ('substeps', 1), ('starts', 0),
+                            ('threads', 1)):
+            if getattr(self, name) < least:
+                raise InvalidRequest(f'{name} must be at least {least}, got '
+                                     f'{getattr(self, name)!r}', name)
         if not self.interpolation_tolerance > 0:
             raise InvalidRequest('the interpolation tolerance must be positive',
                                  'interpolation_tolerance')
