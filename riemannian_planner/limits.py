@@ -173,6 +173,19 @@ def _number(value, where: str) -> float:
     return x
 
 
+def _well_formed(entry: Mapping, joint: str):
+    """Every flag of a joint's entry (``has_*``, ``angle_wraparound``) a boolean and every
+    other value a finite number, those it ignores too (a flag given as the string "false"
+    held that limit; a NaN max_jerk or min_position of a joint not planned went through)."""
+    for key, value in entry.items():
+        if str(key).startswith('has_') or key == 'angle_wraparound':
+            if not isinstance(value, bool):
+                raise ModelError(f'joint limits: {key} of {joint!r} must be true or false, '
+                                 f'got {value!r}')
+        else:
+            _number(value, f'{key} of {joint!r}')
+
+
 def read_joint_limits_yaml(data: Mapping, base: JointLimits,
                            other_joints: Sequence[str] = ()) -> JointLimits:
     """Narrow ``base`` (the URDF's limits) by MoveIt's ``joint_limits.yaml`` content.
@@ -192,6 +205,9 @@ def read_joint_limits_yaml(data: Mapping, base: JointLimits,
                                'default_acceleration_scaling_factor'}
     if unknown_top:
         raise ModelError(f'joint limits: unknown top-level keys {sorted(unknown_top)}')
+    for key in ('default_velocity_scaling_factor', 'default_acceleration_scaling_factor'):
+        if key in data and not 0 < _number(data[key], key) <= 1:
+            raise ModelError(f'joint limits: {key} must be in (0, 1], got {data[key]!r}')
     table = data.get('joint_limits') or {}
     if not isinstance(table, Mapping):
         raise ModelError('joint limits: joint_limits must map joint names to their limits')
@@ -203,6 +219,7 @@ def read_joint_limits_yaml(data: Mapping, base: JointLimits,
             raise UnknownJoint(str(joint), list(names) + list(other_joints))
         if not isinstance(entry, Mapping):
             raise ModelError(f'joint limits of {joint!r} must be a mapping')
+        _well_formed(entry, joint)
         if joint not in names:
             for flag, key in list(_YAML_KEYS.values()):
                 if entry.get(flag, False) and _number(entry.get(key), f'{key} of {joint!r}') <= 0:

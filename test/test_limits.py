@@ -84,6 +84,30 @@ def test_joint_limits_yaml_narrows_and_refuses_by_name(ur5_erd):
             'has_position_limits': True, 'min_position': -4.0, 'max_position': 1.0}}}, base)
 
 
+@pytest.mark.parametrize('data, match', [
+    # a flag that is a string (it used to hold the limit), on a planned joint and another
+    ({'joint_limits': {'elbow_joint': {'has_velocity_limits': 'false', 'max_velocity': 0.01}}},
+     "has_velocity_limits of 'elbow_joint' must be true or false"),
+    ({'joint_limits': {'wrist_1_joint': {'has_position_limits': 'yes'}}},
+     "has_position_limits of 'wrist_1_joint'"),
+    # a non-finite value on a joint not planned, and on a key the planner ignores
+    ({'joint_limits': {'wrist_1_joint': {'has_position_limits': True,
+                                         'min_position': float('nan'), 'max_position': 2.0}}},
+     "min_position of 'wrist_1_joint' is not finite"),
+    ({'joint_limits': {'elbow_joint': {'has_jerk_limits': True, 'max_jerk': float('nan')}}},
+     "max_jerk of 'elbow_joint' is not finite"),
+    # MoveIt's scaling factors: in (0, 1]
+    ({'default_velocity_scaling_factor': float('nan'), 'joint_limits': {}},
+     'default_velocity_scaling_factor'),
+    ({'default_acceleration_scaling_factor': -5, 'joint_limits': {}},
+     r'default_acceleration_scaling_factor must be in \(0, 1\]'),
+])
+def test_joint_limits_yaml_refuses_malformed_flags_and_values(ur5_erd, data, match):
+    """Found by a hostile-user pass: each of these started the node."""
+    with pytest.raises(ModelError, match=match):
+        read_joint_limits_yaml(data, limits_of(ur5_erd), other_joints=['wrist_1_joint'])
+
+
 def test_relaxed_barrier_is_twice_continuously_differentiable():
     import casadi as ca
     g, delta = ca.SX.sym('g'), 0.1
