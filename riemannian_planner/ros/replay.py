@@ -11,8 +11,11 @@ logged in the file unless ``--urdf`` says otherwise) and compares with the logge
 * largest joint deviation between the two trajectories, on the logged time samples, within
   ``--q-tol`` [rad] (default 1e-3).
 
-It prints a table and exits 1 when any plan regressed, 2 when the file could not be read at all.
-A truncated or corrupted file is read up to the damage (the message says where it stopped).
+It prints a table and exits 1 when any plan regressed, 2 when a file could not be read whole:
+not at all, or truncated or corrupted (an unfinished log, a copy of one being written). Such a
+file is read up to the damage, its plans replayed and reported as any others (the message says
+where reading stopped), and the exit status is 2 all the same, so that a regression test over
+logs does not pass on a damaged one.
 
 ``riemannian-replay --play LOG.mcap`` publishes the file's ``/joint_states`` and goal messages
 into a running node with their original timing (there is no ``ros2 bag play`` in these wheels),
