@@ -4,6 +4,8 @@ Every error the library raises derives from :class:`PlannerError`; the subclasse
 a caller needs (the node maps them to error codes and messages).
 """
 
+from typing import Optional
+
 __all__ = [
     'PlannerError',
     'ModelError',
@@ -170,9 +172,11 @@ class LimitsInfeasible(SolverFailed):
 
     def __init__(self, joint: str, kind: str, excess: float, duration: float,
                  shortest_feasible=None, iterations: int = 0, searched: bool = False,
-                 proof: str = ''):
+                 proof: str = '', never: Optional[float] = None):
         self.joint, self.kind, self.excess = joint, kind, excess
         self.duration = duration
+        #: no duration up to this [s] (the planner's longest) can hold the limits (proved)
+        self.never = never
         #: why no motion can hold the limit, when that is proved (else the search found none)
         self.proof = proof
         self.shortest_feasible = shortest_feasible
@@ -190,6 +194,9 @@ class LimitsInfeasible(SolverFailed):
                     f'closest to feasible exceeds it by {self.excess:.3g} of the limit)')
         if self.shortest_feasible is not None:
             text += f'; the shortest duration found feasible is {self.shortest_feasible:.4g} s'
+        elif self.never is not None:
+            text += (f'; no duration up to the longest planned, {self.never:.4g} s, can hold '
+                     'them')
         elif self.searched:
             text += '; no feasible duration was found in the time limit'
         return text
@@ -197,7 +204,15 @@ class LimitsInfeasible(SolverFailed):
     def with_shortest(self, duration) -> 'LimitsInfeasible':
         """The same error with the shortest feasible duration found."""
         return LimitsInfeasible(self.joint, self.kind, self.excess, self.duration, duration,
-                                self.iterations, searched=True, proof=self.proof)
+                                self.iterations, searched=True, proof=self.proof,
+                                never=self.never)
+
+    def never_feasible(self, longest: float) -> 'LimitsInfeasible':
+        """The same error, with the proof that no duration up to ``longest`` can hold the
+        limits."""
+        return LimitsInfeasible(self.joint, self.kind, self.excess, self.duration, None,
+                                self.iterations, searched=True, proof=self.proof,
+                                never=longest)
 
 
 class _InCollision(InvalidRequest):

@@ -409,3 +409,26 @@ def test_duration_zero_from_a_state_to_itself_plans_the_default_duration(limited
     assert counted.calls == [1.5]   # one plan
     # (Under gravity the cheapest way back to the start is a swing, not standing still.)
     assert np.abs(r.trajectory.q[[0, -1]] - q0).max() < 1e-9
+
+
+def test_a_request_no_duration_can_make_feasible_is_proved_so_at_any_duration():
+    """A velocity limit of 1e-300 rad/s (positive, so accepted): at 2 s, LIMITS_INFEASIBLE
+    with its proof and 'no duration up to the longest planned' (it used to add 'no feasible
+    duration was found in the time limit', where none was searched); at duration 0 the same
+    error (it used to be a FAILURE, 'no duration up to 600 s holds the joint limits')."""
+    import dataclasses
+    from riemannian_planner.model import bundled_urdf
+    from riemannian_planner.search.request import solve
+    model = RobotModel(bundled_urdf('two_link'))
+    base = limits_of(model)
+    tiny = dataclasses.replace(base, velocity=np.array([1e-300, base.velocity[1]]))
+    planner = Planner(model, PlannerSettings(), tiny)
+    for duration in (2.0, 0.0):
+        t0 = time.monotonic()
+        with pytest.raises(LimitsInfeasible, match='no duration up to the longest planned, '
+                                                   '600 s, can hold them') as info:
+            solve(planner, [0.0, 0.0], [0.0, 0.0], [1.0, 0.5], [0.0, 0.0], duration,
+                  default_duration=2.0, duration_tolerance=0.05)
+        assert info.value.joint == 'joint1' and info.value.kind == 'velocity'
+        assert info.value.proof and 'in the time limit' not in str(info.value)
+        assert time.monotonic() - t0 < 5.0   # proved, not searched

@@ -172,8 +172,14 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
         hi = None
         while best is None:
             if T > planner.settings.max_duration:
-                raise SolverFailed(f'no duration up to {planner.settings.max_duration} s '
-                                   'holds the joint limits')
+                longest = planner.settings.max_duration
+                # Proved where a joint's travel takes longer than the longest duration planned
+                # (a velocity limit of 1e-300 was answered FAILURE, and at a duration with
+                # "no feasible duration was found in the time limit", where none can be)
+                proof = proven_infeasible(lim, validated.start, validated.goal, longest)
+                if proof is not None:
+                    raise proof.never_feasible(longest)
+                raise SolverFailed(f'no duration up to {longest} s holds the joint limits')
             best = attempt(T)
             if best is None:
                 lo, T = T, T * 2.0

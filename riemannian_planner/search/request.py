@@ -75,6 +75,10 @@ def solve(planner: Planner, q0: Sequence[float], v0: Sequence[float], qT: Sequen
             shortest = found.duration
         except DurationSearchTimedOut as timed_out:
             shortest = timed_out.best_duration
+        except LimitsInfeasible as never:
+            if never.never is None:
+                raise exc.with_shortest(None) from None
+            raise exc.never_feasible(never.never) from None
         except SolverFailed:
             shortest = None
         raise exc.with_shortest(shortest) from None   # (Cancelled propagates as it is)
