@@ -187,7 +187,8 @@ def _well_formed(entry: Mapping, joint: str):
 
 
 def read_joint_limits_yaml(data: Mapping, base: JointLimits,
-                           other_joints: Sequence[str] = ()) -> JointLimits:
+                           other_joints: Sequence[str] = (),
+                           locked: Optional[Mapping[str, float]] = None) -> JointLimits:
     """Narrow ``base`` (the URDF's limits) by MoveIt's ``joint_limits.yaml`` content.
 
     ``data`` is the parsed YAML: ``{'joint_limits': {joint: {has_velocity_limits: true,
@@ -197,7 +198,8 @@ def read_joint_limits_yaml(data: Mapping, base: JointLimits,
     wider one, an unknown joint, a negative, zero or non-finite value is refused by name
     (:class:`~riemannian_planner.exceptions.ModelError`). Entries of ``other_joints`` (joints
     of the robot that are not planned: a MoveIt file lists every joint) are checked for
-    well-formed values and otherwise left alone.
+    well-formed values and otherwise left alone, but a locked one (``locked``: their
+    positions) must be inside the position limits the file gives it.
     """
     if not isinstance(data, Mapping):
         raise ModelError('joint limits: the file must be a mapping with a joint_limits entry')
@@ -224,6 +226,13 @@ def read_joint_limits_yaml(data: Mapping, base: JointLimits,
             for flag, key in list(_YAML_KEYS.values()):
                 if entry.get(flag, False) and _number(entry.get(key), f'{key} of {joint!r}') <= 0:
                     raise ModelError(f'joint limits: {key} of {joint!r} must be positive')
+            at = (locked or {}).get(joint)
+            if at is not None and entry.get('has_position_limits', False) and not (
+                    entry.get('min_position', -math.inf) <= at <=
+                    entry.get('max_position', math.inf)):
+                raise ModelError(f'joint limits: {joint!r} is locked at {at:g}, outside the '
+                                 f'position limits [{entry.get("min_position", -math.inf):g}, '
+                                 f'{entry.get("max_position", math.inf):g}] the file gives it')
             continue
         k = names.index(joint)
         known = {key for pair in _YAML_KEYS.values() for key in pair} | _YAML_IGNORED | {
@@ -440,4 +449,4 @@ def load_joint_limits(model, path: str = '', text: Optional[str] = None) -> Join
         raise ModelError(f'joint limits: {path or "the text"} is not YAML: {exc}') from exc
     others = [name for name in getattr(model, 'joint_specs', {}) if name not in
               model.joint_names]
-    return read_joint_limits_yaml(data or {}, base, others)
+    return read_joint_limits_yaml(data or {}, base, others, getattr(model, 'locked', None))

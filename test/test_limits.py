@@ -108,6 +108,16 @@ def test_joint_limits_yaml_refuses_malformed_flags_and_values(ur5_erd, data, mat
         read_joint_limits_yaml(data, limits_of(ur5_erd), other_joints=['wrist_1_joint'])
 
 
+def test_joint_limits_yaml_refuses_a_locked_joint_outside_its_position_limits(ur5_erd):
+    data = {'joint_limits': {'wrist_1_joint': {'has_position_limits': True,
+                                               'min_position': 1.0, 'max_position': 2.0}}}
+    with pytest.raises(ModelError, match="'wrist_1_joint' is locked at 0.1, outside"):
+        read_joint_limits_yaml(data, limits_of(ur5_erd), other_joints=['wrist_1_joint'],
+                               locked={'wrist_1_joint': 0.1})
+    read_joint_limits_yaml(data, limits_of(ur5_erd), other_joints=['wrist_1_joint'],
+                           locked={'wrist_1_joint': 1.5})
+
+
 def test_relaxed_barrier_is_twice_continuously_differentiable():
     import casadi as ca
     g, delta = ca.SX.sym('g'), 0.1
