@@ -202,7 +202,10 @@ class Obstacle:
             dims = s.get('dimensions', ())
             dims = [dims] if isinstance(dims, (int, float)) else list(dims)
             out.append(Shape(str(s.get('type', '')), tuple(dims), pose, source=oid))
-        return cls(oid, tuple(out))
+        # An object given as one shape is posed by it: a MOVE replaces that pose. (One of
+        # several shapes is posed in the base frame: a MOVE takes the base's origin as the
+        # object's pose.)
+        return cls(oid, tuple(out), out[0].pose if 'shapes' not in data and out else None)
 
     def to_dict(self) -> dict:
         return dict(id=self.id, shapes=[s.to_dict() for s in self.shapes])

@@ -165,6 +165,12 @@ def test_scene_operations_and_bound():
     # composed with the last, and the box went on to (2, 4, 6): plans through the box)
     s.move('a', pose_matrix((1, 2, 3)))
     assert np.allclose(s.obstacles['a'].shapes[0].pose[:3, 3], (1, 2, 3))
+    # an object of one shape away from the origin (a parameters file's): moved to the pose
+    # given, not by it
+    away = Scene([Obstacle.from_dict(dict(id='p', type='sphere', dimensions=[0.1],
+                                          position=[0.5, 0.0, 0.0]))])
+    away.move('p', pose_matrix((0.6, 0.0, 0.0)))
+    assert np.allclose(away.obstacles['p'].shapes[0].pose[:3, 3], (0.6, 0.0, 0.0))
     with pytest.raises(InvalidRequest, match="no obstacle 'zz'"):
         s.remove('zz')
     s.remove('a')

@@ -442,3 +442,28 @@ def test_a_request_no_duration_can_make_feasible_is_proved_so_at_any_duration():
         assert info.value.joint == 'joint1' and info.value.kind == 'velocity'
         assert info.value.proof and 'in the time limit' not in str(info.value)
         assert time.monotonic() - t0 < 5.0   # proved, not searched
+
+
+def test_a_duration_search_without_limits_answers_a_collision_at_once(limited_planner):
+    """Without the limits the optimisation knows no obstacle: a collision is the answer, not
+    an infeasible duration (a duration search doubled its duration to 600 s). With them, a
+    duration the final check refuses is one more infeasible duration."""
+    import dataclasses
+    from riemannian_planner.collision import Contact
+    from riemannian_planner.exceptions import CollisionFound, SolverFailed
+    from riemannian_planner.search.duration import plan_shortest
+
+    class Colliding(_CutAfter):
+        def plan(self, request, *args, **kw):
+            self.calls.append(request.duration)
+            raise CollisionFound(Contact('link', 'box', -0.01, 0.5), 0.01)
+    q0, qT = PAPER_UR5
+    off = Colliding(limited_planner, attempts=0)
+    off.settings = dataclasses.replace(limited_planner.settings, enforce_limits=False)
+    with pytest.raises(CollisionFound):
+        plan_shortest(off, PlanRequest(q0, qT, 2.0), 2.0)
+    assert len(off.calls) == 1
+    on = Colliding(limited_planner, attempts=0)
+    with pytest.raises(SolverFailed) as info:
+        plan_shortest(on, PlanRequest(q0, qT, 2.0), 2.0)
+    assert not isinstance(info.value, CollisionFound) and len(on.calls) > 1

@@ -4,6 +4,8 @@ import math
 import os
 
 import casadi as ca
+import time
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -242,8 +244,18 @@ def test_position_limits_alone_are_held_by_the_barrier_where_the_penalty_acts(mo
         1) or output_times(*a, **k))
     m = RobotModel(bundled_urdf('two_link'), limits={'joint2': (0.0, 1.5)})
     planner = Planner(m, PlannerSettings(enforce_limits=False))
+    # ... and the barrier's search leaves a share of the time to that answer's output points
+    # (chosen only if it is returned: it would come after the limit otherwise)
+    deadlines = []
+    plan_constrained = Planner._plan_constrained
+    monkeypatch.setattr(Planner, '_plan_constrained', lambda self, ctx, checked, limits, checker,
+                        state, *a, **k: deadlines.append(state.deadline) or plan_constrained(
+                            self, ctx, checked, limits, checker, state, *a, **k))
     q0, qT = np.array([-1.0, 0.5]), np.array([1.0, 0.5])
+    t0 = time.monotonic()
     r = planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
+    assert len(deadlines) == 1
+    assert deadlines[0] < t0 + planner.settings.time_limit * (1 - 0.8 * Planner.FALLBACK_SHARE)
     assert not pmp_outputs
     assert r.converged and r.within_limits and not r.limits_enforced
     assert 'barrier' in r.strategy

@@ -783,7 +783,8 @@ class ConstrainedSearch:
     def local_narrowing(self, d: DirectSolution, points_t: np.ndarray,
                         times=None, margins=None) -> np.ndarray:
         """(constraints, points): NARROWING times the excess of each constraint at the check
-        samples (or ``times``), at the barrier points around each sample that exceeds it
+        samples (or ``times``), at least MIN_NARROWING, at the barrier points around each
+        sample that exceeds it
         (within one point spacing). ``margins``: d's at those samples, if computed."""
         g = self.margins(d, times) if margins is None else margins
         times = self.check_times if times is None else times

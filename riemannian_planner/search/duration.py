@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING, Callable, Optional
 
 import numpy as np
 
-from ..exceptions import (DurationSearchTimedOut, InvalidRequest, LimitsInfeasible, SolverFailed,
-                          TimedOut)
+from ..exceptions import (CollisionFound, DurationSearchTimedOut, InvalidRequest,
+                          LimitsInfeasible, SolverFailed, TimedOut)
 from ..model import RobotModel
 from ..result import PlanResult
 from .settings import PlanRequest
@@ -149,6 +149,14 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
             if exc.field != 'duration':
                 raise
         except SolverFailed as exc:   # LimitsInfeasible among them
+            # With the limits held, a motion the final collision check refuses may clear at
+            # another duration; without them the optimisation knows no obstacle, and the
+            # optimum collides at any duration (a duration search doubled to 600 s): that
+            # collision is the answer.
+            enforce = planner.settings.enforce_limits if request.enforce_limits is None \
+                else request.enforce_limits
+            if isinstance(exc, CollisionFound) and not enforce:
+                raise
             iterations += exc.iterations
         if r is None:
             longest_infeasible = T if longest_infeasible is None else max(longest_infeasible, T)

@@ -477,16 +477,23 @@ class Planner:
             best = found[0]
             seed = (f'{best.strategy}+positions',
                     lambda t: ctx.motion_at(best.solution, t)[0])
+        deadline = state.deadline
+        if found is not None:
+            # (the PMP answer's output points, chosen only if it is returned, get the last
+            # FALLBACK_SHARE of the time left: they took 3.4 s of a Panda plan)
+            state.deadline -= self.FALLBACK_SHARE * max(0.0, deadline - time.monotonic())
         try:
             held = self._plan_constrained(positions_ctx, checked, limits, None, state, t0,
                                           limit, shortcut=False, seed=seed)
         except (SolverFailed, LimitsInfeasible, TimedOut, np.linalg.LinAlgError,
                 FloatingPointError, ZeroDivisionError):
             if found is not None:
+                state.deadline = deadline
                 return self._pmp_result(ctx, checked, state, t0, *found)
             if state.cancelled:
                 raise Cancelled('planning was cancelled') from None
             raise failure from None
+        state.deadline = deadline
         if found is not None and found[0].cost <= held.cost:
             return self._pmp_result(ctx, checked, state, t0, *found)
         held.limits_enforced, held.limits = False, self.limits.to_dict()
@@ -500,6 +507,8 @@ class Planner:
 
     #: the PMP answer's samples at which the penalty band is tested
     BAND_SAMPLES = 2001
+    #: the share of the time left that the barrier's search leaves to the PMP answer's output
+    FALLBACK_SHARE = 0.2
 
     def _in_penalty_band(self, q: np.ndarray) -> bool:
         """Whether positions (samples, n) come within the position penalty's band of a

@@ -107,7 +107,7 @@ class PlannerSettings:
                             ('threads', 1)):
             if getattr(self, name) < least:
                 raise InvalidRequest(f'{name} must be at least {least}, got '
-                                     f'{getattr(self, name)!r}', name)
+                                     f'{getattr(self, name)!r}', f'settings.{name}')
         if not self.interpolation_tolerance > 0:
             raise InvalidRequest('the interpolation tolerance must be positive',
                                  'interpolation_tolerance')
