@@ -127,6 +127,22 @@ def connected_client(ros_node, srv_type, name, proc=None, timeout=60.0, warmup=_
     raise AssertionError(f'service {name} never answered')
 
 
+def parameter_setter(ros_node, timeout: float, node: str = '/riemannian_planner'):
+    """set_param(name, value): sets one of the node's parameters through its SetParameters
+    service and asserts that it was accepted within ``timeout`` seconds."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    cli, _ = connected_client(ros_node, SetParameters, f'{node}/set_parameters',
+                              warmup=no_request)
+
+    def set_param(name, value):
+        fut = cli.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        assert wait_for(fut.done, timeout)
+        assert fut.result().results[0].successful
+    return set_param
+
+
 def unknown_transition(srv_type):
     """A lifecycle ChangeState request that changes nothing: a label no state has."""
     from lifecycle_msgs.msg import Transition

@@ -12,7 +12,7 @@ import pytest
 
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import connected_client, no_request, ros_client_node, two_link_node, wait_for
+from ros_helpers import parameter_setter, ros_client_node, two_link_node
 from test_node import call, long_request, request
 
 E = PlanTrajectory.Response
@@ -47,16 +47,7 @@ def test_duration_zero_picks_the_shortest_duration_within_the_urdf_limits(node):
 
 
 def test_time_limit_answers_timed_out_and_the_node_stays_free(node, ros):
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-    cli, _ = connected_client(ros, SetParameters, '/riemannian_planner/set_parameters',
-                              warmup=no_request)
-
-    def set_param(name, value):
-        fut = cli.call_async(SetParameters.Request(
-            parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        assert wait_for(fut.done, 10)
-        assert fut.result().results[0].successful
+    set_param = parameter_setter(ros, 10)
 
     set_param('time_limit', 0.2)
     try:

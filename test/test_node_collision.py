@@ -19,7 +19,8 @@ from riemannian_planner.model import RobotModel
 from riemannian_planner_interfaces.msg import CollisionObject
 from riemannian_planner_interfaces.srv import ApplyCollisionObjects, ClearScene, PlanTrajectory
 
-from ros_helpers import NodeProcess, connected_client, ros_client_node, two_link_params
+from ros_helpers import (NodeProcess, connected_client, parameter_setter, ros_client_node,
+                         two_link_params)
 from test_node import NAMES, Q0, QT, call, request
 
 E = PlanTrajectory.Response
@@ -199,17 +200,7 @@ def test_a_plan_after_a_run_time_change_of_the_cost_replays_with_that_cost(cell,
     """A request with no cost takes the node's, changed at run time: its log records the
     settings in force, and the replay (below) plans with them (it used to take the logged
     parameters' cost: 'cost changed')."""
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-    from ros_helpers import no_request, wait_for
-    cli, _ = connected_client(ros, SetParameters, '/riemannian_planner/set_parameters',
-                              warmup=no_request)
-
-    def set_param(name, value):
-        fut = cli.call_async(SetParameters.Request(
-            parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        assert wait_for(fut.done, 30)
-        assert fut.result().results[0].successful
+    set_param = parameter_setter(ros, 30)
 
     torque = call(cell['client'], request())
     set_param('cost', 'acceleration')

@@ -13,8 +13,8 @@ from sensor_msgs.msg import JointState
 from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
 from riemannian_planner_interfaces.srv import PlanTrajectory
 
-from ros_helpers import (connected_client, no_request, plan_topic_goal, ros_client_node,
-                         rosbags_read, two_link_node, wait_for)
+from ros_helpers import (parameter_setter, plan_topic_goal, ros_client_node, rosbags_read,
+                         two_link_node, wait_for)
 from test_node import NAMES, call, long_request, request
 
 E = PlanTrajectory.Response
@@ -40,8 +40,6 @@ def _plan_one_of_each_kind(node, ros):
     one stopped by its time limit (replay skips these two); a topic goal planned from the state
     measured on /joint_states.
     """
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
     client = node['client']
     ok = call(client, request())
     bad = call(client, request(duration=-1.0))
@@ -71,14 +69,7 @@ def _plan_one_of_each_kind(node, ros):
     result = send_goal(long_request(), cancel=True)
     assert result.error_code == E.PREEMPTED, result.message
 
-    cli, _ = connected_client(ros, SetParameters, '/riemannian_planner/set_parameters',
-                              warmup=no_request)
-
-    def set_param(name, value):
-        fut = cli.call_async(SetParameters.Request(
-            parameters=[Parameter(name, value=value).to_parameter_msg()]))
-        assert wait_for(fut.done, 10)
-        assert fut.result().results[0].successful
+    set_param = parameter_setter(ros, 10)
 
     set_param('time_limit', 0.2)
     try:
