@@ -332,7 +332,7 @@ class _Context:
     def initial_paths(self, round_: int = 0):
         """Initial control points for the direct method: the cubic, then bumped cubics.
 
-        ``round_`` > 0 (the exhaustive search's later rounds): as many new paths, each the
+        ``round_`` > 0 (the later rounds of the exploration): as many new paths, each the
         cubic plus a random one-hump bump (amplitudes up to pi) or two-hump wave (up to
         pi / 2) on every joint, from a random generator seeded by the round."""
         n, T = self.n, self.T
@@ -389,26 +389,23 @@ class _Context:
                                   known_radius=self.KNOWN_RADIUS, cost_tol=self.DIRECT_COST_TOL)
         return [(name, d) for (name, _), d in zip(paths, found)]
 
-    #: the global search (without limits) explores the initial paths of this many rounds
-    #: (those of the exhaustive search's first rounds) and refines this many distinct optima:
-    #: on bench/global_search.py's unconstrained two-link and 3-joint UR5 problems, 1 round
-    #: and 3 refinements landed within 1 % of the reference on 5 of 10, 3 rounds and 5
-    #: refinements on 8 (the 6-joint UR5's paper motion: 3.4 -> 8.0 s, same optimum)
-    GLOBAL_ROUNDS = 3
+    #: the global search (without limits) of an arm of MORE_ROUNDS_JOINTS joints or more:
+    #: the initial paths of this many rounds are solved on the coarse transcription; each
+    #: distinct coarse optimum is solved again on POLISH_RESOLUTION times its control points,
+    #: and the GLOBAL_REFINEMENTS cheapest of those are refined. The coarse costs do not rank
+    #: the basins (a swing-through optimum's coarse cost can be nine times its refined one,
+    #: and rank 17th of 27); the polished costs do (that one ranked 2nd): docs/benchmarks.md
+    FUNNEL_ROUNDS = 12
+    POLISH_RESOLUTION = 2
     GLOBAL_REFINEMENTS = 5
-    #: ... and one more round (up to this many) while the last one changed which optima are
-    #: refined; the first GLOBAL_ROUNDS always do (from none), so at least GLOBAL_ROUNDS + 1
-    #: are explored (a round costs a fraction of a refinement: UR5 joints 1-3, about 0.05 s). On
-    #: the 10 unconstrained two-link and 3-joint problems: 9 within 1 % instead of 8 (3-joint
-    #: /3: 160.1 instead of 248.8; a fixed 30 rounds: all 10); see docs/benchmarks.md
-    GLOBAL_MAX_ROUNDS = 6
-    #: ... for arms of this many joints or more: 3 rounds found the reference on all 10 of
-    #: the two-link arm's problems, and more rounds took its paper request from 60 to 100 ms,
-    #: slower than crocoddyl (bench/bench_solvers.py)
+    #: ... the two-link arm explores 3 rounds, unpolished: that found the reference on all 10
+    #: of its problems, and more rounds took its paper request from 60 to 100 ms, slower than
+    #: crocoddyl (bench/bench_solvers.py)
+    GLOBAL_ROUNDS = 3
     MORE_ROUNDS_JOINTS = 3
-    #: ... but a request of more shooting segments than this (a long motion: each refinement
+    #: ... and a request of more shooting segments than this (a long motion: each refinement
     #: costs in proportion; the two-link arm's 300 s motion, 3000 segments, took 12 s instead
-    #: of 4) explores one round and refines 3
+    #: of 4) explores one round, unpolished, and refines 3
     LARGE_SEGMENTS = 400
 
     def global_candidates(self, refinements: Optional[int] = None):
@@ -416,37 +413,24 @@ class _Context:
 
         The direct problems carry the same limit penalty as the indirect one (weight
         :meth:`penalty_scale`), so the costates estimated from them are consistent. The
-        ``refinements`` cheapest distinct direct optima are all refined: a coarse cost does not
-        predict the refined one (on the paper's UR5 request without limits, the cubic's coarse
-        optimum, 400.4, refines to the swing-through optimum 70.3, and the cheapest coarse one,
-        327.8, to 158.9; stopping once a certified solution was cheaper than every remaining
-        coarse optimum returned 158.9).
+        ``refinements`` cheapest distinct direct optima (polished: see FUNNEL_ROUNDS) are all
+        refined: even a polished cost does not predict the refined one exactly (on the
+        paper's UR5 request without limits, the cubic's coarse optimum, 400.4, refines to the
+        swing-through optimum 70.3, and the cheapest coarse one, 327.8, to 158.9; stopping
+        once a certified solution was cheaper than every remaining coarse optimum returned
+        158.9).
         """
         large = self.N > self.LARGE_SEGMENTS
         if refinements is None:
             refinements = 3 if large else self.GLOBAL_REFINEMENTS
         mu = self.penalty_scale()
-        direct = []
-        best_direct = float('nan')
-        rounds, done = (1 if large else self.GLOBAL_ROUNDS), 0
-        while done < rounds and not self.stop():
-            chosen = [id(d) for _, d in direct[:refinements]]
-            for name, d in self.explore(mu, round_=done, rounds=rounds - done):
-                self.state.iterations += d.iterations
-                if not d.success:
-                    continue
-                best_direct = _lowest(best_direct, d.cost)
-                if all(abs(d.cost - other.cost) > 1e-6 * max(1.0, abs(d.cost))
-                       for _, other in direct):
-                    direct.append((name, d))
-            direct.sort(key=lambda item: item[1].cost)
-            done = rounds
-            # One more round while the last one changed the optima to be refined (a landscape
-            # of many basins; the first rounds always do), up to GLOBAL_MAX_ROUNDS.
-            if not large and self.n >= self.MORE_ROUNDS_JOINTS and \
-                    done < self.GLOBAL_MAX_ROUNDS and \
-                    [id(d) for _, d in direct[:refinements]] != chosen:
-                rounds = done + 1
+        funnel = not large and self.n >= self.MORE_ROUNDS_JOINTS
+        rounds = 1 if large else self.FUNNEL_ROUNDS if funnel else self.GLOBAL_ROUNDS
+        direct, best_direct = self._distinct(self.explore(mu, rounds=rounds))
+        if funnel and direct and not self.stop():
+            polished, reached = self._distinct(self.polish(mu, direct))
+            best_direct = _lowest(best_direct, reached)
+            direct = polished or direct
         found = []
         for name, d in direct[:refinements]:
             if self.stop():
@@ -458,6 +442,32 @@ class _Context:
                 found.append(cand)
                 self._count(cand)
         return found, best_direct
+
+    def _distinct(self, solved):
+        """The converged direct solutions of (name, solution) pairs with distinct costs,
+        cheapest first, and the lowest cost among them."""
+        direct = []
+        for name, d in solved:
+            self.state.iterations += d.iterations
+            if d.success and all(abs(d.cost - other.cost) > 1e-6 * max(1.0, abs(d.cost))
+                                 for _, other in direct):
+                direct.append((name, d))
+        direct.sort(key=lambda item: item[1].cost)
+        return direct, (direct[0][1].cost if direct else float('nan'))
+
+    def polish(self, mu: float, direct):
+        """Direct optima (name, solution) solved again on POLISH_RESOLUTION times the coarse
+        control points, from their paths, all in lockstep; one that meets another's optimum
+        stops there."""
+        points = self.POLISH_RESOLUTION * self.coarse_points
+        solver = self.prob.direct(points)
+        tt = np.linspace(0.0, self.T, 4 * points)
+        spline = solver.spline(self.T)
+        found = solver.solve_many(self.start, self.goal, self.T,
+                                  [spline.fit(tt, d.positions(tt)) for _, d in direct],
+                                  s=1.0, mu=mu, should_stop=self.stop,
+                                  known_radius=self.KNOWN_RADIUS, cost_tol=self.DIRECT_COST_TOL)
+        return [(f'{name}, polished', d) for (name, _), d in zip(direct, found)]
 
     def _count(self, cand: '_Candidate'):
         if cand.solution.converged and cand.within_limits:
