@@ -378,14 +378,15 @@ class _Context:
     # it.
     KNOWN_RADIUS = 1e-2
 
-    def explore(self, mu: float, round_: int = 0, rounds: int = 1):
+    def explore(self, mu: float, round_: int = 0, rounds: int = 1, should_stop=None):
         """The coarse direct solve of every initial path (of ``rounds`` rounds from this
         one), all in lockstep (:meth:`DirectNewton.solve_many`). A start stops at an optimum
-        another start has already converged to."""
+        another start has already converged to. ``should_stop``: an earlier stop than the
+        search's (the starts converged by then are kept)."""
         paths = [p for r in range(round_, round_ + rounds) for p in self.initial_paths(r)]
         solver = self.prob.direct(self.coarse_points)
         found = solver.solve_many(self.start, self.goal, self.T, [guess for _, guess in paths],
-                                  s=1.0, mu=mu, should_stop=self.stop,
+                                  s=1.0, mu=mu, should_stop=should_stop or self.stop,
                                   known_radius=self.KNOWN_RADIUS, cost_tol=self.DIRECT_COST_TOL)
         return [(name, d) for (name, _), d in zip(paths, found)]
 
@@ -396,6 +397,10 @@ class _Context:
     #: the basins (a swing-through optimum's coarse cost can be nine times its refined one,
     #: and rank 17th of 27); the polished costs do (that one ranked 2nd): docs/benchmarks.md
     FUNNEL_ROUNDS = 12
+    #: ... the exploration ends at this share of the time left, the polish at the second
+    #: (the starts converged by then are kept): the Panda's 12 rounds (168 starts) took the
+    #: whole 30 s limit on 3 of bench/global_search.py's 5 unconstrained problems
+    EXPLORE_SHARE, POLISH_SHARE = 0.25, 0.4
     POLISH_RESOLUTION = 2
     GLOBAL_REFINEMENTS = 5
     #: ... the two-link arm explores 3 rounds, unpolished: that found the reference on all 10
@@ -426,9 +431,16 @@ class _Context:
         mu = self.penalty_scale()
         funnel = not large and self.n >= self.MORE_ROUNDS_JOINTS
         rounds = 1 if large else self.FUNNEL_ROUNDS if funnel else self.GLOBAL_ROUNDS
-        direct, best_direct = self._distinct(self.explore(mu, rounds=rounds))
+        t0 = time.monotonic()
+        left = max(0.0, self.state.deadline - t0)
+
+        def until(share):   # the search's stop, and the clock at that share of the time left
+            return lambda: self.stop() or time.monotonic() > t0 + share * left
+        direct, best_direct = self._distinct(self.explore(
+            mu, rounds=rounds, should_stop=until(self.EXPLORE_SHARE) if funnel else None))
         if funnel and direct and not self.stop():
-            polished, reached = self._distinct(self.polish(mu, direct))
+            polished, reached = self._distinct(self.polish(mu, direct,
+                                                           until(self.POLISH_SHARE)))
             best_direct = _lowest(best_direct, reached)
             direct = polished or direct
         found = []
@@ -455,17 +467,17 @@ class _Context:
         direct.sort(key=lambda item: item[1].cost)
         return direct, (direct[0][1].cost if direct else float('nan'))
 
-    def polish(self, mu: float, direct):
+    def polish(self, mu: float, direct, should_stop=None):
         """Direct optima (name, solution) solved again on POLISH_RESOLUTION times the coarse
         control points, from their paths, all in lockstep; one that meets another's optimum
-        stops there."""
+        stops there. ``should_stop`` as in :meth:`explore`."""
         points = self.POLISH_RESOLUTION * self.coarse_points
         solver = self.prob.direct(points)
         tt = np.linspace(0.0, self.T, 4 * points)
         spline = solver.spline(self.T)
         found = solver.solve_many(self.start, self.goal, self.T,
                                   [spline.fit(tt, d.positions(tt)) for _, d in direct],
-                                  s=1.0, mu=mu, should_stop=self.stop,
+                                  s=1.0, mu=mu, should_stop=should_stop or self.stop,
                                   known_radius=self.KNOWN_RADIUS, cost_tol=self.DIRECT_COST_TOL)
         return [(f'{name}, polished', d) for (name, _), d in zip(direct, found)]
 
