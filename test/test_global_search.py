@@ -32,7 +32,7 @@ def test_the_polished_costs_lead_the_search_to_the_swing_through_basin(planner, 
     # Without the polish (the coarse optima ranked by their own costs), the same rounds
     # refine other basins and miss it.
     monkeypatch.setattr(strategies._Context, 'polish',
-                        lambda self, mu, direct: list(direct))
+                        lambda self, mu, direct, should_stop=None: list(direct))
     coarse = planner.plan(PlanRequest(**REQUEST))
     assert coarse.converged and coarse.cost > 1.01 * REFERENCE
 

@@ -390,7 +390,8 @@ class _Context:
                                   known_radius=self.KNOWN_RADIUS, cost_tol=self.DIRECT_COST_TOL)
         return [(name, d) for (name, _), d in zip(paths, found)]
 
-    #: the global search (without limits) of an arm of MORE_ROUNDS_JOINTS joints or more:
+    #: the global search (without limits, and the slow-motion shortcut with them: see
+    #: Planner._plan_constrained) of an arm of MORE_ROUNDS_JOINTS joints or more:
     #: the initial paths of this many rounds are solved on the coarse transcription; each
     #: distinct coarse optimum is solved again on POLISH_RESOLUTION times its control points,
     #: and the GLOBAL_REFINEMENTS cheapest of those are refined. The coarse costs do not rank
@@ -438,11 +439,14 @@ class _Context:
             return lambda: self.stop() or time.monotonic() > t0 + share * left
         direct, best_direct = self._distinct(self.explore(
             mu, rounds=rounds, should_stop=until(self.EXPLORE_SHARE) if funnel else None))
-        if funnel and direct and not self.stop():
-            polished, reached = self._distinct(self.polish(mu, direct,
-                                                           until(self.POLISH_SHARE)))
+        if funnel and direct and not until(self.POLISH_SHARE)():
+            solved = self.polish(mu, direct, until(self.POLISH_SHARE))
+            polished, reached = self._distinct(solved)
             best_direct = _lowest(best_direct, reached)
-            direct = polished or direct
+            # (those whose polish the time share cut come after the polished ones, coarse)
+            cut = [(name, d) for (name, d), (_, p) in zip(direct, solved)
+                   if p.status == 'User_Requested_Stop']
+            direct = polished + cut if polished else direct
         found = []
         for name, d in direct[:refinements]:
             if self.stop():
