@@ -1,6 +1,9 @@
 """The global search's exploration funnel: coarse optima polished on a finer transcription,
 the cheapest polished ones refined (:meth:`riemannian_planner.search.strategies._Context.
 global_candidates`)."""
+import dataclasses
+import time
+
 import numpy as np
 import pytest
 
@@ -40,8 +43,6 @@ def test_the_polished_costs_lead_the_search_to_the_swing_through_basin(planner, 
 def test_polish_solves_each_optimum_again_on_the_finer_transcription(planner):
     checked = planner.validate(PlanRequest(**REQUEST))
     prob = planner.problem('torque')
-    import dataclasses
-    import time
     shooting = dataclasses.replace(planner.settings.shooting, segments=20)
     ctx = strategies._Context(strategies.SearchRequest(
         prob=prob, model=planner.model, settings=planner.settings, start=checked.start,
@@ -64,5 +65,6 @@ def test_polish_solves_each_optimum_again_on_the_finer_transcription(planner):
             assert finer.cost(p.control_points, checked.duration, 1.0, 0.0) == \
                 pytest.approx(p.cost, rel=1e-9)
             ends = p.positions(np.array([0.0, checked.duration]))
-            assert np.allclose(ends, [checked.start[:3], checked.goal[:3]], atol=1e-9)
+            n = planner.model.n
+            assert np.allclose(ends, [checked.start[:n], checked.goal[:n]], atol=1e-9)
     assert sum(p.success for _, p in polished) >= 2

@@ -439,8 +439,9 @@ class _Context:
             return lambda: self.stop() or time.monotonic() > t0 + share * left
         direct, best_direct = self._distinct(self.explore(
             mu, rounds=rounds, should_stop=until(self.EXPLORE_SHARE) if funnel else None))
-        if funnel and direct and not until(self.POLISH_SHARE)():
-            solved = self.polish(mu, direct, until(self.POLISH_SHARE))
+        polish_stop = until(self.POLISH_SHARE)
+        if funnel and direct and not polish_stop():
+            solved = self.polish(mu, direct, polish_stop)
             polished, reached = self._distinct(solved)
             best_direct = _lowest(best_direct, reached)
             # (those whose polish the time share cut come after the polished ones, coarse)
