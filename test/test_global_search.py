@@ -55,16 +55,76 @@ def test_polish_solves_each_optimum_again_on_the_finer_transcription(planner):
     assert len(polished) == len(coarse)
     points = ctx.POLISH_RESOLUTION * ctx.coarse_points
     finer = prob.direct(points)
+    tt = np.linspace(0.0, checked.duration, 4 * points)
     for (name, d), (pname, p) in zip(coarse, polished):
         assert pname == f'{name}, polished'
         assert p.control_points.shape == (points, planner.model.n)
         if p.success:
-            # an optimum of the finer transcription: its cost is the transcription's effort
-            # there (the penalty's weight zero), and the path still joins the request's start
-            # and goal
-            assert finer.cost(p.control_points, checked.duration, 1.0, 0.0) == \
-                pytest.approx(p.cost, rel=1e-9)
+            # a stationary point of the finer transcription's objective (recomputed by its
+            # public cost, central differences along random moves of the free control points),
+            # where the coarse optimum, fitted to it, is not; and the path still joins the
+            # request's start and goal
+            fitted = finer.spline(checked.duration).fit(tt, d.positions(tt))
+            assert _slope(finer, p.control_points, checked.duration, mu) < \
+                1e-3 * _slope(finer, fitted, checked.duration, mu)
             ends = p.positions(np.array([0.0, checked.duration]))
             n = planner.model.n
             assert np.allclose(ends, [checked.start[:n], checked.goal[:n]], atol=1e-9)
     assert sum(p.success for _, p in polished) >= 2
+
+
+def _slope(direct, C, T, mu, eps=1e-5, moves=4):
+    """The largest directional derivative of the direct objective at control points ``C``
+    along unit random moves of the free ones (the first and last two are the boundary's)."""
+    rng = np.random.default_rng(0)
+    slopes = []
+    for _ in range(moves):
+        D = np.zeros_like(C)
+        D[2:-2] = rng.standard_normal(C[2:-2].shape)
+        D /= np.linalg.norm(D)
+        slopes.append(abs(direct.cost(C + eps * D, T, 1.0, mu)
+                          - direct.cost(C - eps * D, T, 1.0, mu)) / (2 * eps))
+    return max(slopes)
+
+
+def test_a_polish_the_time_share_cuts_refines_the_cut_optima_after_the_polished(
+        planner, monkeypatch):
+    polish, refined = strategies._Context.polish, []
+
+    def cut_polish(self, mu, direct, should_stop=None):
+        polls = iter(range(1000))
+        # the first optimum solved whole, then the stop after a few lockstep iterations
+        solved = polish(self, mu, direct[:1]) + polish(
+            self, mu, direct[1:], lambda: next(polls) >= 3)
+        return solved
+
+    def recorded_refine(self, path, strategy, mu, fallback=None):
+        refined.append(strategy)
+        return None, float('nan')
+    monkeypatch.setattr(strategies._Context, 'polish', cut_polish)
+    monkeypatch.setattr(strategies._Context, 'refine', recorded_refine)
+    checked = planner.validate(PlanRequest(**REQUEST))
+    ctx = strategies._Context(strategies.SearchRequest(
+        prob=planner.problem('torque'), model=planner.model, settings=planner.settings,
+        start=checked.start, goal=checked.goal, T=checked.duration,
+        shooting=dataclasses.replace(planner.settings.shooting, segments=20)),
+        strategies.SearchState(deadline=time.monotonic() + 60))
+    ctx.global_candidates(refinements=100)
+    polished = [s for s in refined if 'polished' in s]
+    assert polished and refined[:len(polished)] == polished
+    cut = refined[len(polished):]
+    assert cut, 'the stop cut no polish'
+    assert all('polished' not in s for s in cut)
+
+
+def test_an_answer_a_time_share_cut_says_so(planner, monkeypatch):
+    from riemannian_planner.search.planner import CUT_SHORT
+    whole = planner.plan(PlanRequest(**REQUEST))
+    assert CUT_SHORT not in whole.message
+    # the polish's share of the time already spent when the exploration ends: its optima
+    # are refined unpolished, and the answer says that the time cut the search short (replay
+    # does not hold a re-plan to it)
+    monkeypatch.setattr(strategies._Context, 'POLISH_SHARE', 0.0)
+    cut = planner.plan(PlanRequest(**REQUEST))
+    assert cut.converged and CUT_SHORT in cut.message
+    assert 'polished' not in cut.strategy

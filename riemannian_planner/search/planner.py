@@ -398,9 +398,10 @@ class Planner:
         ctx = context(prob)
 
         def answer(result: PlanResult) -> PlanResult:
-            if checked.search != 'exhaustive' and state.timed_out:
-                # The best answer found when the time ran out: another run, on a machine as
-                # fast or faster, may answer better (replay does not hold it to this one).
+            if checked.search != 'exhaustive' and (state.timed_out or state.cut_short):
+                # The best answer found when the time (or a stage's share of it) ran out:
+                # another run, on a machine as fast or faster, may answer better (replay does
+                # not hold it to this one).
                 result.message += f'; {CUT_SHORT}: the best answer found by then'
             if checked.search == 'exhaustive' and state.rounds == 0:
                 result.message += ('; exhaustive search: nothing to explore (the Euclidean '

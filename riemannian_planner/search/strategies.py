@@ -66,6 +66,8 @@ class SearchState:
         deadline: ``time.monotonic()`` by which the search stops.
         should_stop, feedback: the caller's cancellation poll and progress callback.
         cancelled, timed_out: why it stopped, once it has.
+        cut_short: a time share (see _Context.EXPLORE_SHARE) ended a stage of the search
+            before it had finished: what it found depends on the machine's speed.
         iterations: Newton (and direct-method) iterations of every attempt.
         best: the lowest cost of a converged candidate inside the limits so far.
         fold: where the continuation's homotopy path folded, if it did.
@@ -78,6 +80,7 @@ class SearchState:
     feedback: Optional[Callable[[dict], None]] = None
     cancelled: bool = False
     timed_out: bool = False
+    cut_short: bool = False
     iterations: int = 0
     best: float = math.inf
     fold: Optional[float] = None
@@ -436,7 +439,13 @@ class _Context:
         left = max(0.0, self.state.deadline - t0)
 
         def until(share):   # the search's stop, and the clock at that share of the time left
-            return lambda: self.stop() or time.monotonic() > t0 + share * left
+            def stop():
+                if self.stop():
+                    return True
+                late = time.monotonic() > t0 + share * left
+                self.state.cut_short |= late
+                return late
+            return stop
         direct, best_direct = self._distinct(self.explore(
             mu, rounds=rounds, should_stop=until(self.EXPLORE_SHARE) if funnel else None))
         polish_stop = until(self.POLISH_SHARE)
