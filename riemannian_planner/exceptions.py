@@ -114,10 +114,15 @@ class TimedOut(SolverFailed):
     """The solver's time limit ran out before a certified solution was found."""
 
     def __init__(self, limit: float, residual: float = float('inf'), iterations: int = 0,
-                 message: str = ''):
+                 message: str = '', requested: Optional[float] = None):
         self.limit = limit
-        super().__init__(f'no converged solution within the time limit of {limit:.3g} s',
-                         residual, iterations)
+        text = f'no converged solution within the time limit of {limit:.3g} s'
+        if requested is not None and requested > limit + 1e-3:
+            # the caller's deadline counted what came first (building the robot's functions,
+            # or a queue): the limit it asked for, and what the search had of it
+            text = (f'no converged solution within the time limit of {requested:.3g} s '
+                    f'({limit:.3g} s of it left when the search began)')
+        super().__init__(text, residual, iterations)
         if message:
             self.args = (message,)
 
@@ -185,6 +190,11 @@ class LimitsInfeasible(SolverFailed):
         self.args = (self.describe(),)
 
     def describe(self) -> str:
+        if self.proof and self.never is not None and self.duration >= self.never:
+            # the duration search's proof (a request of duration 0): no duration to name
+            return (f'no duration up to the longest planned, {self.never:.4g} s, can hold the '
+                    f'joint limits: the {self.kind} limit of {self.joint!r} binds '
+                    f'({self.proof})')
         if self.proof:
             text = (f'no trajectory of {self.duration:.4g} s can hold the joint limits: the '
                     f'{self.kind} limit of {self.joint!r} binds ({self.proof})')

@@ -436,11 +436,14 @@ def test_a_request_no_duration_can_make_feasible_is_proved_so_at_any_duration():
     for duration in (2.0, 0.0):
         t0 = time.monotonic()
         with pytest.raises(LimitsInfeasible, match='no duration up to the longest planned, '
-                                                   '600 s, can hold them') as info:
+                                                   '600 s, can hold') as info:
             solve(planner, [0.0, 0.0], [0.0, 0.0], [1.0, 0.5], [0.0, 0.0], duration,
                   default_duration=2.0, duration_tolerance=0.05)
         assert info.value.joint == 'joint1' and info.value.kind == 'velocity'
         assert info.value.proof and 'in the time limit' not in str(info.value)
+        # (at duration 0, no 'trajectory of 600 s': the request named no duration)
+        assert ('trajectory of 2 s' in str(info.value)) == (duration == 2.0)
+        assert str(info.value).count('600 s') == 1
         assert time.monotonic() - t0 < 5.0   # proved, not searched
 
 

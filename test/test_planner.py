@@ -327,6 +327,13 @@ def test_time_limit_and_invalid_requests(two_link):
     p = Planner(two_link, PlannerSettings(enforce_limits=False, time_limit=1e-3))
     with pytest.raises(TimedOut):
         p.plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
+    # A caller's deadline that leaves the search less than the limit (the command line's,
+    # counted from before the robot's functions were built): the message names the limit
+    # asked for and what the search had of it, not a 'time limit of 0 s'.
+    p = Planner(two_link, PlannerSettings(enforce_limits=False, time_limit=0.3))
+    with pytest.raises(TimedOut, match=r'time limit of 0\.3 s \(0 s of it left when the '
+                                       r'search began\)'):
+        p.plan(PlanRequest(q0=q0, qT=qT, duration=2.0), deadline=time.monotonic() - 1.0)
     p = Planner(two_link)
     with pytest.raises(InvalidRequest, match='duration'):
         p.plan(PlanRequest(q0=q0, qT=qT, duration=-1.0))

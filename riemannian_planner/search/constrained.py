@@ -1089,7 +1089,7 @@ class ConstrainedSearch:
             raise Cancelled('planning was cancelled')
         if not feasible:
             if state.timed_out:
-                raise TimedOut(limit, iterations=state.iterations)
+                raise TimedOut(limit, iterations=state.iterations, requested=state.time_limit)
             binding = self.binding(cands)
             if binding is None:
                 raise SolverFailed('the barrier continuation did not converge',

@@ -385,7 +385,8 @@ class Planner:
         limit = checked.time_limit
         if deadline is not None and deadline < t0 + limit:
             limit = max(0.0, deadline - t0)
-        state = SearchState(deadline=t0 + limit, should_stop=should_stop, feedback=feedback)
+        state = SearchState(deadline=t0 + limit, should_stop=should_stop, feedback=feedback,
+                            time_limit=checked.time_limit)
 
         prob.install_compiled()
         segments = max(self.settings.shooting.segments_for(T),
@@ -662,7 +663,7 @@ class Planner:
             raise Cancelled('planning was cancelled')
         if not good:
             if state.timed_out:
-                raise TimedOut(limit, iterations=state.iterations)
+                raise TimedOut(limit, iterations=state.iterations, requested=state.time_limit)
             best_res = min([c.solution.residual for c in candidates], default=float('inf'))
             why = 'no candidate trajectory converged inside the joint limits'
             if state.fold is not None:

@@ -66,6 +66,8 @@ class SearchState:
         deadline: ``time.monotonic()`` by which the search stops.
         should_stop, feedback: the caller's cancellation poll and progress callback.
         cancelled, timed_out: why it stopped, once it has.
+        time_limit: the plan's time limit [s] (the deadline may leave less of it: a caller's
+            own deadline counts what came before the search).
         cut_short: a time share (see _Context.EXPLORE_SHARE) ended a stage of the search
             before it had finished: what it found depends on the machine's speed.
         iterations: Newton (and direct-method) iterations of every attempt.
@@ -81,6 +83,7 @@ class SearchState:
     cancelled: bool = False
     timed_out: bool = False
     cut_short: bool = False
+    time_limit: Optional[float] = None
     iterations: int = 0
     best: float = math.inf
     fold: Optional[float] = None
