@@ -277,6 +277,65 @@ def test_position_limits_alone_are_held_by_the_barrier_where_the_penalty_acts(mo
     assert abs(d.cost - r.cost) <= 5e-3 * d.cost
 
 
+def test_the_cheapest_failed_refinements_are_the_outside_seeds():
+    """Planner._outside_seeds: the direct optima of refinements that failed (Newton did not
+    converge, or the motion left the position limits) and are cheaper than OUTSIDE_RATIO
+    times the answer, cheapest first, at most OUTSIDE_SEEDS."""
+    from types import SimpleNamespace as NS
+    from riemannian_planner.search.strategies import _Candidate
+
+    def cand(name, converged, within, direct_cost):
+        direct = None if direct_cost is None else \
+            NS(success=True, cost=direct_cost, positions=lambda t, c=direct_cost: c)
+        return _Candidate(name, NS(converged=converged), 0.0, converged, within, direct)
+    answer = cand('answer', True, True, 110.0)
+    answer.cost = 100.0
+    cands = [answer, cand('diverged', False, False, 60.0), cand('outside', True, False, 40.0),
+             cand('no direct', False, False, None), cand('dearer', False, False, 95.0),
+             cand('good', True, True, 20.0), cand('third', False, False, 70.0)]
+    seeds = Planner._outside_seeds(Planner, (answer, cands, 0.0))
+    assert [name for name, _ in seeds] == ['outside, outside+positions',
+                                           'diverged, outside+positions']
+    assert [path(0.0) for _, path in seeds] == [40.0, 60.0]
+    assert Planner._outside_seeds(Planner, None) == []
+
+
+def test_an_answer_clear_of_the_band_follows_only_the_outside_seeds(two_link, monkeypatch):
+    """Where the penalty's answer is clear of the position band but a cheaper refinement
+    failed, the barrier search follows that one's path with the position limits held, without
+    its own exploration, and the cheaper of the two answers is returned (here the seed is the
+    answer's own path: the same optimum, the penalty's answer kept)."""
+    import riemannian_planner.search.planner as planner_module
+    q0, qT = PAPER_TWO_LINK
+    planner = Planner(two_link, PlannerSettings(enforce_limits=False))
+    plain = planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
+    assert 'outside' not in plain.strategy
+    calls = []
+    plan_constrained = Planner._plan_constrained
+
+    def recorded(self, *a, **k):
+        calls.append(k)
+        return plan_constrained(self, *a, **k)
+    pmp_candidates = Planner._pmp_candidates
+
+    def with_a_failed_one(self, ctx, *a, **k):
+        best, cands, direct_cost = pmp_candidates(self, ctx, *a, **k)
+        failed = dataclasses.replace(best, strategy='failed', within_limits=False,
+                                     solution=dataclasses.replace(best.solution,
+                                                                  converged=False))
+        path = (lambda t: ctx.motion_at(best.solution, t)[0])
+        failed.direct = type('D', (), dict(success=True, cost=0.5 * best.cost,
+                                           positions=staticmethod(path)))()
+        return best, cands + [failed], direct_cost
+    monkeypatch.setattr(planner_module.Planner, '_plan_constrained', recorded)
+    monkeypatch.setattr(planner_module.Planner, '_pmp_candidates', with_a_failed_one)
+    r = planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
+    assert len(calls) == 1 and calls[0]['explore'] is False
+    assert [name for name, _ in calls[0]['seeds']] == ['failed, outside+positions']
+    assert r.converged and r.within_limits
+    assert r.cost == pytest.approx(plain.cost, rel=1e-3)
+
+
 def test_global_search_beats_the_local_optimum_on_the_paper_ur5(ur5_planner):
     q0, qT = PAPER_UR5
     local = ur5_planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0, search='local'))

@@ -1065,9 +1065,10 @@ class ConstrainedSearch:
         return np.concatenate([[0.0], np.cumsum(per)])
 
     def plan(self, search: str, samples: int, t0: float, limit: float,
-             seed=None) -> PlanResult:
-        """The constrained optimum of the request, as a :class:`PlanResult`; with ``seed``
-        (name, path: q(t) of the times), that path is followed too.
+             seeds=(), explore: bool = True) -> PlanResult:
+        """The constrained optimum of the request, as a :class:`PlanResult`; the paths of
+        ``seeds`` ((name, path: q(t) of the times) pairs) are followed first, then (if
+        ``explore``) those of the search's own exploration.
 
         Raises:
             LimitsInfeasible: every optimum followed still exceeds a limit (the binding one
@@ -1080,9 +1081,12 @@ class ConstrainedSearch:
             self.explore_until = t0 + self.EXPLORE_SHARE * limit
         self.bounding = search != 'exhaustive'
         cands = []
-        if seed is not None:   # first: the one path known to be near an answer
-            self._follow_into(cands, seed[0], seed[1], ctx.fine_points)
-        cands += self.candidates(search)
+        for name, path in seeds:   # first: the paths known to be near an answer
+            if ctx.stop():
+                break
+            self._follow_into(cands, name, path, ctx.fine_points)
+        if explore:
+            cands += self.candidates(search)
         feasible = [c for c in cands if c.feasible]
         # A cancelled exhaustive search answers with the best it found.
         if state.cancelled and not (search == 'exhaustive' and feasible):

@@ -468,25 +468,29 @@ class Planner:
         # (Tested on the PMP motion before its output points are chosen: an answer the
         # penalty shaped near a limit needs many of them, 3201 for bench_solvers.py's Panda
         # request, 3.4 s of its 12.5; it is rarely the one returned.)
-        if found is not None and not self._in_penalty_band(ctx.motion_at(
-                found[0].solution, np.linspace(0.0, checked.duration,
-                                               self.BAND_SAMPLES))[0]):
+        outside = self._outside_seeds(found)
+        in_band = found is None or self._in_penalty_band(ctx.motion_at(
+            found[0].solution, np.linspace(0.0, checked.duration, self.BAND_SAMPLES))[0])
+        if not in_band and not outside:
             return self._pmp_result(ctx, checked, state, t0, *found)
         limits = positions_ctx.prob.limits
-        seed = None
-        if found is not None:
+        seeds = []
+        if found is not None and in_band:
             # The penalty shaped this answer near a limit: followed with the limit held.
             best = found[0]
-            seed = (f'{best.strategy}+positions',
-                    lambda t: ctx.motion_at(best.solution, t)[0])
+            seeds.append((f'{best.strategy}+positions',
+                          lambda t: ctx.motion_at(best.solution, t)[0]))
+        seeds += outside
         deadline = state.deadline
         if found is not None:
             # (the PMP answer's output points, chosen only if it is returned, get the last
             # FALLBACK_SHARE of the time left: they took 3.4 s of a Panda plan)
             state.deadline -= self.FALLBACK_SHARE * max(0.0, deadline - time.monotonic())
         try:
+            # (only the cheaper basins' follows, when the answer is clear of the band)
             held = self._plan_constrained(positions_ctx, checked, limits, None, state, t0,
-                                          limit, shortcut=False, seed=seed)
+                                          limit, shortcut=False, seeds=seeds,
+                                          explore=in_band)
         except (SolverFailed, LimitsInfeasible, TimedOut, np.linalg.LinAlgError,
                 FloatingPointError, ZeroDivisionError):
             if found is not None:
@@ -509,6 +513,28 @@ class Planner:
 
     #: the PMP answer's samples at which the penalty band is tested
     BAND_SAMPLES = 2001
+    #: at most this many of the PMP search's refinements that failed (Newton did not converge,
+    #: or the motion left the position limits) from a direct optimum cheaper than
+    #: OUTSIDE_RATIO times its answer are followed with the position limits held: on
+    #: bench/global_search.py's seed 2028 ur5-6/unconstrained/0, the cheapest (30.8, 32.6
+    #: against an answer of 418.8 and a reference of 59.1) left a wrist's limits. (Any
+    #: cheaper one: on 50 3-joint UR5 problems the follows changed no answer, and took 15 to
+    #: 25 % of the plan's time on some)
+    OUTSIDE_SEEDS = 2
+    OUTSIDE_RATIO = 0.9
+
+    def _outside_seeds(self, found) -> list:
+        """The (name, path) seeds of :attr:`OUTSIDE_SEEDS`: the direct optima of the failed
+        refinements cheaper than the answer, cheapest first."""
+        if found is None:
+            return []
+        answer = found[0].cost
+        failed = sorted((c for c in found[1] if c.direct is not None and c.direct.success
+                         and not (c.solution.converged and c.within_limits)
+                         and c.direct.cost < self.OUTSIDE_RATIO * answer),
+                        key=lambda c: c.direct.cost)
+        return [(f'{c.strategy}, outside+positions', c.direct.positions)
+                for c in failed[:self.OUTSIDE_SEEDS]]
     #: the share of the time left that the barrier's search leaves to the PMP answer's output
     FALLBACK_SHARE = 0.2
 
@@ -531,7 +557,8 @@ class Planner:
     LAZY_SAMPLES = 50
 
     def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit,
-                          shortcut: bool = True, seed=None, abandon=None) -> PlanResult:
+                          shortcut: bool = True, seeds=(), explore: bool = True,
+                          abandon=None) -> PlanResult:
         """The optimum with the limits held (ConstrainedSearch), or, for a slow motion (and
         ``shortcut``), the unconstrained optimum when it holds them with room."""
         T, search, samples = checked.duration, checked.search, checked.samples
@@ -558,7 +585,7 @@ class Planner:
             # as the best so far (the answer's basin_costs listed one 40 % over a velocity
             # limit, cheaper than the answer).
             state.basins[:], state.best = basins, best
-        return constrained.plan(search, samples, t0, limit, seed=seed)
+        return constrained.plan(search, samples, t0, limit, seeds=seeds, explore=explore)
 
     #: the straight path's exact check before the lazy clearances: at most this many samples
     STRAIGHT_SAMPLES = 200

@@ -48,6 +48,10 @@ class _Candidate:
     cost: float
     certified: bool
     within_limits: bool
+    #: the direct optimum the refinement started from (None if it had none): where Newton
+    #: failed or the motion left the position limits, its basin may still hold a cheaper
+    #: answer inside them (Planner._plan_unconstrained follows it with the limits held)
+    direct: Optional[object] = None
 
 
 def _lowest(a: float, b: float) -> float:
@@ -333,7 +337,9 @@ class _Context:
             if cand.solution.converged or not d.success:
                 break
             path = d.positions
-        return (self.enforce_limits(cand) if cand is not None else None), best_direct
+        if cand is not None:
+            cand = self.enforce_limits(dataclasses.replace(cand, direct=d_used))
+        return cand, best_direct
 
     def initial_paths(self, round_: int = 0):
         """Initial control points for the direct method: the cubic, then bumped cubics.
