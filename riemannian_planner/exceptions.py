@@ -4,6 +4,7 @@ Every error the library raises derives from :class:`PlannerError`; the subclasse
 a caller needs (the node maps them to error codes and messages).
 """
 
+import math
 from typing import Optional
 
 __all__ = [
@@ -117,7 +118,8 @@ class TimedOut(SolverFailed):
                  message: str = '', requested: Optional[float] = None):
         self.limit = limit
         text = f'no converged solution within the time limit of {limit:.3g} s'
-        if requested is not None and requested > limit + 1e-3:
+        if requested is not None and math.isfinite(requested) and \
+                f'{requested:.3g}' != f'{limit:.3g}':
             # the caller's deadline counted what came first (building the robot's functions,
             # or a queue): the limit it asked for, and what the search had of it
             text = (f'no converged solution within the time limit of {requested:.3g} s '

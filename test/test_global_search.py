@@ -128,3 +128,10 @@ def test_an_answer_a_time_share_cut_says_so(planner, monkeypatch):
     cut = planner.plan(PlanRequest(**REQUEST))
     assert cut.converged and CUT_SHORT in cut.message
     assert 'polished' not in cut.strategy
+    # ... and so does one whose exploration its share cut (at once: no coarse optimum; the
+    # continuation answers)
+    monkeypatch.setattr(strategies._Context, 'EXPLORE_SHARE', 0.0)
+    monkeypatch.setattr(strategies._Context, 'POLISH_SHARE', 0.4)
+    cut = planner.plan(PlanRequest(**REQUEST))
+    assert cut.converged and CUT_SHORT in cut.message
+    assert 'direct[' not in cut.strategy

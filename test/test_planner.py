@@ -303,8 +303,9 @@ def test_the_cheapest_failed_refinements_are_the_outside_seeds():
 def test_an_answer_clear_of_the_band_follows_only_the_outside_seeds(two_link, monkeypatch):
     """Where the penalty's answer is clear of the position band but a cheaper refinement
     failed, the barrier search follows that one's path with the position limits held, without
-    its own exploration, and the cheaper of the two answers is returned (here the seed is the
-    answer's own path: the same optimum, the penalty's answer kept)."""
+    its own exploration, and the cheaper of the two answers is returned. Here the seed is the
+    answer's own path, and the penalty's answer is said to cost twice its cost: the barrier's
+    answer, the same optimum, is returned."""
     import riemannian_planner.search.planner as planner_module
     q0, qT = PAPER_TWO_LINK
     planner = Planner(two_link, PlannerSettings(enforce_limits=False))
@@ -326,13 +327,16 @@ def test_an_answer_clear_of_the_band_follows_only_the_outside_seeds(two_link, mo
         path = (lambda t: ctx.motion_at(best.solution, t)[0])
         failed.direct = type('D', (), dict(success=True, cost=0.5 * best.cost,
                                            positions=staticmethod(path)))()
-        return best, cands + [failed], direct_cost
+        dearer = dataclasses.replace(best, cost=2.0 * best.cost)
+        return dearer, cands + [failed], direct_cost
     monkeypatch.setattr(planner_module.Planner, '_plan_constrained', recorded)
     monkeypatch.setattr(planner_module.Planner, '_pmp_candidates', with_a_failed_one)
     r = planner.plan(PlanRequest(q0=q0, qT=qT, duration=2.0))
     assert len(calls) == 1 and calls[0]['explore'] is False
     assert [name for name, _ in calls[0]['seeds']] == ['failed, outside+positions']
-    assert r.converged and r.within_limits
+    assert r.converged and r.within_limits and not r.limits_enforced
+    assert 'failed, outside+positions' in r.strategy
+    assert 'the position limits held by the barrier' in r.message
     assert r.cost == pytest.approx(plain.cost, rel=1e-3)
 
 
@@ -393,6 +397,9 @@ def test_time_limit_and_invalid_requests(two_link):
     with pytest.raises(TimedOut, match=r'time limit of 0\.3 s \(0 s of it left when the '
                                        r'search began\)'):
         p.plan(PlanRequest(q0=q0, qT=qT, duration=2.0), deadline=time.monotonic() - 1.0)
+    # (a deadline a few milliseconds short of the limit, as the node's always is: no aside)
+    assert str(TimedOut(29.995, requested=30.0)).startswith(
+        'no converged solution within the time limit of 30 s (best')
     p = Planner(two_link)
     with pytest.raises(InvalidRequest, match='duration'):
         p.plan(PlanRequest(q0=q0, qT=qT, duration=-1.0))

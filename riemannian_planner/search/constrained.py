@@ -1065,10 +1065,11 @@ class ConstrainedSearch:
         return np.concatenate([[0.0], np.cumsum(per)])
 
     def plan(self, search: str, samples: int, t0: float, limit: float,
-             seeds=(), explore: bool = True) -> PlanResult:
+             seeds=(), explore: bool = True, bound: float = math.inf) -> PlanResult:
         """The constrained optimum of the request, as a :class:`PlanResult`; the paths of
         ``seeds`` ((name, path: q(t) of the times) pairs) are followed first, then (if
-        ``explore``) those of the search's own exploration.
+        ``explore``) those of the search's own exploration. ``bound``: the cost of an answer
+        the caller has already (a follow that cannot beat it stops early).
 
         Raises:
             LimitsInfeasible: every optimum followed still exceeds a limit (the binding one
@@ -1080,6 +1081,7 @@ class ConstrainedSearch:
             # PMP polish and output.
             self.explore_until = t0 + self.EXPLORE_SHARE * limit
         self.bounding = search != 'exhaustive'
+        self.best = min(self.best, bound)
         cands = []
         for name, path in seeds:   # first: the paths known to be near an answer
             if ctx.stop():

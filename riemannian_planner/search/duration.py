@@ -14,6 +14,7 @@ from ..exceptions import (CollisionFound, DurationSearchTimedOut, InvalidRequest
 from ..model import RobotModel
 from ..result import PlanResult
 from .settings import PlanRequest
+from .strategies import CUT_SHORT
 
 if TYPE_CHECKING:
     from .planner import Planner
@@ -129,10 +130,11 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
                              'duration_scale')
     iterations = 0
     longest_infeasible = infeasible
+    cut = False   # a time share cut an attempt short: the duration found depends on the machine
 
     def attempt(T):
         """The plan at T when it is feasible, else None; TimedOut once the deadline passed."""
-        nonlocal iterations, longest_infeasible
+        nonlocal iterations, longest_infeasible, cut
         if time.monotonic() >= deadline:
             raise TimedOut(limit, iterations=iterations)
         r = None
@@ -140,6 +142,7 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
             r = planner.plan(dataclasses.replace(request, duration=T), should_stop, feedback,
                              deadline=deadline)
             iterations += r.total_iterations
+            cut = cut or CUT_SHORT in r.message
             if not _feasible(r, m):
                 r = None
         except TimedOut as exc:
@@ -158,6 +161,7 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
             if isinstance(exc, CollisionFound) and not enforce:
                 raise
             iterations += exc.iterations
+            cut = cut or getattr(exc, 'cut_short', False)
         if r is None:
             longest_infeasible = T if longest_infeasible is None else max(longest_infeasible, T)
         return r
@@ -227,6 +231,8 @@ def plan_shortest(planner: 'Planner', request: PlanRequest, default_duration: fl
         note += f', stretched {scale:g} times'
     elif scale > 1.0:
         note += f' (stretched {scale:g} times it was not planned in time or not feasible)'
+    if cut and CUT_SHORT not in best.message:
+        note += f'; a time share of an attempt {DURATION_CUT_SHORT}'
     best.message += note
     return _whole_search(best, t0, iterations)
 

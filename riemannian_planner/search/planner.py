@@ -24,7 +24,7 @@ from .problem import Problem
 from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, ValidatedRequest, wrap_angle
 from .constrained import Abandoned, ConstrainedSearch
 from .duration import proven_infeasible
-from .strategies import SearchRequest, SearchState, _Context
+from .strategies import CUT_SHORT, SearchRequest, SearchState, _Context
 
 __all__ = ['CUT_SHORT', 'Planner']
 
@@ -63,10 +63,6 @@ class _SingleThreadedBlas:
 _single_threaded_blas = _SingleThreadedBlas()
 
 
-#: what an answer's message says when the time limit ended its search before it finished
-CUT_SHORT = 'the time limit cut the search short'
-
-
 class Planner:
     """Plans optimal trajectories for one robot model.
 
@@ -84,6 +80,7 @@ class Planner:
         self.limits = limits if limits is not None else limits_of(model)
         self._problems = {}
         self._plan_lock = threading.Lock()
+        self._state = None   # the running plan's SearchState
         self._checkers = {}  # the exact collision checkers, by workcell
 
     # --- geometry ---------------------------------------------------------------------------
@@ -350,7 +347,14 @@ class Planner:
         """
         try:
             with self._plan_lock, _single_threaded_blas:
-                return self._plan(request, should_stop, feedback, deadline)
+                self._state = None
+                try:
+                    return self._plan(request, should_stop, feedback, deadline)
+                except SolverFailed as exc:
+                    # whether a time share cut the search that failed (a duration search's
+                    # attempt: its answer then depends on the machine's speed)
+                    exc.cut_short = self._state is not None and self._state.cut_short
+                    raise
         except (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError) as exc:
             raise SingularDynamics(f'{type(exc).__name__}: {exc}') from exc
         finally:
@@ -385,8 +389,8 @@ class Planner:
         limit = checked.time_limit
         if deadline is not None and deadline < t0 + limit:
             limit = max(0.0, deadline - t0)
-        state = SearchState(deadline=t0 + limit, should_stop=should_stop, feedback=feedback,
-                            time_limit=checked.time_limit)
+        state = self._state = SearchState(deadline=t0 + limit, should_stop=should_stop,
+                                          feedback=feedback, time_limit=checked.time_limit)
 
         prob.install_compiled()
         segments = max(self.settings.shooting.segments_for(T),
@@ -438,6 +442,9 @@ class Planner:
             # What the pass without clearances found was not clear of everything: the search
             # with them starts afresh (its slow-motion shortcut, the same unconstrained search
             # whose optimum was just refused, is not tried again).
+            # (A pass that its share of the time cut, its time-out included, leaves the answer
+            # machine-dependent: cut_short stays set, as through a refused shortcut below.)
+            state.cut_short |= state.timed_out
             state.deadline, state.timed_out = t0 + limit, False
             state.best, state.basins, state.rounds, state.fold = math.inf, [], 0, None
         return answer(self._checked(self._plan_constrained(
@@ -488,9 +495,11 @@ class Planner:
             state.deadline -= self.FALLBACK_SHARE * max(0.0, deadline - time.monotonic())
         try:
             # (only the cheaper basins' follows, when the answer is clear of the band)
+            # (bounded by the penalty's answer: a follow that cannot beat it stops)
             held = self._plan_constrained(positions_ctx, checked, limits, None, state, t0,
                                           limit, shortcut=False, seeds=seeds,
-                                          explore=in_band)
+                                          explore=in_band,
+                                          bound=math.inf if found is None else found[0].cost)
         except (SolverFailed, LimitsInfeasible, TimedOut, np.linalg.LinAlgError,
                 FloatingPointError, ZeroDivisionError):
             if found is not None:
@@ -558,7 +567,7 @@ class Planner:
 
     def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit,
                           shortcut: bool = True, seeds=(), explore: bool = True,
-                          abandon=None) -> PlanResult:
+                          abandon=None, bound: float = math.inf) -> PlanResult:
         """The optimum with the limits held (ConstrainedSearch), or, for a slow motion (and
         ``shortcut``), the unconstrained optimum when it holds them with room."""
         T, search, samples = checked.duration, checked.search, checked.samples
@@ -583,9 +592,11 @@ class Planner:
                     raise
             # Refused (out of a limit somewhere): its optima are not counted, nor reported
             # as the best so far (the answer's basin_costs listed one 40 % over a velocity
-            # limit, cheaper than the answer).
+            # limit, cheaper than the answer). (Its cut_short stays: what a cut shortcut
+            # found decided that the barrier's answer is returned.)
             state.basins[:], state.best = basins, best
-        return constrained.plan(search, samples, t0, limit, seeds=seeds, explore=explore)
+        return constrained.plan(search, samples, t0, limit, seeds=seeds, explore=explore,
+                                bound=bound)
 
     #: the straight path's exact check before the lazy clearances: at most this many samples
     STRAIGHT_SAMPLES = 200

@@ -41,6 +41,11 @@ if TYPE_CHECKING:
     from .settings import PlannerSettings
 
 
+#: what an answer's message says when the time limit (or a stage's share of it) ended its
+#: search before it finished
+CUT_SHORT = 'the time limit cut the search short'
+
+
 @dataclasses.dataclass
 class _Candidate:
     strategy: str
