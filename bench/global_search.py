@@ -26,6 +26,8 @@ the reference (or below it), and the median and worst plan times.
     .venv/bin/python bench/global_search.py [--only ur5-3] [--json out.json]
     .venv/bin/python bench/global_search.py --references [--budget 40] [--ipopt-starts 6]
 
+``--record`` stores an answer of the default search that beats its reference (converged,
+certified, inside the limits, its effort recomputed by RNEA within 1 %) as the new reference.
 ``--seed S`` draws another 40 problems (a validation set, against tuning the search on these
 40), whose references are stored in ``bench/global_search_references_seed<S>.json``.
 """
@@ -235,7 +237,39 @@ def _save(stored: dict, seed: int = SEED):
 
 # --- the benchmark -------------------------------------------------------------------------
 
-def run(only: str = '', seed: int = SEED):
+def _rnea_effort(planner, r) -> float:
+    """An answer's effort recomputed by pinocchio's RNEA at its output points (with the
+    model's joint friction), trapezoidal rule."""
+    import pinocchio as pin
+    m, tr = planner.model, r.trajectory
+    data = m.model.createData()
+    m.model.gravity.linear = m.gravity
+    tau = np.array([m.from_pinocchio_velocity(pin.rnea(
+        m.model, data, m.to_pinocchio(tr.q[k]), m.to_pinocchio_velocity(tr.v[k]),
+        m.to_pinocchio_velocity(tr.a[k]))) for k in range(len(tr.t))]) + tr.v * m.damping
+    return float(np.trapezoid(np.sum(tau ** 2, axis=1), tr.t))
+
+
+def _record(stored: dict, p: dict, planner, r, seed: int) -> bool:
+    """Store an answer of the default search that is cheaper than the reference, converged,
+    certified, inside the limits, and whose effort RNEA recomputes within 1 %, as the new
+    reference (how it was found kept beside the others)."""
+    ref = stored[p['id']]
+    if not (r.converged and r.certified and r.within_limits and r.cost < ref['reference']
+            * (1 - 1e-6)):
+        return False
+    recomputed = _rnea_effort(planner, r)
+    if abs(recomputed - r.cost) > 0.01 * r.cost:
+        return False
+    ref['found'].append(dict(method='global', cost=r.cost, strategy=r.strategy,
+                             certified=True, rnea_cost=recomputed,
+                             how='the default global search (bench/global_search.py --record)'))
+    ref['reference'] = r.cost
+    _save(stored, seed)
+    return True
+
+
+def run(only: str = '', seed: int = SEED, record: bool = False):
     stored = _load(seed)
     rows = []
     for p in problems(seed):
@@ -271,6 +305,8 @@ def run(only: str = '', seed: int = SEED):
         verdict = ('ok, refused' if infeasible else 'ok') if ok else \
             'WRONG: proved infeasible' if infeasible and not error else \
             'ABOVE' if not error else 'FAILED'
+        if record and not error and not infeasible and _record(stored, p, planner, r, seed):
+            verdict += ', recorded as the reference'
         print(f"{p['id']:24s} T {p['T']:5.2f}  cost {cost:12.6g}  reference {reference:12.6g}"
               f"  {verdict}  {took:6.2f} s"
               + (f'  {error[:80]}' if error else ''), flush=True)
@@ -303,11 +339,14 @@ def main(argv=None):
     p.add_argument('--json', default=None, help='write the rows as JSON')
     p.add_argument('--seed', type=int, default=SEED,
                    help='another 40 problems (their references in their own file)')
+    p.add_argument('--record', action='store_true',
+                   help='store an answer cheaper than its reference (converged, certified, '
+                        'inside the limits, its effort recomputed by RNEA) as the reference')
     args = p.parse_args(argv)
     if args.references:
         make_references(args.budget, args.ipopt_starts, args.only, args.redo, args.seed)
         return 0
-    rows = run(args.only, args.seed)
+    rows = run(args.only, args.seed, args.record)
     if args.json:
         with open(args.json, 'w') as f:
             json.dump(rows, f, indent=1)
