@@ -332,8 +332,8 @@ class _Context:
                 known.append(d.control_points)
                 d_used = d
                 best_direct = _lowest(best_direct, d.cost)
-            if d_used is None or self.stop():
-                break
+            if d_used is None or self.stop() or (level and not d.success):
+                break   # (a finer solve that failed: Newton from the same start again, no)
             q, v, a, j = d_used.motion(self.node_times)
             guess_z = fit_costates(self.prob.kernels, self.guess_from_motion(q, v, a, j, 1.0),
                                    self.goal, self.T, 1.0, mu, self.shooting)
