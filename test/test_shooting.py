@@ -59,10 +59,14 @@ def test_a_long_motion_is_planned(two_link):
         PlanRequest(q0=[0.3, -0.5], qT=[0.9, -0.2], duration=30.0))
     assert r.converged and r.certified and r.boundary_error < 1e-8
     tr = r.trajectory
-    # The middle of the motion is spent near rest where gravity needs no torque (hanging):
-    # the effort of a long motion goes into its start and end.
-    middle = (tr.t > 10) & (tr.t < 20)
-    assert np.abs(tr.tau[middle]).max() < 1e-2 * np.abs(tr.tau).max()
+    # For a stretch of 5 s at least the arm moves nearly torque-free (swinging or hanging
+    # under gravity): the effort of a long motion goes into few parts of it. (The cheapest
+    # found since session 24, 111.45 against 197.86, swings the first link round, passively
+    # for seconds, before it hangs: the middle 10 s are no longer all at rest.)
+    quiet = np.abs(tr.tau).max(axis=1) < 1e-2 * np.abs(tr.tau).max()
+    edges = np.flatnonzero(np.diff(np.r_[0, quiet.astype(int), 0]))
+    begin, end = max(zip(edges[::2], edges[1::2]), key=lambda e: tr.t[e[1] - 1] - tr.t[e[0]])
+    assert tr.t[end - 1] - tr.t[begin] >= 5.0
 
 
 def test_a_folding_homotopy_is_reported_by_local_search(two_link):
