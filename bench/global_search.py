@@ -240,13 +240,9 @@ def _save(stored: dict, seed: int = SEED):
 def _rnea_effort(planner, r) -> float:
     """An answer's effort recomputed by pinocchio's RNEA at its output points (with the
     model's joint friction), trapezoidal rule."""
-    import pinocchio as pin
+    from bench_solvers import inverse_dynamics
     m, tr = planner.model, r.trajectory
-    data = m.model.createData()
-    m.model.gravity.linear = m.gravity
-    tau = np.array([m.from_pinocchio_velocity(pin.rnea(
-        m.model, data, m.to_pinocchio(tr.q[k]), m.to_pinocchio_velocity(tr.v[k]),
-        m.to_pinocchio_velocity(tr.a[k]))) for k in range(len(tr.t))]) + tr.v * m.damping
+    tau = inverse_dynamics(m, tr.q, tr.v, tr.a) + tr.v * m.damping
     return float(np.trapezoid(np.sum(tau ** 2, axis=1), tr.t))
 
 

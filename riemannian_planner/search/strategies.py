@@ -489,7 +489,8 @@ class _Context:
         direct = []
         for name, d in solved:
             self.state.iterations += d.iterations
-            if d.success and all(abs(d.cost - other.cost) > 1e-6 * max(1.0, abs(d.cost))
+            if d.success and all(abs(d.cost - other.cost) >
+                                 self.state.SAME_BASIN * max(1.0, abs(d.cost))
                                  for _, other in direct):
                 direct.append((name, d))
         direct.sort(key=lambda item: item[1].cost)
@@ -528,7 +529,8 @@ class _Context:
                 if not d.success:
                     continue
                 best_direct = _lowest(best_direct, d.cost)
-                if all(abs(d.cost - c) > 1e-6 * max(1.0, abs(d.cost)) for c in seen):
+                if all(abs(d.cost - c) > self.state.SAME_BASIN * max(1.0, abs(d.cost))
+                       for c in seen):
                     seen.append(d.cost)
                     new.append((name, d))
             self.state.rounds += 1
