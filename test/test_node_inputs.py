@@ -170,3 +170,52 @@ def test_topic_storm_keeps_the_node_responsive(tmp_path, ros):
     assert 0 < len(topic_plans) < sent['goals'] / 2
     assert all(s.success for s in topic_plans)
     assert rss1 - rss0 < 100.0  # nothing queues without bound
+
+
+def test_measured_state_leaves_out_other_devices_and_ages_joint_by_joint(tmp_path, ros):
+    """/joint_states as several drivers publish it: a gripper's joints beside the arm's (once
+    they made every plan from the measured state fail, for good), and two publishers, one of
+    which stops (its joints were still used, as fresh, while the other published)."""
+    params = two_link_params(tmp_path / 'p.yaml', tmp_path / 'logs', joint_states_timeout=1.0)
+    proc = NodeProcess(params, tmp_path / 'node.log')
+    arm = ros.create_publisher(JointState, '/joint_states', 10)
+    gripper = ros.create_publisher(JointState, '/joint_states', 10)
+    streams = {'arm': JointState(name=['joint1', 'gripper_finger_joint'], position=[1.0, 0.01]),
+               'gripper': JointState(name=['gripper_finger_joint', 'joint2', 'conveyor'],
+                                     position=[0.01, -1.5, 3.0])}
+    stop = threading.Event()
+
+    def publish():   # 50 Hz each
+        while not stop.is_set():
+            if 'arm' in streams:
+                arm.publish(streams['arm'])
+            gripper.publish(streams['gripper'])
+            time.sleep(0.02)
+
+    thread = threading.Thread(target=publish, daemon=True)
+    try:
+        client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
+        thread.start()
+        time.sleep(1.0)
+        r = call(client, request(start=JointState()))
+        assert r.success, r.message
+        np.testing.assert_allclose(r.trajectory.points[0].positions, [1.0, -1.5], atol=1e-9)
+        # The arm's publisher stops; the other goes on: joint1's value goes stale alone.
+        del streams['arm']
+        time.sleep(1.6)
+        r = call(client, request(start=JointState()))
+        assert not r.success
+        assert r.error_code == PlanTrajectory.Response.ROBOT_STATE_STALE, r.message
+        assert 'joint1' in r.message and 'joint2' not in r.message, r.message
+        # ... and fresh again once it publishes again.
+        streams['arm'] = JointState(name=['joint1'], position=[0.9])
+        time.sleep(0.5)
+        r = call(client, request(start=JointState()))
+        assert r.success, r.message
+        np.testing.assert_allclose(r.trajectory.points[0].positions, [0.9, -1.5], atol=1e-9)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        proc.kill()
+        ros.destroy_publisher(arm)
+        ros.destroy_publisher(gripper)

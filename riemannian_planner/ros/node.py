@@ -166,8 +166,9 @@ class PlannerNode(LifecycleNode):
         #: the workcell in force (the parameters', then the topic's and services' changes)
         self.scene = self.config.scene()
         self._urdf_text = ''
-        self._latest_js = None
-        self._latest_js_time = 0.0
+        # The measured state, joint by joint: name -> (position, velocity, receipt time), of
+        # the names the robot model knows (several publishers each give some of them)
+        self._measured = {}
         self._js_lock = threading.Lock()
         # The model builder: the newest robot description waits here for its own thread.
         self._model_lock = threading.Lock()
@@ -702,18 +703,30 @@ class PlannerNode(LifecycleNode):
     # --- inputs ----------------------------------------------------------------------------
 
     def _on_joint_states(self, msg: JointState):
+        """Merge a /joint_states message into the measured state, joint by joint.
+
+        Names the robot does not have (a gripper's, another device's on the same topic) are
+        left out, as MoveIt's state monitor does: one of them made every plan from the
+        measured state fail. Each joint keeps the time its own value arrived, so a
+        publisher that stops makes its joints stale while the others stay fresh."""
+        planner = self.planner
+        known = None if planner is None else self._measurable(planner.model)
+        now = time.monotonic()
+        items = [(n, p, v) for n, p, v in self._js_items(msg) if known is None or n in known]
         with self._js_lock:
-            if self._latest_js is None or not msg.name or set(msg.name) >= set(
-                    self._latest_js.name):
-                self._latest_js = msg
-            else:  # partial joint_states (several publishers): merge by name
-                merged = {n: (p, v) for n, p, v in self._js_items(self._latest_js)}
-                merged.update({n: (p, v) for n, p, v in self._js_items(msg)})
-                m = JointState(header=msg.header, name=list(merged))
-                m.position = [merged[n][0] for n in m.name]
-                m.velocity = [merged[n][1] for n in m.name]
-                self._latest_js = m
-            self._latest_js_time = time.monotonic()
+            for name, p, v in items:
+                self._measured[name] = (p, v, now)
+            if len(self._measured) > self.MAX_MEASURED:   # (names kept before a model)
+                newest = sorted(self._measured.items(), key=lambda kv: kv[1][2])
+                self._measured = dict(newest[-self.MAX_MEASURED:])
+
+    #: the most joint names the measured state keeps while no model says which count
+    MAX_MEASURED = 1024
+
+    @staticmethod
+    def _measurable(model) -> frozenset:
+        """The joint names a start state may give: planned, locked and mimic joints."""
+        return frozenset(model.joint_names) | frozenset(model.locked) | frozenset(model.mimic)
 
     @staticmethod
     def _js_items(msg):
@@ -722,17 +735,31 @@ class PlannerNode(LifecycleNode):
             msg.name)
         return zip(msg.name, pos, vel)
 
-    def _current_state(self) -> JointState:
+    def _current_state(self, model) -> JointState:
+        """The measured state of the joints ``model`` knows; every planning joint's value no
+        older than joint_states_timeout."""
+        known = self._measurable(model)
         with self._js_lock:
-            js, t = self._latest_js, self._latest_js_time
-        if js is None:
-            raise InvalidRequest('the start state is empty and no /joint_states message has '
-                                 'arrived', 'joint_states')
-        age = time.monotonic() - t
-        if age > self.config.joint_states_timeout:
-            raise InvalidRequest(f'the start state is empty and the latest /joint_states is '
-                                 f'{age:.2f} s old (limit {self.config.joint_states_timeout} s)',
-                                 'joint_states')
+            measured = {n: x for n, x in self._measured.items() if n in known}
+        if not measured:
+            raise InvalidRequest('the start state is empty and no /joint_states message '
+                                 'naming the robot\'s joints has arrived', 'joint_states')
+        now, limit = time.monotonic(), self.config.joint_states_timeout
+        missing = [j for j in model.joint_names if j not in measured]
+        if missing:
+            raise InvalidRequest(f'the start state is empty and /joint_states has not given '
+                                 f'planning joint(s) {", ".join(missing)}', 'joint_states')
+        stale = [(now - measured[j][2], j) for j in model.joint_names
+                 if now - measured[j][2] > limit]
+        if stale:
+            age = max(stale)[0]
+            raise InvalidRequest(
+                f'the start state is empty and the latest /joint_states value of '
+                f'{", ".join(j for _, j in stale)} is {age:.2f} s old (limit {limit} s)',
+                'joint_states')
+        js = JointState(name=list(measured))
+        js.position = [float(measured[n][0]) for n in js.name]
+        js.velocity = [float(measured[n][1]) for n in js.name]
         return js
 
     def _new_job(self, source, start, goal, duration, cost, search, time_budget=0.0,
@@ -907,7 +934,7 @@ class PlannerNode(LifecycleNode):
                     'or while the planner rebuilt its functions after a change of its model, '
                     'limits or workcell)'))
             if job.source == 'topic' or not start_msg.name:
-                start_msg = self._current_state()
+                start_msg = self._current_state(model)
             q0, v0 = joint_state_to_vectors(start_msg, model, 'start')
             qT, vT = joint_state_to_vectors(job.goal, model, 'goal')
             handle = job.goal_handle
