@@ -110,6 +110,17 @@ class JointLimits:
             np.array_equal(getattr(self, k), getattr(other, k)) for k in (
                 'lower', 'upper', 'velocity', 'acceleration', 'effort'))
 
+    def unlimited(self) -> str:
+        """The planned joints without a velocity or effort limit, said in words ('' when
+        every one has both): a URDF's absent or zero ``velocity``/``effort`` is no limit (as
+        MoveIt reads it), which an answer that says every limit held should not hide."""
+        parts = []
+        for kind in ('velocity', 'effort'):
+            names = [j for j, x in zip(self.joint_names, getattr(self, kind)) if np.isinf(x)]
+            if names:
+                parts.append(f'no {kind} limit on {", ".join(names)}')
+        return ' and '.join(parts)
+
     def with_clearance(self, clearance) -> 'JointLimits':
         return dataclasses.replace(self, clearance=clearance)
 

@@ -13,7 +13,7 @@ from riemannian_planner.direct import BSpline
 from riemannian_planner.exceptions import LimitsInfeasible, ModelError, UnknownJoint
 from riemannian_planner.limits import (limits_of, read_joint_limits_yaml,
                                        relaxed_log_barrier)
-from riemannian_planner.model import RobotModel
+from riemannian_planner.model import RobotModel, bundled_urdf
 from riemannian_planner.reference.ipopt import DirectSolver
 from riemannian_planner.search import Planner, PlannerSettings, PlanRequest
 
@@ -470,3 +470,28 @@ def test_a_duration_search_without_limits_answers_a_collision_at_once(limited_pl
     with pytest.raises(SolverFailed) as info:
         plan_shortest(on, PlanRequest(q0, qT, 2.0), 2.0)
     assert not isinstance(info.value, CollisionFound) and len(on.calls) > 1
+
+
+def test_a_zero_urdf_velocity_or_effort_is_no_limit_and_the_answer_says_so(tmp_path):
+    # A URDF's velocity="0" effort="0" is no limit (as MoveIt reads it); an answer that said
+    # 'every limit held' while joint2 reached 252 rad/s hid that (a hostile user's finding).
+    text = open(bundled_urdf('two_link')).read()
+    first = text.index('effort="100.0" velocity="10.0"')
+    second = text.index('effort="100.0" velocity="10.0"', first + 1)
+    text = text[:second] + 'effort="0" velocity="0"' + text[second + 30:]
+    path = tmp_path / 'zero.urdf'
+    path.write_text(text)
+    model = RobotModel(str(path))
+    limits = limits_of(model)
+    assert np.isinf(limits.velocity[1]) and np.isinf(limits.effort[1])
+    assert np.isfinite(limits.velocity[0]) and np.isfinite(limits.effort[0])
+    assert limits.unlimited() == 'no velocity limit on joint2 and no effort limit on joint2'
+    assert limits_of(RobotModel(bundled_urdf('two_link'))).unlimited() == ''
+    r = Planner(model, PlannerSettings(search='local')).plan(
+        PlanRequest([1.0, -1.5], [0.5, -1.0], 2.0))
+    assert 'no velocity limit on joint2 and no effort limit on joint2' in r.message, r.message
+    assert 'the URDF gives none or 0' in r.message
+    # The unconstrained mode holds no velocity or effort limit: nothing to say there.
+    r = Planner(model, PlannerSettings(search='local', enforce_limits=False)).plan(
+        PlanRequest([1.0, -1.5], [0.5, -1.0], 2.0))
+    assert 'no velocity limit' not in r.message

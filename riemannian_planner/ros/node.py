@@ -622,6 +622,11 @@ class PlannerNode(LifecycleNode):
             self._robot_name = ET.fromstring(urdf).get('name') or ''
         except ET.ParseError:  # pragma: no cover - the model was built from it
             self._robot_name = ''
+        free = planner.limits.unlimited()
+        if free and self.config.enforce_limits:
+            self.get_logger().warning(
+                f'{free}: the robot description gives none or 0, which is no limit (as '
+                'MoveIt reads it); a joint_limits.yaml (joint_limits_file) may set one')
 
     def _install_model(self, planner: Planner, urdf: str, generation: int):
         """In the worker, between plans: later plans use the new model."""

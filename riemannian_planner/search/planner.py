@@ -408,6 +408,10 @@ class Planner:
                 # another run, on a machine as fast or faster, may answer better (replay does
                 # not hold it to this one).
                 result.message += f'; {CUT_SHORT}: the best answer found by then'
+            free = checked.limits.unlimited() if checked.enforce_limits else ''
+            if free:
+                result.message += (f'; {free} (the URDF gives none or 0, which is no limit; '
+                                   'a joint_limits.yaml may set one)')
             if checked.search == 'exhaustive' and state.rounds == 0:
                 result.message += ('; exhaustive search: nothing to explore (the Euclidean '
                                    'cost has one optimum)' if cost == 'euclidean' else
