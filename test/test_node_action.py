@@ -112,3 +112,37 @@ def test_exhaustive_search_reports_its_basins_and_answers_a_cancel_with_its_best
     assert feedback and max(f.basins for f in feedback) >= 1
     best = [f.best_cost for f in feedback if np.isfinite(f.best_cost)]
     assert best and all(b <= a for a, b in zip(best, best[1:]))
+
+
+def test_a_goal_cancelled_while_it_waits_ends_canceled_at_once(node, ros):
+    """A goal queued behind a long plan and cancelled: it waited for that plan (up to its
+    whole time limit, then TIMED_OUT); now it leaves the queue and ends CANCELED at once, and
+    the plan before it is not disturbed."""
+    from action_msgs.msg import GoalStatus
+    client = ActionClient(ros, PlanAction, '/riemannian_planner/plan_trajectory')
+    assert client.wait_for_server(timeout_sec=30)
+    r = long_request()
+    first = client.send_goal_async(PlanAction.Goal(start=r.start, goal=r.goal,
+                                                   duration=r.duration, search=r.search))
+    assert wait_for(first.done, 30)
+    time.sleep(0.3)   # the long plan is running
+    queued = client.send_goal_async(PlanAction.Goal(start=JointState(name=NAMES, position=Q0),
+                                                    goal=JointState(name=NAMES, position=QT),
+                                                    duration=2.0))
+    assert wait_for(queued.done, 30)
+    t0 = time.monotonic()
+    cancel = queued.result().cancel_goal_async()
+    result = queued.result().get_result_async()
+    assert wait_for(result.done, 30)
+    elapsed = time.monotonic() - t0
+    first_result = first.result().get_result_async()
+    assert wait_for(cancel.done, 10) and len(cancel.result().goals_canceling) == 1
+    assert result.result().status == GoalStatus.STATUS_CANCELED, result.result()
+    answer = result.result().result
+    assert not answer.success and answer.error_code == E.PREEMPTED, answer.message
+    assert 'waited in the queue' in answer.message
+    assert elapsed < 3.0, f'the cancelled goal ended {elapsed:.2f} s after its cancel'
+    assert not first_result.done(), 'the long plan ahead of it ended first'
+    assert wait_for(first_result.done, 120)
+    assert first_result.result().result.success, first_result.result().result.message
+    node['plans'] += 1

@@ -146,3 +146,16 @@ def test_stop_refuses_new_jobs_and_drain_returns_the_waiting(make):
     assert not s.submit(9)
     time.sleep(0.05)
     assert rec.order == [0]
+
+
+def test_withdraw_removes_only_waiting_jobs_and_frees_their_slots(make):
+    gate = threading.Event()
+    rec = Recorder(gate)
+    s = make(rec, 2)
+    assert s.submit(0) and wait_for(lambda: s.busy, 5)   # 0 runs, held at the gate
+    assert s.submit(1) and s.submit(2) and not s.submit(3)   # the queue is full
+    assert s.withdraw(lambda j: j in (0, 1)) == [1]   # the running job is not withdrawn
+    assert s.queued == 1 and s.submit(4)               # its slot is free again
+    gate.set()
+    assert wait_for(lambda: len(rec.done) == 3, 10)
+    assert rec.order == [0, 2, 4] and not rec.aborted

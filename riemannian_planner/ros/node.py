@@ -227,7 +227,7 @@ class PlannerNode(LifecycleNode):
         self._action = ActionServer(self, PlanAction, '~/plan_trajectory',
                                     execute_callback=self._on_action_execute,
                                     goal_callback=lambda goal: GoalResponse.ACCEPT,
-                                    cancel_callback=lambda handle: CancelResponse.ACCEPT,
+                                    cancel_callback=self._on_cancel,
                                     callback_group=self._plan_group,
                                     goal_service_qos_profile=REQUEST_QOS,
                                     result_service_qos_profile=REQUEST_QOS,
@@ -848,6 +848,31 @@ class PlannerNode(LifecycleNode):
         answer = await self._paced(busy if busy is not None else await job.future)
         return answer.fill(response)
 
+    def _on_cancel(self, goal_handle) -> CancelResponse:
+        """Accept every cancel; a goal still waiting in the queue leaves it and is answered
+        at once (it waited for the plan before it, up to its whole time limit, and then ended
+        TIMED_OUT instead of CANCELED). A goal being planned stops at its next poll."""
+        scheduler = self.scheduler
+        if scheduler is not None:
+            for job in scheduler.withdraw(lambda job: job.goal_handle is goal_handle):
+                self.stats['cancelled_waiting'] += 1
+                self._refuse(job, Answer(False, E.PREEMPTED, 'cancelled while it waited in the '
+                                         'queue: not planned', JointTrajectory()))
+        return CancelResponse.ACCEPT
+
+    async def _sleep(self, seconds: float):
+        """Wait without holding an executor thread."""
+        done = Future(executor=self.executor)
+        timer = None
+
+        def fire():
+            timer.cancel()
+            if not done.done():
+                done.set_result(None)
+        timer = self.create_timer(seconds, fire, callback_group=self._plan_group)
+        await done
+        self.destroy_timer(timer)
+
     async def _on_action_execute(self, goal_handle):
         g = goal_handle.request
         job = self._new_job('action', g.start, g.goal, g.duration, g.cost, g.search,
@@ -856,6 +881,12 @@ class PlannerNode(LifecycleNode):
         busy = self._submit(job)
         answer = await self._paced(busy if busy is not None else await job.future)
         result = answer.fill(PlanAction.Result())
+        # (A goal withdrawn from the queue is answered in its cancel callback, before the
+        # action server marks it canceling: wait for that, briefly.)
+        for _ in range(100):
+            if answer.error_code != E.PREEMPTED or goal_handle.is_cancel_requested:
+                break
+            await self._sleep(0.01)
         if answer.error_code == E.PREEMPTED and goal_handle.is_cancel_requested:
             goal_handle.canceled()
         elif answer.success:

@@ -105,6 +105,15 @@ class Scheduler:
             self._between.append(fn)
             self._wake.notify()
 
+    def withdraw(self, which: Callable[[object], bool]) -> list:
+        """Remove and return the waiting requests for which ``which(job)`` holds (a cancelled
+        action goal: answered at once, not when the worker reaches it)."""
+        with self._lock:
+            out = [job for job in self._queue if which(job)]
+            for job in out:
+                self._queue.remove(job)
+        return out
+
     def drain(self) -> list:
         """Remove and return every waiting request and goal (for a shutdown's answers)."""
         with self._lock:
