@@ -81,14 +81,15 @@ class InvalidRequest(PlannerError, ValueError):
 class NotWithinLimits(InvalidRequest):
     """A boundary state outside the joint position limits."""
 
-    def __init__(self, which: str, joint: str, value: float, lower: float, upper: float):
+    def __init__(self, which: str, joint: str, value: float, lower: float, upper: float,
+                 unit: str = 'rad'):
         self.which = which
         self.joint = joint
         self.value = value
         self.lower = lower
         self.upper = upper
-        super().__init__(f'{which} position of {joint!r} is {value:.6g} rad, outside its limits'
-                         f' [{lower:.6g}, {upper:.6g}]', field=which)
+        super().__init__(f'{which} position of {joint!r} is {value:.6g} {unit}, outside its '
+                         f'limits [{lower:.6g}, {upper:.6g}]', field=which)
 
 
 class SolverFailed(PlannerError):

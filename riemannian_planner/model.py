@@ -283,6 +283,9 @@ class RobotModel:
         self._pin_joint = {model.names[i]: i for i in range(1, model.njoints)}
         self._order = [self._pin_joint[name] for name in self.joint_names]
         self._kinds = {i: _joint_kind(model, i) for i in range(1, model.njoints)}
+        #: each planning joint's unit of position: 'm' (prismatic) or 'rad'
+        self.units = tuple('m' if self._kinds[i][0] == 'prismatic' else 'rad'
+                           for i in self._order)
 
         self.lower = np.empty(self.n)
         self.upper = np.empty(self.n)

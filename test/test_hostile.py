@@ -151,3 +151,27 @@ def test_a_urdf_cannot_make_the_model_read_files(tmp_path):
     t.join(60)
     assert not opened, 'building the model opened the mesh file'
     assert built and built[0].n == 2
+
+
+def test_joint_messages_name_the_joint_as_the_robot_has_it():
+    # (a hostile user's findings: a prismatic joint's position was said in rad; a fixed joint
+    # was called unknown, and the list of the joints a state may name left out mimic joints)
+    import sys
+    sys.path.insert(0, os.path.dirname(__file__))
+    from urdfs import gripper_arm
+    from riemannian_planner.exceptions import NotWithinLimits
+    from riemannian_planner.search import Planner, PlannerSettings
+    model = RobotModel(gripper_arm(), joints=['j1', 'j2', 'finger_a_joint'])
+    assert model.units == ('rad', 'rad', 'm')
+    planner = Planner(model, PlannerSettings(search='local'))
+    with pytest.raises(NotWithinLimits, match=r"'finger_a_joint' is 0\.5 m, outside"):
+        planner.validate(PlanRequest([0.0, 0.0, 0.02], [0.1, 0.1, 0.5], 2.0))
+    with pytest.raises(NotWithinLimits, match=r"'j2' is 3\.5 rad, outside"):
+        planner.validate(PlanRequest([0.0, 0.0, 0.02], [0.1, 3.5, 0.02], 2.0))
+    names = ['j1', 'j2', 'finger_a_joint']
+    state = JointState(name=NAMES + ['tip_joint'], position=[0.0, 0.0, 0.0])
+    with pytest.raises(InvalidRequest, match="fixed joint 'tip_joint', which does not move"):
+        joint_state_to_vectors(state, RobotModel(TWO_LINK), 'start')
+    state = JointState(name=names + ['nope'], position=[0.0, 0.0, 0.02, 0.0])
+    with pytest.raises(InvalidRequest, match='j1, j2, finger_a_joint, finger_b_joint'):
+        joint_state_to_vectors(state, model, 'start')

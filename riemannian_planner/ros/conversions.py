@@ -82,8 +82,13 @@ def joint_state_to_vectors(msg, model: RobotModel, which: str, lock_tolerance: f
                     f'{which} state puts locked joint {name!r} at {pos[index[name]]:.6g}, but '
                     f'it is locked at {locked:.6g} (tolerance {lock_tolerance:g})', which)
             continue
+        spec = getattr(model, 'joint_specs', {}).get(name)
+        if spec is not None and spec.type == 'fixed':
+            raise InvalidRequest(f'{which} state names fixed joint {name!r}, which does not '
+                                 'move: leave it out', which)
+        known = list(model.joint_names) + list(model.locked) + list(model.mimic)
         raise InvalidRequest(f'{which} state names unknown joint {name!r}; the robot has '
-                             f'{", ".join(list(model.joint_names) + list(model.locked))}', which)
+                             f'{", ".join(known)}', which)
     missing = [j for j in model.joint_names if j not in index]
     if missing:
         raise InvalidRequest(f'{which} state lacks planning joint(s) {", ".join(missing)}',

@@ -255,7 +255,8 @@ class Planner:
         for which, q in (('start', q0), ('goal', qT)):
             for k, name in enumerate(m.joint_names):
                 if not lower[k] <= q[k] <= upper[k]:
-                    raise NotWithinLimits(which, name, q[k], lower[k], upper[k])
+                    raise NotWithinLimits(which, name, q[k], lower[k], upper[k],
+                                          m.units[k])
         if enforce:
             for which, v in (('start', v0), ('goal', vT)):
                 for k, name in enumerate(m.joint_names):
