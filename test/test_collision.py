@@ -221,6 +221,14 @@ def test_messages_name_the_object_and_a_request_obstacle_must_be_an_add():
         apply_objects(Scene(), [message('q0', w=0.0)], 'base_link')
     with pytest.raises(InvalidRequest, match="obstacle 'q1' primitive 0: orientation"):
         apply_objects(Scene(), [message('q1', primitive_w=math.nan)], 'base_link')
+    # A call of 33 objects to a scene of 4 (at most 32): the scene held 4, not 32 (the
+    # count part way through the call, which a hostile user read as the scene's).
+    scene = apply_objects(Scene(max_objects=32), [message(f'w{k}') for k in range(4)],
+                          'base_link')
+    with pytest.raises(InvalidRequest, match=r"'o28' not added.*the scene held 4 objects before "
+                                             r"this call of 33 objects.*none applied"):
+        apply_objects(scene, [message(f'o{k}') for k in range(33)], 'base_link')
+    assert sorted(scene.obstacles) == ['w0', 'w1', 'w2', 'w3']   # all or none
     assert request_obstacle(message('ok'), 'base_link').id == 'ok'
     for op in (CollisionObject.REMOVE, CollisionObject.MOVE, 7):
         with pytest.raises(InvalidRequest, match="request obstacle 'r': operation"):

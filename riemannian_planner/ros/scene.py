@@ -102,10 +102,20 @@ def apply_objects(scene: Scene, objects: Iterable[CollisionObject], base_frame: 
     """A copy of ``scene`` with every message's operation applied in order (the scene itself
     is left alone: all or none). Raises InvalidRequest naming the object."""
     out = scene.copy()
+    objects = list(objects)
     for msg in objects:
         op = _byte(msg.operation)
         if op == _byte(CollisionObject.ADD):
-            out.add(obstacle_from_msg(msg, base_frame))
+            obstacle = obstacle_from_msg(msg, base_frame)
+            try:
+                out.add(obstacle)
+            except InvalidRequest as exc:
+                if len(objects) == 1:
+                    raise
+                # (the count in the message is the call's own, part way: say both)
+                raise InvalidRequest(f'{exc}: the scene held {len(scene.obstacles)} objects '
+                                     f'before this call of {len(objects)} objects, which is '
+                                     'applied all or none: none applied', exc.field) from exc
         elif op == _byte(CollisionObject.REMOVE):
             out.remove(msg.id)
         elif op == _byte(CollisionObject.MOVE):
