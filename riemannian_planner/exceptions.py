@@ -105,7 +105,10 @@ class SolverFailed(PlannerError):
         self.reason = reason
         self.residual = residual
         self.iterations = iterations
-        super().__init__(f'{reason} (best residual {residual:.3g}, {iterations} iterations)')
+        # (no residual to report when no shooting solve was reached: the barrier search's
+        # direct solves have none, and 'best residual inf' told a user nothing)
+        super().__init__(f'{reason} (best residual {residual:.3g}, {iterations} iterations)'
+                         if math.isfinite(residual) else f'{reason} ({iterations} iterations)')
 
 
 class Cancelled(PlannerError):
@@ -128,6 +131,8 @@ class TimedOut(SolverFailed):
         super().__init__(text, residual, iterations)
         if message:
             self.args = (message,)
+        else:
+            self.args = (f'{self.args[0]}; a longer time limit (time_limit) may find one',)
 
 
 class SingularDynamics(SolverFailed):

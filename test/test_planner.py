@@ -398,8 +398,11 @@ def test_time_limit_and_invalid_requests(two_link):
                                        r'search began\)'):
         p.plan(PlanRequest(q0=q0, qT=qT, duration=2.0), deadline=time.monotonic() - 1.0)
     # (a deadline a few milliseconds short of the limit, as the node's always is: no aside)
-    assert str(TimedOut(29.995, requested=30.0)).startswith(
-        'no converged solution within the time limit of 30 s (best')
+    assert str(TimedOut(29.995, requested=30.0)) == (
+        'no converged solution within the time limit of 30 s (0 iterations); a longer time '
+        'limit (time_limit) may find one')
+    # (a residual is said only when a shooting solve reached one)
+    assert '(best residual 0.01, 7 iterations)' in str(TimedOut(30.0, 1e-2, 7))
     p = Planner(two_link)
     with pytest.raises(InvalidRequest, match='duration'):
         p.plan(PlanRequest(q0=q0, qT=qT, duration=-1.0))
