@@ -570,6 +570,17 @@ class Planner:
     LAZY_DEPTH = 0.02
     LAZY_SAMPLES = 50
 
+    #: the slow-motion shortcut (the unconstrained search first) only for arms of fewer
+    #: joints. Measured on 19 slow motions (joints moving up to 0.4 rad in 1.5-3 s, every
+    #: limit far; /tmp scripts of session 25): the same answers to 1e-3 with and without it;
+    #: without it the 3-joint UR5's plans took 0.2-0.6 s instead of 0.3-1.4 s, the 6-joint's
+    #: 1.0-12.1 s instead of 3.3-14.9 s (local search: 0.4-2.8 s against 0.7-3.8 s), a Panda
+    #: joint moving 0.3 rad 4.5 s instead of 26.9 s: the unconstrained funnel's 12 rounds cost
+    #: more than the constrained search, which stops early where no limit is near (then the
+    #: PMP solution from there) and reached the same optimum every time; the two-link arm's
+    #: 5 took 0.06-0.37 s with it, 0.08-0.22 s without.
+    SHORTCUT_JOINTS = 3
+
     def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit,
                           shortcut: bool = True, seeds=(), explore: bool = True,
                           abandon=None, bound: float = math.inf) -> PlanResult:
@@ -578,8 +589,10 @@ class Planner:
         T, search, samples = checked.duration, checked.search, checked.samples
         constrained = ConstrainedSearch(ctx, limits, np.linspace(0.0, T, samples),
                                         checker=checker, abandon=abandon)
-        # (Not for an exhaustive search: the unconstrained one would spend its whole budget.)
-        if shortcut and search != 'exhaustive' and constrained.slow_motion():
+        # (Not for an exhaustive search: the unconstrained one would spend its whole budget;
+        # nor for an arm of SHORTCUT_JOINTS joints or more, see there.)
+        if shortcut and search != 'exhaustive' and self.model.n < self.SHORTCUT_JOINTS and \
+                constrained.slow_motion():
             # Far inside every limit (a slow motion): the unconstrained search first; its
             # optimum is the answer when it holds every limit with room (then no limit is
             # active at it, and the barrier continuation would end where it is).

@@ -407,8 +407,7 @@ class _Context:
                                   known_radius=self.KNOWN_RADIUS, cost_tol=self.DIRECT_COST_TOL)
         return [(name, d) for (name, _), d in zip(paths, found)]
 
-    #: the global search (without limits, and the slow-motion shortcut with them: see
-    #: Planner._plan_constrained) of an arm of MORE_ROUNDS_JOINTS joints or more:
+    #: the global search without limits of an arm of MORE_ROUNDS_JOINTS joints or more:
     #: the initial paths of this many rounds are solved on the coarse transcription; each
     #: distinct coarse optimum is solved again on POLISH_RESOLUTION times its control points,
     #: and the GLOBAL_REFINEMENTS cheapest of those are refined. The coarse costs do not rank
