@@ -53,11 +53,19 @@ class ModelError(PlannerError):
 class UnsupportedJoint(ModelError):
     """A joint of a type the symbolic dynamics does not implement."""
 
-    def __init__(self, joint: str, kind: str):
+    def __init__(self, joint: str, kind: str, held: bool = False):
         self.joint = joint
         self.kind = kind
-        super().__init__(f'joint {joint!r} has unsupported type {kind}: supported are revolute,'
-                         ' continuous and prismatic joints (fixed joints are merged)')
+        self.held = held
+        if held:
+            super().__init__(f'joint {joint!r} is a {kind} joint: it is held at its zero pose '
+                             '(the arm is planned in the frame it carries) and can be neither '
+                             'planned nor locked elsewhere; planned joints are revolute, '
+                             'continuous and prismatic')
+        else:
+            super().__init__(f'joint {joint!r} has unsupported type {kind}: supported are '
+                             'revolute, continuous and prismatic joints (fixed joints are '
+                             'merged, floating and planar ones held at their zero pose)')
 
 
 class UnknownJoint(ModelError):

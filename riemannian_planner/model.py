@@ -35,7 +35,8 @@ import numpy as np
 import pinocchio as pin
 
 from .exceptions import ModelError, UnknownJoint, UnsupportedJoint
-from .urdf import MAX_LINKS, MAX_URDF_BYTES, check_urdf_text, load_urdf_text, read_joints
+from .urdf import (HELD_TYPES, MAX_LINKS, MAX_URDF_BYTES, check_urdf_text, load_urdf_text,
+                   read_joints)
 
 __all__ = ['FrameDrag', 'RobotModel', 'load_urdf_text', 'check_urdf_text', 'bundled_urdf',
            'MAX_PLANNING_JOINTS', 'MAX_LINKS', 'MAX_URDF_BYTES']
@@ -204,16 +205,21 @@ class RobotModel:
         except Exception as exc:  # noqa: BLE001 - pinocchio raises bare RuntimeError/ValueError
             raise ModelError(f'pinocchio cannot parse the URDF: {exc}') from exc
         self.full_model = full
+        specs = self.joint_specs
         for i in range(1, full.njoints):
-            _joint_kind(full, i)
-            if full.names[i] not in self.joint_specs:
+            if full.names[i] not in specs:
                 raise ModelError(f'pinocchio made a joint {full.names[i]!r} that the URDF does '
                                  'not have')
-        specs = self.joint_specs
+            if specs[full.names[i]].type not in HELD_TYPES:
+                _joint_kind(full, i)
+        #: floating and planar joints: held at their zero pose (urdf.HELD_TYPES)
+        self.held_at_zero = tuple(name for name in full.names[1:]
+                                  if specs[name].type in HELD_TYPES)
         # Mimic joints are never planned: they move with their (ultimate) leader.
         self.mimic = {name: specs[name].mimic for name in full.names[1:]
                       if specs[name].mimic is not None}
-        movable = [name for name in full.names[1:] if name not in self.mimic]
+        movable = [name for name in full.names[1:] if name not in self.mimic
+                   and name not in self.held_at_zero]
         if joints is None:
             joints = movable
         joints = list(joints)
@@ -230,6 +236,9 @@ class RobotModel:
                 raise ModelError(f'joint {name!r} is a mimic joint of '
                                  f'{self.mimic[name].leader!r}: it moves with its leader and is '
                                  'neither planned nor locked on its own')
+        for name in list(joints) + list(locked or {}):
+            if name in self.held_at_zero:
+                raise UnsupportedJoint(name, specs[name].type, held=True)
         for name in joints:
             if name not in movable:
                 raise UnknownJoint(name, movable)
@@ -264,7 +273,7 @@ class RobotModel:
                 q_ref[iq:iq + 2] = (math.cos(value), math.sin(value))
             else:
                 q_ref[iq] = value
-        lock_ids = [full.getJointId(name) for name in held]
+        lock_ids = [full.getJointId(name) for name in list(held) + list(self.held_at_zero)]
         model = pin.buildReducedModel(full, lock_ids, q_ref) if lock_ids else full.copy()
         # buildReducedModel keeps the URDF order; the planning order may differ.
         self.model = model

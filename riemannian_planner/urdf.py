@@ -37,7 +37,10 @@ MAX_URDF_BYTES = 5_000_000
 MAX_LINKS = 1000
 
 MOVABLE_TYPES = ('revolute', 'continuous', 'prismatic')
-SUPPORTED_TYPES = MOVABLE_TYPES + ('fixed',)
+#: joints of several degrees of freedom (a mobile base's, a free object's): never planned,
+#: held at their zero pose (the arm is planned in the frame they carry)
+HELD_TYPES = ('floating', 'planar')
+SUPPORTED_TYPES = MOVABLE_TYPES + ('fixed',) + HELD_TYPES
 
 
 @dataclasses.dataclass(frozen=True)

@@ -67,7 +67,7 @@ BAD_URDFS = [
      'positive semi-definite'),
     ('missing inertias', re.sub(r'<inertial>.*?</inertial>', '', TWO_LINK, flags=re.S),
      'singular'),
-    ('unsupported joint', TWO_LINK.replace('type="revolute"', 'type="floating"', 1),
+    ('unsupported joint', TWO_LINK.replace('type="revolute"', 'type="spherical"', 1),
      'unsupported'),
     ('kinematic loop', TWO_LINK.replace('</robot>', '<joint name="loop" type="fixed">'
                                         '<parent link="link2"/><child link="link1"/></joint>'

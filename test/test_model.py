@@ -90,8 +90,11 @@ def test_errors_name_the_problem(tmp_path):
     with pytest.raises(ModelError, match='limits'):
         RobotModel(bundled_urdf('ur5'), limits={'elbow_joint': (1.0, -1.0)})
     planar = open(bundled_urdf('two_link')).read().replace('type="revolute"', 'type="planar"', 1)
-    with pytest.raises(UnsupportedJoint, match='joint1'):
-        RobotModel(planar)
+    with pytest.raises(UnsupportedJoint, match="'joint1' is a planar joint: it is held"):
+        RobotModel(planar, joints=['joint1', 'joint2'])
+    spherical = planar.replace('type="planar"', 'type="spherical"', 1)
+    with pytest.raises(UnsupportedJoint, match="'joint1' has unsupported type spherical"):
+        RobotModel(spherical)
     with pytest.raises(ModelError, match='no child link'):
         RobotModel('<robot name="x"><link name="a"/><joint name="j" type="revolute">'
                    '</joint></robot>')

@@ -142,7 +142,7 @@ DESCRIPTIONS = [
     ('zero masses', urdfs.two_joint_arm(l2=dict(m=0, ixx=0, iyy=0, izz=0)).replace(
         '<mass value="0.2"/>', '<mass value="0"/>').replace(
         'ixx="0.0001" iyy="0.0001" izz="0.0001"', 'ixx="0" iyy="0" izz="0"'), None),
-    ('floating', urdfs.two_joint_arm('floating'), None),
+    ('floating (held at its zero pose)', urdfs.two_joint_arm('floating'), ('j2',)),
     ('singular off neutral', urdfs.singular_off_neutral(), None),
     ('chain 7', urdfs.serial_chain(7), tuple(f'j{i}' for i in range(7))),
     ('chain 12', urdfs.serial_chain(12), tuple(f'j{i}' for i in range(12))),

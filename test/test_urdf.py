@@ -108,9 +108,29 @@ def test_mimic_chain_and_cycle():
 
 
 @pytest.mark.parametrize('jtype', ['floating', 'planar'])
-def test_floating_and_planar_joints_are_refused_by_name(jtype):
-    with pytest.raises(UnsupportedJoint, match=f"'j1' has unsupported type {jtype}"):
-        RobotModel(urdfs.two_joint_arm(jtype))
+def test_floating_and_planar_joints_are_held_at_their_zero_pose(jtype):
+    """A mobile base's or a free object's joint (several degrees of freedom) is held at its
+    zero pose, as a fixed joint there would be: the same dynamics, the same optimum. (It
+    used to refuse the whole robot description, whatever joints were planned.) Naming it as a
+    planning or locked joint is refused by name."""
+    held, fixed = RobotModel(urdfs.two_joint_arm(jtype)), RobotModel(urdfs.two_joint_arm('fixed'))
+    assert held.joint_names == fixed.joint_names == ('j2',)
+    assert held.held_at_zero == ('j1',) and fixed.held_at_zero == ()
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q, v, a = rng.uniform(-2, 2, (3, 1))
+        for m in (held, fixed):
+            m.model.gravity.linear = m.gravity
+        tau = [pin.rnea(m.model, m.model.createData(), m.to_pinocchio(q),
+                        m.to_pinocchio_velocity(v), m.to_pinocchio_velocity(a))
+               for m in (held, fixed)]
+        np.testing.assert_allclose(tau[0], tau[1], rtol=1e-12, atol=1e-12)
+    costs = [Planner(m, PlannerSettings(search='global')).plan(
+        PlanRequest([0.1], [0.6], 2.0)).cost for m in (held, fixed)]
+    assert costs[0] == pytest.approx(costs[1], rel=1e-9)
+    for kw in (dict(joints=['j1', 'j2']), dict(joints=['j2'], locked={'j1': 0.0})):
+        with pytest.raises(UnsupportedJoint, match=f"'j1' is a {jtype} joint: it is held at"):
+            RobotModel(urdfs.two_joint_arm(jtype), **kw)
 
 
 BAD = [
