@@ -96,6 +96,7 @@ class NotWithinLimits(InvalidRequest):
         self.value = value
         self.lower = lower
         self.upper = upper
+        self.unit = unit
         super().__init__(f'{which} position of {joint!r} is {value:.6g} {unit}, outside its '
                          f'limits [{lower:.6g}, {upper:.6g}]', field=which)
 
@@ -140,7 +141,8 @@ class TimedOut(SolverFailed):
         if message:
             self.args = (message,)
         else:
-            self.args = (f'{self.args[0]}; a longer time limit (time_limit) may find one',)
+            self.args = (f'{self.args[0]}; a longer time limit (time_limit; an exhaustive '
+                         'search\'s: time_budget) may find one',)
 
 
 class SingularDynamics(SolverFailed):

@@ -7,7 +7,8 @@ yourdfpy (which parses it independently of urdfdom), and refuses a description w
 model could not be right with:
 
 * joint types: ``revolute``, ``continuous``, ``prismatic`` (any axis) and ``fixed`` are
-  supported; ``floating`` and ``planar`` joints are refused by name;
+  supported; ``floating`` and ``planar`` joints are read, and the model holds them at their
+  zero pose (:data:`HELD_TYPES`); any other type is refused by name;
 * inertias: mass finite and :math:`\ge 0`, the rotational inertia finite, symmetric and
   positive semi-definite, the origins finite;
 * limits: finite where given, ``lower < upper``, velocity and effort :math:`\ge 0`;
@@ -216,7 +217,7 @@ def read_joints(text: str) -> Dict[str, JointSpec]:
         ``{name: JointSpec}`` in document order.
 
     Raises:
-        UnsupportedJoint: a floating, planar or unknown joint type (naming the joint).
+        UnsupportedJoint: an unknown joint type (naming the joint).
         ModelError: anything a correct model could not be built from (naming it).
     """
     import yourdfpy  # the URDF reader independent of urdfdom

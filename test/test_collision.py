@@ -225,8 +225,8 @@ def test_messages_name_the_object_and_a_request_obstacle_must_be_an_add():
     # count part way through the call, which a hostile user read as the scene's).
     scene = apply_objects(Scene(max_objects=32), [message(f'w{k}') for k in range(4)],
                           'base_link')
-    with pytest.raises(InvalidRequest, match=r"'o28' not added.*the scene held 4 objects before "
-                                             r"this call of 33 objects.*none applied"):
+    with pytest.raises(InvalidRequest, match=r"this call of 33 objects would bring the scene "
+                                             r"of 4 objects beyond 32 .*'o28'.*none applied"):
         apply_objects(scene, [message(f'o{k}') for k in range(33)], 'base_link')
     assert sorted(scene.obstacles) == ['w0', 'w1', 'w2', 'w3']   # all or none
     assert request_obstacle(message('ok'), 'base_link').id == 'ok'

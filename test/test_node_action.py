@@ -125,6 +125,7 @@ def test_a_goal_cancelled_while_it_waits_ends_canceled_at_once(node, ros):
     first = client.send_goal_async(PlanAction.Goal(start=r.start, goal=r.goal,
                                                    duration=r.duration, search=r.search))
     assert wait_for(first.done, 30)
+    first_result = first.result().get_result_async()
     time.sleep(0.3)   # the long plan is running
     queued = client.send_goal_async(PlanAction.Goal(start=JointState(name=NAMES, position=Q0),
                                                     goal=JointState(name=NAMES, position=QT),
@@ -135,14 +136,13 @@ def test_a_goal_cancelled_while_it_waits_ends_canceled_at_once(node, ros):
     result = queued.result().get_result_async()
     assert wait_for(result.done, 30)
     elapsed = time.monotonic() - t0
-    first_result = first.result().get_result_async()
+    assert not first_result.done(), 'the long plan ahead of it ended first'
     assert wait_for(cancel.done, 10) and len(cancel.result().goals_canceling) == 1
     assert result.result().status == GoalStatus.STATUS_CANCELED, result.result()
     answer = result.result().result
     assert not answer.success and answer.error_code == E.PREEMPTED, answer.message
     assert 'waited in the queue' in answer.message
     assert elapsed < 3.0, f'the cancelled goal ended {elapsed:.2f} s after its cancel'
-    assert not first_result.done(), 'the long plan ahead of it ended first'
     assert wait_for(first_result.done, 120)
     assert first_result.result().result.success, first_result.result().result.message
     node['plans'] += 1

@@ -182,7 +182,9 @@ def test_measured_state_leaves_out_other_devices_and_ages_joint_by_joint(tmp_pat
     gripper = ros.create_publisher(JointState, '/joint_states', 10)
     streams = {'arm': JointState(name=['joint1', 'gripper_finger_joint'], position=[1.0, 0.01]),
                'gripper': JointState(name=['gripper_finger_joint', 'joint2', 'conveyor'],
-                                     position=[0.01, -1.5, 3.0])}
+                                     position=[0.01, -1.5, 3.0]),
+               # a driver of velocities only (no positions to merge: they were made NaN)
+               'velocities': JointState(name=['joint1', 'joint2'], velocity=[0.0, 0.0])}
     stop = threading.Event()
 
     def publish():   # 50 Hz each
@@ -190,6 +192,7 @@ def test_measured_state_leaves_out_other_devices_and_ages_joint_by_joint(tmp_pat
             if 'arm' in streams:
                 arm.publish(streams['arm'])
             gripper.publish(streams['gripper'])
+            gripper.publish(streams['velocities'])
             time.sleep(0.02)
 
     thread = threading.Thread(target=publish, daemon=True)
@@ -219,3 +222,15 @@ def test_measured_state_leaves_out_other_devices_and_ages_joint_by_joint(tmp_pat
         proc.kill()
         ros.destroy_publisher(arm)
         ros.destroy_publisher(gripper)
+
+
+def test_the_measured_state_is_made_of_the_planned_joints():
+    # A locked joint's measured value is not held to its lock: a gripper locked in the model
+    # opens and closes while the arm plans (its value made every plan from the measured state
+    # fail, 'locked at 0'), and a mimic joint follows its leader.
+    from riemannian_planner.model import RobotModel
+    from riemannian_planner.ros.node import PlannerNode
+    from urdfs import gripper_arm
+    model = RobotModel(gripper_arm(), joints=['j1', 'j2'])
+    assert model.locked and model.mimic
+    assert PlannerNode._measurable(model) == frozenset({'j1', 'j2'})

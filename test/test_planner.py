@@ -400,7 +400,7 @@ def test_time_limit_and_invalid_requests(two_link):
     # (a deadline a few milliseconds short of the limit, as the node's always is: no aside)
     assert str(TimedOut(29.995, requested=30.0)) == (
         'no converged solution within the time limit of 30 s (0 iterations); a longer time '
-        'limit (time_limit) may find one')
+        "limit (time_limit; an exhaustive search's: time_budget) may find one")
     # (a residual is said only when a shooting solve reached one)
     assert '(best residual 0.01, 7 iterations)' in str(TimedOut(30.0, 1e-2, 7))
     p = Planner(two_link)

@@ -86,6 +86,9 @@ def joint_state_to_vectors(msg, model: RobotModel, which: str, lock_tolerance: f
         if spec is not None and spec.type == 'fixed':
             raise InvalidRequest(f'{which} state names fixed joint {name!r}, which does not '
                                  'move: leave it out', which)
+        if name in getattr(model, 'held_at_zero', ()):
+            raise InvalidRequest(f'{which} state names {spec.type} joint {name!r}, which the '
+                                 'model holds at its zero pose: leave it out', which)
         known = list(model.joint_names) + list(model.locked) + list(model.mimic)
         raise InvalidRequest(f'{which} state names unknown joint {name!r}; the robot has '
                              f'{", ".join(known)}', which)

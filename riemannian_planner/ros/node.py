@@ -714,6 +714,8 @@ class PlannerNode(LifecycleNode):
         left out, as MoveIt's state monitor does: one of them made every plan from the
         measured state fail. Each joint keeps the time its own value arrived, so a
         publisher that stops makes its joints stale while the others stay fresh."""
+        if len(msg.position) != len(msg.name):
+            return   # (a velocity- or effort-only driver's message: no positions to merge)
         planner = self.planner
         known = None if planner is None else self._measurable(planner.model)
         now = time.monotonic()
@@ -730,8 +732,11 @@ class PlannerNode(LifecycleNode):
 
     @staticmethod
     def _measurable(model) -> frozenset:
-        """The joint names a start state may give: planned, locked and mimic joints."""
-        return frozenset(model.joint_names) | frozenset(model.locked) | frozenset(model.mimic)
+        """The joints the measured state is made of: the planned ones. A locked joint's
+        measured value is not held to its lock (a gripper locked in the model opens and
+        closes while the arm plans: its fingers' values made every plan from the measured
+        state fail), nor is a mimic joint's to its leader."""
+        return frozenset(model.joint_names)
 
     @staticmethod
     def _js_items(msg):
@@ -879,6 +884,9 @@ class PlannerNode(LifecycleNode):
                             g.time_budget, goal_handle=goal_handle, request_msg=g,
                             obstacles=tuple(g.obstacles))
         busy = self._submit(job)
+        if busy is None and goal_handle.is_cancel_requested:
+            # (cancelled before it was queued: the cancel callback found nothing to withdraw)
+            self._on_cancel(goal_handle)
         answer = await self._paced(busy if busy is not None else await job.future)
         result = answer.fill(PlanAction.Result())
         # (A goal withdrawn from the queue is answered in its cancel callback, before the

@@ -113,9 +113,11 @@ def apply_objects(scene: Scene, objects: Iterable[CollisionObject], base_frame: 
                 if len(objects) == 1:
                     raise
                 # (the count in the message is the call's own, part way: say both)
-                raise InvalidRequest(f'{exc}: the scene held {len(scene.obstacles)} objects '
-                                     f'before this call of {len(objects)} objects, which is '
-                                     'applied all or none: none applied', exc.field) from exc
+                raise InvalidRequest(f'this call of {len(objects)} objects would bring the '
+                                     f'scene of {len(scene.obstacles)} objects beyond '
+                                     f'{out.max_objects} objects or shapes (max_scene_objects)'
+                                     f' at {obstacle.id!r}; it is applied all or none: none '
+                                     'applied', exc.field) from exc
         elif op == _byte(CollisionObject.REMOVE):
             out.remove(msg.id)
         elif op == _byte(CollisionObject.MOVE):
