@@ -86,8 +86,16 @@ def test_health_published_every_second_with_the_model_and_state(tmp_path, ros):
         time.sleep(4.0)  # idle: only the periodic arrays
         periodic = monitor.arrays[n0:]
         assert 3 <= len(periodic) <= 6, len(periodic)
-        gaps = [b[0] - a[0] for a, b in zip(periodic, periodic[1:])]
-        assert all(0.5 < g < 1.5 for g in gaps), gaps
+        # Once a second by the node's stamps: none missed, and no extra one (an extra array
+        # in the idle window brings the mean gap to 0.8 s or below). A single array may go
+        # out late on a loaded machine: a CI run saw arrival gaps of 0.55, 1.75, 0.25 and
+        # 1.13 s (one array 0.75 s late, the next on time), so the gaps one by one are not
+        # the test.
+        stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in periodic]
+        gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+        why = (gaps, [[(s.level, s.message) for s in m.status] for _, m in periodic])
+        assert max(gaps) < 2.0, why
+        assert 0.8 < sum(gaps) / len(gaps) < 1.25, why
         array = periodic[-1][1]
         assert [s.name for s in array.status] == [f'riemannian_planner: {p}' for p in PARTS]
         assert all(s.hardware_id == 'two_link' for s in array.status)
