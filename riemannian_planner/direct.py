@@ -27,7 +27,7 @@ import numpy as np
 import scipy.interpolate
 import scipy.sparse
 
-from .compiled.banded import damped_cholesky_steps
+from .compiled.banded import band_hessians, damped_cholesky_steps
 from .compiled.codegen import BufferedCall, ParallelMap, submit
 from .compiled.vectorised import VectorFunction
 from .exceptions import InvalidRequest
@@ -170,7 +170,8 @@ class DirectNewton:
         threads: threads that share the per-point Hessians when they are large (ParallelMap).
         compiled_steps: solve the damped Newton systems of all starts in one call to compiled
             C (:func:`banded.damped_cholesky_steps`; built with the C compiler on first use),
-            else with LAPACK start by start.
+            else with LAPACK start by start; and assemble their banded Hessians in C
+            (:func:`banded.band_hessians`), else with NumPy.
         rule: the quadrature, ``'gauss'`` (Gauss-Legendre) or ``'lobatto'`` (Gauss-Lobatto:
             the points include the knots; the barrier problems' rule).
         scaled: damp with Marquardt's diagonal scaling (H + lam diag H) instead of a multiple
@@ -186,6 +187,12 @@ class DirectNewton:
     # a dense product is faster than scipy's sparse one at these sizes (the call overhead
     # dominates), and a long motion's basis stays sparse.
     DENSE_BASIS = 100_000
+    # Hessian columns (starts x joints^2) from which the band assembly runs in C: measured
+    # (8 starts of 60 control points, derivative calls with the point functions), the 7-joint
+    # Panda's 15.9 -> 13.2 ms, the 6-joint UR5's 10.6 -> 7.9 ms, the 3-joint UR5's 2.6 -> 2.0
+    # ms; below, NumPy's was as fast or faster (one start of the 3-joint UR5: 0.40 against
+    # 0.49 ms; the two-link arm's 8 starts level).
+    COMPILED_ASSEMBLY = 64
 
     def __init__(self, system: OptimalControlSystem, control_points: int = 60,
                  quadrature_points: int = 4, max_iterations: int = 100,
@@ -196,6 +203,8 @@ class DirectNewton:
         # the clearances' barrier, added to the point functions' (ClearanceBarrier), or None
         self._clearance = clearance
         self.compiled_steps = compiled_steps
+        # the Hessians' band assembly in C (banded.band_hessians), else NumPy's (the same sums)
+        self.compiled_assembly = compiled_steps
         self.scaled = scaled
         if control_points < 6:
             raise InvalidRequest('the direct method needs at least 6 control points',
@@ -404,12 +413,15 @@ class DirectNewton:
             g.reshape(-1, 3, n)[:, 0, :] += gc
             H.reshape(-1, 3 * n, 3 * n)[:, :n, :n] += Hc
         Phi, Bg = self._scaled(T)
-        # (start, I, i, b, l, a, j) -> (I, (i, a, b), (start, j, l))
-        Hr = H.reshape(starts, I, Q, 3, n, 3, n).transpose(1, 2, 5, 3, 0, 6, 4).reshape(
-            I, 9 * Q, starts * n * n)
-        local = np.matmul(Phi, Hr)                                  # (I, S^2, starts n^2)
-        band = np.bincount(dst, weights=local.reshape(-1)[src],
-                           minlength=starts * self._band_shape[0] * self._band_shape[1])
+        band = band_hessians(Phi, H, starts, n, K - 4, self._bandwidth) \
+            if self.compiled_assembly and starts * n * n >= self.COMPILED_ASSEMBLY else None
+        if band is None:
+            # (start, I, i, b, l, a, j) -> (I, (i, a, b), (start, j, l))
+            Hr = H.reshape(starts, I, Q, 3, n, 3, n).transpose(1, 2, 5, 3, 0, 6, 4).reshape(
+                I, 9 * Q, starts * n * n)
+            local = np.matmul(Phi, Hr)                              # (I, S^2, starts n^2)
+            band = np.bincount(dst, weights=local.reshape(-1)[src],
+                               minlength=starts * self._band_shape[0] * self._band_shape[1])
         # Gradient: (K, 3P) @ (3P, starts n), g ordered (derivative, point).
         gs = g.reshape(starts, P, 3, n).transpose(2, 1, 0, 3).reshape(3 * P, starts * n)
         grad = np.ascontiguousarray((Bg @ gs).reshape(K, starts, n).transpose(1, 0, 2))

@@ -34,11 +34,15 @@ def _expanded_cost(system, K, T, s, mu, points=4):
     return ca.Function('expanded', [Y], [J, g, H])
 
 
-@pytest.mark.parametrize('mu', [0.0, 3.0])
-def test_banded_hessian_and_gradient_equal_the_expanded_transcription(ur5_arm, rng, mu):
+@pytest.mark.parametrize('mu, assembly', [(0.0, 'numpy'), (3.0, 'numpy'), (3.0, 'C')])
+def test_banded_hessian_and_gradient_equal_the_expanded_transcription(
+        ur5_arm, rng, mu, assembly):
     system = OptimalControlSystem(ur5_arm)
     K, T, s = 12, 1.7, 0.8
     newton = DirectNewton(system, K)
+    # the band assembly in C even for one start (it runs from DirectNewton.COMPILED_ASSEMBLY
+    # Hessian columns on)
+    newton.COMPILED_ASSEMBLY = 0 if assembly == 'C' else np.inf
     C = rng.normal(scale=0.7, size=(K, system.n))
     J, G, band = newton._derivatives(C, T, s, mu)
     Je, ge, He = _expanded_cost(system, K, T, s, mu)(C.reshape(-1))
@@ -53,6 +57,24 @@ def test_banded_hessian_and_gradient_equal_the_expanded_transcription(ur5_arm, r
                        atol=1e-10 * np.abs(HY).max())
     # Nothing of the Hessian lies outside the band.
     assert np.allclose(np.triu(HY, bw + 1), 0.0)
+
+
+@pytest.mark.parametrize('K, rule', [(8, 'gauss'), (14, 'lobatto')])
+def test_the_compiled_band_assembly_is_numpys(ur5_arm, rng, K, rule):
+    # several starts side by side, and the narrowest spline (K = 8: the band as wide as the
+    # matrix); the Hessian of the barrier problems' rule too. The same products and sums:
+    # equal to rounding.
+    system = OptimalControlSystem(ur5_arm)
+    newton = DirectNewton(system, K, rule=rule)
+    newton.COMPILED_ASSEMBLY = 0
+    C = rng.normal(scale=0.7, size=(3, K, system.n))
+    compiled = newton._derivatives_many(C, 1.3, (0.9, 2.0))
+    newton.compiled_assembly = False
+    J, G, band = newton._derivatives_many(C, 1.3, (0.9, 2.0))
+    assert np.array_equal(compiled[0], J) and np.array_equal(compiled[1], G)
+    assert band.shape == compiled[2].shape
+    assert np.allclose(compiled[2], band, rtol=1e-13, atol=1e-13 * np.abs(band).max())
+    assert np.abs(band).max() > 0 and not np.array_equal(band[0], band[1])
 
 
 def test_newton_and_ipopt_agree_on_the_same_transcription(ur5_arm):

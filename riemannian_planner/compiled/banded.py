@@ -18,7 +18,7 @@ from scipy.linalg.lapack import dpbtrf, dpbtrs
 from .codegen import CompileError, compile_source
 
 __all__ = ['solve_banded', 'cholesky_banded_solve', 'damped_cholesky_steps',
-           'damped_cholesky_steps_library']
+           'damped_cholesky_steps_library', 'band_hessians', 'band_hessians_library']
 
 
 def solve_banded(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, b: np.ndarray,
@@ -124,3 +124,58 @@ def damped_cholesky_steps(bands: np.ndarray, shifts: np.ndarray, lam: np.ndarray
             except np.linalg.LinAlgError:
                 lam[i] *= 10.0
     return d, ok
+
+
+# The direct method's Hessians in band storage, in C: NumPy's assembly (the intervals'
+# products, then a scatter of their upper-triangle entries by np.bincount) took twice as long
+# as the per-point Hessians themselves on the Panda's 8 starts of 32 or 60 control points.
+_BAND_HESSIAN_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                    'band_hessian.c')
+_band_hessian_lock = threading.Lock()
+_band_hessian_fn = None
+
+
+def band_hessians_library():
+    """The C helper of :func:`band_hessians`, built once per machine into the compile cache;
+    None without a compiler (the caller then assembles with NumPy)."""
+    global _band_hessian_fn
+    with _band_hessian_lock:
+        if _band_hessian_fn is None:
+            try:
+                with open(_BAND_HESSIAN_SOURCE, encoding='utf-8') as f:
+                    source = f.read()
+                lib = ctypes.CDLL(compile_source('rph', source, flags=(
+                    '-O3', '-march=native', '-fPIC', '-shared'), quick=True))
+                fn = lib.band_hessians
+                fn.restype = None
+                fn.argtypes = [ctypes.c_long] * 7 + [ctypes.c_void_p] * 5
+                _band_hessian_fn = fn
+            except (CompileError, OSError, AttributeError):
+                _band_hessian_fn = False
+        return _band_hessian_fn or None
+
+
+def band_hessians(phi: np.ndarray, h: np.ndarray, starts: int, n: int, free: int,
+                  bandwidth: int) -> np.ndarray:
+    """The Hessians in the free control points of ``starts`` iterates, upper band storage
+    (starts, bandwidth + 1, free n), or None without the C helper.
+
+    ``phi`` (I, S^2, 9Q): each interval's basis products, weights and time scales; ``h``: the
+    per-point Hessians (starts I Q points, (3n)^2 each, column-major), as
+    ``DirectNewton._derivatives_many`` has them (the layouts: band_hessian.c)."""
+    fn = band_hessians_library()
+    if fn is None:
+        return None
+    intervals, S2, nine_q = phi.shape
+    support = int(round(S2 ** 0.5))
+    phi = np.ascontiguousarray(phi, dtype=float)
+    h = np.ascontiguousarray(h, dtype=float)
+    if h.size != starts * intervals * (nine_q // 9) * 9 * n * n:
+        raise ValueError(f'{h.size} Hessian entries for {starts} iterates of '
+                         f'{intervals * (nine_q // 9)} points and {n} joints')
+    band = np.zeros((starts, bandwidth + 1, free * n))
+    work = np.empty((nine_q + support) * starts * n * n)
+    rows = np.empty(band.size)
+    fn(starts, intervals, nine_q // 9, support, n, free, bandwidth, phi.ctypes.data,
+       h.ctypes.data, band.ctypes.data, work.ctypes.data, rows.ctypes.data)
+    return band

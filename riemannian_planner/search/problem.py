@@ -13,7 +13,7 @@ from typing import Optional
 import casadi as ca
 import numpy as np
 
-from ..compiled.banded import damped_cholesky_steps_library
+from ..compiled.banded import band_hessians_library, damped_cholesky_steps_library
 from ..compiled.codegen import (COMPILE_LIMIT, OPTIMISE_LIMIT, BufferedCall, CompileError,
                                 compile_groups, instructions, is_cached, is_large)
 from ..compiled.vectorised import VectorFunction, compile_vectorised
@@ -157,7 +157,8 @@ class Problem:
             # Small groups' quick build is the optimised one (only large ones get -O0).
             self._ready = ('optimised build' if ready and not any(map(is_large, quick))
                            else 'quick build' if ready else 'interpreted', ready)
-            damped_cholesky_steps_library()  # the direct method's C helper, before any plan
+            damped_cholesky_steps_library()  # the direct method's C helpers, before any plan
+            band_hessians_library()
         except (CompileError, OSError, RuntimeError) as exc:
             self.compile_error = str(exc)
             _log.warning('keeping interpreted functions: %s', exc)
