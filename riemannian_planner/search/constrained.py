@@ -176,7 +176,14 @@ class ConstrainedSearch:
     #: 1 round and 3 followed, 13 within 1 % of the reference (6-joint median 2.4 s); 1 and 4,
     #: 14 (2.5 s); 3 and 3, 14; 2 and 4, all 15 (5.6 s). With clearances, whose follows cost
     #: 5 to 10 times as much (6-joint plans among obstacles reach the time limit), 1 and 3.
-    REFINEMENTS = 4
+    #: Session 26: every distinct optimum of the 2 rounds (None), best first, the bound
+    #: stopping the dearer ones (at two weights in a row: see _stages). On 35 problems
+    #: (bench/global_search.py's limits classes of seeds 2026, 2027 and a new one, 2031; no
+    #: Panda), 35 within 1 % against 34 with 4 (2031 ur5-6/limits/2: 580.76 against 612.20,
+    #: its reference 576.61; the 580.76 basin's coarse objective, 849.1, was the sixth of 12,
+    #: the winner's 277.0 led to 612.20), the plans 1.46 times as long in all (64.3 s against
+    #: 44.0 s; worst 5.07 s against 3.26 s).
+    REFINEMENTS = None
     ROUNDS = 2
     CLEARANCE_REFINEMENTS = 3
     CLEARANCE_ROUNDS = 1
@@ -484,6 +491,7 @@ class ConstrainedSearch:
         stopped = stalled = False
         excesses = []   # (delta, the largest excess or None) of the stages since a narrowing
         narrowings = 0
+        above_since = None   # the first of the stages since which the bound is above the best
 
         def solve():
             """The barrier problem of the current weight and narrowing, from C."""
@@ -571,10 +579,19 @@ class ConstrainedSearch:
             # A follow whose optimum cannot beat the best feasible one stops: along the central
             # path the effort less the duality-gap bound mu T m is a lower bound of the
             # constrained optimum's (exact for a convex problem; the relaxed barrier's
-            # lambda g is at most mu too), and narrowing only raises it.
+            # lambda g is at most mu too), and narrowing only raises it. Ours is not convex:
+            # the central path can pass a dearer stretch and come down again (a 6-joint UR5
+            # follow, bench/global_search.py --seed 2031 ur5-6/limits/2, converged at efforts
+            # 636, 782, 528, 574 and ended at 576.61, the best of that problem, while the bound
+            # at its second weight, 758.6, was above the best found then, 612.20), so a
+            # follow stops only when the bound stays above it at two weights in a row.
             bound = float(d.cost - mu * self.T * self.m)
-            if early and self.bounding and stage >= 1 and \
-                    bound > self.best * (1 + self.BOUND_SLACK):
+            if not (early and self.bounding and stage >= 1 and
+                    bound > self.best * (1 + self.BOUND_SLACK)):
+                above_since = None
+            elif above_since is None:
+                above_since = stage
+            elif stage > above_since:
                 self.bounded += 1
                 return None
             small_gap = mu * self.T * self.m <= self.GAP * max(abs(d.cost), 1e-12)
