@@ -184,6 +184,11 @@ class ConstrainedSearch:
     #: the winner's 277.0 led to 612.20), the plans 1.46 times as long in all (64.3 s against
     #: 44.0 s; worst 5.07 s against 3.26 s).
     REFINEMENTS = None
+    #: ... when the search holds the position limits alone (the unconstrained mode's fallback,
+    #: Planner._plan_unconstrained): there every coarse optimum followed took 3 of the 5
+    #: Panda problems of bench/global_search.py without limits past the 30 s time limit
+    #: (SolverFailed; 4 lowest: 4 of 5 answered)
+    POSITIONS_REFINEMENTS = 4
     ROUNDS = 2
     CLEARANCE_REFINEMENTS = 3
     CLEARANCE_ROUNDS = 1
@@ -844,7 +849,7 @@ class ConstrainedSearch:
             return out
         clear = self.limits.clearance is not None
         rounds = self.CLEARANCE_ROUNDS if clear else self.ROUNDS
-        refinements = self.CLEARANCE_REFINEMENTS if clear else self.REFINEMENTS
+        refinements = self.CLEARANCE_REFINEMENTS if clear else self.refinements
         explored = []
         for round_ in range(rounds):
             if ctx.stop():
@@ -1082,11 +1087,13 @@ class ConstrainedSearch:
         return np.concatenate([[0.0], np.cumsum(per)])
 
     def plan(self, search: str, samples: int, t0: float, limit: float,
-             seeds=(), explore: bool = True, bound: float = math.inf) -> PlanResult:
+             seeds=(), explore: bool = True, bound: float = math.inf,
+             refinements: Optional[int] = REFINEMENTS) -> PlanResult:
         """The constrained optimum of the request, as a :class:`PlanResult`; the paths of
         ``seeds`` ((name, path: q(t) of the times) pairs) are followed first, then (if
         ``explore``) those of the search's own exploration. ``bound``: the cost of an answer
-        the caller has already (a follow that cannot beat it stops early).
+        the caller has already (a follow that cannot beat it stops early). ``refinements``:
+        how many of the global search's distinct explored optima are followed (None: all).
 
         Raises:
             LimitsInfeasible: every optimum followed still exceeds a limit (the binding one
@@ -1099,6 +1106,7 @@ class ConstrainedSearch:
             self.explore_until = t0 + self.EXPLORE_SHARE * limit
         self.bounding = search != 'exhaustive'
         self.best = min(self.best, bound)
+        self.refinements = refinements
         cands = []
         for name, path in seeds:   # first: the paths known to be near an answer
             if ctx.stop():

@@ -504,7 +504,8 @@ class Planner:
             held = self._plan_constrained(positions_ctx, checked, limits, None, state, t0,
                                           limit, shortcut=False, seeds=seeds,
                                           explore=in_band,
-                                          bound=math.inf if found is None else found[0].cost)
+                                          bound=math.inf if found is None else found[0].cost,
+                                          refinements=ConstrainedSearch.POSITIONS_REFINEMENTS)
         except (SolverFailed, LimitsInfeasible, TimedOut, np.linalg.LinAlgError,
                 FloatingPointError, ZeroDivisionError):
             if found is not None:
@@ -583,7 +584,9 @@ class Planner:
 
     def _plan_constrained(self, ctx, checked, limits, checker, state, t0, limit,
                           shortcut: bool = True, seeds=(), explore: bool = True,
-                          abandon=None, bound: float = math.inf) -> PlanResult:
+                          abandon=None, bound: float = math.inf,
+                          refinements: Optional[int] = ConstrainedSearch.REFINEMENTS
+                          ) -> PlanResult:
         """The optimum with the limits held (ConstrainedSearch), or, for a slow motion (and
         ``shortcut``), the unconstrained optimum when it holds them with room."""
         T, search, samples = checked.duration, checked.search, checked.samples
@@ -614,7 +617,7 @@ class Planner:
             # found decided that the barrier's answer is returned.)
             state.basins[:], state.best = basins, best
         return constrained.plan(search, samples, t0, limit, seeds=seeds, explore=explore,
-                                bound=bound)
+                                bound=bound, refinements=refinements)
 
     #: the straight path's exact check before the lazy clearances: at most this many samples
     STRAIGHT_SAMPLES = 200
