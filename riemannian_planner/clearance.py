@@ -518,12 +518,10 @@ def _assembly_library():
         if _assembly_fns is None:
             import ctypes
 
-            from .compiled.codegen import CompileError, compile_source
+            from .compiled.banded import load_c_helper
+            from .compiled.codegen import CompileError
             try:
-                with open(_ASSEMBLY_SOURCE, encoding='utf-8') as f:
-                    source = f.read()
-                lib = ctypes.CDLL(compile_source('rpc', source, flags=(
-                    '-O2', '-march=native', '-fPIC', '-shared'), quick=True))
+                lib = load_c_helper(_ASSEMBLY_SOURCE, 'rpc', '-O2')
                 assemble, screen, candidates, fused = (
                     lib.clearance_assemble, lib.clearance_screen, lib.clearance_candidates,
                     lib.clearance_barrier)

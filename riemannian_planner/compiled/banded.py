@@ -18,7 +18,8 @@ from scipy.linalg.lapack import dpbtrf, dpbtrs
 from .codegen import CompileError, compile_source
 
 __all__ = ['solve_banded', 'cholesky_banded_solve', 'damped_cholesky_steps',
-           'damped_cholesky_steps_library', 'band_hessians', 'band_hessians_library']
+           'damped_cholesky_steps_library', 'band_hessians', 'band_hessians_library',
+           'load_c_helper']
 
 
 def solve_banded(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, b: np.ndarray,
@@ -54,6 +55,20 @@ def cholesky_banded_solve(band: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
+def load_c_helper(source_file: str, prefix: str, optimisation: str) -> ctypes.CDLL:
+    """The shared library of one of the package's C helpers (a source file beside this
+    module's), built for this processor into the compile cache at normal priority (a plan
+    waits for it), or loaded from there.
+
+    Raises:
+        CompileError, OSError: no compiler, or the build or the load failed.
+    """
+    with open(source_file, encoding='utf-8') as f:
+        source = f.read()
+    return ctypes.CDLL(compile_source(prefix, source, flags=(
+        optimisation, '-march=native', '-fPIC', '-shared'), quick=True))
+
+
 # Damped steps of several Newton systems at once, in C: on the paper's UR5 the exploration's
 # 270 small factorisations a plan cost more in the calls to LAPACK and the Python loop around
 # them than in arithmetic. The same unblocked algorithm as LAPACK's dpbtf2 (which dpbtrf uses
@@ -74,10 +89,7 @@ def damped_cholesky_steps_library():
         if _steps_fn is None:
             try:
                 # Built before the first plan (with the quick build), at normal priority.
-                with open(_STEPS_SOURCE_FILE, encoding='utf-8') as f:
-                    source = f.read()
-                lib = ctypes.CDLL(compile_source('rpb', source, flags=(
-                    '-O2', '-march=native', '-fPIC', '-shared'), quick=True))
+                lib = load_c_helper(_STEPS_SOURCE_FILE, 'rpb', '-O2')
                 fn = lib.damped_cholesky_steps
                 fn.restype = None
                 fn.argtypes = [ctypes.c_long] * 3 + [ctypes.c_void_p] * 3 + [ctypes.c_double] + \
@@ -142,10 +154,7 @@ def band_hessians_library():
     with _band_hessian_lock:
         if _band_hessian_fn is None:
             try:
-                with open(_BAND_HESSIAN_SOURCE, encoding='utf-8') as f:
-                    source = f.read()
-                lib = ctypes.CDLL(compile_source('rph', source, flags=(
-                    '-O3', '-march=native', '-fPIC', '-shared'), quick=True))
+                lib = load_c_helper(_BAND_HESSIAN_SOURCE, 'rph', '-O3')
                 fn = lib.band_hessians
                 fn.restype = None
                 fn.argtypes = [ctypes.c_long] * 7 + [ctypes.c_void_p] * 5

@@ -833,16 +833,7 @@ class PlannerNode(LifecycleNode):
             slot = max(now, self._answer_next)
             self._answer_next = slot + self.ANSWER_SPACING
         if slot - now > 1e-4:
-            done = Future(executor=self.executor)
-            timer = None
-
-            def fire():
-                timer.cancel()
-                if not done.done():
-                    done.set_result(None)
-            timer = self.create_timer(slot - now, fire, callback_group=self._plan_group)
-            await done
-            self.destroy_timer(timer)
+            await self._sleep(slot - now)
         return answer
 
     async def _on_plan_service(self, request, response):
