@@ -205,6 +205,81 @@ def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances(
     assert r.cost > free.cost
 
 
+def test_a_basin_far_from_an_obstacle_on_the_straight_path_is_found():
+    """A disc on the straight path (the cubic's tip at mid-time): the optimum without it
+    passes the disc 0.8 m away, so it is the optimum with it too (an inactive constraint:
+    two problems that must agree). The exploration with the clearances alone, from the cubic
+    and its bumps (each pushed by the disc), answered 193.66 against that 144.93; it also
+    starts from the optima found without the clearances that go nowhere near an obstacle."""
+    from riemannian_planner.direct import cubic_interpolation
+    from riemannian_planner.figures import _arm_points
+    q0, qT, duration = np.array([0.0, -0.5]), np.array([2.0, -0.5]), 2.0
+    model, geometry, _ = _two_link([])
+    free = Planner(model, PlannerSettings(search='global'), limits_of(model)).plan(
+        PlanRequest(q0, qT, duration))
+    mid = cubic_interpolation(np.r_[q0, 0.0, 0.0], np.r_[qT, 0.0, 0.0], duration,
+                              np.array([duration / 2]))[0][0, :2]
+    disc = _disc(*_arm_points(model, mid)[-1])
+    model, geometry, planner = _two_link([disc])
+    exact = geometry.checker(Scene([disc]), MARGIN)
+    assert exact.violation(mid) is not None                    # on the straight path
+    t = np.arange(0.0, duration + 1e-12, 1e-3)
+    tr = free.trajectory
+    q_free = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0]
+    assert min(exact.closest(x).distance for x in q_free) > 0.1   # the free optimum clears it
+    r = planner.plan(PlanRequest(q0, qT, duration))
+    assert r.cost == pytest.approx(free.cost, rel=1e-3), (r.cost, free.cost, r.message)
+    q = quintic_interpolation(r.trajectory.t, r.trajectory.q, r.trajectory.v,
+                              r.trajectory.a, t)[0]
+    assert all(exact.violation(x) is None for x in q)
+
+
+def test_a_sweep_through_an_obstacle_is_passed_in_another_homotopy_class():
+    """A disc below the base, on the tip's straight path while the elbow unfolds: the cubic
+    and every bump of it sweep link 2 through the disc, and the clearances only make the
+    sweep faster (each sphere is pushed to its nearest exit, along the sweep), so every
+    follow from them ended through it: a false LIMITS_INFEASIBLE. The staged starts (one
+    joint first, then the other) pass it. Against IPOPT with the clearances and the limits
+    hard, from the cubic, the plan's own path and bumps of both signs: no motion that it
+    finds clear of the disc (exact geometry, 1 ms) is more than 2 % cheaper."""
+    from riemannian_planner.direct import BSpline, cubic_interpolation
+    from riemannian_planner.reference.ipopt import DirectSolver
+    # (to the digits: a start 1e-4 rad away sends a bump of the cubic past it)
+    q0 = np.array([-0.45763397290000674, -2.273624030487774])
+    qT = np.array([-2.25621144636416, 2.495880575325357])
+    duration = 2.4785536673819815
+    disc = _disc(0.3353067197702834, -1.8695182413485232)
+    model, geometry, planner = _two_link([disc])
+    exact = geometry.checker(Scene([disc]), MARGIN)
+    start, goal = np.r_[q0, 0.0, 0.0], np.r_[qT, 0.0, 0.0]
+    tt = np.linspace(0.0, duration, 200)
+    cubic = cubic_interpolation(start, goal, duration, tt)[0]
+    assert any(exact.violation(x) is not None for x in cubic)      # the straight path hits it
+    r = planner.plan(PlanRequest(q0, qT, duration))
+    t = np.arange(0.0, duration + 1e-12, 1e-3)
+    tr = r.trajectory
+    q = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, t)[0]
+    assert all(exact.violation(x) is None for x in q)
+    K = 30
+    ref = DirectSolver(planner.problem('torque').system, control_points=K,
+                       limits=limits_of(model), clearance=planner.limits.clearance)
+    tk = np.linspace(0.0, duration, 4 * K)
+    spline = BSpline(K, duration)
+    base = cubic_interpolation(start, goal, duration, tk)[0]
+    bump = np.sin(np.pi * tk / duration)[:, None] ** 2
+    own = quintic_interpolation(tr.t, tr.q, tr.v, tr.a, tk)[0]
+    paths = [base, own] + [base + bump * np.array(b) for b in
+                           ([-1.65, -0.45], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.5], [0.0, -1.5])]
+    zero = geometry.checker(Scene([disc]), 0.0)
+    costs = []
+    for path in paths:
+        d = ref.solve(start, goal, duration, guess=spline.fit(tk, path))
+        clear = min(zero.closest(x).distance for x in d.positions(t)) >= MARGIN - 1e-3
+        costs.append(d.cost if d.success and clear else np.inf)
+    assert np.isfinite(min(costs)), costs
+    assert r.cost <= min(costs) * 1.02, (r.cost, costs)
+
+
 def test_with_the_limits_off_a_motion_through_an_obstacle_is_refused_never_answered(
         disc_on_the_free_optimum):
     """enforce_limits off (the paper's problem: no clearance in the optimisation): the free

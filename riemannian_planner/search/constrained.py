@@ -28,6 +28,7 @@ state.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -412,12 +413,15 @@ class ConstrainedSearch:
 
     # --- the continuation -------------------------------------------------------------------
 
-    def explore(self, round_: int = 0):
+    def explore(self, round_: int = 0, extra=(), initial: bool = True):
         """Coarse barrier solves of every initial path (of this round: see
-        :meth:`_Context.initial_paths`) at the first weight: distinct optima, lowest barrier
-        objective first, as (name, control points, objective)."""
+        :meth:`_Context.initial_paths`; without ``initial``, none) and of the (name, coarse
+        control points) of ``extra``, at the first weight: distinct optima, lowest barrier
+        objective first, as (name, DirectSolution, objective)."""
         ctx = self.ctx
-        paths = ctx.initial_paths(round_)
+        paths = (ctx.initial_paths(round_) if initial else []) + list(extra)
+        if not paths:
+            return []
         solver = self.prob.barrier_direct(ctx.coarse_points)
         barrier = (self.mu0, self.DELTA_START, -self.relax[:, None]) + self.scene
         found = solver.solve_many(ctx.start, ctx.goal, self.T, [g for _, g in paths], s=1.0,
@@ -850,11 +854,12 @@ class ConstrainedSearch:
         clear = self.limits.clearance is not None
         rounds = self.CLEARANCE_ROUNDS if clear else self.ROUNDS
         refinements = self.CLEARANCE_REFINEMENTS if clear else self.refinements
+        extra = self.clear_optima_without_clearances() if clear else []
         explored = []
         for round_ in range(rounds):
             if ctx.stop():
                 break
-            for e in self.explore(round_):
+            for e in self.explore(round_, extra if round_ == 0 else ()):
                 if all(abs(e[2] - o) > ctx.state.SAME_BASIN * max(1.0, abs(o))
                        for _, _, o in explored):
                     explored.append(e)
@@ -885,6 +890,60 @@ class ConstrainedSearch:
         follows += [(f'direct[{name}]', d.positions, d.cost, objective)
                     for name, d, objective in chosen]
         self._follow_best_first(out, follows, points)
+        if clear and not any(c.feasible for c in out) and not ctx.stop():
+            # Every follow ended out of a limit: the staged starts, in other homotopy classes
+            # (:meth:`_Context.staged_paths`), before the request is called infeasible. Not
+            # always: on 11 requests of bench/collision.py (seed 23) they gave the same
+            # answers but one (811.39 against 816.54), at up to 4.5 times the time, and one
+            # plan past its time limit.
+            staged = [e for e in self.explore(0, ctx.staged_paths(), initial=False)
+                      if all(abs(e[2] - o) > ctx.state.SAME_BASIN * max(1.0, abs(o))
+                             for _, _, o in explored)][:refinements]
+            self._follow_best_first(out, [(f'direct[{name}]', d.positions, d.cost, objective)
+                                          for name, d, objective in staged], points)
+        return out
+
+    #: among obstacles, the exploration also starts from at most this many of the optima
+    #: found without the clearances (cheapest first) that go no deeper than UNCLEAR_DEPTH [m]
+    #: into an obstacle or the robot itself (the links' convex hulls at UNCLEAR_SAMPLES times)
+    UNCLEAR_STARTS = 4
+    UNCLEAR_DEPTH = 0.02
+    UNCLEAR_SAMPLES = 50
+
+    def clear_optima_without_clearances(self) -> list:
+        """The (name, coarse control points) of :attr:`UNCLEAR_STARTS` optima of the
+        exploration without the clearances (the lazy pass's when it ran: kept on the search
+        state; else one round of it here) that come near no obstacle or link by more than
+        UNCLEAR_DEPTH.
+
+        Why: the exploration with the clearances starts from the cubic and its bumps, and
+        where the cubic goes through an obstacle the clearances push those paths (each
+        through it too, its bump or not) into the basins nearest the obstacle; a basin that
+        passes far from it, reached from the same bumps without the clearances, is lost. The
+        two-link arm with a disc on its straight path (test_planner_collision.py): 193.66
+        against 144.93, the optimum without the disc, which clears it by 0.8 m. Optima that
+        go deep into an obstacle are left out: followed with the clearances they crawl out
+        of it (session 20, detours from them)."""
+        ctx, names = self.ctx, self.limits.clearance.names
+        if self.checker is None or not names or ctx.stop():
+            return []
+        found = ctx.state.optima_without_clearances
+        if found is None:
+            view = copy.copy(ctx)
+            view.prob, view._refined = self.prob.without_clearances(), {}
+            search = ConstrainedSearch(view, self.limits.with_clearance(None),
+                                       np.array([0.0, self.T]))
+            found = [d for _, d, _ in search.explore(0)]
+        t = np.linspace(0.0, self.T, self.UNCLEAR_SAMPLES)
+        convex, out = self.checker.convex, []
+        for k, d in enumerate(found):
+            if len(out) == self.UNCLEAR_STARTS:
+                break
+            if d.control_points.shape[0] != ctx.coarse_points:
+                continue
+            depth = float(convex.constraint_distances(d.positions(t), names).min())
+            if depth >= -self.UNCLEAR_DEPTH:
+                out.append((f'without clearances {k}', d.control_points))
         return out
 
     def _follow_best_first(self, out: list, follows: list, points: int):
@@ -950,8 +1009,11 @@ class ConstrainedSearch:
     def _explore_rounds(self, out: list, points: int):
         """The exhaustive search's rounds, until the state says stop."""
         ctx, seen = self.ctx, []
+        extra = self.clear_optima_without_clearances() + ctx.staged_paths() \
+            if self.limits.clearance else []
         while not ctx.stop():
-            explored = self.explore(ctx.state.rounds)
+            explored = self.explore(ctx.state.rounds, extra)
+            extra = ()
             ctx.state.rounds += 1
             for name, d, objective in explored:
                 if ctx.stop():

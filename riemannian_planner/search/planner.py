@@ -648,6 +648,7 @@ class Planner:
             or the robot itself somewhere (at LAZY_SAMPLES times; by the links' convex hulls,
             whose penetration depth coal gives, where a mesh's is zero): then their follows
             (which bend them to the joint limits, not out of the obstacles) end there too."""
+            state.optima_without_clearances = list({id(d): d for d in explored}.values())
             if not names or not explored:
                 return False
             t = np.linspace(0.0, T, self.LAZY_SAMPLES)

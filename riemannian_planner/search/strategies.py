@@ -98,6 +98,9 @@ class SearchState:
     fold: Optional[float] = None
     basins: list = dataclasses.field(default_factory=list)
     rounds: int = 0
+    #: the coarse optima (DirectSolutions, cheapest first) that the lazy clearances' pass
+    #: explored without the clearances, for the search with them (None: it did not run)
+    optima_without_clearances: Optional[list] = None
 
     def stop(self) -> bool:
         """Poll the caller and the clock; True once either says stop."""
@@ -383,6 +386,43 @@ class _Context:
             paths = paths[:max(self.settings.starts, 1)]
         # One least-squares fit of all the paths side by side.
         fitted = spline.fit(tt, np.hstack([path for _, path in paths]))
+        return [(name, fitted[:, i * n:(i + 1) * n]) for i, (name, _) in enumerate(paths)]
+
+    def staged_paths(self):
+        """Initial control points that move the joints one after the other: for each joint,
+        that joint alone over the first half of the duration and the others over the second,
+        and the reverse (each a quintic smoothstep, at rest at the middle); (name, coarse
+        control points) pairs, without duplicates (for two joints, two paths).
+
+        Among obstacles they are starts in other homotopy classes than the cubic's bumps:
+        where a link sweeps through an obstacle on the cubic, the same sweep at another
+        configuration of the other joints passes it. The clearances cannot make that change
+        (each sphere is pushed to its nearest exit, along the sweep: the crossing is only
+        made faster). The two-link arm with a disc below its base
+        (test_planner_collision.py): every start of the cubic and its bumps ended through
+        the disc, a false LIMITS_INFEASIBLE; joint 1 first found 29.01 (IPOPT: 28.56)."""
+        n, T = self.n, self.T
+        tt = np.linspace(0, T, 4 * self.coarse_points)
+        u = tt / T
+
+        def smoothstep(x):
+            x = np.clip(x, 0.0, 1.0)
+            return x ** 3 * (10.0 - 15.0 * x + 6.0 * x * x)
+        q0, qT = self.start[:n], self.goal[:n]
+        paths, seen = [], set()
+        for j in range(n):
+            for first in (True, False):
+                early = tuple((i == j) == first for i in range(n))
+                if early in seen or all(early) or not any(early):
+                    continue
+                seen.add(early)
+                w = np.stack([smoothstep(2 * u) if e else smoothstep(2 * u - 1)
+                              for e in early], axis=1)
+                paths.append((f'joint {j + 1} {"first" if first else "last"}',
+                              q0 + w * (qT - q0)))
+        if not paths:
+            return []
+        fitted = BSpline(self.coarse_points, T).fit(tt, np.hstack([p for _, p in paths]))
         return [(name, fitted[:, i * n:(i + 1) * n]) for i, (name, _) in enumerate(paths)]
 
     # The direct solves stop once a step changes the cost by less than this (relative): their
