@@ -175,20 +175,50 @@ def disc_on_the_free_optimum():
     pytest.fail('no place for the disc on the optimum and off the straight path')
 
 
+@pytest.mark.parametrize('shortcut', [True, False])
 def test_an_optimum_that_hits_an_obstacle_is_planned_again_with_the_clearances(
-        monkeypatch, disc_on_the_free_optimum):
+        monkeypatch, disc_on_the_free_optimum, shortcut):
     """A disc on the unconstrained optimum's path but off the straight one: the optimum
-    without clearances hits it, so the search with them runs, and its answer is clear."""
+    without clearances hits it, so the search with them runs, and its answer is clear.
+    Without the two-link arm's slow-motion shortcut (the PMP search first), the pass without
+    clearances explores, and the search with them reuses its optima."""
+    if not shortcut:
+        monkeypatch.setattr(Planner, 'SHORTCUT_JOINTS', 2)
     free, placed = disc_on_the_free_optimum
     model, geometry, planner = _two_link([placed])
     placed = Scene([placed])
-    lazy = []   # what the pass without clearances answered
+    lazy, in_lazy = [], []   # what the pass without clearances answered; while it runs
     plan_clear = Planner._plan_clear
-    monkeypatch.setattr(Planner, '_plan_clear',
-                        lambda self, *a: lazy.append(plan_clear(self, *a)) or lazy[-1])
+
+    def lazy_pass(self, *a):
+        in_lazy.append(True)
+        try:
+            lazy.append(plan_clear(self, *a))
+        finally:
+            in_lazy.clear()
+        return lazy[-1]
+    monkeypatch.setattr(Planner, '_plan_clear', lazy_pass)
+    explored = []   # (with clearances?, in the lazy pass?, the extra starts' names)
+    explore = ConstrainedSearch.explore
+
+    def spy(self, round_=0, extra=(), initial=True):
+        explored.append((self.limits.clearance is not None, bool(in_lazy),
+                         [name for name, _ in extra]))
+        return explore(self, round_, extra, initial)
+    monkeypatch.setattr(ConstrainedSearch, 'explore', spy)
     r = planner.plan(PlanRequest(TWO_LINK_Q0, TWO_LINK_QT, 2.0))
     # the lazy way was tried (the straight path is clear), and its optimum refused
     assert lazy == [None]
+    # the search with the clearances starts from the lazy pass's optima (those shallow
+    # enough) without exploring them again; from its own round of them where the pass
+    # explored none (here: the two-link arm's slow-motion shortcut, the PMP search)
+    assert any(w for w, _, _ in explored), explored
+    during = sum(inside for _, inside, _ in explored)
+    after = sum(not w and not inside for w, inside, _ in explored)
+    assert after == (0 if during else 1), explored
+    assert bool(during) == (not shortcut), explored
+    assert all(name.startswith('without clearances') for _, _, names in explored
+               for name in names)
     assert 'no clearance active' not in r.message
     exact = geometry.checker(placed, 0.0)
     t = np.arange(0.0, 2.0 + 1e-12, 1e-3)
@@ -210,7 +240,8 @@ def test_a_basin_far_from_an_obstacle_on_the_straight_path_is_found():
     passes the disc 0.8 m away, so it is the optimum with it too (an inactive constraint:
     two problems that must agree). The exploration with the clearances alone, from the cubic
     and its bumps (each pushed by the disc), answered 193.66 against that 144.93; it also
-    starts from the optima found without the clearances that go nowhere near an obstacle."""
+    starts from the optima found without the clearances that go at most 2 cm into an
+    obstacle."""
     from riemannian_planner.direct import cubic_interpolation
     from riemannian_planner.figures import _arm_points
     q0, qT, duration = np.array([0.0, -0.5]), np.array([2.0, -0.5]), 2.0

@@ -891,17 +891,37 @@ class ConstrainedSearch:
                     for name, d, objective in chosen]
         self._follow_best_first(out, follows, points)
         if clear and not any(c.feasible for c in out) and not ctx.stop():
-            # Every follow ended out of a limit: the staged starts, in other homotopy classes
-            # (:meth:`_Context.staged_paths`), before the request is called infeasible. Not
-            # always: on 11 requests of bench/collision.py (seed 23) they gave the same
-            # answers but one (811.39 against 816.54), at up to 4.5 times the time, and one
-            # plan past its time limit.
-            staged = [e for e in self.explore(0, ctx.staged_paths(), initial=False)
-                      if all(abs(e[2] - o) > ctx.state.SAME_BASIN * max(1.0, abs(o))
-                             for _, _, o in explored)][:refinements]
+            self._follow_staged(out, chosen, refinements, points)
+        return out
+
+    #: the share of the time left that the staged starts may take (:meth:`_follow_staged`)
+    STAGED_SHARE = 0.5
+
+    def _follow_staged(self, out: list, followed: list, refinements, points: int):
+        """Every follow ended out of a limit: the staged starts, in other homotopy classes
+        (:meth:`_Context.staged_paths`), explored and their cheapest distinct optima (none
+        followed already: ``followed``) followed, before the request is called infeasible.
+        Within STAGED_SHARE of the time left: a request they cannot solve is still answered
+        LIMITS_INFEASIBLE, naming its binding limit, rather than timed out.
+
+        Not in every exploration: on 11 requests of bench/collision.py (seed 23) they gave
+        the same answers but one (811.39 against 816.54), at up to 4.5 times the time, and
+        one plan ran past its time limit."""
+        state = self.ctx.state
+        deadline = state.deadline
+        now = time.monotonic()
+        state.deadline = min(deadline, now + self.STAGED_SHARE * max(0.0, deadline - now))
+        try:
+            staged = [e for e in self.explore(0, self.ctx.staged_paths(), initial=False)
+                      if all(abs(e[2] - o) > state.SAME_BASIN * max(1.0, abs(o))
+                             for _, _, o in followed)][:refinements]
             self._follow_best_first(out, [(f'direct[{name}]', d.positions, d.cost, objective)
                                           for name, d, objective in staged], points)
-        return out
+        finally:
+            state.deadline = deadline
+            if state.timed_out and time.monotonic() <= deadline:
+                # cut by its share: what it found depends on the machine's speed
+                state.timed_out, state.cut_short = False, True
 
     #: among obstacles, the exploration also starts from at most this many of the optima
     #: found without the clearances (cheapest first) that go no deeper than UNCLEAR_DEPTH [m]
@@ -912,9 +932,10 @@ class ConstrainedSearch:
 
     def clear_optima_without_clearances(self) -> list:
         """The (name, coarse control points) of :attr:`UNCLEAR_STARTS` optima of the
-        exploration without the clearances (the lazy pass's when it ran: kept on the search
-        state; else one round of it here) that come near no obstacle or link by more than
-        UNCLEAR_DEPTH.
+        exploration without the clearances that go no deeper than UNCLEAR_DEPTH into an
+        obstacle or a link: the lazy pass's, kept on the search state, when it explored; else
+        (the straight path blocked, an exhaustive search, or a lazy pass stopped before its
+        exploration) one round of it here.
 
         Why: the exploration with the clearances starts from the cubic and its bumps, and
         where the cubic goes through an obstacle the clearances push those paths (each

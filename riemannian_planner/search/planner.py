@@ -445,8 +445,10 @@ class Planner:
             if held is not None:
                 return answer(held)
             # What the pass without clearances found was not clear of everything: the search
-            # with them starts afresh (its slow-motion shortcut, the same unconstrained search
-            # whose optimum was just refused, is not tried again).
+            # with them starts afresh, but for the optima the pass explored, which it may
+            # start from (ConstrainedSearch.clear_optima_without_clearances; its slow-motion
+            # shortcut, the same unconstrained search whose optimum was just refused, is not
+            # tried again).
             # (A pass that its share of the time cut, its time-out included, leaves the answer
             # machine-dependent: cut_short stays set, as through a refused shortcut below.)
             state.cut_short |= state.timed_out

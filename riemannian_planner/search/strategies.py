@@ -84,6 +84,9 @@ class SearchState:
         fold: where the continuation's homotopy path folded, if it did.
         basins: the distinct optima found so far (converged, inside the limits), by cost.
         rounds: the exploration rounds an exhaustive search has run.
+        optima_without_clearances: the coarse optima (DirectSolutions, cheapest first) that
+            the lazy clearances' pass explored without the clearances, for the search with
+            them (None: it did not explore; the search then explores them itself).
     """
 
     deadline: float
@@ -98,8 +101,6 @@ class SearchState:
     fold: Optional[float] = None
     basins: list = dataclasses.field(default_factory=list)
     rounds: int = 0
-    #: the coarse optima (DirectSolutions, cheapest first) that the lazy clearances' pass
-    #: explored without the clearances, for the search with them (None: it did not run)
     optima_without_clearances: Optional[list] = None
 
     def stop(self) -> bool:
