@@ -401,7 +401,8 @@ class _Context:
         (each sphere is pushed to its nearest exit, along the sweep: the crossing is only
         made faster). The two-link arm with a disc below its base
         (test_planner_collision.py): every start of the cubic and its bumps ended through
-        the disc, a false LIMITS_INFEASIBLE; joint 1 first found 29.01 (IPOPT: 28.56)."""
+        the disc, a false LIMITS_INFEASIBLE; joint 2 first (joint 1 last) found 29.01 (IPOPT:
+        28.56)."""
         n, T = self.n, self.T
         tt = np.linspace(0, T, 4 * self.coarse_points)
         u = tt / T
