@@ -74,6 +74,15 @@ class ConstrainedCandidate:
         return self.converged and not self.violations
 
 
+def hull_clearance(checker, names, d: DirectSolution, T: float, samples: int) -> float:
+    """The smallest signed distance [m] of a direct solution's motion, between the links'
+    convex hulls and the workcell or each other (the clearance constraints ``names``), at
+    ``samples`` times: a penetration's depth, negative (coal gives it for hulls, where a
+    mesh's is zero)."""
+    t = np.linspace(0.0, T, samples)
+    return float(checker.convex.constraint_distances(d.positions(t), names).min())
+
+
 @dataclasses.dataclass
 class _Follow:
     """A follow of the global search's best-first driver (:meth:`ConstrainedSearch.
@@ -860,8 +869,7 @@ class ConstrainedSearch:
             if ctx.stop():
                 break
             for e in self.explore(round_, extra if round_ == 0 else ()):
-                if all(abs(e[2] - o) > ctx.state.SAME_BASIN * max(1.0, abs(o))
-                       for _, _, o in explored):
+                if ctx.state.distinct(e[2], [o for _, _, o in explored]):
                     explored.append(e)
         explored.sort(key=lambda item: item[2])
         chosen = explored[:refinements]
@@ -913,8 +921,7 @@ class ConstrainedSearch:
         state.deadline = min(deadline, now + self.STAGED_SHARE * max(0.0, deadline - now))
         try:
             staged = [e for e in self.explore(0, self.ctx.staged_paths(), initial=False)
-                      if all(abs(e[2] - o) > state.SAME_BASIN * max(1.0, abs(o))
-                             for _, _, o in followed)][:refinements]
+                      if state.distinct(e[2], [o for _, _, o in followed])][:refinements]
             self._follow_best_first(out, [(f'direct[{name}]', d.positions, d.cost, objective)
                                           for name, d, objective in staged], points)
         finally:
@@ -955,15 +962,14 @@ class ConstrainedSearch:
             search = ConstrainedSearch(view, self.limits.with_clearance(None),
                                        np.array([0.0, self.T]))
             found = [d for _, d, _ in search.explore(0)]
-        t = np.linspace(0.0, self.T, self.UNCLEAR_SAMPLES)
-        convex, out = self.checker.convex, []
+        out = []
         for k, d in enumerate(found):
             if len(out) == self.UNCLEAR_STARTS:
                 break
             if d.control_points.shape[0] != ctx.coarse_points:
                 continue
-            depth = float(convex.constraint_distances(d.positions(t), names).min())
-            if depth >= -self.UNCLEAR_DEPTH:
+            if hull_clearance(self.checker, names, d, self.T,
+                              self.UNCLEAR_SAMPLES) >= -self.UNCLEAR_DEPTH:
                 out.append((f'without clearances {k}', d.control_points))
         return out
 
@@ -1039,8 +1045,7 @@ class ConstrainedSearch:
             for name, d, objective in explored:
                 if ctx.stop():
                     break
-                if any(abs(objective - o) <= ctx.state.SAME_BASIN * max(1.0, abs(o))
-                       for o in seen):
+                if not ctx.state.distinct(objective, seen):
                     continue
                 seen.append(objective)
                 self._follow_into(out, f'direct[{name}]', d.positions, points)

@@ -22,7 +22,7 @@ from ..result import PlanResult
 from ..sampling import output_times, quintic_interpolation
 from .problem import Problem
 from .settings import SEARCH_MODES, PlannerSettings, PlanRequest, ValidatedRequest, wrap_angle
-from .constrained import Abandoned, ConstrainedSearch
+from .constrained import Abandoned, ConstrainedSearch, hull_clearance
 from .duration import proven_infeasible
 from .strategies import CUT_SHORT, SearchRequest, SearchState, _Context
 
@@ -653,10 +653,8 @@ class Planner:
             state.optima_without_clearances = list({id(d): d for d in explored}.values())
             if not names or not explored:
                 return False
-            t = np.linspace(0.0, T, self.LAZY_SAMPLES)
-            depth = [float(checker.convex.constraint_distances(d.positions(t), names).min())
-                     for d in explored]
-            return max(depth) < -self.LAZY_DEPTH
+            return max(hull_clearance(checker, names, d, T, self.LAZY_SAMPLES)
+                       for d in explored) < -self.LAZY_DEPTH
         try:
             result = self._plan_constrained(ctx, checked, checked.limits.with_clearance(None),
                                             None, state, t0, limit, abandon=deep)

@@ -120,11 +120,17 @@ class SearchState:
     #: two optima whose costs differ by less than this (relative) are one basin
     SAME_BASIN = 1e-6
 
+    @classmethod
+    def distinct(cls, value: float, known) -> bool:
+        """Whether ``value`` (a cost or an objective) is another basin's than every one of
+        ``known``: by more than SAME_BASIN relative to each."""
+        return all(abs(value - o) > cls.SAME_BASIN * max(1.0, abs(o)) for o in known)
+
     def found(self, cost: float):
         """Count an optimum (converged, inside the limits): a new basin unless its cost is
         an earlier one's, and the best so far."""
         cost = float(cost)
-        if all(abs(cost - c) > self.SAME_BASIN * max(1.0, abs(c)) for c in self.basins):
+        if self.distinct(cost, self.basins):
             self.basins.append(cost)
         self.best = min(self.best, cost)
 
@@ -357,7 +363,6 @@ class _Context:
         cubic plus a random one-hump bump (amplitudes up to pi) or two-hump wave (up to
         pi / 2) on every joint, from a random generator seeded by the round."""
         n, T = self.n, self.T
-        spline = BSpline(self.coarse_points, T)
         tt = np.linspace(0, T, 4 * self.coarse_points)
         base = cubic_interpolation(self.start, self.goal, T, tt)[0]
         bump = np.sin(np.pi * tt / T)[:, None] ** 2
@@ -385,8 +390,14 @@ class _Context:
                 d = rng.uniform(-np.pi / 2, np.pi / 2, n)
                 paths.append((f'random bump {len(paths)}', base + bump * d))
             paths = paths[:max(self.settings.starts, 1)]
-        # One least-squares fit of all the paths side by side.
-        fitted = spline.fit(tt, np.hstack([path for _, path in paths]))
+        return self._fitted(tt, paths)
+
+    def _fitted(self, tt, paths):
+        """(name, coarse control points) of (name, positions at the times tt) paths: one
+        least-squares fit of all the paths side by side."""
+        n = self.n
+        fitted = BSpline(self.coarse_points, self.T).fit(
+            tt, np.hstack([path for _, path in paths]))
         return [(name, fitted[:, i * n:(i + 1) * n]) for i, (name, _) in enumerate(paths)]
 
     def staged_paths(self):
@@ -422,10 +433,7 @@ class _Context:
                               for e in early], axis=1)
                 paths.append((f'joint {j + 1} {"first" if first else "last"}',
                               q0 + w * (qT - q0)))
-        if not paths:
-            return []
-        fitted = BSpline(self.coarse_points, T).fit(tt, np.hstack([p for _, p in paths]))
-        return [(name, fitted[:, i * n:(i + 1) * n]) for i, (name, _) in enumerate(paths)]
+        return self._fitted(tt, paths) if paths else []
 
     # The direct solves stop once a step changes the cost by less than this (relative): their
     # optima only seed the indirect solver, which converges to its own tolerance. 1e-14 took
