@@ -177,7 +177,10 @@ def test_worker_restarts_appear_in_diagnostics(tmp_path, ros):
                        env={'RIEMANNIAN_PLANNER_FAULTS': 'raise=worker'})
     try:
         client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
-        _, status = monitor.wait('worker', lambda s: values(s)['restarts'] == '1', 15)
+        # (a status sampled between the old worker's end and the new one's start says
+        # restarts 1 and not alive: CI at f40773f saw one, ERROR; the new worker must follow)
+        _, status = monitor.wait('worker', lambda s: values(s)['restarts'] == '1' and
+                                 values(s)['alive'] == 'true', 15)
         assert status.level == OK and values(status)['alive'] == 'true'
         assert 'restarted 1 times' in status.message
         assert call(client, request()).success  # the new worker serves
