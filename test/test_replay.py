@@ -17,7 +17,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from riemannian_planner.model import bundled_urdf, load_urdf_text
 from riemannian_planner.ros.recording import PlanLog
-from riemannian_planner.ros.replay import _print_table, _replan, read_log
+from riemannian_planner.ros.replay import _print_table, _regressed, _replan, read_log
 from riemannian_planner_interfaces.action import PlanTrajectory as PlanAction
 from riemannian_planner_interfaces.msg import CollisionObject, PlanStatus
 from riemannian_planner_interfaces.srv import PlanTrajectory
@@ -27,6 +27,7 @@ NAMES = ['joint1', 'joint2']
 Q0, QT = [math.pi / 2, -3 * math.pi / 4], [3 * math.pi / 4, -3 * math.pi / 4]
 NODE = '/riemannian_planner'
 SRV_EVENT = 'riemannian_planner_interfaces/srv/PlanTrajectory_Event'
+_ARGS = argparse.Namespace(params_file=None, urdf=None, cost_tol=1e-3, q_tol=1e-3, quiet=True)
 NO_GEOMETRY = dict(enabled=False, margin=0.01, objects=[], request_objects=[])
 
 
@@ -60,7 +61,7 @@ class _Log:
     """A plan log with the records the node writes for each plan (node.py
     _publish_and_log)."""
 
-    def __init__(self, path):
+    def __init__(self, path, urdf=None):
         self.log = PlanLog(str(path), 'riemannian_planner', 10 ** 8)
         self.seq = 0
         params = {'riemannian_planner': {'ros__parameters': dict(
@@ -69,7 +70,7 @@ class _Log:
         now = time.time_ns()
         self.log.write_plan([
             (f'{NODE}/robot_description', 'std_msgs/msg/String',
-             String(data=load_urdf_text(bundled_urdf('two_link'))), now),
+             String(data=urdf or load_urdf_text(bundled_urdf('two_link'))), now),
             (f'{NODE}/parameters', 'std_msgs/msg/String',
              String(data=yaml.safe_dump(params)), now)])
 
@@ -119,8 +120,7 @@ class _Log:
         self.log.close()
         contents = read_log(self.log.path)
         assert contents.error is None
-        return contents, _replan(contents, argparse.Namespace(
-            params_file=None, urdf=None, cost_tol=1e-3, q_tol=1e-3, quiet=True))
+        return contents, _replan(contents, _ARGS)
 
 
 @pytest.fixture
@@ -214,3 +214,30 @@ def test_each_topic_plan_is_compared_with_its_own_trajectory(log):
     plans = read_log(log.log.path).plans
     assert [p.trajectory.points[0].positions[0] if p.trajectory else None
             for p in plans] == [0.0, 1.0]
+
+
+def test_each_plan_replays_with_the_robot_description_it_was_planned_with(tmp_path):
+    """The node records every robot description it installs; replay took the log's first for
+    every plan, so the plans after a new description (here: heavier links) replayed with the
+    old model and reported a false 'cost changed'."""
+    light = load_urdf_text(bundled_urdf('two_link'))
+    heavy = light.replace('<mass value="1.0"/>', '<mass value="2.5"/>')
+    assert heavy != light
+    alone = _Log(tmp_path / 'heavy', heavy)   # a log of the heavy arm alone: its cost
+    alone.service(_request(search='local'), _answer(E.SUCCESS, 'converged'))
+    _, (only,) = alone.replay()
+    mixed = _Log(tmp_path / 'mixed')
+    for urdf in (light, heavy, light):
+        if urdf is not light or mixed.seq:
+            mixed.log.write_plan([(f'{NODE}/robot_description', 'std_msgs/msg/String',
+                                   String(data=urdf), time.time_ns())])
+        mixed.service(_request(search='local'), _answer(E.SUCCESS, 'converged'))
+    contents, rows = mixed.replay()
+    assert [p.robot_description for p in contents.plans] == [light, heavy, light]
+    assert all(r['success'] for r in rows), rows
+    assert rows[1]['cost'] == pytest.approx(only['cost'], rel=1e-9)
+    assert rows[0]['cost'] == pytest.approx(rows[2]['cost'], rel=1e-9)
+    assert rows[1]['cost'] > 1.5 * rows[0]['cost']   # the two models answer apart
+    # and the heavy plan's logged cost replays without a regression
+    assert _regressed(dict(rows[1], logged_cost=only['cost'], logged_success=True,
+                           logged_error_code=E.SUCCESS), _ARGS) == ''

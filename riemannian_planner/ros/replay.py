@@ -69,12 +69,13 @@ class LoggedPlan:
     time_budget: float = 0.0        # the request's (0: the node's)
     obstacles: tuple = ()           # the request's own (CollisionObject messages)
     measured: object = None         # the /joint_states start an empty start planned from
+    robot_description: Optional[str] = None   # the URDF in force when it was planned
 
 
 @dataclasses.dataclass
 class LogContents:
     plans: List[LoggedPlan]
-    robot_description: Optional[str]
+    robot_description: Optional[str]   # the first one recorded (each plan has its own)
     parameters: Optional[dict]
     messages: list           # (topic, type_name, log_time_ns, msg) in file order
     error: Optional[str]     # why reading stopped early, if it did
@@ -145,14 +146,14 @@ def one_of_each_log(paths) -> tuple:
 def _assemble(messages, error) -> LogContents:
     from service_msgs.msg import ServiceEventInfo
     plans, requests = [], {}
-    urdf, params = None, None
+    urdf, params, first_urdf = None, None, None
     last_js, pending_goal, pending_action = None, None, None
     limits, scene = None, None
     count = 0
     for topic, type_name, stamp, msg in messages:
         if len(plans) > count:   # a plan just completed: the limits recorded before it
             for plan in plans[count:]:
-                plan.limits, plan.scene = limits, scene
+                plan.limits, plan.scene, plan.robot_description = limits, scene, urdf
             count = len(plans)
             # (a state is recorded with the plan that started from it, not for later ones)
             last_js = None
@@ -167,7 +168,10 @@ def _assemble(messages, error) -> LogContents:
             except ValueError:
                 scene = None
         elif topic.endswith('/robot_description'):
-            urdf = urdf or msg.data
+            # (each log file starts with the one in force; the node records every new one
+            # it installs, and the plans after it used that one)
+            urdf = msg.data
+            first_urdf = first_urdf or urdf
         elif topic.endswith('/parameters'):
             params = params or yaml.safe_load(msg.data)
         elif topic == '/joint_states' or topic.endswith('/joint_states'):
@@ -204,8 +208,8 @@ def _assemble(messages, error) -> LogContents:
             # the topic plan before it)
             pending_goal = pending_goal[:3] + (msg,)
     for plan in plans[count:]:
-        plan.limits, plan.scene = limits, scene
-    return LogContents(plans, urdf, params, messages, error)
+        plan.limits, plan.scene, plan.robot_description = limits, scene, urdf
+    return LogContents(plans, first_urdf, params, messages, error)
 
 
 def _positions(traj):
@@ -251,30 +255,46 @@ def _replan(contents: LogContents, args):
     from ..collision import Obstacle, Scene, robot_geometry
 
     cfg = logged_config(contents, args.params_file)
-    urdf = load_urdf_text(args.urdf) if args.urdf else contents.robot_description
-    if urdf is None:
+    given = load_urdf_text(args.urdf) if args.urdf else None
+    if given is None and contents.robot_description is None:
         raise PlannerError('the log holds no robot description; give --urdf')
-    model = RobotModel(urdf, **cfg.model_kwargs())
-    settings = cfg.planner_settings(model.n)
-    try:   # the limits the parameters name (a joint_limits.yaml, where it is found)
-        configured = load_joint_limits(model, cfg.joint_limits_file)
-    except ModelError:
-        configured = None
-    planner = Planner(model, settings, configured)
-    configured = planner.limits
-    geometry, geometry_error = None, ''
-    if cfg.collision_checking:
-        try:   # meshes through package:// (the logged mesh_directories, the ament index)
-            from ament_index_python.packages import get_package_share_directory
-            urdf_dir = os.path.dirname(os.path.abspath(args.urdf)) if args.urdf and \
-                not args.urdf.lstrip().startswith('<') else ''
-            from ..model import default_srdf
-            srdf = cfg.robot_description_semantic or cfg.srdf_path or default_srdf(urdf)
-            geometry = robot_geometry(model, srdf, cfg.mesh_directories, urdf_dir,
-                                      get_package_share_directory)
-        except PlannerError as exc:
-            geometry_error = f'the robot geometry cannot be read: {exc}'
-    base_frame = root_link(urdf)
+    robots = {}
+
+    def robot(urdf: str) -> argparse.Namespace:
+        """The model, planner and geometry of one robot description (built once): a log
+        holds every description the node installed, and each plan is re-planned with the one
+        in force when it was planned."""
+        if urdf in robots:
+            return robots[urdf]
+        model = RobotModel(urdf, **cfg.model_kwargs())
+        settings = cfg.planner_settings(model.n)
+        try:   # the limits the parameters name (a joint_limits.yaml, where it is found)
+            configured = load_joint_limits(model, cfg.joint_limits_file)
+        except ModelError:
+            configured = None
+        planner = Planner(model, settings, configured)
+        geometry, geometry_error = None, ''
+        if cfg.collision_checking:
+            try:   # meshes through package:// (the logged mesh_directories, the ament index)
+                from ament_index_python.packages import get_package_share_directory
+                urdf_dir = os.path.dirname(os.path.abspath(args.urdf)) if args.urdf and \
+                    not args.urdf.lstrip().startswith('<') else ''
+                from ..model import default_srdf
+                srdf = cfg.robot_description_semantic or cfg.srdf_path or default_srdf(urdf)
+                geometry = robot_geometry(model, srdf, cfg.mesh_directories, urdf_dir,
+                                          get_package_share_directory)
+            except PlannerError as exc:
+                geometry_error = f'the robot geometry cannot be read: {exc}'
+        for other in robots.values():
+            other.planner.retire()   # (a log's descriptions follow each other: one at a time)
+        robots.clear()
+        robots[urdf] = argparse.Namespace(
+            model=model, settings=settings, planner=planner, configured=planner.limits,
+            geometry=geometry, geometry_error=geometry_error, base_frame=root_link(urdf))
+        return robots[urdf]
+
+    robot(given or contents.robot_description)   # (the first: a description that fails
+    #                                               to build is an error of the whole log)
     rows = []
     for plan in progress(contents.plans, desc='re-planning', quiet=args.quiet):
         row = dict(source=plan.source, logged_success=bool(plan.answer.success),
@@ -288,6 +308,10 @@ def _replan(contents: LogContents, args):
             rows.append(row)
             continue
         try:
+            r = robot(given or plan.robot_description or contents.robot_description)
+            model, settings, planner, configured, geometry, geometry_error, base_frame = (
+                r.model, r.settings, r.planner, r.configured, r.geometry, r.geometry_error,
+                r.base_frame)
             # The limits the log recorded with this plan (older logs: the URDF's).
             if plan.limits is not None and not args.params_file:
                 # (and the settings a request's empty fields took, where recorded: a cost
