@@ -214,7 +214,10 @@ def read_joint_limits_yaml(data: Mapping, base: JointLimits,
     (:class:`~riemannian_planner.exceptions.ModelError`). Entries of ``other_joints`` (joints
     of the robot that are not planned: a MoveIt file lists every joint) are checked for
     well-formed values and otherwise left alone, but a locked one (``locked``: their
-    positions) must be inside the position limits the file gives it.
+    positions) must be inside the position limits the file gives it. Given as a mapping of
+    their names to their URDF joints (:class:`~riemannian_planner.urdf.JointSpec`), a value
+    of theirs wider than the URDF's is refused too: the file is wrong for the robot whichever
+    joints are planned.
     """
     if not isinstance(data, Mapping):
         raise ModelError('joint limits: the file must be a mapping with a joint_limits entry')
@@ -244,6 +247,9 @@ def read_joint_limits_yaml(data: Mapping, base: JointLimits,
             for flag, key in list(_YAML_KEYS.values()):
                 if entry.get(flag, False) and _number(entry.get(key), f'{key} of {joint!r}') <= 0:
                     raise ModelError(f'joint limits: {key} of {joint!r} must be positive')
+            spec = other_joints.get(joint) if isinstance(other_joints, Mapping) else None
+            if spec is not None:
+                _within_urdf(entry, joint, spec)
             at = (locked or {}).get(joint)
             if at is not None and entry.get('has_position_limits', False) and not (
                     entry.get('min_position', -math.inf) <= at <=
@@ -288,6 +294,28 @@ def read_joint_limits_yaml(data: Mapping, base: JointLimits,
             lower[k], upper[k] = max(lower[k], lo), min(upper[k], hi)
     return JointLimits(base.joint_names, lower, upper, arrays['velocity'] * scaling['velocity'],
                        arrays['acceleration'] * scaling['acceleration'], arrays['effort'])
+
+
+def _within_urdf(entry: Mapping, joint: str, spec) -> None:
+    """A joint_limits.yaml entry of a joint that is not planned may only narrow its URDF
+    joint ``spec`` (velocity, effort, position; the URDF gives no acceleration)."""
+    for kind in ('velocity', 'effort'):
+        flag, key = _YAML_KEYS[kind]
+        urdf = float(getattr(spec, kind))
+        if entry.get(flag, False) and key in entry and \
+                _number(entry[key], f'{key} of {joint!r}') > urdf * (1 + 1e-12):
+            raise ModelError(f'joint limits: {key} of {joint!r} is {entry[key]:g}, wider than '
+                             f'the URDF limit {urdf:g}: a joint_limits.yaml may only narrow '
+                             'the URDF')
+    if entry.get('has_position_limits', False):
+        lo = _number(entry['min_position'], f'min_position of {joint!r}') \
+            if 'min_position' in entry else spec.lower
+        hi = _number(entry['max_position'], f'max_position of {joint!r}') \
+            if 'max_position' in entry else spec.upper
+        if lo < spec.lower - 1e-12 or hi > spec.upper + 1e-12:
+            raise ModelError(f'joint limits: the position limits [{lo:g}, {hi:g}] of '
+                             f'{joint!r} are wider than the URDF\'s [{spec.lower:g}, '
+                             f'{spec.upper:g}]: a joint_limits.yaml may only narrow the URDF')
 
 
 def constraint_margins(limits: JointLimits, constraints: Sequence[tuple], q, v, a, tau,
@@ -465,6 +493,6 @@ def load_joint_limits(model, path: str = '', text: Optional[str] = None) -> Join
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ModelError(f'joint limits: {path or "the text"} is not YAML: {exc}') from exc
-    others = [name for name in getattr(model, 'joint_specs', {}) if name not in
-              model.joint_names]
+    others = {name: spec for name, spec in getattr(model, 'joint_specs', {}).items()
+              if name not in model.joint_names}
     return read_joint_limits_yaml(data or {}, base, others, getattr(model, 'locked', None))

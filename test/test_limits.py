@@ -5,6 +5,7 @@ import math
 import time
 
 import numpy as np
+import yaml
 import pinocchio as pin
 import pytest
 import scipy.integrate
@@ -82,6 +83,34 @@ def test_joint_limits_yaml_narrows_and_refuses_by_name(ur5_erd):
     with pytest.raises(ModelError, match='wider'):
         read_joint_limits_yaml({'joint_limits': {'elbow_joint': {
             'has_position_limits': True, 'min_position': -4.0, 'max_position': 1.0}}}, base)
+
+
+def test_a_file_that_widens_a_joint_not_planned_is_refused(ur5_erd):
+    """A MoveIt file lists every joint; one that widens the URDF of a wrist joint the 3-joint
+    arm does not plan was accepted (only its values' form was checked): the file is wrong for
+    the robot whichever joints are planned. Narrowing it stays accepted (and changes
+    nothing planned)."""
+    from riemannian_planner.limits import load_joint_limits
+    spec = ur5_erd.joint_specs['wrist_3_joint']
+    assert 'wrist_3_joint' not in ur5_erd.joint_names and np.isfinite(spec.velocity)
+
+    def text(**entry):
+        return yaml.safe_dump({'joint_limits': {'wrist_3_joint': entry}})
+    base = limits_of(ur5_erd)
+    narrowed = load_joint_limits(
+        ur5_erd, text=text(has_velocity_limits=True, max_velocity=0.5 * spec.velocity))
+    assert np.array_equal(narrowed.velocity, base.velocity)
+    for entry, what in ((dict(has_velocity_limits=True, max_velocity=2 * spec.velocity),
+                         "max_velocity of 'wrist_3_joint'.*wider than the URDF"),
+                        (dict(has_effort_limits=True, max_effort=2 * spec.effort),
+                         "max_effort of 'wrist_3_joint'.*wider than the URDF"),
+                        (dict(has_position_limits=True, min_position=spec.lower - 1.0),
+                         "position limits.*'wrist_3_joint' are wider than the URDF")):
+        with pytest.raises(ModelError, match=what):
+            load_joint_limits(ur5_erd, text=text(**entry))
+    # (a flag that is off leaves its value unread, as for the planned joints)
+    load_joint_limits(ur5_erd, text=text(has_velocity_limits=False,
+                                         max_velocity=2 * spec.velocity))
 
 
 def test_moveits_scaling_factors_scale_the_velocity_and_acceleration_limits(ur5_erd):
