@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Mapping, Optional, Sequence
+from typing import Mapping, Optional, Sequence, Union
 
 import casadi as ca
 import numpy as np
@@ -198,7 +198,7 @@ def _well_formed(entry: Mapping, joint: str):
 
 
 def read_joint_limits_yaml(data: Mapping, base: JointLimits,
-                           other_joints: Sequence[str] = (),
+                           other_joints: Union[Sequence[str], Mapping] = (),
                            locked: Optional[Mapping[str, float]] = None) -> JointLimits:
     """Narrow ``base`` (the URDF's limits) by MoveIt's ``joint_limits.yaml`` content.
 
@@ -316,6 +316,9 @@ def _within_urdf(entry: Mapping, joint: str, spec) -> None:
             raise ModelError(f'joint limits: the position limits [{lo:g}, {hi:g}] of '
                              f'{joint!r} are wider than the URDF\'s [{spec.lower:g}, '
                              f'{spec.upper:g}]: a joint_limits.yaml may only narrow the URDF')
+        if not lo < hi:
+            raise ModelError(f'joint limits of {joint!r}: min_position {lo:g} is not below '
+                             f'max_position {hi:g}')
 
 
 def constraint_margins(limits: JointLimits, constraints: Sequence[tuple], q, v, a, tau,

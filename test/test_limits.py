@@ -5,10 +5,10 @@ import math
 import time
 
 import numpy as np
-import yaml
 import pinocchio as pin
 import pytest
 import scipy.integrate
+import yaml
 
 from riemannian_planner.direct import BSpline
 from riemannian_planner.exceptions import LimitsInfeasible, ModelError, UnknownJoint
@@ -105,7 +105,9 @@ def test_a_file_that_widens_a_joint_not_planned_is_refused(ur5_erd):
                         (dict(has_effort_limits=True, max_effort=2 * spec.effort),
                          "max_effort of 'wrist_3_joint'.*wider than the URDF"),
                         (dict(has_position_limits=True, min_position=spec.lower - 1.0),
-                         "position limits.*'wrist_3_joint' are wider than the URDF")):
+                         "position limits.*'wrist_3_joint' are wider than the URDF"),
+                        (dict(has_position_limits=True, min_position=0.5, max_position=-0.5),
+                         "'wrist_3_joint': min_position 0.5 is not below max_position")):
         with pytest.raises(ModelError, match=what):
             load_joint_limits(ur5_erd, text=text(**entry))
     # (a flag that is off leaves its value unread, as for the planned joints)

@@ -241,3 +241,6 @@ def test_each_plan_replays_with_the_robot_description_it_was_planned_with(tmp_pa
     # and the heavy plan's logged cost replays without a regression
     assert _regressed(dict(rows[1], logged_cost=only['cost'], logged_success=True,
                            logged_error_code=E.SUCCESS), _ARGS) == ''
+    # riemannian-batch's requests from a log take each plan's description too
+    from riemannian_planner.ros.batch import requests_from_log
+    assert [r['urdf'] for r in requests_from_log(mixed.log.path)] == [light, heavy, light]

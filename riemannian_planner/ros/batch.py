@@ -47,7 +47,8 @@ def requests_from_log(path: str, urdf: Optional[str] = None,
                       params_file: Optional[str] = None) -> List[dict]:
     """The requests of a node's MCAP plan log (service, action and topic plans), as dicts of the
     batch request format: the logged robot (or ``urdf``) with the logged parameters (or
-    ``params_file``; see :func:`.replay.logged_config`), each plan's start, goal, duration,
+    ``params_file``; see :func:`.replay.logged_config`; each plan's robot description, the one
+    in force when it was planned), each plan's start, goal, duration,
     cost, search, limits switch and obstacles. ``id``: '<file name>:<k>:<source>'.
 
     Raises:
@@ -78,7 +79,9 @@ def requests_from_log(path: str, urdf: Optional[str] = None,
     for k, plan in enumerate(contents.plans):
         start, start_vel = _state(plan.start) if plan.start is not None else ({}, None)
         goal, goal_vel = _state(plan.goal)
-        request = dict(robot, id=f'{name}:{k}:{plan.source}', start=start, goal=goal,
+        # (each plan's robot description: the one in force when it was planned)
+        request = dict(robot, urdf=urdf or plan.robot_description or robot_text,
+                       id=f'{name}:{k}:{plan.source}', start=start, goal=goal,
                        start_vel=start_vel, goal_vel=goal_vel, duration=float(plan.duration),
                        cost=plan.cost_kind or cfg.cost, search=plan.search or cfg.search,
                        time_limit=cfg.time_limit, time_budget=cfg.time_budget,

@@ -258,19 +258,30 @@ def _replan(contents: LogContents, args):
     given = load_urdf_text(args.urdf) if args.urdf else None
     if given is None and contents.robot_description is None:
         raise PlannerError('the log holds no robot description; give --urdf')
-    robots = {}
+    robots = {}   # robot description -> its model, planner and geometry, or why it fails
 
     def robot(urdf: str) -> argparse.Namespace:
-        """The model, planner and geometry of one robot description (built once): a log
-        holds every description the node installed, and each plan is re-planned with the one
-        in force when it was planned."""
-        if urdf in robots:
-            return robots[urdf]
+        """The model, planner and geometry of one robot description, built once per replay:
+        a log holds every description the node installed, and each plan is re-planned with
+        the one in force when it was planned."""
+        if urdf not in robots:
+            try:
+                robots[urdf] = build(urdf)
+            except (PlannerError, ModelError) as exc:
+                robots[urdf] = exc
+        if isinstance(robots[urdf], Exception):
+            raise robots[urdf]
+        return robots[urdf]
+
+    def build(urdf: str) -> argparse.Namespace:
         model = RobotModel(urdf, **cfg.model_kwargs())
         settings = cfg.planner_settings(model.n)
         try:   # the limits the parameters name (a joint_limits.yaml, where it is found)
             configured = load_joint_limits(model, cfg.joint_limits_file)
-        except ModelError:
+        except ModelError as exc:
+            # (the URDF's; a log's plans record the limits they held, and replay takes those)
+            print(f'riemannian-replay: the joint limits file is not used: {exc}',
+                  file=sys.stderr)
             configured = None
         planner = Planner(model, settings, configured)
         geometry, geometry_error = None, ''
@@ -285,13 +296,9 @@ def _replan(contents: LogContents, args):
                                           get_package_share_directory)
             except PlannerError as exc:
                 geometry_error = f'the robot geometry cannot be read: {exc}'
-        for other in robots.values():
-            other.planner.retire()   # (a log's descriptions follow each other: one at a time)
-        robots.clear()
-        robots[urdf] = argparse.Namespace(
+        return argparse.Namespace(
             model=model, settings=settings, planner=planner, configured=planner.limits,
             geometry=geometry, geometry_error=geometry_error, base_frame=root_link(urdf))
-        return robots[urdf]
 
     robot(given or contents.robot_description)   # (the first: a description that fails
     #                                               to build is an error of the whole log)
@@ -308,10 +315,11 @@ def _replan(contents: LogContents, args):
             rows.append(row)
             continue
         try:
-            r = robot(given or plan.robot_description or contents.robot_description)
+            # (a plan logged before any description: the first one the log holds)
+            arm = robot(given or plan.robot_description or contents.robot_description)
             model, settings, planner, configured, geometry, geometry_error, base_frame = (
-                r.model, r.settings, r.planner, r.configured, r.geometry, r.geometry_error,
-                r.base_frame)
+                arm.model, arm.settings, arm.planner, arm.configured, arm.geometry,
+                arm.geometry_error, arm.base_frame)
             # The limits the log recorded with this plan (older logs: the URDF's).
             if plan.limits is not None and not args.params_file:
                 # (and the settings a request's empty fields took, where recorded: a cost
