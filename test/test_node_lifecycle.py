@@ -283,3 +283,33 @@ def test_a_configure_waits_for_the_robot_description_topic(tmp_path, ros):
     finally:
         ros.destroy_publisher(pub)
         assert proc.kill() == 0, proc.output()
+
+
+def test_a_scene_change_refused_while_unconfigured_counts_no_object(tmp_path, ros):
+    """While unconfigured the node holds no model, and the next configure reads the workcell
+    afresh from the parameters: a refused ApplyCollisionObjects said object_count 2 (the
+    run-time objects of before the cleanup, which that configure drops)."""
+    from riemannian_planner_interfaces.srv import ApplyCollisionObjects
+    from test_node_collision import _disc_msg, two_link_with_collisions
+    urdf = two_link_with_collisions(tmp_path / 'two_link.urdf')
+    params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', urdf_path=urdf,
+                             autostart=False)
+    proc = NodeProcess(params, tmp_path / 'node.log')
+    try:
+        lc = Lifecycle(ros, proc)
+        apply = ros.create_client(ApplyCollisionObjects, f'{NODE}/apply_collision_objects')
+        assert apply.wait_for_service(timeout_sec=30)
+        assert lc.set('configure') and lc.state() == 'inactive'
+        boxes = [_disc_msg(oid=f'box{k}', pose=(0.0, 1.0 + k, 0.0)) for k in range(2)]
+        added = call(apply, ApplyCollisionObjects.Request(objects=boxes))
+        assert added.success and added.object_count == 2, added.message
+        assert lc.set('cleanup') and lc.state() == 'unconfigured'
+        refused = call(apply, ApplyCollisionObjects.Request(objects=[_disc_msg(oid='late')]))
+        assert not refused.success and 'unconfigured' in refused.message, refused.message
+        assert refused.object_count == 0
+        # configured again: the parameters' workcell (none), then the node's own count
+        assert lc.set('configure')
+        again = call(apply, ApplyCollisionObjects.Request(objects=[_disc_msg(oid='box0')]))
+        assert again.success and again.object_count == 1, again.message
+    finally:
+        proc.kill()

@@ -706,7 +706,8 @@ class PlannerNode(LifecycleNode):
     def _on_apply_objects(self, request, response):
         error = self._apply(request.objects)
         response.success = not error
-        response.object_count = len(self.scene)
+        # (unconfigured, no scene is in force: the next configure reads the parameters')
+        response.object_count = len(self.scene) if self.planner is not None else 0
         response.message = error or f'the scene holds {len(self.scene)} objects'
         return response
 
