@@ -44,6 +44,11 @@ def _plan_one_of_each_kind(node, ros):
     state measured on /joint_states (replay plans each from the state its plan logged).
     """
     client = node['client']
+    # An empty start before any /joint_states: refused (and no empty state logged for it)
+    early = call(client, request(start=JointState()))
+    node['plans'] += 1
+    assert early.error_code == E.ROBOT_STATE_STALE and "joint_states" in early.message, \
+        early.message
     ok = call(client, request())
     bad = call(client, request(duration=-1.0))
     node['plans'] += 2
@@ -128,6 +133,7 @@ def test_mcap_log_is_readable_by_rosbags_and_replays(node):
     events = [m for topic, _, m in msgs if topic.endswith('/plan/_service_event')]
     assert len(events) == 2 * sum(1 for s in statuses if s.source == 'service')
     assert any(t == '/joint_states' for t, _, _ in msgs)
+    assert all(len(m.name) for t, _, m in msgs if t == '/joint_states')
     assert any(t == '/riemannian_planner/goal' for t, _, _ in msgs)
     assert any(t == '/riemannian_planner/trajectory' for t, _, _ in msgs)
     from mcap.reader import make_reader

@@ -973,7 +973,10 @@ class PlannerNode(LifecycleNode):
         # goal in collision).
         job.held = self._held(planner)
         model = planner.model
-        start_msg = job.start
+        # The start it plans from: the request's, or the measured state (None until measured:
+        # a plan refused before it logs no /joint_states, which `riemannian-replay --play`
+        # would publish as an empty state)
+        start_msg = None if job.source == 'topic' or not job.start.name else job.start
         try:
             if time.monotonic() >= job.deadline:
                 limit = job.deadline - job.received
@@ -982,7 +985,7 @@ class PlannerNode(LifecycleNode):
                     f'planner, past its time limit of {limit:.3g} s (behind other requests, '
                     'or while the planner rebuilt its functions after a change of its model, '
                     'limits or workcell)'))
-            if job.source == 'topic' or not start_msg.name:
+            if start_msg is None:
                 start_msg = self._current_state(model)
             call = PlanCall.of(model, start_msg, job.goal, job.duration, job.cost, job.search,
                                job.time_budget, job.obstacles, self.base_frame)
