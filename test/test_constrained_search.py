@@ -367,3 +367,43 @@ def test_follows_that_wait_in_a_chain_are_resumed_in_turn(monkeypatch):
                                     ('C', None, None, 2.0)], 60)
     assert sorted(c.strategy for c in out) == ['A', 'B', 'C']
     assert len(waits) <= 6
+
+
+def test_the_clearance_correction_only_tightens_near_its_room_after_a_few_updates():
+    """The exact correction (exact distance less the spheres') is iterated with the solves; on
+    a pair whose spheres lie far outside its meshes it need not settle (bench/collision.py's
+    7/7: the tool flange beside the forearm, the correction 1-2 mm different after every
+    solve, each solve starting that far out at a tiny barrier delta, to the time limit). After
+    MONOTONE_AFTER updates in a follow it only tightens where the clearance is near its room;
+    farther it follows the exact distance; a new follow starts free."""
+    from types import SimpleNamespace
+    from riemannian_planner.clearance import SCALE
+    search = ConstrainedSearch.__new__(ConstrainedSearch)
+    offset = [0.0]   # the exact margin less the spheres', this update's
+
+    def distances(q, names, near=None, within=None):   # [m]: margin + SCALE (spheres + offset)
+        return 0.01 + SCALE * (q[:, :1] + offset[0])
+    search.checker = SimpleNamespace(constraint_distances=distances,
+                                     convex=SimpleNamespace(constraint_distances=distances))
+    search.limits = SimpleNamespace(clearance=SimpleNamespace(
+        names=['a/b'], margin=0.01, margins=lambda q: q[:, :1].copy()))
+    search._room, search._correction = np.zeros(1), None
+    t = np.array([0.0, 0.5, 1.0])
+    q = np.array([[0.001], [0.2], [0.001]])   # near its room, far (20 mm), near
+    seen = []
+    for k in range(10):
+        offset[0] = 0.01 if k % 2 else -0.01   # a correction that does not settle
+        change = search.correct(q, t)
+        seen.append((search._correction[1][:, 0].copy(), change))
+    after = ConstrainedSearch.MONOTONE_AFTER
+    for k, (corr, change) in enumerate(seen):
+        expected = 0.01 if k % 2 else -0.01
+        if k > after:
+            assert np.allclose(corr[[0, 2]], -0.01) and corr[1] == pytest.approx(expected)
+        else:
+            assert np.allclose(corr, expected)
+    assert seen[-1][1] == pytest.approx(0.02)   # (the far point still moves)
+    search._correction = None   # a new follow: free again
+    offset[0] = 0.01
+    search.correct(q, t)
+    assert np.allclose(search._correction[1][:, 0], 0.01)

@@ -239,7 +239,8 @@ class ConstrainedSearch:
         self.abandon = abandon
         #: the exact (coal) checker of the clearances, or None
         self.checker = checker if limits.clearance is not None else None
-        self._correction = None   # (times, widening per clearance constraint name)
+        # (times, widening per clearance constraint name, updates in this follow)
+        self._correction = None
         self._room = self._strict = None   # (room(), strict())
         self.T, self.n = ctx.T, ctx.n
         self.constraints = self.prob.constraints
@@ -292,7 +293,7 @@ class ConstrainedSearch:
         out = np.broadcast_to(self.relax[None, :len(self.constraints)],
                               (len(times), len(self.constraints))).copy()
         if self._correction is not None:
-            t, corr = self._correction
+            t, corr = self._correction[:2]
             for i, c in enumerate(self.constraints):
                 if c[1] == 'clearance':
                     out[:, i] = np.interp(times, t, corr[:, c[0]])
@@ -332,6 +333,15 @@ class ConstrainedSearch:
     #: the correction is iterated until it changes by less than this (relative: 10 um)
     CORRECT_TOL = 1e-4
     CORRECT_ROUNDS = 4
+    #: after this many updates in a follow, the correction only tightens where a clearance is
+    #: near its room. The fixed point is not always reached: the UR5's tool flange beside its
+    #: forearm (spheres 36 mm into each other where the meshes are 10 mm apart), the
+    #: correction moved by 1-2 mm at the active points after every solve, each solve then
+    #: started that far out of the pair's limit at a barrier delta of 1e-7 or less and stopped
+    #: at its iteration limit, and bench/collision.py's 7/7 and 41/1 reached the 30 s limit.
+    #: Held this way, they answer in 3.8 s (282.55; IPOPT's reference 285.28) and 7.2 s.
+    #: The cost is a tighter limit on such a pair, by at most the last moves of the correction.
+    MONOTONE_AFTER = 4
 
     def correct(self, q: np.ndarray, t: np.ndarray) -> float:
         """The clearances' exact correction from the path q at the times t: at each time,
@@ -368,7 +378,15 @@ class ConstrainedSearch:
                              exact)
         corr = np.where(near, np.minimum(exact, self.CORRECT_NEAR) - sphere, 0.0)
         corr = np.where(near & np.isfinite(exact) & np.isfinite(corr), corr, 0.0)
-        old, self._correction = self._correction, (t, corr)
+        old = self._correction
+        updates = 0
+        if old is not None and np.array_equal(old[0], t):
+            updates = old[2] + 1
+            if updates > self.MONOTONE_AFTER:
+                # (never looser where the clearance is within ON_MESHES of its room)
+                corr = np.where(near & (exact < self.ON_MESHES), np.minimum(corr, old[1]),
+                                corr)
+        self._correction = (t, corr, updates)
         return self._change_from(old)
 
     def room(self) -> np.ndarray:
@@ -799,7 +817,7 @@ class ConstrainedSearch:
     def _change_from(self, old) -> float:
         if old is None or self._correction is None:
             return np.inf
-        t, corr = self._correction
+        t, corr = self._correction[:2]
         prev = np.stack([np.interp(t, old[0], old[1][:, k]) for k in range(corr.shape[1])],
                         axis=1)
         return float(np.abs(corr - prev).max()) if corr.size else 0.0
