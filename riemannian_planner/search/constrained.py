@@ -339,8 +339,10 @@ class ConstrainedSearch:
     #: correction moved by 1-2 mm at the active points after every solve, each solve then
     #: started that far out of the pair's limit at a barrier delta of 1e-7 or less and stopped
     #: at its iteration limit, and bench/collision.py's 7/7 and 41/1 reached the 30 s limit.
-    #: Held this way, they answer in 3.8 s (282.55; IPOPT's reference 285.28) and 7.2 s.
-    #: The cost is a tighter limit on such a pair, by at most the last moves of the correction.
+    #: Held this way they answer (in-process 4.1 s, 282.54, IPOPT's reference 285.28; and
+    #: 10.1 s), and bench/collision.py's seeds 23, 7 and 41 plan all 30 (28 before); 9 cost
+    #: 0.05-0.27 % more (the tighter limit), 23/11 2.6 % less. Paired on 7/7: 3, 4 and 6
+    #: answer, 5 and 8 time out (where in the oscillation it is caught); 41/1 answers at 3-6.
     MONOTONE_AFTER = 4
 
     def correct(self, q: np.ndarray, t: np.ndarray) -> float:
