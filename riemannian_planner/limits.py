@@ -274,26 +274,36 @@ def read_joint_limits_yaml(data: Mapping, base: JointLimits,
             if x <= 0:
                 raise ModelError(f'joint limits: {key} of {joint!r} must be positive, got {x}')
             urdf = arrays[kind][k]
-            if x > urdf * (1 + 1e-12):
-                raise ModelError(f'joint limits: {key} of {joint!r} is {x:g}, wider than the '
-                                 f'URDF limit {urdf:g}: a joint_limits.yaml may only narrow '
-                                 'the URDF')
+            _not_wider(x, urdf, key, joint)
             arrays[kind][k] = min(urdf, x)
         if entry.get('has_position_limits', False):
-            lo = _number(entry['min_position'], f'min_position of {joint!r}') \
-                if 'min_position' in entry else lower[k]
-            hi = _number(entry['max_position'], f'max_position of {joint!r}') \
-                if 'max_position' in entry else upper[k]
-            if lo < lower[k] - 1e-12 or hi > upper[k] + 1e-12:
-                raise ModelError(f'joint limits: the position limits [{lo:g}, {hi:g}] of '
-                                 f'{joint!r} are wider than the URDF\'s [{lower[k]:g}, '
-                                 f'{upper[k]:g}]: a joint_limits.yaml may only narrow the URDF')
-            if not lo < hi:
-                raise ModelError(f'joint limits of {joint!r}: min_position {lo:g} is not below '
-                                 f'max_position {hi:g}')
+            lo, hi = _position_range(entry, joint, lower[k], upper[k])
             lower[k], upper[k] = max(lower[k], lo), min(upper[k], hi)
     return JointLimits(base.joint_names, lower, upper, arrays['velocity'] * scaling['velocity'],
                        arrays['acceleration'] * scaling['acceleration'], arrays['effort'])
+
+
+def _not_wider(x: float, urdf: float, key: str, joint: str) -> None:
+    if x > urdf * (1 + 1e-12):
+        raise ModelError(f'joint limits: {key} of {joint!r} is {x:g}, wider than the URDF limit '
+                         f'{urdf:g}: a joint_limits.yaml may only narrow the URDF')
+
+
+def _position_range(entry: Mapping, joint: str, lower: float, upper: float) -> tuple:
+    """The position limits an entry gives (each defaults to the URDF's ``lower``/``upper``),
+    refused when wider than those or empty."""
+    lo = _number(entry['min_position'], f'min_position of {joint!r}') \
+        if 'min_position' in entry else lower
+    hi = _number(entry['max_position'], f'max_position of {joint!r}') \
+        if 'max_position' in entry else upper
+    if lo < lower - 1e-12 or hi > upper + 1e-12:
+        raise ModelError(f'joint limits: the position limits [{lo:g}, {hi:g}] of {joint!r} are '
+                         f'wider than the URDF\'s [{lower:g}, {upper:g}]: a joint_limits.yaml '
+                         'may only narrow the URDF')
+    if not lo < hi:
+        raise ModelError(f'joint limits of {joint!r}: min_position {lo:g} is not below '
+                         f'max_position {hi:g}')
+    return lo, hi
 
 
 def _within_urdf(entry: Mapping, joint: str, spec) -> None:
@@ -301,24 +311,11 @@ def _within_urdf(entry: Mapping, joint: str, spec) -> None:
     joint ``spec`` (velocity, effort, position; the URDF gives no acceleration)."""
     for kind in ('velocity', 'effort'):
         flag, key = _YAML_KEYS[kind]
-        urdf = float(getattr(spec, kind))
-        if entry.get(flag, False) and key in entry and \
-                _number(entry[key], f'{key} of {joint!r}') > urdf * (1 + 1e-12):
-            raise ModelError(f'joint limits: {key} of {joint!r} is {entry[key]:g}, wider than '
-                             f'the URDF limit {urdf:g}: a joint_limits.yaml may only narrow '
-                             'the URDF')
+        if entry.get(flag, False) and key in entry:
+            _not_wider(_number(entry[key], f'{key} of {joint!r}'), float(getattr(spec, kind)),
+                       key, joint)
     if entry.get('has_position_limits', False):
-        lo = _number(entry['min_position'], f'min_position of {joint!r}') \
-            if 'min_position' in entry else spec.lower
-        hi = _number(entry['max_position'], f'max_position of {joint!r}') \
-            if 'max_position' in entry else spec.upper
-        if lo < spec.lower - 1e-12 or hi > spec.upper + 1e-12:
-            raise ModelError(f'joint limits: the position limits [{lo:g}, {hi:g}] of '
-                             f'{joint!r} are wider than the URDF\'s [{spec.lower:g}, '
-                             f'{spec.upper:g}]: a joint_limits.yaml may only narrow the URDF')
-        if not lo < hi:
-            raise ModelError(f'joint limits of {joint!r}: min_position {lo:g} is not below '
-                             f'max_position {hi:g}')
+        _position_range(entry, joint, spec.lower, spec.upper)
 
 
 def constraint_margins(limits: JointLimits, constraints: Sequence[tuple], q, v, a, tau,
