@@ -37,6 +37,13 @@ request's.
 ``--blocked``: only requests whose straight path (the cubic interpolation in joint space) goes
 into a box: the motion must pass it over, under, left or right (the plain requests' straight
 paths are clear of the boxes, and their obstacle is mostly the table gravity pulls them into).
+
+``--random-scenes``: a scene of its own for each request, as a user's would differ from the
+bench's: the table as the workcell, and one to three seeded random primitives (boxes, spheres,
+cylinders at random orientations) carried by the request (``PlanRequest.obstacles``). The first
+is placed where the straight path takes a wrist or the forearm half-way (so it is in the way),
+the others anywhere within reach; start and goal clear them all by the margin (keys
+"<seed>r/<i>").
 """
 from __future__ import annotations
 
@@ -100,6 +107,54 @@ def requests(model, checker, count: int, seed: int, blocked: bool = False):
     return out
 
 
+#: the links a random scene's first obstacle is placed at, half-way along the straight path
+IN_THE_WAY = ('forearm_link', 'wrist_1_link', 'wrist_3_link')
+
+
+def random_primitive(rng, oid: str, centre) -> dict:
+    """A box, sphere or cylinder of random size and orientation centred at ``centre``."""
+    kind = rng.choice(['box', 'sphere', 'cylinder'])
+    if kind == 'box':
+        dims = rng.uniform(0.05, 0.3, 3).tolist()
+    elif kind == 'sphere':
+        dims = [float(rng.uniform(0.04, 0.15))]
+    else:
+        dims = [float(rng.uniform(0.03, 0.1)), float(rng.uniform(0.1, 0.6))]
+    quat = rng.normal(size=4)
+    quat /= np.linalg.norm(quat)
+    return dict(id=oid, type=str(kind), dimensions=dims, position=[float(x) for x in centre],
+                orientation=quat.tolist())
+
+
+def random_scene_requests(model, geometry, table, count: int, seed: int):
+    """(q0, qT, T, obstacles) with a random scene each (``--random-scenes``)."""
+    import pinocchio as pin
+    rng = np.random.default_rng((seed, 11))
+    m = model.model
+    data = m.createData()
+    out = []
+    while len(out) < count:
+        q = rng.uniform(-1.0, 1.0, (2, 6)) * np.array([2.5, 1.5, 2.5, 2.5, 2.5, 2.5])
+        q[:, 1] -= 1.0
+        T = float(rng.uniform(1.5, 3.0))
+        mid = cubic_interpolation(np.r_[q[0], np.zeros(6)], np.r_[q[1], np.zeros(6)], T,
+                                  np.array([T / 2]))[0][0]
+        pin.framesForwardKinematics(m, data, model.to_pinocchio(mid))
+        link = IN_THE_WAY[rng.integers(len(IN_THE_WAY))]
+        centres = [data.oMf[m.getFrameId(link)].translation + rng.uniform(-0.08, 0.08, 3)]
+        for _ in range(int(rng.integers(0, 3))):
+            r, a = rng.uniform(0.3, 0.8), rng.uniform(-np.pi, np.pi)
+            centres.append(np.array([r * np.cos(a), r * np.sin(a), rng.uniform(0.05, 0.7)]))
+        if any(c[2] < 0.0 or np.hypot(c[0], c[1]) < 0.2 for c in centres):
+            continue   # not in the table, not on the base
+        obstacles = tuple(Obstacle.from_dict(random_primitive(rng, f'obstacle_{k}', c))
+                          for k, c in enumerate(centres))
+        checker = geometry.checker(table.merged(obstacles), MARGIN)
+        if all(checker.violation(x) is None for x in q):
+            out.append((q[0], q[1], T, obstacles))
+    return out
+
+
 def _into_a_box(checker, q0, qT, T) -> bool:
     """Whether the cubic interpolation from q0 to qT comes within the margin of a box."""
     n = len(q0)
@@ -127,8 +182,8 @@ def _save(stored: dict):
     references.save(REFERENCES, stored)
 
 
-def _key(seed: int, i: int, blocked: bool = False) -> str:
-    return f'{seed}{"b" if blocked else ""}/{i}'
+def _key(seed: int, i: int, blocked: bool = False, random_scenes: bool = False) -> str:
+    return f'{seed}{"b" if blocked else ""}{"r" if random_scenes else ""}/{i}'
 
 
 def _same(stored: dict, q0, qT, T) -> bool:
@@ -137,28 +192,29 @@ def _same(stored: dict, q0, qT, T) -> bool:
         stored.get('T') == T
 
 
-def make_references(model, geometry, scene, reqs, seed: int, starts: int, budget: float,
-                    only=(), blocked: bool = False):
+def make_references(model, geometry, workcell, reqs, seed: int, starts: int, budget: float,
+                    only=(), blocked: bool = False, random_scenes: bool = False):
     """IPOPT from ``starts`` initial paths per request (the cubic, then random bumps), within
     ``budget`` seconds a request; stored as they come. ``only``: these requests' indices."""
-    clearance = Clearance(geometry, scene, MARGIN)
     system = Planner(model, PlannerSettings(joint_friction=False)).problem('torque').system
-    exact = geometry.checker(scene, 0.0)
-    clear = geometry.checker(scene, MARGIN - 1e-3)
     stored, solvers = _load(), {}
-    for i, (q0, qT, T) in enumerate(reqs):
+    for i, (q0, qT, T, obstacles) in enumerate(reqs):
         if only and i not in only:
             continue
-        key = _key(seed, i, blocked)
+        key = _key(seed, i, blocked, random_scenes)
         old = stored.get(key, {})
         if _same(old, q0, qT, T) and old.get('reference') is not None \
                 and len(old['found']) >= starts:
             continue   # (a request with no reference yet, or fewer starts, is computed again)
+        scene = workcell.merged(obstacles)
+        exact = geometry.checker(scene, 0.0)
+        clear = geometry.checker(scene, MARGIN - 1e-3)
         K = max(20, int(np.ceil(8 * T)))
-        if K not in solvers:
-            solvers[K] = DirectSolver(system, control_points=K, limits=limits_of(model),
-                                      clearance=clearance, tol=1e-8)
-        solver, n = solvers[K], model.n
+        if (K, obstacles) not in solvers:
+            solvers[K, obstacles] = DirectSolver(
+                system, control_points=K, limits=limits_of(model),
+                clearance=Clearance(geometry, scene, MARGIN), tol=1e-8)
+        solver, n = solvers[K, obstacles], model.n
         start, goal = np.r_[q0, np.zeros(n)], np.r_[qT, np.zeros(n)]
         tt = np.linspace(0, T, 4 * K)
         spline = BSpline(K, T)
@@ -200,19 +256,27 @@ def main(argv=None):
     p.add_argument('--only', default='', help='references of these requests only: 1,4,7')
     p.add_argument('--blocked', action='store_true',
                    help='requests whose straight path goes into a box (keys "<seed>b/<i>")')
+    p.add_argument('--random-scenes', action='store_true',
+                   help='a random scene for each request, carried by it (keys "<seed>r/<i>")')
     args = p.parse_args(argv)
     model, geometry, scene = cell()
+    if args.random_scenes:
+        scene = Scene([o for o in scene.obstacles.values() if o.id == 'table'])
+        reqs = random_scene_requests(model, geometry, scene, args.count, args.seed)
+    else:
+        reqs = [(q0, qT, T, ()) for q0, qT, T in
+                requests(model, geometry.checker(scene, MARGIN), args.count, args.seed,
+                         args.blocked)]
     settings = PlannerSettings(compile='sync', joint_friction=False)
+    # (room for the table and a random scene's three obstacles, built before the timing)
+    slots = 4 if args.random_scenes else None
     with_geometry = Planner(model, settings, limits_of(model).with_clearance(
-        Clearance(geometry, scene, MARGIN)))
+        Clearance(geometry, scene, MARGIN, slots)))
     without = Planner(model, settings, limits_of(model))
-    checker = geometry.checker(scene, MARGIN)
-    exact = geometry.checker(scene, 0.0)
-    reqs = requests(model, checker, args.count, args.seed, args.blocked)
     if args.references:
         only = {int(k) for k in args.only.split(',') if k.strip()}
         return make_references(model, geometry, scene, reqs, args.seed, args.starts,
-                               args.budget, only, args.blocked)
+                               args.budget, only, args.blocked, args.random_scenes)
     stored = _load()
     # warm: build and compile both planners' functions, the optimised build's vector code
     # included (it would otherwise compile beside the timed plans)
@@ -220,12 +284,17 @@ def main(argv=None):
         planner.problem('torque').build_barriers(True, 'global')   # (and the clearances')
         planner.problem('torque').wait_compiled(optimised=True)
     rows = []
-    for i, (q0, qT, T) in enumerate(reqs):
+    for i, (q0, qT, T, obstacles) in enumerate(reqs):
         row = dict(request=i, duration=T)
+        if obstacles:
+            row['obstacles'] = [o.to_dict() for o in obstacles]
+        checker = geometry.checker(scene.merged(obstacles), MARGIN)
+        exact = geometry.checker(scene.merged(obstacles), 0.0)
         for name, planner in (('without', without), ('with', with_geometry)):
             t0 = time.perf_counter()
             try:
-                r = planner.plan(PlanRequest(q0, qT, T))
+                r = planner.plan(PlanRequest(q0, qT, T, obstacles=obstacles if name == 'with'
+                                             else ()))
                 if name == 'with':   # the node's check, as the node runs it
                     tr = r.trajectory
                     contact = checker.check(tr.t, tr.q, lambda t: quintic_interpolation(
@@ -237,13 +306,16 @@ def main(argv=None):
             except PlannerError as exc:
                 row[f'{name}_time'] = time.perf_counter() - t0
                 row[f'{name}_error'] = f'{type(exc).__name__}: {exc}'[:160]
-        ref = stored.get(_key(args.seed, i, args.blocked), {})
+        ref = stored.get(_key(args.seed, i, args.blocked, args.random_scenes), {})
         if _same(ref, q0, qT, T) and ref.get('reference') is not None:
             row['reference'] = ref['reference']
             if 'with_cost' in row:
                 row['above_reference'] = row['with_cost'] / ref['reference'] - 1.0
         rows.append(row)
-        print(json.dumps(row), flush=True)
+        shown = dict(row)
+        if obstacles:
+            shown['obstacles'] = ' '.join(s.kind for o in obstacles for s in o.shapes)
+        print(json.dumps(shown), flush=True)
     tw = [r['with_time'] for r in rows if 'with_cost' in r]
     to = [r['without_time'] for r in rows if 'without_cost' in r]
     if tw and to:
