@@ -407,3 +407,60 @@ def test_the_clearance_correction_only_tightens_near_its_room_after_a_few_update
     offset[0] = 0.01
     search.correct(q, t)
     assert np.allclose(search._correction[1][:, 0], 0.01)
+
+
+def test_a_limit_moved_past_the_points_after_the_last_weight_is_solved_along_the_weights(
+        two_link, monkeypatch):
+    """A repair after the continuation (a narrowing, a new correction) moves a limit past the
+    barrier's points, far beyond the last weight's delta. Solved at that weight alone, the
+    relaxed barrier there is a quadratic stiff beyond any Newton step (on the UR5 such
+    solves stopped at their iteration limit, far from their start, to the time limit); solved
+    first at the continuation's weights from the last whose delta covers the excess
+    (:meth:`ConstrainedSearch._backed_up`), each converges and the end holds the moved limit
+    at the points, at the effort of the continuation's end."""
+    from riemannian_planner.limits import constraint_margins
+    planner, request, _ = _tight(two_link)
+    searches = _Searches(monkeypatch)
+    planner.plan(request)
+    s = searches.made[-1]
+    points = 30
+    solver = s.prob.barrier_direct(points)
+    T, m = s.T, len(s.constraints)
+    tt = np.linspace(0.0, T, 4 * points)
+    times = solver.t_unit * T
+    shrink = np.full((max(1, m), len(times)), s.SAFETY)
+
+    def solve(C, weight, shrink):
+        return solver.solve(s.ctx.start, s.ctx.goal, T, guess=C, s=1.0, cost_tol=1e-12,
+                            barrier=(weight[0], weight[1], shrink) + s.scene)
+
+    def at_points(d, shrink):
+        q, v, a, tau = s.motion(d, times)
+        return constraint_margins(s.limits, s.constraints, q, v, a, tau, shrink[:m]).min()
+    C = solver.spline(T).fit(tt, s._cubic(tt))
+    weights = [(s.mu0 * s.DECREASE ** k, s.DELTA_START * s.DECREASE ** (2 * k))
+               for k in range(10)]
+    for w in weights:
+        d = solve(C, w, shrink)
+        C = d.control_points
+    final = weights[-1]
+    assert d.status == 'Solve_Succeeded' and at_points(d, shrink) >= -1e-9
+    moved = shrink + 2e-3   # every limit 0.2 % nearer
+    excess = -at_points(d, moved)
+    assert excess > 1e3 * final[1]
+    backed = s._backed_up(weights[:-1], excess, final[1])
+    assert backed and backed[0][1] >= excess and backed == [
+        w for w in weights[:-1] if w[1] <= backed[0][1]]
+    Cb, iterations = C, 0
+    for w in backed + [final]:
+        e = solve(Cb, w, moved)
+        assert e.status == 'Solve_Succeeded', (w, e.status)
+        Cb, iterations = e.control_points, iterations + e.iterations
+    assert at_points(e, moved) >= -s.NEAR * max(final[1], 1e-6)
+    assert abs(e.cost - d.cost) <= 1e-2 * d.cost
+    assert s._backed_up(weights[:-1], 1.5 * final[1], final[1]) == []   # (within the relaxation)
+    direct = solve(C, final, moved)   # (two-link: 100 iterations, its limit; 58 above)
+    assert direct.iterations > iterations
+    print(f'backed up: {len(backed) + 1} solves, {iterations} iterations, {e.cost:.4f}; '
+          f'at the last weight alone: {direct.iterations} iterations, {direct.status}, '
+          f'{direct.cost:.4f} (continuation end {d.cost:.4f})')

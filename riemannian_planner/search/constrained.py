@@ -550,11 +550,13 @@ class ConstrainedSearch:
         narrowings = 0
         above_since = None   # the first of the stages since which the bound is above the best
 
-        def solve():
-            """The barrier problem of the current weight and narrowing, from C."""
+        def solve(weight=None):
+            """The barrier problem of the current weight and narrowing (or of ``weight``:
+            (mu, delta)), from C."""
+            mu_, delta_ = (mu, delta) if weight is None else weight
             trial = solver.solve(ctx.start, ctx.goal, self.T, guess=C, s=1.0,
                                  should_stop=ctx.stop, cost_tol=1e-12,
-                                 barrier=(mu, delta, barrier_shrink()) + self.scene)
+                                 barrier=(mu_, delta_, barrier_shrink()) + self.scene)
             ctx.state.iterations += trial.iterations
             self._crawling = trial.status == 'maximum iterations reached'
             return trial
@@ -567,8 +569,22 @@ class ConstrainedSearch:
             return solve_again()
 
         def solve_again() -> bool:
-            """Solve again (the narrowing or the correction changed); False when stopped."""
+            """Solve again (the narrowing or the correction changed); False when stopped.
+
+            A start out of the changed limits at the barrier points by more than the
+            relaxation's delta is solved first at the weights of the continuation since
+            the last stage whose delta covers its excess (:meth:`_backed_up`), then at
+            this one: at the last weight's delta (1e-10 or so) the relaxed barrier beyond
+            the limit is a quadratic so stiff that the solve stops at its iteration limit
+            far from its start (a UR5 wrist 0.07 mm short of its room beside a random
+            scene's box, the narrowing 0.25 mm past the points: the repairs' solves ended
+            at 1072-1196 against 1016.59, out of velocity limits, until the time limit)."""
             nonlocal d, C, found, margins
+            for weight in self._backed_up(weights, -points_margin(), delta):
+                trial = solve(weight)
+                if trial.status == 'User_Requested_Stop':
+                    return False
+                C = trial.control_points
             trial = solve()
             if trial.status == 'User_Requested_Stop':
                 return False
@@ -594,6 +610,7 @@ class ConstrainedSearch:
         margins = None
         # the last two stages' ends: (control points, weight, narrowings then)
         ends = []
+        weights = []   # (mu, delta) of each stage solved
         while stage < self.MAX_STAGES:
             if ctx.stop():
                 stopped = True
@@ -692,6 +709,7 @@ class ConstrainedSearch:
             # (not before a break: a follow that ends goes on to its verification at once)
             yield bound, stage
             ends = ends[-1:] + [(C.copy(), mu, narrowings)]
+            weights.append((mu, delta))
             if not small_gap:
                 mu *= self.DECREASE
             delta = max(delta * self.DECREASE ** 2, self.DELTA_MIN)
@@ -803,6 +821,16 @@ class ConstrainedSearch:
                                     mu * self.T * self.m, float(narrow.max()), converged,
                                     name=name, path_points=points,
                                     correction=self._correction, stage=stage)
+
+    def _backed_up(self, weights: list, excess: float, delta: float) -> list:
+        """The (mu, delta) of the stages solved (``weights``) from the last whose delta is
+        at least ``excess`` (a start's largest excess at the barrier points), when that
+        exceeds NEAR times ``delta``; else none."""
+        if excess <= self.NEAR * max(delta, 1e-6):
+            return []
+        covers = [k for k, (_, dk) in enumerate(weights) if dk >= excess]
+        first = covers[-1] if covers else 0
+        return [w for w in weights[first:] if w[1] > delta * (1 + 1e-9)]
 
     def _extrapolated(self, solver, ends, mu: float, barrier) -> np.ndarray:
         """The next barrier problem's start: the central path extrapolated, linear in the
