@@ -210,11 +210,13 @@ def make_references(model, geometry, workcell, reqs, seed: int, starts: int, bud
         exact = geometry.checker(scene, 0.0)
         clear = geometry.checker(scene, MARGIN - 1e-3)
         K = max(20, int(np.ceil(8 * T)))
-        if (K, obstacles) not in solvers:
-            solvers[K, obstacles] = DirectSolver(
+        # (a request's own scene, a solver of its own: obstacles hold arrays, unhashable)
+        own = i if obstacles else None
+        if (K, own) not in solvers:
+            solvers[K, own] = DirectSolver(
                 system, control_points=K, limits=limits_of(model),
                 clearance=Clearance(geometry, scene, MARGIN), tol=1e-8)
-        solver, n = solvers[K, obstacles], model.n
+        solver, n = solvers[K, own], model.n
         start, goal = np.r_[q0, np.zeros(n)], np.r_[qT, np.zeros(n)]
         tt = np.linspace(0, T, 4 * K)
         spline = BSpline(K, T)

@@ -459,6 +459,8 @@ def test_a_limit_moved_past_the_points_after_the_last_weight_is_solved_along_the
     assert at_points(e, moved) >= -s.NEAR * max(final[1], 1e-6)
     assert abs(e.cost - d.cost) <= 1e-2 * d.cost
     assert s._backed_up(weights[:-1], 1.5 * final[1], final[1]) == []   # (within the relaxation)
+    assert s._backed_up(weights[:-1], math.nan, final[1]) == []
+    assert s._backed_up(weights[:-1], 1.0, final[1]) == weights[:-1]   # (none covers it: all)
     direct = solve(C, final, moved)   # (two-link: 100 iterations, its limit; 58 above)
     assert direct.iterations > iterations
     print(f'backed up: {len(backed) + 1} solves, {iterations} iterations, {e.cost:.4f}; '

@@ -584,6 +584,8 @@ class ConstrainedSearch:
                 trial = solve(weight)
                 if trial.status == 'User_Requested_Stop':
                     return False
+                if not np.all(np.isfinite(trial.control_points)):
+                    break   # (the last finite start is solved at this weight below)
                 C = trial.control_points
             trial = solve()
             if trial.status == 'User_Requested_Stop':
@@ -824,9 +826,9 @@ class ConstrainedSearch:
 
     def _backed_up(self, weights: list, excess: float, delta: float) -> list:
         """The (mu, delta) of the stages solved (``weights``) from the last whose delta is
-        at least ``excess`` (a start's largest excess at the barrier points), when that
-        exceeds NEAR times ``delta``; else none."""
-        if excess <= self.NEAR * max(delta, 1e-6):
+        at least ``excess`` (a start's largest excess at the barrier points; all of them when
+        none is), when that exceeds NEAR times ``delta``; else (or a NaN excess) none."""
+        if not excess > self.NEAR * max(delta, 1e-6):
             return []
         covers = [k for k, (_, dk) in enumerate(weights) if dk >= excess]
         first = covers[-1] if covers else 0
