@@ -466,3 +466,47 @@ def test_a_limit_moved_past_the_points_after_the_last_weight_is_solved_along_the
     print(f'backed up: {len(backed) + 1} solves, {iterations} iterations, {e.cost:.4f}; '
           f'at the last weight alone: {direct.iterations} iterations, {direct.status}, '
           f'{direct.cost:.4f} (continuation end {d.cost:.4f})')
+
+
+def test_a_repair_after_the_last_weight_goes_back_along_the_weights_in_a_plan(
+        two_link, monkeypatch):
+    """Through a plan (the wiring of the test above): the exact check (faked here: the
+    two-link arm has no geometry) asks, once, for a repair that narrows the binding velocity
+    limit by 0.3 % around mid-motion, after the continuation's last weight. The repair's
+    re-solve backs up along the follow's weights, every solve after it converges, and the
+    answer holds the limit at IPOPT's cost to 1 %. (On this arm the repair also converges
+    without backing up: the crawl needs the UR5's stiffer problems, see the test above.)"""
+    from types import SimpleNamespace
+    from riemannian_planner.direct import DirectNewton
+    planner, request, ref = _tight(two_link)
+    asked, backed, after = [], [], []
+
+    def exact_contact(self, d, points_t, strict=True):
+        if asked:
+            return None
+        asked.append(True)
+        self._contact = SimpleNamespace(time=0.5 * self.T)
+        g = self.margins(d, np.array([0.5 * self.T]))[0]
+        rows = [i for i, c in enumerate(self.constraints) if c[1] == 'velocity']
+        return min(rows, key=lambda i: g[i]), 2e-3   # (the binding side)
+    backed_up = ConstrainedSearch._backed_up
+
+    def spy_backed_up(self, *args):
+        out = backed_up(self, *args)
+        backed.append(len(out))
+        return out
+    solve = DirectNewton.solve
+
+    def spy_solve(self, *args, **kwargs):
+        out = solve(self, *args, **kwargs)
+        if asked:
+            after.append(out.status)
+        return out
+    monkeypatch.setattr(ConstrainedSearch, 'exact_contact', exact_contact)
+    monkeypatch.setattr(ConstrainedSearch, '_backed_up', spy_backed_up)
+    monkeypatch.setattr(DirectNewton, 'solve', spy_solve)
+    r = planner.plan(request)
+    assert asked and backed and backed[0] > 0
+    assert after and 'maximum iterations reached' not in after, after
+    _holds(r, request)
+    assert abs(r.cost - ref.cost) <= 1e-2 * ref.cost
