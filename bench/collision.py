@@ -290,8 +290,9 @@ def main(argv=None):
         row = dict(request=i, duration=T)
         if obstacles:
             row['obstacles'] = [o.to_dict() for o in obstacles]
-        checker = geometry.checker(scene.merged(obstacles), MARGIN)
-        exact = geometry.checker(scene.merged(obstacles), 0.0)
+        in_force = scene.merged(obstacles)
+        checker = geometry.checker(in_force, MARGIN)
+        exact = geometry.checker(in_force, 0.0)
         for name, planner in (('without', without), ('with', with_geometry)):
             t0 = time.perf_counter()
             try:

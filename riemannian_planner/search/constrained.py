@@ -607,7 +607,7 @@ class ConstrainedSearch:
             """Whether d holds the (narrowed) limits at the barrier's own points, to within
             NEAR delta (``at_points``: their :func:`points_margin`, when known)."""
             at_points = points_margin() if at_points is None else at_points
-            return at_points >= -self.NEAR * max(delta, 1e-6)
+            return at_points >= -self.relaxation_reach(delta)
 
         margins = None
         # the last two stages' ends: (control points, weight, narrowings then)
@@ -824,11 +824,17 @@ class ConstrainedSearch:
                                     name=name, path_points=points,
                                     correction=self._correction, stage=stage)
 
+    def relaxation_reach(self, delta: float) -> float:
+        """How far out of a limit a barrier point may be and still count as inside the
+        relaxation of ``delta``: NEAR delta (at least NEAR 1e-6)."""
+        return self.NEAR * max(delta, 1e-6)
+
     def _backed_up(self, weights: list, excess: float, delta: float) -> list:
         """The (mu, delta) of the stages solved (``weights``) from the last whose delta is
         at least ``excess`` (a start's largest excess at the barrier points; all of them when
-        none is), when that exceeds NEAR times ``delta``; else (or a NaN excess) none."""
-        if not excess > self.NEAR * max(delta, 1e-6):
+        none is), when that is beyond the relaxation's reach (:meth:`relaxation_reach`);
+        else (or a NaN excess) none."""
+        if not excess > self.relaxation_reach(delta):
             return []
         covers = [k for k, (_, dk) in enumerate(weights) if dk >= excess]
         first = covers[-1] if covers else 0
