@@ -3,7 +3,8 @@ r"""Clearances as smooth state constraints: what the optimiser sees of the geome
 The exact shapes (:mod:`riemannian_planner.collision`) are not smooth functions of :math:`q`;
 the barrier problems need :math:`C^2` margins. Each link's shapes are therefore covered by
 spheres (:func:`cover_with_spheres`: slices along the shape's principal axis, each slice's
-points inside one sphere), and the clearances are
+points inside one sphere; a sphere within :data:`AXIS` of its link's revolute joint axis is
+centred on it, :func:`onto_joint_axes`), and the clearances are
 
 .. math::
 
@@ -34,12 +35,14 @@ from typing import List, Optional, Tuple
 
 import casadi as ca
 import numpy as np
+import pinocchio as pin
 
 from .collision import RobotGeometry, Scene, Shape
 from .compiled.codegen import BufferedCall
 from .compiled.vectorised import VectorFunction
 
-__all__ = ['SCALE', 'SLOTS', 'REACH', 'cover_with_spheres', 'Clearance', 'ClearanceBarrier']
+__all__ = ['SCALE', 'SLOTS', 'REACH', 'cover_with_spheres', 'onto_joint_axes', 'Clearance',
+           'ClearanceBarrier']
 
 SCALE = 0.1        # [m]: a clearance margin of 1 is 10 cm
 SLOTS = 2          # obstacle shapes the functions take, at least (powers of two above)
@@ -53,6 +56,7 @@ PRUNE = 0.05      # [m]: sphere pairs of two links never this near are not terms
 PRUNE_SAMPLES = 4096
 MAX_ROWS = 1000    # margins at more rows than this are interpolated (Clearance.margins)
 SLICES = 1.0       # slices per thickness of a shape along its axis
+AXIS = 0.005       # [m]: a sphere this near its link's revolute joint axis is centred on it
 
 
 def _surface_points(shape: Shape) -> np.ndarray:
@@ -116,6 +120,50 @@ def cover_with_spheres(shape: Shape, max_spheres: int = MAX_SPHERES
             far = sub[np.argmax(np.linalg.norm(sub - c, axis=1))]
             c = c + (far - c) / (k + 1)
         out.append((c, float(np.max(np.linalg.norm(sub - c, axis=1))) + pad))
+    return out
+
+
+def onto_joint_axes(geometry: RobotGeometry, spheres: dict, within: float = AXIS) -> dict:
+    """The spheres (link -> [(centre in the link frame, radius)]) with every centre that lies
+    within ``within`` [m] of its link's revolute joint axis moved onto the axis, its radius
+    grown by the distance moved: the grown sphere holds the old one, so the cover still holds
+    the link.
+
+    Why: a sphere a few millimetres off its joint's axis makes the clearance depend, weakly,
+    on that joint's angle. For the last wrist of an arm (the UR5's wrist_3_link: spheres 0.9
+    and 3.6 mm off the axis of wrist_3_joint) turning that joint costs almost no effort, so a
+    barrier solve near a binding clearance finds a nearly flat and non-convex direction: it
+    turns the wrist to win a millimetre. On two random scenes (bench/collision.py
+    --random-scenes --seed 3, requests 6 and 8) every barrier solve from the fifth weight on
+    stopped at its iteration limit along that direction, out of the wrist's velocity limit,
+    and both requests timed out at 30 s; centred, they answer in 12 and 8 s.
+    """
+    red = geometry.model.model
+    out = {}
+    for link, items in spheres.items():
+        fr = red.frames[geometry.frames[link]]
+        axis = None
+        if fr.parentJoint != 0:
+            joint = red.joints[fr.parentJoint]
+            data = joint.createData()
+            joint.calc(data, pin.neutral(red))
+            S = np.asarray(data.S).reshape(6, -1)
+            if S.shape[1] == 1 and np.abs(S[:3, 0]).max() < 1e-12 and \
+                    np.linalg.norm(S[3:, 0]) > 0:
+                axis = S[3:, 0] / np.linalg.norm(S[3:, 0])   # through the joint frame's origin
+        if axis is None:   # not a revolute joint (or the base): as they are
+            out[link] = list(items)
+            continue
+        R, p = fr.placement.rotation, fr.placement.translation
+        moved = []
+        for c, r in items:
+            x = p + R @ c                  # in the joint's frame
+            on = (x @ axis) * axis
+            e = float(np.linalg.norm(x - on))
+            if 0.0 < e <= within:
+                c, r = R.T @ (on - p), r + e
+            moved.append((np.asarray(c, dtype=float), float(r)))
+        out[link] = moved
     return out
 
 
@@ -233,8 +281,9 @@ class Clearance:
     @staticmethod
     def _build(geometry: RobotGeometry, slots: int) -> dict:
         model = geometry.model
-        spheres = {link: [s for shape in geometry.shapes[link]
-                          for s in cover_with_spheres(shape)] for link in geometry.links}
+        spheres = onto_joint_axes(geometry, {
+            link: [s for shape in geometry.shapes[link] for s in cover_with_spheres(shape)]
+            for link in geometry.links})
         q = ca.SX.sym('q', model.n)
         # then the margin [m] and the exact penalty's weight (direct.barrier_point_functions)
         scene = ca.SX.sym('scene', slots * PARAMS + 2)

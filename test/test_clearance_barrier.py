@@ -11,8 +11,10 @@ import os
 import numpy as np
 import pytest
 
-from riemannian_planner.clearance import (FAR, REACH, SCALE, Clearance, ClearanceBarrier,
-                                          _assemble, _assembly_library, _barrier_terms)
+from riemannian_planner.clearance import (AXIS, FAR, REACH, SCALE, Clearance,
+                                          ClearanceBarrier, _assemble, _assembly_library,
+                                          _barrier_terms, cover_with_spheres,
+                                          onto_joint_axes)
 from riemannian_planner.collision import MeshResolver, Obstacle, RobotGeometry, Scene
 from riemannian_planner.direct import barrier_point_functions
 from riemannian_planner.limits import limits_of
@@ -343,3 +345,41 @@ def test_bad_inputs_of_the_sparse_barrier(cell):
     L = barrier.value(Q, 0.2, 0.1, 0.0, scene)
     assert np.isnan(L[2]) and np.all(np.isfinite(np.delete(L, 2)))
     assert np.isnan(barrier.derivatives(Q, 0.2, 0.1, 0.0, scene)[0][2])
+
+
+def test_spheres_near_a_joint_axis_are_centred_on_it_and_still_hold_the_link(cell):
+    """onto_joint_axes: a sphere within AXIS of its link's revolute joint axis is moved onto
+    the axis and grown by the distance moved (so it holds the sphere it replaces); the others
+    are kept. On the UR5 every sphere of wrist_3_link and ee_link is that near the axis of
+    wrist_3_joint, so no clearance depends on that joint's angle any more (with the spheres
+    as covered, the same 40 turns changed the margins by up to 2.8 mm: a nearly free
+    direction the barrier solves crawled along)."""
+    model, clearance, *_ = cell
+    geometry = clearance.geometry
+    red = model.model
+    raw = {link: [s for shape in geometry.shapes[link] for s in cover_with_spheres(shape)]
+           for link in geometry.links}
+    moved = onto_joint_axes(geometry, raw)
+    assert {k: len(v) for k, v in moved.items()} == {k: len(v) for k, v in raw.items()}
+    count = 0
+    for link in geometry.links:
+        fr = red.frames[geometry.frames[link]]
+        for (c0, r0), (c1, r1) in zip(raw[link], moved[link]):
+            # the new sphere holds the old one
+            assert np.linalg.norm(c1 - c0) + r0 <= r1 + 1e-12
+            if np.allclose(c0, c1) and r0 == r1:
+                continue
+            count += 1
+            assert r1 - r0 <= AXIS + 1e-12
+            x = fr.placement.translation + fr.placement.rotation @ c1   # in the joint frame
+            axis = np.asarray(red.joints[fr.parentJoint].createData().S).reshape(6, -1)[3:, 0]
+            assert np.linalg.norm(np.cross(x, axis)) < 1e-12
+    assert count >= 4
+    assert all(np.allclose(a[0], b[0]) for a, b in zip(clearance.spheres['wrist_3_link'],
+                                                       moved['wrist_3_link']))
+    q = _configurations(model, 40, 3)
+    turned = q.copy()
+    turned[:, 5] += np.random.default_rng(4).uniform(-np.pi, np.pi, len(q))
+    assert np.abs(clearance.margins(q) - clearance.margins(turned)).max() < 1e-9
+    far = onto_joint_axes(geometry, raw, within=0.0)
+    assert all(np.allclose(a[0], b[0]) for k in raw for a, b in zip(raw[k], far[k]))
