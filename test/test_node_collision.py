@@ -6,6 +6,8 @@ import math
 import os
 import subprocess
 import sys
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -255,3 +257,108 @@ def test_the_log_replays_the_scene(cell):
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stdout + out.stderr
     assert ' 0 failed' in out.stdout and ' passed' in out.stdout, out.stdout
+
+
+def _box_on_the_path(geometry, q):
+    """A box (Scene, and its ADD message) where the two-link arm's tip goes along q, clear of
+    the start and goal."""
+    tip = np.stack([np.cos(q[:, 0]) + np.cos(q[:, 0] + q[:, 1]),
+                    np.sin(q[:, 0]) + np.sin(q[:, 0] + q[:, 1])], axis=1)
+    for frac in (0.5, 0.4, 0.6, 0.3, 0.7):
+        mid = tip[int(frac * (len(tip) - 1))]
+        box = Scene([Obstacle.from_dict(dict(id='box', type='box', dimensions=[0.1, 0.4, 0.1],
+                                             position=[mid[0], 0.0, mid[1]]))])
+        if all(geometry.checker(box, 0.03).violation(np.array(x)) is None for x in (Q0, QT)):
+            break
+    return box, _disc_msg(pose=(float(mid[0]), 0.0, float(mid[1])), size=(0.1, 0.4, 0.1))
+
+
+def test_a_plan_the_scene_changed_under_is_checked_again_and_never_sent_through_it(tmp_path,
+                                                                                   ros):
+    """A scene change applies from the next plan; a plan that was running when a box was
+    added on its path is checked again against the scene in force before it goes out:
+    answered MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE (MoveIt's -3), naming the bodies,
+    with no trajectory, on the service; a topic goal is planned again in the new scene and its
+    trajectory goes round the box. Every plan takes 2 s longer here (fault injection), so the
+    box surely arrives while the plan runs."""
+    from trajectory_msgs.msg import JointTrajectory
+
+    from riemannian_planner_interfaces.msg import PlanStatus
+    urdf = two_link_with_collisions(tmp_path / 'two_link.urdf')
+    params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', urdf_path=urdf)
+    proc = NodeProcess(params, tmp_path / 'node.log',
+                       env={'RIEMANNIAN_PLANNER_FAULTS': 'plan_delay=2'})
+    try:
+        client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
+        apply = ros.create_client(ApplyCollisionObjects,
+                                  '/riemannian_planner/apply_collision_objects')
+        clear = ros.create_client(ClearScene, '/riemannian_planner/clear_scene')
+        assert apply.wait_for_service(timeout_sec=30) and clear.wait_for_service(timeout_sec=30)
+        statuses, trajectories = [], []
+        ros.create_subscription(PlanStatus, '/riemannian_planner/status', statuses.append, 50)
+        ros.create_subscription(JointTrajectory, '/riemannian_planner/trajectory',
+                                trajectories.append, 50)
+        geometry = RobotGeometry(RobotModel(urdf))
+        first = call(client, request())
+        assert first.success, first.message
+        box, msg = _box_on_the_path(geometry, np.array([p.positions
+                                                        for p in first.trajectory.points]))
+        # the service: the box arrives 0.5 s into the plan
+        pending = client.call_async(request())
+        time.sleep(0.5)
+        assert call(apply, ApplyCollisionObjects.Request(objects=[msg])).success
+        assert wait_for(pending.done, 60)
+        out = pending.result()
+        assert not out.success
+        assert out.error_code == E.MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE, out.message
+        assert 'scene changed' in out.message and 'box' in out.message, out.message
+        assert not out.trajectory.points
+        again = call(client, request())
+        assert again.success and geometry.checker(box, 0.01 - 1e-6).check(
+            np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                      for p in again.trajectory.points]),
+            np.array([p.positions for p in again.trajectory.points])) is None
+        # a topic goal (planned for the shortest duration: another motion): planned once in
+        # the empty scene to find its path, then again with a box added on it meanwhile
+        assert call(clear, ClearScene.Request()).success
+        js_pub = ros.create_publisher(JointState, '/joint_states', 10)
+        goal_pub = ros.create_publisher(JointState, '/riemannian_planner/goal', 10)
+        stop = threading.Event()
+
+        def publish_states():
+            while not stop.is_set():
+                js_pub.publish(JointState(name=NAMES, position=Q0))
+                time.sleep(0.02)
+        th = threading.Thread(target=publish_states, daemon=True)
+        th.start()
+        try:
+            time.sleep(1.0)
+            goal_pub.publish(JointState(name=NAMES, position=QT))
+            assert wait_for(lambda: trajectories, 30)
+            box, msg = _box_on_the_path(geometry, np.array(
+                [p.positions for p in trajectories[0].points]))
+            seen = len(statuses)
+            goal_pub.publish(JointState(name=NAMES, position=QT))
+            time.sleep(0.5)
+            assert call(apply, ApplyCollisionObjects.Request(objects=[msg])).success
+            assert wait_for(lambda: len([s for s in statuses[seen:]
+                                         if s.source == 'topic']) >= 2, 30), \
+                [(s.error_code, s.message) for s in statuses[seen:]]
+        finally:
+            stop.set()
+            th.join()
+        topic = [s for s in statuses[seen:] if s.source == 'topic']
+        assert topic[0].error_code == E.MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE, \
+            topic[0].message
+        assert 'plans this topic goal again' in topic[0].message
+        assert topic[1].success, topic[1].message
+        assert wait_for(lambda: len(trajectories) == 2, 5)
+        time.sleep(0.5)
+        assert len(trajectories) == 2   # the invalidated plan was never published
+        tr = trajectories[1]
+        t = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                      for p in tr.points])
+        assert geometry.checker(box, 0.01 - 1e-6).check(
+            t, np.array([p.positions for p in tr.points])) is None
+    finally:
+        proc.kill()

@@ -41,6 +41,7 @@ class Job:
     deadline: float = float('inf')   # time.monotonic() by which it must be answered
     answered: bool = False
     held: object = None   # what the plan held, for its log record (Node._held)
+    replans: int = 0      # a topic goal's plans again after a scene change (Node._execute)
 
 
 @dataclasses.dataclass

@@ -89,6 +89,7 @@ from .parameters import PARAMETERS, RUNTIME_PARAMETERS, NodeConfig, workcell_par
 from . import scene as scene_msgs
 from ..clearance import Clearance
 from ..collision import RobotGeometry, robot_geometry
+from ..sampling import quintic_interpolation
 from .conversions import PlanCall, result_to_joint_trajectory
 from ..exceptions import Cancelled, InvalidRequest, ModelError, PlannerError, TimedOut
 from .answers import (E, GOAL_TYPE, RESULT_TYPE, SRV_EVENT, Answer, Job, describe_active,
@@ -943,6 +944,16 @@ class PlannerNode(LifecycleNode):
                                     f'{traceback.format_exc()}')
             answer, start_used = _crash_answer(exc), None
         self._finish(job, answer, start_used)
+        if job.source == 'topic' and answer.error_code == \
+                E.MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE and job.replans < self.REPLANS:
+            # A topic goal stands until a newer one arrives: planned again in the new scene
+            # (unless a newer goal waits).
+            again = self._new_job('topic', JointState(), job.goal, 0.0, '', '')
+            again.replans = job.replans + 1
+            self.scheduler.offer_goal(again, replace=False)
+
+    #: times a topic goal is planned again after scene changes invalidated its plans
+    REPLANS = 3
 
     def _abort(self, job: Job, exc: BaseException):
         """Answer a job whose execution raised or whose worker died."""
@@ -1027,6 +1038,12 @@ class PlannerNode(LifecycleNode):
                 return Answer(False, E.INVALID_MOTION_PLAN,
                               f'the solver returned a trajectory that fails a check: {problem}',
                               JointTrajectory()), start_msg
+            problem = self._against_the_scene_now(planner, call, result,
+                                                  topic=job.source == 'topic')
+            if problem is not None:
+                return Answer(False, E.MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE,
+                              problem, JointTrajectory(), duration=result.duration,
+                              solve_time=result.solve_time), start_msg
             # Only in the opt-out mode can a returned trajectory exceed a limit.
             exceeded = [] if result.limits_enforced else exceeded_limits(result, model)
             message = result.message
@@ -1060,6 +1077,35 @@ class PlannerNode(LifecycleNode):
                           duration=float(best) if best is not None else 0.0,
                           solve_time=time.monotonic() - t_plan,
                           shortest_feasible_duration=float(shortest or 0.0)), start_msg
+
+    def _against_the_scene_now(self, planner, call, result, topic: bool = False
+                               ) -> Optional[str]:
+        """Why a plan may not be sent in the scene in force now (None: it may).
+
+        A scene change applies from the next plan, so a plan that was running when an
+        obstacle arrived was planned without it: a box added 1 s into a topic goal's plan, on
+        its path, was gone through by 109 mm, and the trajectory went out to the controller.
+        Before an answer goes out, a plan whose scene is no longer the node's is checked again,
+        by coal, against the scene in force (with the request's own obstacles)."""
+        clearance = planner.limits.clearance
+        if clearance is None or not result.limits_enforced or result.trajectory is None:
+            return None
+        traj = result.trajectory
+        for _ in range(3):   # (again if the scene changes during the check)
+            scene = self.scene
+            if scene is clearance.scene:
+                return None
+            checker = clearance.geometry.checker(scene.merged(call.obstacles), clearance.margin)
+            contact = checker.check(traj.t, traj.q, lambda t: quintic_interpolation(
+                traj.t, traj.q, traj.v, traj.a, t)[0])
+            if self.scene is scene:
+                break
+        if contact is None:
+            return None
+        return ('the scene changed while this request was planned, and the plan is not clear '
+                'of the scene in force now: ' + contact.describe(checker.margin)
+                + '; nothing was sent: plan again' + (
+                    ' (the node plans this topic goal again)' if topic else ''))
 
     def _publish_path(self, model, result):
         frame = scene_msgs.end_effector_frame(model)

@@ -89,10 +89,13 @@ class Scheduler:
             self._wake.notify()
         return True
 
-    def offer_goal(self, job) -> bool:
-        """Make ``job`` the waiting topic goal; True when it replaced an older waiting goal."""
+    def offer_goal(self, job, replace: bool = True) -> bool:
+        """Make ``job`` the waiting topic goal; True when it replaced an older waiting goal.
+        ``replace=False``: only if no goal is waiting (a newer goal wins)."""
         with self._lock:
             dropped = self._goal is not None
+            if dropped and not replace:
+                return False
             if dropped:
                 self.stale_goals_dropped += 1
             self._goal = job
