@@ -75,7 +75,15 @@ def test_replay_of_corrupted_files_fails_clearly(tmp_path):
     truncated.write_bytes(data[:len(data) // 2])
     garbage = tmp_path / 'garbage.mcap'
     garbage.write_bytes(b'not an mcap file at all' * 10)
-    for path, words in ((truncated, 'reading stopped early'), (garbage, 'nothing readable')):
+    # One byte changed anywhere in the first chunk (a plan's records): its CRC no longer
+    # holds. Read without the check, 31 of these 59 decompressed silently to other values
+    # (such damage was re-planned as an invented regression of 200-digit numbers).
+    flipped = tmp_path / 'flipped.mcap'
+    for at in range(120, 1300, 20):
+        flipped.write_bytes(data[:at] + bytes([data[at] ^ 0x5a]) + data[at + 1:])
+        assert read_log(str(flipped)).error is not None, at
+    for path, words in ((truncated, 'reading stopped early'), (garbage, 'nothing readable'),
+                        (flipped, 'reading stopped early')):
         out = subprocess.run(replay + [str(path)], capture_output=True, text=True, timeout=120)
         assert out.returncode == 2, out.stdout + out.stderr
         assert 'Traceback' not in out.stderr
@@ -83,6 +91,8 @@ def test_replay_of_corrupted_files_fails_clearly(tmp_path):
     out = subprocess.run(replay + [str(tmp_path / 'missing.mcap')], capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 2 and 'no such file' in out.stderr
+    out = subprocess.run(replay + [str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and 'a directory, not a log file' in out.stderr
 
 
 def test_a_plan_request_with_obstacles_is_serialised_and_reads_back():

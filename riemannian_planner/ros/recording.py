@@ -576,7 +576,7 @@ def recover(path: str, out_path: Optional[str] = None) -> tuple:
         writer = Writer(dst)
         writer.start(profile='ros2', library='riemannian_planner (recovered)')
         try:
-            for record in StreamReader(src).records:
+            for record in StreamReader(src, validate_crcs=True).records:
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):

@@ -102,7 +102,7 @@ def read_log(path: str) -> LogContents:
     error = None
     try:
         with open(path, 'rb') as f:
-            for record in StreamReader(f, skip_magic=False).records:
+            for record in StreamReader(f, skip_magic=False, validate_crcs=True).records:
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
@@ -389,7 +389,8 @@ REPLAYED_SETTINGS = ('cost', 'search', 'time_limit', 'time_budget', 'samples',
 
 def not_reproducible(plan: LoggedPlan) -> str:
     """Why a logged plan is not one a re-plan must reproduce ('' if it is): cancelled or
-    stopped by the lifecycle, timed out, an exhaustive search (what it finds depends on its
+    stopped by the lifecycle, timed out, invalidated by a scene change while it was planned
+    (the log holds the scene it was planned in), an exhaustive search (what it finds depends on its
     time budget and the machine's speed), an answer the node's time limit cut short (the best
     found by then), or planned from a measured state the log does not hold (a topic goal's or
     an empty start's: the node had none, or an older log did not record it)."""
@@ -401,6 +402,9 @@ def not_reproducible(plan: LoggedPlan) -> str:
         return 'skipped (stopped by the lifecycle)'
     if answer.error_code == PlanTrajectory.Response.TIMED_OUT:
         return 'skipped (timed out)'
+    if answer.error_code == \
+            PlanTrajectory.Response.MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE:
+        return 'skipped (invalidated by a scene change during the plan)'
     if 'exhaustive' in (plan.search, getattr(answer, 'search', '')):
         return 'skipped (exhaustive search)'
     message = getattr(answer, 'message', '')
@@ -521,7 +525,8 @@ def main(argv=None) -> int:
     status, report = 0, []
     for path in args.logs:
         if not os.path.isfile(path):
-            print(f'riemannian-replay: {path}: no such file', file=sys.stderr)
+            why = 'a directory, not a log file' if os.path.isdir(path) else 'no such file'
+            print(f'riemannian-replay: {path}: {why}', file=sys.stderr)
             return 2
     logs, read, skipped = one_of_each_log(args.logs)
     for path, instead in skipped.items():
