@@ -201,7 +201,8 @@ class Obstacle:
                                    where=f'obstacle {oid!r}')
             dims = s.get('dimensions', ())
             dims = [dims] if isinstance(dims, (int, float)) else list(dims)
-            out.append(Shape(str(s.get('type', '')), tuple(dims), pose, source=oid))
+            out.append(Shape(str(s.get('type', '')), tuple(dims), pose,
+                             source=f'obstacle {oid!r}'))
         # An object given as one shape is posed by it: a MOVE replaces that pose. (One of
         # several shapes is posed in the base frame: a MOVE takes the base's origin as the
         # object's pose.)

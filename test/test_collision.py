@@ -229,6 +229,17 @@ def test_messages_name_the_object_and_a_request_obstacle_must_be_an_add():
                                              r"of 4 objects beyond 32 .*'o28'.*none applied"):
         apply_objects(scene, [message(f'o{k}') for k in range(33)], 'base_link')
     assert sorted(scene.obstacles) == ['w0', 'w1', 'w2', 'w3']   # all or none
+    # A REMOVE of an unknown id after an ADD in the same call: the scene named is the one
+    # in force (it listed the call's own 'f', which was not applied either).
+    with pytest.raises(InvalidRequest, match=r"no obstacle 'zz' to remove in the scene of "
+                                             r"\['w0', 'w1', 'w2', 'w3'\] or among this call's "
+                                             r"earlier objects; .*none applied"):
+        apply_objects(scene, [message('f'), message('zz', op=CollisionObject.REMOVE)],
+                      'base_link')
+    bad = message('a')
+    bad.primitives[0].dimensions = [0.1, 0.0, 0.1]
+    with pytest.raises(InvalidRequest, match="^obstacle 'a' primitive 0: the box dimensions"):
+        apply_objects(scene, [bad], 'base_link')
     assert request_obstacle(message('ok'), 'base_link').id == 'ok'
     for op in (CollisionObject.REMOVE, CollisionObject.MOVE, 7):
         with pytest.raises(InvalidRequest, match="request obstacle 'r': operation"):

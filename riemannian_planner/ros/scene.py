@@ -64,7 +64,7 @@ def obstacle_from_msg(msg: CollisionObject, base_frame: str) -> Obstacle:
             dims = [dims[1], dims[0]]   # shape_msgs: (height, radius); the core: (radius, length)
         with np.errstate(over='ignore', invalid='ignore'):  # non-finite: refused by Shape
             placed = base @ _pose(pose, f'{where} primitive {i}')
-        shapes.append(Shape(kind, tuple(dims), placed, source=f'{msg.id} primitive {i}'))
+        shapes.append(Shape(kind, tuple(dims), placed, source=f'{where} primitive {i}'))
     return Obstacle(msg.id, tuple(shapes), base)
 
 
@@ -119,6 +119,12 @@ def apply_objects(scene: Scene, objects: Iterable[CollisionObject], base_frame: 
                                      f' at {obstacle.id!r}; it is applied all or none: none '
                                      'applied', exc.field) from exc
         elif op == _byte(CollisionObject.REMOVE):
+            if msg.id not in out.obstacles and len(objects) > 1:
+                # (the scene as it was: the call's earlier objects are not applied either)
+                raise InvalidRequest(f'no obstacle {msg.id!r} to remove in the scene of '
+                                     f'{sorted(scene.obstacles) or "nothing"} or among this '
+                                     f"call's earlier objects; it is applied all or none: "
+                                     'none applied', 'id')
             out.remove(msg.id)
         elif op == _byte(CollisionObject.MOVE):
             _check_frame(msg, base_frame)
