@@ -280,14 +280,15 @@ def test_a_plan_the_scene_changed_under_is_checked_again_and_never_sent_through_
     answered MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE (MoveIt's -3), naming the bodies,
     with no trajectory, on the service; a topic goal is planned again in the new scene and its
     trajectory goes round the box. Every plan takes 2 s longer here (fault injection), so the
-    box surely arrives while the plan runs."""
+    box surely arrives while the plan runs. And a box that arrives while a new robot
+    description's planner waits to be installed is held by it."""
     from trajectory_msgs.msg import JointTrajectory
 
     from riemannian_planner_interfaces.msg import PlanStatus
     urdf = two_link_with_collisions(tmp_path / 'two_link.urdf')
     params = two_link_params(tmp_path / 'params.yaml', tmp_path / 'logs', urdf_path=urdf)
     proc = NodeProcess(params, tmp_path / 'node.log',
-                       env={'RIEMANNIAN_PLANNER_FAULTS': 'plan_delay=2'})
+                       env={'RIEMANNIAN_PLANNER_FAULTS': 'plan_delay=2;model_delay=2'})
     try:
         client, _ = connected_client(ros, PlanTrajectory, '/riemannian_planner/plan', proc)
         apply = ros.create_client(ApplyCollisionObjects,
@@ -360,5 +361,22 @@ def test_a_plan_the_scene_changed_under_is_checked_again_and_never_sent_through_
                       for p in tr.points])
         assert geometry.checker(box, 0.01 - 1e-6).check(
             t, np.array([p.positions for p in tr.points])) is None
+        # A new robot description whose planner was built before a box arrived: installed,
+        # it holds the box (the change had gone to the old planner, and the new one planned
+        # without it until the next change).
+        from std_msgs.msg import String
+        assert call(clear, ClearScene.Request()).success
+        pub = description_publisher(ros)
+        try:
+            pub.publish(String(data=open(urdf).read() + '\n'))
+            assert wait_for(lambda: 'the built model waits' in proc.output(), 60), \
+                proc.output()
+            assert call(apply, ApplyCollisionObjects.Request(objects=[msg])).success
+            assert wait_for(lambda: 'new robot_description: 2 planning joints' in
+                            proc.output(), 30), proc.output()
+        finally:
+            ros.destroy_publisher(pub)   # (latched: it must not reach later nodes)
+        after = call(client, request())
+        assert after.success and 'clear of 1 obstacles' in after.message, after.message
     finally:
         proc.kill()

@@ -42,6 +42,8 @@ class Job:
     answered: bool = False
     held: object = None   # what the plan held, for its log record (Node._held)
     replans: int = 0      # a topic goal's plans again after a scene change (Node._execute)
+    checked_scene: object = None   # the scene its plan was checked in (Node._finish)
+    recheck: object = None   # scene -> why the plan is not clear of it, or None
 
 
 @dataclasses.dataclass

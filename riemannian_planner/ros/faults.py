@@ -12,6 +12,9 @@ node's environment::
     disk: the node can be killed in the middle of a chunk).
 ``plan_delay=SECONDS``
     every plan takes this much longer (a slow solve: the node can be killed mid-plan).
+``model_delay=SECONDS``
+    a new robot description's planner waits this long once built, before it is installed (a
+    slow build: the scene can change between the two).
 ``raise=POINT,POINT,..``
     an exception is raised once at each named point, the first time it is reached:
     ``solver`` (a ``RuntimeError`` from inside the solver's iterations), ``model`` (inside the
@@ -50,7 +53,7 @@ def active(environ=os.environ) -> Dict[str, str]:
     out = {}
     for item in filter(None, (x.strip() for x in environ.get(ENV, '').split(';'))):
         name, _, value = item.partition('=')
-        if name in ('log_write_delay', 'plan_delay'):
+        if name in ('log_write_delay', 'plan_delay', 'model_delay'):
             float(value)
         elif name == 'raise':
             bad = [k for k in value.split(',') if k not in RAISE_POINTS]

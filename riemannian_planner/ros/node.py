@@ -143,6 +143,7 @@ class PlannerNode(LifecycleNode):
         # Held while a request is admitted and while serving stops (no request slips past a
         # deactivation's drain).
         self._state_lock = threading.Lock()
+        self._scene_lock = threading.Lock()   # self.scene, against a plan's last check
         #: the planner (None while unconfigured) and its scheduler (None: not configured)
         self.planner: Optional[Planner] = None
         self.scheduler: Optional[Scheduler] = None
@@ -607,6 +608,10 @@ class PlannerNode(LifecycleNode):
             try:
                 faults.raise_once('model', self._faults)
                 planner = self._make_planner(urdf)
+                if 'model_delay' in self._faults:
+                    self.get_logger().info('fault injection: the built model waits '
+                                           f'{self._faults["model_delay"]} s')
+                    time.sleep(float(self._faults['model_delay']))
             except Exception as exc:  # noqa: BLE001 - any failure refuses the model, no more
                 self.stats['models_refused'] += 1
                 self.get_logger().error(f'new robot_description refused, keeping the current '
@@ -649,6 +654,7 @@ class PlannerNode(LifecycleNode):
             return
         self.planner.retire()
         self._install_planner(planner, urdf)
+        self._apply_scene()   # (a scene change during its build went to the old planner)
         self.stats['models_installed'] += 1
         self.log.write_plan([(f'{self.get_fully_qualified_name()}/robot_description',
                               'std_msgs/msg/String', String(data=urdf), self._now_ns(),
@@ -664,14 +670,20 @@ class PlannerNode(LifecycleNode):
         return scene_msgs.root_link(self._urdf_text)
 
     def _set_scene(self, scene):
-        """Hold ``scene`` from the next plan on (applied between plans)."""
-        self.scene = scene
-
-        def apply(planner=self.planner):
-            if planner.limits.clearance is not None:
-                planner.set_scene(scene)
-        self.scheduler.call_between(apply)
+        """Hold ``scene`` from the next plan on (applied between plans). It waits while a
+        plan's answer is checked against the scene and goes out (Node._finish)."""
+        with self._scene_lock:
+            self.scene = scene
+        self.scheduler.call_between(self._apply_scene)
         self._publish_scene()
+
+    def _apply_scene(self):
+        """In the worker, between plans: the planner in force holds the node's scene (the
+        planner then, not when the change arrived: a model swap may have come between)."""
+        planner = self.planner
+        if planner is not None and planner.limits.clearance is not None and \
+                planner.limits.clearance.scene is not self.scene:
+            planner.set_scene(self.scene)
 
     def _publish_scene(self):
         self._scene_pub.publish(scene_msgs.scene_markers(self.scene, self.base_frame))
@@ -943,14 +955,16 @@ class PlannerNode(LifecycleNode):
             self.get_logger().error(f'unexpected error in a plan: {type(exc).__name__}: {exc}\n'
                                     f'{traceback.format_exc()}')
             answer, start_used = _crash_answer(exc), None
-        self._finish(job, answer, start_used)
+        answer = self._finish(job, answer, start_used)
         if job.source == 'topic' and answer.error_code == \
                 E.MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE and job.replans < self.REPLANS:
             # A topic goal stands until a newer one arrives: planned again in the new scene
             # (unless a newer goal waits).
             again = self._new_job('topic', JointState(), job.goal, 0.0, '', '')
             again.replans = job.replans + 1
-            self.scheduler.offer_goal(again, replace=False)
+            with self._state_lock:
+                if self._serving.is_set():
+                    self.scheduler.offer_goal(again, replace=False)
 
     #: times a topic goal is planned again after scene changes invalidated its plans
     REPLANS = 3
@@ -959,8 +973,16 @@ class PlannerNode(LifecycleNode):
         """Answer a job whose execution raised or whose worker died."""
         self._finish(job, _crash_answer(exc), None)
 
-    def _finish(self, job: Job, answer: Answer, start_used):
-        """Count, publish and log a job's answer, then answer it (whatever the logging does)."""
+    def _finish(self, job: Job, answer: Answer, start_used) -> Answer:
+        """Count, publish and log a job's answer, then answer it (whatever the logging does);
+        a successful plan is first held to the scene in force (:meth:`_held_to_the_scene_now`;
+        the scene lock is held until the answer is out). Returns the answer given."""
+        with self._scene_lock:
+            answer = self._held_to_the_scene_now(job, answer)
+            self._finish_locked(job, answer, start_used)
+        return answer
+
+    def _finish_locked(self, job: Job, answer: Answer, start_used):
         self.stats['success' if answer.success else 'failure'] += 1
         self._last_plan = (time.time_ns(), answer)
         if not answer.success:
@@ -1038,12 +1060,11 @@ class PlannerNode(LifecycleNode):
                 return Answer(False, E.INVALID_MOTION_PLAN,
                               f'the solver returned a trajectory that fails a check: {problem}',
                               JointTrajectory()), start_msg
-            problem = self._against_the_scene_now(planner, call, result,
-                                                  topic=job.source == 'topic')
-            if problem is not None:
-                return Answer(False, E.MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE,
-                              problem, JointTrajectory(), duration=result.duration,
-                              solve_time=result.solve_time), start_msg
+            clearance = planner.limits.clearance
+            if clearance is not None and result.limits_enforced:
+                # (checked against the scene in force when it goes out: _finish)
+                job.checked_scene = clearance.scene
+                job.recheck = lambda scene: self._not_clear_of(clearance, call, result, scene)
             # Only in the opt-out mode can a returned trajectory exceed a limit.
             exceeded = [] if result.limits_enforced else exceeded_limits(result, model)
             message = result.message
@@ -1078,34 +1099,50 @@ class PlannerNode(LifecycleNode):
                           solve_time=time.monotonic() - t_plan,
                           shortest_feasible_duration=float(shortest or 0.0)), start_msg
 
-    def _against_the_scene_now(self, planner, call, result, topic: bool = False
-                               ) -> Optional[str]:
-        """Why a plan may not be sent in the scene in force now (None: it may).
+    def _not_clear_of(self, clearance, call, result, scene) -> Optional[str]:
+        """How a plan's trajectory is not clear of ``scene`` with the request's own obstacles
+        (coal, on the exact shapes, along the controller's interpolation), or None."""
+        traj = result.trajectory
+        checker = clearance.geometry.checker(scene.merged(call.obstacles), clearance.margin)
+        contact = checker.check(traj.t, traj.q, lambda t: quintic_interpolation(
+            traj.t, traj.q, traj.v, traj.a, t)[0])
+        return None if contact is None else contact.describe(checker.margin)
+
+    def _held_to_the_scene_now(self, job: Job, answer: Answer) -> Answer:
+        """The answer, or MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE when the scene changed
+        since its plan was checked and the plan is not clear of the scene in force. Called
+        with the scene lock held (released during each check), so that no scene change lands
+        between the last check and the answer going out.
 
         A scene change applies from the next plan, so a plan that was running when an
         obstacle arrived was planned without it: a box added 1 s into a topic goal's plan, on
         its path, was gone through by 109 mm, and the trajectory went out to the controller.
-        Before an answer goes out, a plan whose scene is no longer the node's is checked again,
-        by coal, against the scene in force (with the request's own obstacles)."""
-        clearance = planner.limits.clearance
-        if clearance is None or not result.limits_enforced or result.trajectory is None:
-            return None
-        traj = result.trajectory
-        for _ in range(3):   # (again if the scene changes during the check)
-            scene = self.scene
-            if scene is clearance.scene:
-                return None
-            checker = clearance.geometry.checker(scene.merged(call.obstacles), clearance.margin)
-            contact = checker.check(traj.t, traj.q, lambda t: quintic_interpolation(
-                traj.t, traj.q, traj.v, traj.a, t)[0])
-            if self.scene is scene:
-                break
-        if contact is None:
-            return None
-        return ('the scene changed while this request was planned, and the plan is not clear '
-                'of the scene in force now: ' + contact.describe(checker.margin)
-                + '; nothing was sent: plan again' + (
-                    ' (the node plans this topic goal again)' if topic else ''))
+        """
+        recheck = job.recheck
+        while answer.success and recheck is not None and self.scene is not job.checked_scene:
+            if time.monotonic() > job.deadline + 1.0:
+                problem = ('the scene kept changing while this plan was checked against it, '
+                           'past the time limit')
+            else:
+                scene = self.scene
+                self._scene_lock.release()
+                try:
+                    problem = recheck(scene)
+                finally:
+                    self._scene_lock.acquire()
+                job.checked_scene = scene
+                if problem is not None:
+                    problem = ('the scene changed while this request was planned, and the plan '
+                               f'is not clear of the scene in force now: {problem}')
+            if problem is not None:
+                again = job.source == 'topic' and job.replans < self.REPLANS
+                return Answer(False, E.MOTION_PLAN_INVALIDATED_BY_ENVIRONMENT_CHANGE,
+                              problem + '; nothing was sent: plan again' + (
+                                  ' (the node plans this topic goal again, unless a newer '
+                                  'one arrived)' if again else ''),
+                              JointTrajectory(), duration=answer.duration,
+                              solve_time=answer.solve_time)
+        return answer
 
     def _publish_path(self, model, result):
         frame = scene_msgs.end_effector_frame(model)
