@@ -62,6 +62,36 @@ def test_recover_copies_every_complete_record(tmp_path):
         assert isinstance(m, JointState)
 
 
+def test_recovery_leaves_out_a_damaged_chunk_and_keeps_the_later_plans(tmp_path):
+    """A crashed log whose second plan's chunk has a byte changed: its CRC fails, so that
+    chunk is left out and named, and the third plan is still copied (the reading stopped at
+    the damaged chunk, and lost it)."""
+    import io
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+    log = PlanLog(str(tmp_path), 'n', 10 ** 7)
+    for k in range(3):
+        log.write_plan(_records(k))
+    crashed = str(tmp_path / 'crashed.mcap')
+    shutil.copy(log.path, crashed)
+    log.close()
+    data = open(crashed, 'rb').read()
+    # (the chunks' places, from the finished file: the crashed one is its beginning)
+    f, ends = io.BytesIO(open(log.path, 'rb').read()), []
+    for record in StreamReader(f, emit_chunks=True).records:
+        if isinstance(record, Chunk):
+            ends.append(f.tell())   # a chunk record ends with its (compressed) data
+    assert len(ends) == 3
+    at = ends[1] - 5
+    with open(crashed, 'wb') as out:
+        out.write(data[:at] + bytes([data[at] ^ 0x5a]) + data[at + 1:])
+    out, count, why = recover(crashed)
+    assert count == 2 and '1 damaged chunk (CRC) left out' in why, why
+    contents = read_log(out)
+    assert contents.error is None
+    assert [m.position[0] for _, _, _, m in contents.messages] == [0.0, 2.0]
+
+
 def test_replay_of_corrupted_files_fails_clearly(tmp_path):
     import subprocess
     import sys

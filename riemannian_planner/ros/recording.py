@@ -557,47 +557,70 @@ _NO_LOCKS = (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL)
 
 
 def recover(path: str, out_path: Optional[str] = None) -> tuple:
-    """Write a finished copy of an unfinished (crashed) log: every complete record, in order.
+    """Write a finished copy of an unfinished (crashed) log: every complete record, in order,
+    but those of a chunk whose CRC fails (damaged bytes), which are left out and named in the
+    reason.
 
     The original is not modified; the copy (created exclusively) ends with a
     :data:`RECOVERY_METADATA` record of the original's size when the copy began, by which
     :func:`recover_directory` tells whether the original has grown since. Returns (out_path,
     messages copied, why reading stopped).
     """
-    from mcap.records import Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Chunk, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
     out_path = out_path or path[:-len('.mcap')] + RECOVERED
     schemas, channels, written_schema, written_channel = {}, {}, {}, {}
-    count, stopped = 0, ''
+    count, stopped, damaged = 0, '', 0
     fd = os.open(out_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
     with open(path, 'rb') as src, os.fdopen(fd, 'wb') as dst:
         # the size before reading: a file growing meanwhile (no lock) is copied again later
         size = os.fstat(src.fileno()).st_size
         writer = Writer(dst)
         writer.start(profile='ros2', library='riemannian_planner (recovered)')
+
+        def copy(record):
+            nonlocal count
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Metadata):
+                writer.add_metadata(record.name, record.metadata)
+            elif isinstance(record, Message):
+                ch = channels.get(record.channel_id)
+                if ch is None or ch.schema_id not in schemas:   # defined in a damaged chunk
+                    return
+                if ch.schema_id not in written_schema:
+                    sc = schemas[ch.schema_id]
+                    written_schema[ch.schema_id] = writer.register_schema(
+                        sc.name, sc.encoding, sc.data)
+                if ch.id not in written_channel:
+                    written_channel[ch.id] = writer.register_channel(
+                        ch.topic, ch.message_encoding, written_schema[ch.schema_id],
+                        ch.metadata)
+                writer.add_message(written_channel[ch.id], record.log_time, record.data,
+                                   record.publish_time, record.sequence)
+                count += 1
         try:
-            for record in StreamReader(src, validate_crcs=True).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Metadata):
-                    writer.add_metadata(record.name, record.metadata)
-                elif isinstance(record, Message):
-                    ch = channels[record.channel_id]
-                    if ch.schema_id not in written_schema:
-                        s = schemas[ch.schema_id]
-                        written_schema[ch.schema_id] = writer.register_schema(
-                            s.name, s.encoding, s.data)
-                    if ch.id not in written_channel:
-                        written_channel[ch.id] = writer.register_channel(
-                            ch.topic, ch.message_encoding, written_schema[ch.schema_id],
-                            ch.metadata)
-                    writer.add_message(written_channel[ch.id], record.log_time, record.data,
-                                       record.publish_time, record.sequence)
-                    count += 1
+            # Chunk by chunk: one whose CRC fails (its bytes damaged) is left out and the
+            # reading goes on (the records are length-prefixed: the later chunks, whole
+            # plans, are still read); a truncated record ends the copy.
+            for record in StreamReader(src, emit_chunks=True).records:
+                if isinstance(record, Chunk):
+                    try:
+                        inner = breakup_chunk(record, validate_crc=True)
+                    except Exception:  # noqa: BLE001 - CRC, decompression: a damaged chunk
+                        damaged += 1
+                        continue
+                    for r in inner:
+                        copy(r)
+                else:
+                    copy(record)
         except Exception as exc:  # noqa: BLE001 - a truncated record ends the copy
             stopped = f'{type(exc).__name__}: {exc}'
+        if damaged:
+            stopped = (f'{damaged} damaged chunk{"s" if damaged > 1 else ""} (CRC) left out'
+                       + (f'; {stopped}' if stopped else ''))
         writer.add_metadata(RECOVERY_METADATA, {
             'source': os.path.basename(path), 'source_bytes': str(size),
             'messages': str(count)})
