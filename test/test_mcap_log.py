@@ -112,8 +112,11 @@ def test_replay_of_corrupted_files_fails_clearly(tmp_path):
     for at in range(120, 1300, 20):
         flipped.write_bytes(data[:at] + bytes([data[at] ^ 0x5a]) + data[at + 1:])
         assert read_log(str(flipped)).error is not None, at
+    five = tmp_path / 'five.mcap'
+    five.write_bytes(b'abcde')
     for path, words in ((truncated, 'reading stopped early'), (garbage, 'nothing readable'),
-                        (flipped, 'reading stopped early')):
+                        (flipped, 'reading stopped early'),
+                        (five, 'not an MCAP log, or cut short')):
         out = subprocess.run(replay + [str(path)], capture_output=True, text=True, timeout=120)
         assert out.returncode == 2, out.stdout + out.stderr
         assert 'Traceback' not in out.stderr

@@ -35,6 +35,7 @@ import argparse
 import dataclasses
 import json
 import os
+import struct
 import sys
 import time
 from typing import List, Optional
@@ -115,6 +116,8 @@ def read_log(path: str) -> LogContents:
     except Exception as exc:  # noqa: BLE001 - any damage ends the reading where it is
         # (McapError, a truncated record's EOFError, a bad schema's KeyError or ValueError, ...)
         error = f'{type(exc).__name__}: {exc}' if str(exc) else type(exc).__name__
+        if isinstance(exc, struct.error):   # (a file shorter than a record's header)
+            error = f'not an MCAP log, or cut short: {exc}'
     return _assemble(messages, error)
 
 
