@@ -138,12 +138,13 @@ def test_an_answer_the_time_limit_cut_short_says_so(two_link, monkeypatch):
     assert cut.cost >= whole.cost * (1 - 1e-9)
 
 
-def test_coarse_optima_stuck_in_obstacles_are_not_followed_and_the_answer_is_the_same(
+def test_coarse_optima_stuck_in_obstacles_are_followed_last_and_the_answer_is_the_same(
         monkeypatch):
     """The two-link arm past a disc and a box (the node's test scene): two coarse optima are
     stuck in an obstacle, their efforts more than HOPELESS times the first follow's optimum.
-    They are not followed, and the answer is the one the search gives when it follows them
-    (then the bound stops them)."""
+    They are put off, followed after the others while HOPELESS_LATER of the time limit is
+    left (the bound stops them), and not at all with no time for them; the answer is the
+    same all three ways (with HOPELESS off, every one followed in its turn)."""
     from riemannian_planner.clearance import Clearance
     from riemannian_planner.collision import Obstacle, Scene, robot_geometry
     from riemannian_planner.collision_figures import two_link_with_collisions
@@ -159,9 +160,20 @@ def test_coarse_optima_stuck_in_obstacles_are_not_followed_and_the_answer_is_the
     request = PlanRequest(np.array([math.pi / 2, -3 * math.pi / 4]),
                           np.array([3 * math.pi / 4, -3 * math.pi / 4]), 2.0)
     searches = _Searches(monkeypatch)
+    later = planner.plan(request)
+    put_off = sum(s.put_off for s in searches.made)
+    assert put_off >= 1 and sum(s.hopeless for s in searches.made) >= put_off
+    assert searches.bounded >= 1
+    with_later = len(searches.points)
+    monkeypatch.setattr(ConstrainedSearch, 'HOPELESS_LATER', 1.01)   # never time for them
+    searches.made.clear()
+    searches.points.clear()
     skipping = planner.plan(request)
     assert sum(s.hopeless for s in searches.made) >= 1
+    assert sum(s.put_off for s in searches.made) == 0
     followed = len(searches.points)
+    assert with_later - followed >= put_off
+    assert later.cost == pytest.approx(skipping.cost, rel=1e-6)
     monkeypatch.setattr(ConstrainedSearch, 'HOPELESS', math.inf)
     searches.made.clear()
     following = planner.plan(request)

@@ -98,6 +98,7 @@ class _Follow:
     waiting: bool = False     # for a follow under way that it met
     waits: int = 0            # times resumed while waiting
     crawls: int = 0           # its last steps in a row whose last solve hit its iteration limit
+    put_off: bool = False     # a hopeless follow run after the others (HOPELESS_LATER)
 
     def key(self):
         """Those waiting last, in turn among themselves; the others by priority."""
@@ -213,6 +214,13 @@ class ConstrainedSearch:
     #: in an obstacle are 200 times dearer (the two-link arm past a disc and a box: two such
     #: follows took 5.5 s of the plan's 10.5 s, then the bound stopped them)
     HOPELESS = 10.0
+    #: ... among obstacles such a follow is not dropped but put off: it is followed (best
+    #: first, the bound stopping it) after all the others have ended, while at least this
+    #: share of the time limit is left. A coarse optimum stuck in an obstacle may still lead
+    #: to the cheapest basin: on a random scene (bench/collision.py --random-scenes --seed 3,
+    #: request 7) the cubic's coarse optimum cost 16878, 10.2 times the only follow's answer
+    #: of 1658.31, and IPOPT from the cubic found 1466.82; the plan had ended at 8.5 s of 30.
+    HOPELESS_LATER = 0.5
     #: a follow that ends out of a limit by less than this (relative), between its barrier
     #: points, is followed again on twice its control points, up to REFINED_POINTS
     REFINE_EXCESS = 0.5
@@ -268,7 +276,8 @@ class ConstrainedSearch:
         #: stopped because they could not beat it; not an exhaustive search's, which follows
         #: every basin to the end to count it (bounding: set by :meth:`plan`)
         self.best, self.bounded, self.bounding = math.inf, 0, True
-        self.hopeless = 0   # coarse optima not followed (HOPELESS)
+        self.hopeless = 0   # coarse optima not followed (HOPELESS), or put off
+        self.put_off = 0    # ... of those, followed after the others (HOPELESS_LATER)
         self.crawled = 0    # follows ended crawling (CRAWLED)
         self._crawling = False   # whether the last barrier solve stopped at its iterations
         # At most CHECK_POINTS of them: a long motion is slow, and a margin's curvature falls
@@ -1084,8 +1093,12 @@ class ConstrainedSearch:
         ctx = self.ctx
         live = [_Follow(priority, k, name, path, effort)
                 for k, (name, path, effort, priority) in enumerate(follows)]
+        later = []   # hopeless follows put off (among obstacles)
         try:
-            while live:
+            while live or later:
+                if not live:
+                    live, later = self._put_off_follows(later), []
+                    continue
                 # A waiting follow last: the one it waits for goes on meanwhile. Those all
                 # waiting, in turn: one may wait for another that waits for one that ended (a
                 # chain, never a cycle: each waits at a later weight than the one it met), and
@@ -1100,10 +1113,12 @@ class ConstrainedSearch:
                     if ctx.stop():
                         live.remove(f)
                         continue
-                    if self.bounding and f.effort is not None and \
+                    if self.bounding and f.effort is not None and not f.put_off and \
                             f.effort > self.HOPELESS * self.best:
                         self.hopeless += 1
                         live.remove(f)
+                        if self.limits.clearance is not None:
+                            later.append(f)
                         continue
                     f.steps = self._follow(f.name, f.path, points, early=True, stage=0,
                                            mu=None, patient=True)
@@ -1129,6 +1144,20 @@ class ConstrainedSearch:
             for f in live:
                 if f.steps is not None:
                     f.steps.close()
+
+    def _put_off_follows(self, later: list) -> list:
+        """The put-off follows to run now (HOPELESS_LATER): all of them while that share of
+        the time limit is left, else none."""
+        state = self.ctx.state
+        limit = getattr(state, 'time_limit', None)
+        deadline = getattr(state, 'deadline', math.inf)
+        if limit is None or not math.isfinite(limit) or \
+                deadline - time.monotonic() < self.HOPELESS_LATER * limit:
+            return []
+        for f in later:
+            f.put_off = True
+        self.put_off += len(later)
+        return later
 
     def _cubic(self, t):
         """The cubic interpolation's positions at the times t."""
